@@ -1,0 +1,414 @@
+"""Measured maps: quasi-static features from real AFM files, read with ``afmformats``.
+
+:func:`read_measured_map` turns one or more AFM files (JPK force maps, QI data, single
+force-distance curves, stress-relaxation and creep-compliance curves - whatever
+``afmformats.load_data`` reads) into an :class:`xarray.Dataset` on dims ``(y, x)``
+holding the quasi-static channels of MODEL.md section 6 that the recording can give.
+The curve processing (baseline, contact point, Eq. 17 relaxation fit, SLS comparison)
+is in :mod:`brushmap.data.afm_curves`; its docstring states the methods and decisions.
+
+Layout (decision)
+-----------------
+* One file whose curves all carry grid indices (force map, QI map): dims ``(y, x)``
+  follow the grid. Only the grid rows and columns present in the file are kept (the
+  ``x``/``y`` coordinates hold the instrument's grid indices, e.g. 0 and 9 for a
+  2x2 map extracted from a 10x10 grid); grid cells without a curve get
+  ``qc_flag = "missing"``.
+* Anything else (single curves, several files, curves without grid indices): one row,
+  ``y = 1`` and ``x`` = number of curves, in the order of the files and, within a
+  file, of the curves.
+* ``x_m``/``y_m`` (recorded stage position of each curve) are 2-D coordinates on
+  ``(y, x)``; grids are not exactly regular, so they are not index coordinates.
+
+Channels
+--------
+* ``qs_force_N``: baseline-corrected force at the end of the approach (the largest
+  indentation; the quasi-static force "at t = T" of MODEL.md section 6), or, with
+  ``qs_indentation_m``, where the deflection-corrected indentation first reaches
+  that value.
+* Stress-relaxation curves (constant-height hold): ``relax_force_initial_N``
+  (``F(0+)`` of the hold), ``relax_force_final_N`` (``F(inf)``), ``relax_rate_per_s``
+  (``beta``), from the Eq. 17-18 closed form; plus the diagnostics ``relax_fit_r2``
+  and ``relax_sls_fit_r2`` (not channels). Present only when a curve has such a hold.
+* Creep-compliance holds are at constant *force*: the force does not relax, so no
+  relaxation channel is derived from them (the creep of the indentation has no
+  feature name in MODEL.md).
+* Measured files hold no dithering, so no dynamic (``hf_*``, ``lf_*``) channel exists.
+
+Tested on the real JPK samples in ``../shared/data/afm`` (force map, single curves,
+stress relaxation, a bad-quality curve). QI maps and creep-compliance curves follow the
+same code paths (afmformats gives them the same columns and segment numbering) but no
+sample file of either was available. In the stress-relaxation sample the force rises
+from the very start of the approach (contact within its first samples, ~20 um of
+height travel), so its ``qs_indentation_m`` is large; this is the recording, not a
+detection failure.
+
+A curve that cannot be featurised keeps NaN features and says why in ``qc_flag``
+(``"ok"`` or ``;``-joined reasons: ``no_contact``, ``too_few_points``,
+``no_hold_segment``, ``fit_failed``, ``indentation_not_reached``, ``missing``). A file
+that cannot be read raises :class:`MeasuredFileError` naming the file.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from brushmap.data import afm_curves as ac
+
+__all__ = ["MeasuredFileError", "featurise_curve", "load_curves", "read_measured_map"]
+
+#: Segment numbers (afmformats convention) of (pre-approach, approach, hold) per modality.
+_SEGMENTS: dict[str, tuple[int | None, int, int | None]] = {
+    "force-distance": (None, 0, None),
+    "stress-relaxation": (0, 1, 2),
+    "creep-compliance": (None, 0, 1),
+}
+#: Share of the approach (from its far end) used for the baseline without a pause segment.
+BASELINE_FRACTION = 0.3
+_HEIGHT_COLUMNS = ("height (measured)", "height (piezo)")
+_FEATURE_UNITS = {
+    "qs_force_N": "N",
+    "relax_force_initial_N": "N",
+    "relax_force_final_N": "N",
+    "relax_rate_per_s": "1/s",
+}
+_RELAX = ("relax_force_initial_N", "relax_force_final_N", "relax_rate_per_s")
+_DIAGNOSTICS = {"relax_fit_r2": "1", "relax_sls_fit_r2": "1"}
+_PIXEL_META = {
+    "qs_indentation_m": "m",
+    "contact_height_m": "m",
+}
+
+
+class MeasuredFileError(ValueError):
+    """A measured AFM file cannot be read or holds no usable force curve."""
+
+
+@dataclass(frozen=True)
+class Curve:
+    """One force curve as read from a file (SI units, afmformats segment numbers)."""
+
+    path: Path
+    index: int
+    modality: str
+    spring_constant: float
+    position: tuple[float, float]
+    grid_index: tuple[int, int] | None
+    time: np.ndarray
+    height: np.ndarray
+    force: np.ndarray
+    segment: np.ndarray
+
+
+@dataclass
+class CurveFeatures:
+    """Features of one curve; NaN where not available, reasons in ``flags``."""
+
+    values: dict[str, float] = field(default_factory=dict)
+    flags: list[str] = field(default_factory=list)
+    has_hold: bool = False
+
+    @property
+    def qc_flag(self) -> str:
+        """``"ok"`` or the ``;``-joined reasons."""
+        return ";".join(dict.fromkeys(self.flags)) or "ok"
+
+
+def _meta(metadata, key: str, default=None):
+    """Metadata value, ``default`` if absent or None."""
+    value = metadata.get(key)
+    return default if value is None else value
+
+
+def _read_curve(path: Path, data) -> Curve:
+    """Copy the columns the featurisation needs out of an afmformats data object."""
+    columns = list(data.columns)
+    height_col = next((c for c in _HEIGHT_COLUMNS if c in columns), None)
+    missing = [c for c in ("force", "time", "segment") if c not in columns]
+    if height_col is None:
+        missing.append(" or ".join(_HEIGHT_COLUMNS))
+    if missing:
+        raise MeasuredFileError(
+            f"{path}: curve {data.enum} lacks the column(s) {', '.join(missing)} "
+            f"(has {', '.join(columns)})"
+        )
+    meta = data.metadata
+    gx, gy = _meta(meta, "grid index x"), _meta(meta, "grid index y")
+    return Curve(
+        path=path,
+        index=int(data.enum),
+        modality=str(data.modality),
+        spring_constant=float(_meta(meta, "spring constant", np.nan)),
+        position=(
+            float(_meta(meta, "position x", np.nan)),
+            float(_meta(meta, "position y", np.nan)),
+        ),
+        grid_index=None if gx is None or gy is None else (int(gx), int(gy)),
+        time=np.asarray(data["time"], dtype=float),
+        height=np.asarray(data[height_col], dtype=float),
+        force=np.asarray(data["force"], dtype=float),
+        segment=np.asarray(data["segment"], dtype=int),
+    )
+
+
+def load_curves(path: Path) -> list[Curve]:
+    """Read all force curves of one file with ``afmformats.load_data``.
+
+    Parameters
+    ----------
+    path : Path
+        AFM file in any format ``afmformats`` reads.
+
+    Returns
+    -------
+    list of Curve
+        In file order.
+
+    Raises
+    ------
+    MeasuredFileError
+        If the file is missing, unreadable, empty, of an unsupported modality or lacks
+        the force, time, segment or height columns.
+    """
+    import afmformats
+    import afmformats.errors
+
+    path = Path(path)
+    if not path.is_file():
+        raise MeasuredFileError(f"{path}: no such file")
+    try:
+        data = afmformats.load_data(path)
+        curves = [_read_curve(path, d) for d in data]
+    except MeasuredFileError:
+        raise
+    # afmformats raises many types for broken files; its own errors derive from
+    # BaseException, not Exception.
+    except (Exception, afmformats.errors.AFMFileFormatError) as exc:
+        raise MeasuredFileError(
+            f"{path}: cannot be read as an AFM file by afmformats ({type(exc).__name__}: {exc})"
+        ) from exc
+    if not curves:
+        raise MeasuredFileError(f"{path}: holds no force curve")
+    unsupported = sorted({c.modality for c in curves} - set(_SEGMENTS))
+    if unsupported:
+        raise MeasuredFileError(
+            f"{path}: unsupported modality {', '.join(unsupported)} "
+            f"(supported: {', '.join(_SEGMENTS)})"
+        )
+    return curves
+
+
+def _nan_features(with_hold: bool) -> dict[str, float]:
+    names = ["qs_force_N", *_PIXEL_META]
+    if with_hold:
+        names += [*_RELAX, *_DIAGNOSTICS]
+    return dict.fromkeys(names, np.nan)
+
+
+def featurise_curve(curve: Curve, qs_indentation_m: float | None = None) -> CurveFeatures:
+    """Quasi-static features of one curve (MODEL.md section 6; Eqs. 17-18 for holds).
+
+    Parameters
+    ----------
+    curve : Curve
+        As returned by :func:`load_curves`.
+    qs_indentation_m : float, optional
+        Indentation [m] at which ``qs_force_N`` is taken; default: end of approach.
+
+    Returns
+    -------
+    CurveFeatures
+        Feature values (NaN where not available) and QC flags.
+    """
+    i_prep, i_appr, i_hold = _SEGMENTS[curve.modality]
+    relaxation = curve.modality == "stress-relaxation"
+    out = CurveFeatures(values=_nan_features(relaxation), has_hold=relaxation)
+    appr = curve.segment == i_appr
+    if appr.sum() < ac.MIN_POINTS:
+        out.flags.append("too_few_points")
+        return out
+    h, f = curve.height[appr], curve.force[appr]
+    prep = curve.segment == i_prep if i_prep is not None else np.zeros_like(appr)
+    if prep.sum() >= ac.MIN_POINTS:
+        base, i_fit = ac.baseline_from_pause(curve.force[prep]), 0
+    else:
+        base = ac.baseline_from_approach(h, f, BASELINE_FRACTION)
+        i_fit = int(round(BASELINE_FRACTION * h.size))
+    fc = f - base(h)
+    if not ac.in_contact(fc, base.sigma):
+        out.flags.append("no_contact")
+        return out
+    ic = ac.contact_point_index(h, fc, curve.spring_constant, i_fit)
+    if appr.sum() - ic < 3:
+        out.flags.append("too_few_points")
+        return out
+    delta = ac.indentation(h, fc, ic, curve.spring_constant)
+    out.values["contact_height_m"] = float(h[ic])
+    if qs_indentation_m is None:
+        out.values["qs_force_N"] = float(fc[-1])
+        out.values["qs_indentation_m"] = float(delta[-1])
+    else:
+        out.values["qs_force_N"] = ac.force_at_indentation(delta[ic:], fc[ic:], qs_indentation_m)
+        out.values["qs_indentation_m"] = float(qs_indentation_m)
+        if not np.isfinite(out.values["qs_force_N"]):
+            out.flags.append("indentation_not_reached")
+    if relaxation:
+        _featurise_hold(curve, i_hold, base, ic, out)
+    return out
+
+
+def _featurise_hold(
+    curve: Curve, i_hold: int, base: ac.Baseline, ic: int, out: CurveFeatures
+) -> None:
+    """Eq. 17 fit and SLS comparison on the constant-height hold; fills ``out``."""
+    hold = curve.segment == i_hold
+    if hold.sum() == 0:
+        out.flags.append("no_hold_segment")
+        return
+    if hold.sum() < ac.MIN_POINTS:
+        out.flags.append("too_few_points")
+        return
+    th, hh = curve.time[hold], curve.height[hold]
+    fh = curve.force[hold] - base(hh)
+    fit = ac.fit_exponential_decay(th - th[0], fh)
+    if not fit.ok:
+        out.flags.append("fit_failed")
+        return
+    out.values.update(
+        relax_force_initial_N=fit.force_initial,
+        relax_force_final_N=fit.force_final,
+        relax_rate_per_s=fit.rate,
+        relax_fit_r2=fit.r2,
+    )
+    appr = np.flatnonzero(curve.segment == _SEGMENTS[curve.modality][1])[ic:]
+    sel = np.r_[appr, np.flatnonzero(hold)]
+    h_contact = curve.height[appr[0]]
+    travel = np.clip(h_contact - curve.height[sel], 0.0, None)
+    f_sel = curve.force[sel] - base(curve.height[sel])
+    is_hold = np.r_[np.zeros(appr.size, bool), np.ones(hold.sum(), bool)]
+    out.values["relax_sls_fit_r2"] = ac.fit_sls_history(curve.time[sel], travel, f_sel, is_hold)
+
+
+def _layout(curves: list[Curve], single_file: bool) -> tuple[list[tuple[int, int]], dict]:
+    """Pixel ``(iy, ix)`` of every curve and the ``x``/``y`` index coordinates."""
+    grid = [c.grid_index for c in curves]
+    if single_file and len(curves) > 1 and all(g is not None for g in grid):
+        xs = sorted({g[0] for g in grid})
+        ys = sorted({g[1] for g in grid})
+        pix = [(ys.index(g[1]), xs.index(g[0])) for g in grid]
+        if len(set(pix)) != len(pix):
+            raise MeasuredFileError(f"{curves[0].path}: several curves share a grid position")
+        return pix, {"y": np.asarray(ys, dtype=np.int64), "x": np.asarray(xs, dtype=np.int64)}
+    pix = [(0, i) for i in range(len(curves))]
+    return pix, {"y": np.zeros(1, np.int64), "x": np.arange(len(curves), dtype=np.int64)}
+
+
+def _version() -> str:
+    return str(getattr(importlib.import_module("brushmap"), "__version__", "0.1.0"))
+
+
+def read_measured_map(
+    paths: Sequence[Path], *, qs_indentation_m: float | None = None
+) -> xr.Dataset:
+    """Read AFM files and featurise every curve into a measured map.
+
+    Parameters
+    ----------
+    paths : sequence of Path
+        One force map / QI file, or one or more single-curve files (see the module
+        docstring for the layout).
+    qs_indentation_m : float, optional
+        Indentation [m] (> 0) at which ``qs_force_N`` is taken; default: the end of
+        the approach.
+
+    Returns
+    -------
+    xarray.Dataset
+        Dims ``(y, x)``; float64 feature variables (attr ``units``), ``qc_flag``,
+        ``spring_constant_N_per_m``, ``source_file``, ``curve_index``,
+        ``qs_indentation_m``, ``contact_height_m``; coords ``x``, ``y`` (grid indices
+        or curve number), ``x_m``, ``y_m``. Global attrs ``kind = "measured"``,
+        ``channels``, ``source_files``, ``brushmap_version``.
+
+    Raises
+    ------
+    ValueError
+        If ``paths`` is empty or ``qs_indentation_m`` is not a positive finite number.
+    MeasuredFileError
+        If a file cannot be read (the message names the file).
+    """
+    paths = [Path(p) for p in ([paths] if isinstance(paths, str | Path) else paths)]
+    if not paths:
+        raise ValueError("paths: at least one AFM file is required")
+    if qs_indentation_m is not None and not (
+        np.isfinite(qs_indentation_m) and qs_indentation_m > 0
+    ):
+        raise ValueError(
+            f"qs_indentation_m must be a positive finite length in m, got {qs_indentation_m!r}"
+        )
+    curves = [c for p in paths for c in load_curves(p)]
+    feats = [featurise_curve(c, qs_indentation_m) for c in curves]
+    has_hold = any(f.has_hold for f in feats)
+    for f in feats:
+        if has_hold and not f.has_hold:
+            f.flags.append("no_hold_segment")
+    pix, index_coords = _layout(curves, single_file=len(paths) == 1)
+    shape = (index_coords["y"].size, index_coords["x"].size)
+    iy, ix = (np.asarray(v) for v in zip(*pix, strict=True))
+
+    def grid(values, fill, dtype) -> np.ndarray:
+        arr = np.full(shape, fill, dtype=dtype)
+        arr[iy, ix] = values
+        return arr
+
+    features = ["qs_force_N", *(_RELAX if has_hold else ())]
+    float_vars = {**{n: _FEATURE_UNITS[n] for n in features}, **(_DIAGNOSTICS if has_hold else {})}
+    float_vars.update(_PIXEL_META)
+    data_vars: dict[str, xr.Variable] = {}
+    for name, units in float_vars.items():
+        vals = [f.values.get(name, np.nan) for f in feats]
+        data_vars[name] = xr.Variable(("y", "x"), grid(vals, np.nan, np.float64), {"units": units})
+    data_vars["qc_flag"] = xr.Variable(
+        ("y", "x"), grid([f.qc_flag for f in feats], "missing", object)
+    )
+    data_vars["spring_constant_N_per_m"] = xr.Variable(
+        ("y", "x"), grid([c.spring_constant for c in curves], np.nan, np.float64), {"units": "N/m"}
+    )
+    data_vars["source_file"] = xr.Variable(
+        ("y", "x"), grid([str(c.path) for c in curves], "", object)
+    )
+    data_vars["curve_index"] = xr.Variable(
+        ("y", "x"), grid([c.index for c in curves], -1, np.int64)
+    )
+    coords = {
+        "y": ("y", index_coords["y"]),
+        "x": ("x", index_coords["x"]),
+        "x_m": (
+            ("y", "x"),
+            grid([c.position[0] for c in curves], np.nan, np.float64),
+            {"units": "m"},
+        ),
+        "y_m": (
+            ("y", "x"),
+            grid([c.position[1] for c in curves], np.nan, np.float64),
+            {"units": "m"},
+        ),
+    }
+    qs_ref = (
+        "end of approach" if qs_indentation_m is None else f"indentation {qs_indentation_m!r} m"
+    )
+    attrs = {
+        "kind": "measured",
+        "channels": ",".join(features),
+        "source_files": ",".join(str(p) for p in paths),
+        "brushmap_version": _version(),
+        "qs_force_reference": qs_ref,
+        "contact_point_method": "Hertz (exponent 1.5) fit with free contact height",
+    }
+    return xr.Dataset(data_vars, coords=coords, attrs=attrs)

@@ -1,0 +1,359 @@
+"""Cell constitutive model: brush layer in series with a standard linear solid.
+
+Implements Eqs. 1–12 of the source paper (Multi-Channel Signals in Dynamic
+Force-Clamp Mode of Microcantilever Sensors for Detecting Cellular Peripheral
+Brush), vectorised over cells by NumPy broadcasting: every function takes
+arrays (or scalars) and returns arrays of the broadcast shape.
+
+Model, side by side (RHEOS style)
+---------------------------------
+parameters
+    brush: density C [m⁻²], segmental stiffness k_b1 (stage 1) and k_b2
+    (stage 2) [N/m], length l_b [m], critical brush strain ε_c [-];
+    area ratio λ [-]; intracellular length l_v [m]; SLS e₀, e₁ [Pa], α [s⁻¹].
+brush modulus (Eq. 1)
+    E_b = C k_b l_b.
+operators (Eq. 8)
+    σ + p₁σ̇ = q₀ε + q₁ε̇ with ε the total cell strain Δd/(l_b + l_v).
+relaxation function (Eq. 10)
+    E*(t) = e₀ᵢ + e₁ᵢ exp(−αᵢ t), e₀ᵢ = q₀, e₁ᵢ = q₁/p₁ − q₀, αᵢ = 1/p₁.
+complex modulus (Eq. 12)
+    E*(iω) = (q₀ + iωq₁)/(1 + iωp₁); storage E′, loss E″.
+
+Eq. 8 is written with E₁, E₂, η₁, which diverge for an elastic cell (e₁ → 0
+gives E₁ → ∞). Substituting E₂ = e₀ + e₁, E₁E₂/(E₁+E₂) = e₀,
+E₁ + E₂ = E₂²/e₁, η₁ = E₂²/(e₁α) gives the same operators in a form that stays
+finite for every e₁ ≥ 0 and for K = λE_b → ∞ (with r = (l_b + l_v)/l_v):
+
+    p₁ = (K + E₂) / (α (K + e₀)),
+    q₀ = r K e₀ / (K + e₀),
+    q₁ = r K E₂ / (α (K + e₀)).
+
+Decisions (MODEL.md §3)
+-----------------------
+* No brush is the SLS alone: the limit λE_b → ∞, l_b → 0 of Eq. 8, so that
+  p₁ = 1/α, q₀ = e₀, q₁ = (e₀ + e₁)/α with the strain over l_v. A cell has no
+  brush when its density or its brush length is zero.
+* Two stages: the brush stress is continuous at the critical brush strain
+  ε_c. Stage 1 has modulus E_b1 = C k_b1 l_b up to ε_c, stage 2 the tangent
+  E_b2 = C k_b2 l_b beyond it (compression positive; tension stays in
+  stage 1). Following Eq. 6 the brush strain is ε_b = σ/(λE_b1) in stage 1, so
+  the stage is a function of the stress alone: stage 2 when
+  σ > σ_c = λE_b1 ε_c. In stage 2, ε_b = σ/(λE_b2) + ε_c(1 − E_b1/E_b2), and
+  Eq. 6 becomes the affine law σ + p₁σ̇ = q₀(ε − ε_s) + q₁ε̇ with the operators
+  of E_b2 and the strain shift ε_s = (l_v/(l_b+l_v))·ε_c(1 − E_b1/E_b2).
+* Double brush (§4.2, Sokolov): long (C_long, l_long) and short
+  (C_short, l_short) brushes share k_b; l_b = l_long, E_b1 = C_long k_b l_long,
+  E_b2 = (C_long + C_short) k_b l_long, ε_c = 1 − l_short/l_long.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "CellParams",
+    "StageOperators",
+    "brush_modulus_Pa",
+    "complex_modulus_Pa",
+    "double_brush",
+    "operators",
+    "relaxation_function_Pa",
+    "relaxation_parameters",
+    "sls_from_spring_dashpot",
+    "spring_dashpot_from_sls",
+    "stage_operators",
+    "storage_loss_modulus_Pa",
+]
+
+
+def _f(x: ArrayLike) -> FloatArray:
+    return np.asarray(x, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------- SLS (Eqs. 2–3)
+def sls_from_spring_dashpot(
+    E1_Pa: ArrayLike, E2_Pa: ArrayLike, eta1_Pa_s: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Relaxation-function parameters of the SLS of Eq. 2 (text below Eq. 3).
+
+    Returns ``(e0_Pa, e1_Pa, alpha_per_s)`` with e₀ = E₁E₂/(E₁+E₂),
+    e₁ = E₂²/(E₁+E₂), α = (E₁+E₂)/η₁.
+    """
+    E1, E2, eta1 = _f(E1_Pa), _f(E2_Pa), _f(eta1_Pa_s)
+    s = E1 + E2
+    return E1 * E2 / s, E2**2 / s, s / eta1
+
+
+def spring_dashpot_from_sls(
+    e0_Pa: ArrayLike, e1_Pa: ArrayLike, alpha_per_s: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Inverse of :func:`sls_from_spring_dashpot`: ``(E1_Pa, E2_Pa, eta1_Pa_s)``.
+
+    E₂ = e₀ + e₁, E₁ = e₀(e₀ + e₁)/e₁, η₁ = (E₁ + E₂)/α. E₁ and η₁ are infinite
+    for an elastic cell (e₁ = 0).
+    """
+    e0, e1, alpha = _f(e0_Pa), _f(e1_Pa), _f(alpha_per_s)
+    E2 = e0 + e1
+    with np.errstate(divide="ignore"):
+        E1 = e0 * E2 / e1
+        eta1 = (E1 + E2) / alpha
+    return E1, E2, eta1
+
+
+# --------------------------------------------------------------------------- brush (Eq. 1)
+def brush_modulus_Pa(
+    brush_density_per_m2: ArrayLike,
+    brush_stiffness_N_per_m: ArrayLike,
+    brush_length_m: ArrayLike,
+) -> FloatArray:
+    """Elastic modulus of the brush layer, E_b = C k_b l_b (Eq. 1)."""
+    return _f(brush_density_per_m2) * _f(brush_stiffness_N_per_m) * _f(brush_length_m)
+
+
+def double_brush(
+    long_density_per_m2: ArrayLike,
+    long_length_m: ArrayLike,
+    short_density_per_m2: ArrayLike,
+    short_length_m: ArrayLike,
+    brush_stiffness_N_per_m: ArrayLike,
+) -> dict[str, FloatArray]:
+    """Two-stage parameters of a double brush (paper §4.2; MODEL.md §3).
+
+    The long brush alone carries load until its compression reaches
+    l_long − l_short, then both do. A cell without short brushes
+    (``short_density_per_m2 == 0``) is single-stage.
+
+    Returns
+    -------
+    dict
+        ``brush_density_per_m2`` (C_long), ``brush_stiffness_N_per_m`` (k_b),
+        ``brush_length_m`` (l_long), ``brush_stiffness_stage2_N_per_m``
+        (k_b (C_long + C_short)/C_long, so that C k_b2 l_b = E_b2) and
+        ``critical_brush_strain`` (1 − l_short/l_long; ∞ without short brush).
+    """
+    cl, ll, cs, ls, kb = map(
+        _f,
+        (
+            long_density_per_m2,
+            long_length_m,
+            short_density_per_m2,
+            short_length_m,
+            brush_stiffness_N_per_m,
+        ),
+    )
+    cl, ll, cs, ls, kb = np.broadcast_arrays(cl, ll, cs, ls, kb)
+    has_short = cs > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kb2 = np.where(has_short, kb * (cl + cs) / cl, kb)
+        eps_c = np.where(has_short, 1.0 - ls / ll, np.inf)
+    return {
+        "brush_density_per_m2": cl.copy(),
+        "brush_stiffness_N_per_m": kb.copy(),
+        "brush_length_m": ll.copy(),
+        "brush_stiffness_stage2_N_per_m": kb2,
+        "critical_brush_strain": eps_c,
+    }
+
+
+# --------------------------------------------------------------------------- operators (Eq. 8)
+def operators(
+    effective_brush_modulus_Pa: ArrayLike,
+    e0_Pa: ArrayLike,
+    e1_Pa: ArrayLike,
+    alpha_per_s: ArrayLike,
+    brush_length_m: ArrayLike,
+    cell_length_m: ArrayLike,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Differential operators p₁, q₀, q₁ of the cell law σ + p₁σ̇ = q₀ε + q₁ε̇ (Eqs. 7–8).
+
+    Parameters
+    ----------
+    effective_brush_modulus_Pa
+        K = λE_b (Eqs. 1, 4). ``np.inf`` is the no-brush limit; pass
+        ``brush_length_m = 0`` with it to get the SLS of Eq. 2 exactly.
+    e0_Pa, e1_Pa, alpha_per_s
+        Intracellular SLS relaxation function E_v = e₀ + e₁exp(−αt) (Eq. 3).
+    brush_length_m, cell_length_m
+        l_b and l_v; the total strain is Δd/(l_b + l_v) (Eq. 5).
+
+    Returns
+    -------
+    p1_s, q0_Pa, q1_Pa_s : ndarray
+        Eq. 8, written in e₀, e₁, α (see the module docstring).
+    """
+    K, e0, e1, alpha = map(_f, (effective_brush_modulus_Pa, e0_Pa, e1_Pa, alpha_per_s))
+    r = (_f(brush_length_m) + _f(cell_length_m)) / _f(cell_length_m)
+    E2 = e0 + e1
+    finite = np.isfinite(K)
+    Kf = np.where(finite, K, 1.0)
+    # fractions K/(K+e0) and (K+E2)/(K+e0), with their K → ∞ limits
+    frac = np.where(finite, Kf / (Kf + e0), 1.0)
+    ratio = np.where(finite, (Kf + E2) / (Kf + e0), 1.0)
+    p1 = ratio / alpha
+    q0 = r * frac * e0
+    q1 = r * frac * E2 / alpha
+    return p1, q0, q1
+
+
+def relaxation_parameters(
+    p1_s: ArrayLike, q0_Pa: ArrayLike, q1_Pa_s: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Cell relaxation-function parameters ``(e0i_Pa, e1i_Pa, alphai_per_s)`` (Eq. 10)."""
+    p1, q0, q1 = _f(p1_s), _f(q0_Pa), _f(q1_Pa_s)
+    return q0, q1 / p1 - q0, 1.0 / p1
+
+
+def relaxation_function_Pa(
+    t_s: ArrayLike, e0i_Pa: ArrayLike, e1i_Pa: ArrayLike, alphai_per_s: ArrayLike
+) -> FloatArray:
+    """Relaxation function E*ᵢ(t) = e₀ᵢ + e₁ᵢ exp(−αᵢt) (Eq. 10)."""
+    return _f(e0i_Pa) + _f(e1i_Pa) * np.exp(-_f(alphai_per_s) * _f(t_s))
+
+
+def complex_modulus_Pa(
+    omega_rad_per_s: ArrayLike, p1_s: ArrayLike, q0_Pa: ArrayLike, q1_Pa_s: ArrayLike
+) -> NDArray[np.complex128]:
+    """Complex modulus E*(iω) = Q(iω)/P(iω) = (q₀ + iωq₁)/(1 + iωp₁) (Eqs. 11–12a)."""
+    w = _f(omega_rad_per_s)
+    return (_f(q0_Pa) + 1j * w * _f(q1_Pa_s)) / (1.0 + 1j * w * _f(p1_s))
+
+
+def storage_loss_modulus_Pa(
+    omega_rad_per_s: ArrayLike, p1_s: ArrayLike, q0_Pa: ArrayLike, q1_Pa_s: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """Storage and loss modulus (Eq. 12b).
+
+    E′ = (q₀ + p₁q₁ω²)/(1 + p₁²ω²), E″ = (q₁ − p₁q₀)ω/(1 + p₁²ω²).
+    """
+    w, p1, q0, q1 = map(_f, (omega_rad_per_s, p1_s, q0_Pa, q1_Pa_s))
+    den = 1.0 + (p1 * w) ** 2
+    return (q0 + p1 * q1 * w**2) / den, (q1 - p1 * q0) * w / den
+
+
+# --------------------------------------------------------------------------- parameter set
+@dataclass(frozen=True)
+class CellParams:
+    """Parameters of a set of cells (arrays broadcast to one shape ``(n_cells,)``).
+
+    Units are in the names (MODEL.md §1). A cell has a brush when both
+    ``brush_density_per_m2`` and ``brush_length_m`` are positive; otherwise it is
+    the SLS alone (Decision, MODEL.md §3). A single-stage cell has
+    ``brush_stiffness_stage2_N_per_m == brush_stiffness_N_per_m`` or
+    ``critical_brush_strain == inf``.
+    """
+
+    brush_density_per_m2: FloatArray
+    brush_stiffness_N_per_m: FloatArray
+    brush_length_m: FloatArray
+    brush_stiffness_stage2_N_per_m: FloatArray
+    critical_brush_strain: FloatArray
+    area_ratio: FloatArray
+    cell_length_m: FloatArray
+    e0_Pa: FloatArray
+    e1_Pa: FloatArray
+    alpha_per_s: FloatArray
+
+    @classmethod
+    def from_arrays(cls, **kw: ArrayLike) -> CellParams:
+        """Build from keyword arrays; ``brush_stiffness_stage2_N_per_m`` defaults to
+        ``brush_stiffness_N_per_m`` and ``critical_brush_strain`` to ∞."""
+        kw = dict(kw)
+        kw.setdefault("brush_stiffness_stage2_N_per_m", kw["brush_stiffness_N_per_m"])
+        kw.setdefault("critical_brush_strain", np.inf)
+        names = [f.name for f in fields(cls)]
+        unknown = set(kw) - set(names)
+        if unknown:
+            raise TypeError(f"unknown cell parameters: {sorted(unknown)}")
+        arrs = np.broadcast_arrays(*[np.atleast_1d(_f(kw[n])) for n in names])
+        return cls(**{n: np.array(a, dtype=np.float64) for n, a in zip(names, arrs, strict=True)})
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.e0_Pa.shape[0])
+
+    def take(self, index: ArrayLike) -> CellParams:
+        """The cells at ``index`` (integer or boolean array)."""
+        return CellParams(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+    def as_dict(self) -> dict[str, FloatArray]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @property
+    def has_brush(self) -> NDArray[np.bool_]:
+        return (self.brush_density_per_m2 > 0) & (self.brush_length_m > 0)
+
+    @property
+    def two_stage(self) -> NDArray[np.bool_]:
+        """Cells whose brush law has a reachable second stage."""
+        return (
+            self.has_brush
+            & np.isfinite(self.critical_brush_strain)
+            & (self.brush_stiffness_stage2_N_per_m != self.brush_stiffness_N_per_m)
+        )
+
+    @property
+    def brush_modulus_Pa(self) -> FloatArray:
+        """E_b1 (Eq. 1), stage 1; zero without brush."""
+        return np.where(
+            self.has_brush,
+            brush_modulus_Pa(
+                self.brush_density_per_m2, self.brush_stiffness_N_per_m, self.brush_length_m
+            ),
+            0.0,
+        )
+
+    @property
+    def effective_brush_modulus_Pa(self) -> FloatArray:
+        """λE_b1 (Eqs. 1, 4), stage 1; ∞ without brush (the SLS limit)."""
+        return np.where(self.has_brush, self.area_ratio * self.brush_modulus_Pa, np.inf)
+
+    def stage_operators(self) -> StageOperators:
+        return stage_operators(self)
+
+
+@dataclass(frozen=True)
+class StageOperators:
+    """Operators of both brush stages, each of shape ``(2, n_cells)`` (Eq. 8).
+
+    Stage ``i`` obeys σ + p₁σ̇ = q₀(ε − ε_s) + q₁ε̇; stage 2 holds while
+    σ > ``critical_stress_Pa`` (∞ for single-stage cells).
+    """
+
+    p1_s: FloatArray
+    q0_Pa: FloatArray
+    q1_Pa_s: FloatArray
+    strain_shift: FloatArray
+    critical_stress_Pa: FloatArray
+    total_length_m: FloatArray
+
+
+def stage_operators(cell: CellParams) -> StageOperators:
+    """Operators of stages 1 and 2 with the continuity shift (Decision, MODEL.md §3)."""
+    has = cell.has_brush
+    lb = np.where(has, cell.brush_length_m, 0.0)
+    K1 = cell.effective_brush_modulus_Pa
+    K2 = np.where(
+        has,
+        cell.area_ratio
+        * brush_modulus_Pa(
+            cell.brush_density_per_m2, cell.brush_stiffness_stage2_N_per_m, cell.brush_length_m
+        ),
+        np.inf,
+    )
+    two = cell.two_stage
+    K2 = np.where(two, K2, K1)
+    p1, q0, q1 = operators(
+        np.stack([K1, K2]), cell.e0_Pa, cell.e1_Pa, cell.alpha_per_s, lb, cell.cell_length_m
+    )
+    L = lb + cell.cell_length_m
+    with np.errstate(invalid="ignore", divide="ignore"):
+        eps_off = np.where(two, cell.critical_brush_strain * (1.0 - K1 / K2), 0.0)
+        sigma_c = np.where(two, K1 * cell.critical_brush_strain, np.inf)
+    shift = np.stack([np.zeros_like(L), cell.cell_length_m / L * eps_off])
+    return StageOperators(p1, q0, q1, shift, sigma_c, L)

@@ -1,0 +1,559 @@
+"""Scenes: what a run needs, as typed, validated, frozen configuration.
+
+A scene (MODEL.md §0) declares the instrument (cantilever), the protocol, the
+solver settings, the default cell, which stages run and which channels are
+wanted, and, for synthetic data, the populations and the feature-noise model.
+It is read from TOML; the built-in scenes live in ``brushmap/scenes/*.toml``
+and are examples of the format.
+
+Every key is checked: an unknown key, a wrong type or a value out of range
+raises :class:`SceneError` whose message names the file, the key and the
+allowed range.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "BUILTIN_SCENES",
+    "Cantilever",
+    "CellDefaults",
+    "Noise",
+    "ParamDistribution",
+    "Population",
+    "Protocol",
+    "Scene",
+    "SceneError",
+    "Solver",
+    "load_scene",
+    "scene_to_toml",
+]
+
+BUILTIN_SCENES = ("relaxation", "force-clamp", "sweep", "cervical")
+
+
+class SceneError(ValueError):
+    """A scene file or value is invalid; the message names the key and the range."""
+
+
+# --------------------------------------------------------------------------- sections
+@dataclass(frozen=True)
+class Cantilever:
+    """Euler–Bernoulli cantilever (Eq. 13) and tip contact (paper §4 defaults).
+
+    ``quality_factor`` sets the background dissipation γ = m ω₁ / Q
+    (Decision, MODEL.md §2) unless ``damping_N_s_per_m2`` gives γ directly.
+    """
+
+    length_m: float = 200e-6
+    width_m: float = 20e-6
+    thickness_m: float = 0.8e-6
+    youngs_modulus_Pa: float = 4.0e9
+    density_kg_per_m3: float = 1190.0
+    contact_area_m2: float = math.pi * (300e-9) ** 2
+    quality_factor: float = 20.0
+    damping_N_s_per_m2: float | None = None
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """Loading protocol (MODEL.md §4).
+
+    ``kind`` is ``relaxation`` (step ``step_m`` at t = 0, no dithering, closed
+    form), ``force-clamp`` (ramp z₀ + v t and dithering A sin 2πft of the fixed
+    end) or ``sweep`` (force-clamp repeated at each of ``dither_frequency_Hz``).
+    """
+
+    kind: str = "force-clamp"
+    step_m: float = 0.0
+    velocity_m_per_s: float = 25e-9
+    dither_amplitude_m: float = 10e-9
+    dither_frequency_Hz: tuple[float, ...] = (100.0,)
+    record_s: float = 8.0
+    sample_rate_Hz: float = 2000.0
+    band_Hz: float = 200.0
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.record_s * self.sample_rate_Hz))
+
+    @property
+    def dynamic(self) -> bool:
+        return self.kind in ("force-clamp", "sweep")
+
+
+@dataclass(frozen=True)
+class Solver:
+    """Numerical settings. ``route`` is the default route for dynamic features."""
+
+    dqm_points: int = 9
+    route: str = "steady"
+    rtol: float = 1e-8
+    atol_m: float = 1e-16
+    max_steps: int = 2_000_000
+
+
+@dataclass(frozen=True)
+class CellDefaults:
+    """Parameters a table may leave out (MODEL.md §1, §3). Default cell: the
+    normal cervical brush on a JJ012 intracellular structure."""
+
+    brush_density_per_m2: float = 300e12
+    brush_stiffness_N_per_m: float = 0.01
+    brush_length_m: float = 2.4e-6
+    brush_stiffness_stage2_N_per_m: float | None = None
+    critical_brush_strain: float = math.inf
+    short_brush_density_per_m2: float = 0.0
+    short_brush_length_m: float = 0.0
+    area_ratio: float = 1e-4
+    cell_length_m: float = 8e-6
+    e0_Pa: float = 230.0
+    e1_Pa: float = 210.0
+    alpha_per_s: float = 0.125
+
+
+@dataclass(frozen=True)
+class ParamDistribution:
+    """Log-normal distribution of one parameter: median and σ of its log.
+
+    ``sigma_log = 0`` is a fixed value. ``mean``/``sd`` in the TOML are
+    moment-matched to a log-normal (MODEL.md §7: e₀ = 230 ± 150 Pa).
+    """
+
+    median: float
+    sigma_log: float = 0.0
+
+
+@dataclass(frozen=True)
+class Population:
+    """One class of synthetic cells (MODEL.md §7)."""
+
+    label: str
+    prior: float
+    params: dict[str, ParamDistribution] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Feature measurement noise: relative part plus absolute floors (MODEL.md §7)."""
+
+    relative: float = 0.02
+    force_N: float = 1e-14
+    amplitude_m: float = 1.5e-12
+    phase_rad: float = 1e-3
+    frequency_Hz: float = 0.125
+    rate_per_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A complete, validated scene."""
+
+    name: str
+    description: str = ""
+    stages: tuple[str, ...] = ("forward",)
+    channels: tuple[str, ...] = ()
+    cantilever: Cantilever = field(default_factory=Cantilever)
+    protocol: Protocol = field(default_factory=Protocol)
+    solver: Solver = field(default_factory=Solver)
+    cell: CellDefaults = field(default_factory=CellDefaults)
+    noise: Noise = field(default_factory=Noise)
+    populations: tuple[Population, ...] = ()
+    map_cancer_fraction: float = 0.3
+    map_correlation_px: float = 6.0
+    source: str = "<built-in>"
+
+    @property
+    def features(self) -> tuple[str, ...]:
+        """Feature names this scene produces (its channels, or all the protocol gives)."""
+        all_f = protocol_features(self.protocol)
+        return self.channels if self.channels else all_f
+
+    def with_protocol(self, **kw: Any) -> Scene:
+        return replace(self, protocol=replace(self.protocol, **kw))
+
+    def with_solver(self, **kw: Any) -> Scene:
+        return replace(self, solver=replace(self.solver, **kw))
+
+    def with_cantilever(self, **kw: Any) -> Scene:
+        return replace(self, cantilever=replace(self.cantilever, **kw))
+
+
+def sweep_feature_names(freq_Hz: float) -> tuple[str, str]:
+    """Names of the amplitude and phase channels of one sweep frequency."""
+    tag = f"{freq_Hz:g}".replace(".", "p")
+    return f"hf_amplitude_{tag}Hz_m", f"hf_phase_{tag}Hz_rad"
+
+
+def protocol_features(p: Protocol) -> tuple[str, ...]:
+    """All features a protocol can give (MODEL.md §6)."""
+    if p.kind == "relaxation":
+        return ("relax_force_initial_N", "relax_force_final_N", "relax_rate_per_s", "qs_force_N")
+    if p.kind == "force-clamp":
+        return (
+            "qs_force_N",
+            "hf_amplitude_m",
+            "hf_phase_rad",
+            "lf_amplitude_m",
+            "peak_interval_Hz",
+        )
+    out: list[str] = ["qs_force_N"]
+    for f in p.dither_frequency_Hz:
+        out.extend(sweep_feature_names(f))
+    return tuple(out)
+
+
+# --------------------------------------------------------------------------- validation
+def _err(src: str, key: str, msg: str) -> SceneError:
+    return SceneError(f"{src}: [{key}] {msg}")
+
+
+def _number(
+    src: str,
+    key: str,
+    v: Any,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    allow_inf: bool = False,
+) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _err(src, key, f"must be a number, got {type(v).__name__} {v!r}")
+    x = float(v)
+    if math.isnan(x) or (math.isinf(x) and not allow_inf):
+        raise _err(src, key, f"must be finite, got {x!r}")
+    rng = f"{'(' if lo_open else '['}{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+    if lo is not None and (x < lo or (lo_open and x == lo)):
+        raise _err(src, key, f"= {x!r} is out of range; expected {rng}")
+    if hi is not None and x > hi:
+        raise _err(src, key, f"= {x!r} is out of range; expected {rng}")
+    return x
+
+
+def _section(src: str, name: str, cls: type, data: Any, ranges: dict[str, dict]) -> Any:
+    if not isinstance(data, dict):
+        raise _err(src, name, f"must be a table, got {type(data).__name__}")
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise _err(
+            src,
+            f"{name}.{unknown[0]}",
+            f"unknown key; known keys of [{name}]: {', '.join(sorted(known))}",
+        )
+    out = {}
+    for k, v in data.items():
+        key = f"{name}.{k}"
+        spec = ranges.get(k, {})
+        default = getattr(cls(), k) if cls is not Population else None
+        if isinstance(default, str):
+            if not isinstance(v, str):
+                raise _err(src, key, f"must be a string, got {v!r}")
+            choices = spec.get("choices")
+            if choices and v not in choices:
+                raise _err(src, key, f"= {v!r}; expected one of {', '.join(choices)}")
+            out[k] = v
+        elif isinstance(default, tuple):
+            vals = v if isinstance(v, list) else [v]
+            if not vals:
+                raise _err(src, key, "must not be empty")
+            out[k] = tuple(_number(src, key, x, **spec) for x in vals)
+        elif isinstance(default, int) and not isinstance(default, bool):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise _err(src, key, f"must be an integer, got {v!r}")
+            _number(src, key, v, **spec)
+            out[k] = int(v)
+        else:
+            out[k] = _number(src, key, v, **spec)
+    return cls(**out)
+
+
+_POS = {"lo": 0.0, "lo_open": True}
+_CANT_RANGES = {
+    "length_m": _POS,
+    "width_m": _POS,
+    "thickness_m": _POS,
+    "youngs_modulus_Pa": _POS,
+    "density_kg_per_m3": _POS,
+    "contact_area_m2": _POS,
+    "quality_factor": {"lo": 0.0, "lo_open": True, "hi": 1e9},
+    "damping_N_s_per_m2": {"lo": 0.0},
+}
+_PROT_RANGES = {
+    "kind": {"choices": ("relaxation", "force-clamp", "sweep")},
+    "step_m": {"lo": -1e-5, "hi": 1e-5},
+    "velocity_m_per_s": {"lo": -1e-4, "hi": 1e-4},
+    "dither_amplitude_m": {"lo": 0.0, "hi": 1e-6},
+    "dither_frequency_Hz": {"lo": 0.0, "lo_open": True},
+    "record_s": {"lo": 0.0, "lo_open": True, "hi": 1e5},
+    "sample_rate_Hz": {"lo": 0.0, "lo_open": True, "hi": 1e8},
+    "band_Hz": {"lo": 0.0, "lo_open": True},
+}
+_SOLVER_RANGES = {
+    "dqm_points": {"lo": 5, "hi": 61},
+    "route": {"choices": ("steady", "exact", "reference")},
+    "rtol": {"lo": 1e-14, "hi": 1e-2},
+    "atol_m": {"lo": 0.0, "lo_open": True},
+    "max_steps": {"lo": 1},
+}
+_CELL_RANGES = {
+    "brush_density_per_m2": {"lo": 0.0, "hi": 1e20},
+    "brush_stiffness_N_per_m": _POS,
+    "brush_length_m": {"lo": 0.0, "hi": 1e-4},
+    "brush_stiffness_stage2_N_per_m": _POS,
+    "critical_brush_strain": {"lo": 0.0, "lo_open": True, "allow_inf": True},
+    "short_brush_density_per_m2": {"lo": 0.0, "hi": 1e20},
+    "short_brush_length_m": {"lo": 0.0, "hi": 1e-4},
+    "area_ratio": _POS,
+    "cell_length_m": _POS,
+    "e0_Pa": _POS,
+    "e1_Pa": {"lo": 0.0},
+    "alpha_per_s": _POS,
+}
+_NOISE_RANGES = {
+    k: {"lo": 0.0}
+    for k in ("relative", "force_N", "amplitude_m", "phase_rad", "frequency_Hz", "rate_per_s")
+}
+
+_TOP_KEYS = {
+    "name",
+    "description",
+    "stages",
+    "channels",
+    "cantilever",
+    "protocol",
+    "solver",
+    "cell",
+    "noise",
+    "population",
+    "map",
+}
+_STAGES = ("forward", "inference", "classify")
+
+
+def check_protocol(p: Protocol, src: str = "<scene>") -> None:
+    """Cross-field checks of a protocol (Nyquist, whole periods, record length)."""
+    fs, T = p.sample_rate_Hz, p.record_s
+    n = T * fs
+    if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 8:
+        raise _err(
+            src,
+            "protocol.record_s",
+            f"record_s × sample_rate_Hz = {n:g} must be a whole number of samples ≥ 8",
+        )
+    if not p.dynamic:
+        return
+    nyq = fs / 2
+    if p.band_Hz > nyq:
+        raise _err(src, "protocol.band_Hz", f"= {p.band_Hz:g} exceeds Nyquist {nyq:g} Hz")
+    for f in p.dither_frequency_Hz:
+        if f >= nyq:
+            raise _err(
+                src,
+                "protocol.dither_frequency_Hz",
+                f"= {f:g} Hz is at or above Nyquist (sample_rate_Hz/2 = {nyq:g} Hz)",
+            )
+        if f > p.band_Hz:
+            raise _err(
+                src,
+                "protocol.dither_frequency_Hz",
+                f"= {f:g} Hz lies above band_Hz = {p.band_Hz:g}",
+            )
+        periods = T * f
+        if periods < 4:
+            raise _err(
+                src,
+                "protocol.record_s",
+                f"= {T:g} s holds {periods:g} periods of {f:g} Hz; need at least 4",
+            )
+        if abs(periods - round(periods)) > 1e-6 * periods:
+            raise _err(
+                src,
+                "protocol.record_s",
+                f"= {T:g} s must hold a whole number of {f:g} Hz periods "
+                f"(rectangular window, MODEL.md §6); it holds {periods:g}",
+            )
+    if p.kind == "force-clamp" and len(p.dither_frequency_Hz) != 1:
+        raise _err(
+            src,
+            "protocol.dither_frequency_Hz",
+            "a force-clamp protocol has one frequency; use kind = 'sweep' for several",
+        )
+
+
+def _distribution(src: str, key: str, v: Any) -> ParamDistribution:
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return ParamDistribution(_number(src, key, v, lo=0.0), 0.0)
+    if not isinstance(v, dict):
+        raise _err(src, key, "must be a number or a table {median, sigma_log} or {mean, sd}")
+    ks = set(v)
+    if ks <= {"median", "sigma_log"} and "median" in ks:
+        return ParamDistribution(
+            _number(src, key + ".median", v["median"], lo=0.0),
+            _number(src, key + ".sigma_log", v.get("sigma_log", 0.0), lo=0.0, hi=5.0),
+        )
+    if ks == {"mean", "sd"}:
+        m = _number(src, key + ".mean", v["mean"], lo=0.0, lo_open=True)
+        s = _number(src, key + ".sd", v["sd"], lo=0.0)
+        s2 = math.log1p((s / m) ** 2)
+        return ParamDistribution(m / math.sqrt(1 + (s / m) ** 2), math.sqrt(s2))
+    raise _err(src, key, f"keys {sorted(ks)}; expected {{median, sigma_log}} or {{mean, sd}}")
+
+
+POPULATION_PARAMS = (
+    "brush_density_per_m2",
+    "brush_stiffness_N_per_m",
+    "brush_length_m",
+    "short_brush_density_per_m2",
+    "short_brush_length_m",
+    "brush_stiffness_stage2_N_per_m",
+    "critical_brush_strain",
+    "area_ratio",
+    "cell_length_m",
+    "e0_Pa",
+    "e1_Pa",
+    "alpha_per_s",
+)
+
+
+def _populations(src: str, data: Any) -> tuple[Population, ...]:
+    if not isinstance(data, dict) or not data:
+        raise _err(src, "population", "must be a table of classes, e.g. [population.normal]")
+    out = []
+    for label, body in data.items():
+        key = f"population.{label}"
+        if not isinstance(body, dict):
+            raise _err(src, key, "must be a table")
+        body = dict(body)
+        prior = _number(src, key + ".prior", body.pop("prior", 1.0 / len(data)), lo=0.0, hi=1.0)
+        params = {}
+        for k, v in body.items():
+            if k not in POPULATION_PARAMS:
+                raise _err(
+                    src, f"{key}.{k}", f"unknown parameter; known: {', '.join(POPULATION_PARAMS)}"
+                )
+            params[k] = _distribution(src, f"{key}.{k}", v)
+        out.append(Population(label=label, prior=prior, params=params))
+    total = sum(p.prior for p in out)
+    if abs(total - 1.0) > 1e-9:
+        raise _err(src, "population", f"class priors sum to {total:g}; they must sum to 1")
+    return tuple(out)
+
+
+def scene_from_dict(data: dict[str, Any], src: str = "<scene>") -> Scene:
+    """Build and validate a :class:`Scene` from parsed TOML."""
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        raise _err(
+            src, unknown[0], f"unknown key; known top-level keys: {', '.join(sorted(_TOP_KEYS))}"
+        )
+    name = data.get("name", Path(src).stem)
+    if not isinstance(name, str):
+        raise _err(src, "name", "must be a string")
+    stages = data.get("stages", ["forward"])
+    if not isinstance(stages, list) or not all(s in _STAGES for s in stages):
+        raise _err(src, "stages", f"= {stages!r}; expected a list drawn from {', '.join(_STAGES)}")
+    cant = _section(src, "cantilever", Cantilever, data.get("cantilever", {}), _CANT_RANGES)
+    prot = _section(src, "protocol", Protocol, data.get("protocol", {}), _PROT_RANGES)
+    check_protocol(prot, src)
+    solver = _section(src, "solver", Solver, data.get("solver", {}), _SOLVER_RANGES)
+    cell = _section(src, "cell", CellDefaults, data.get("cell", {}), _CELL_RANGES)
+    noise = _section(src, "noise", Noise, data.get("noise", {}), _NOISE_RANGES)
+    pops = _populations(src, data["population"]) if "population" in data else ()
+    mp = data.get("map", {})
+    if not isinstance(mp, dict) or set(mp) - {"cancer_fraction", "correlation_px"}:
+        raise _err(src, "map", "keys: cancer_fraction, correlation_px")
+    frac = _number(src, "map.cancer_fraction", mp.get("cancer_fraction", 0.3), lo=0.0, hi=1.0)
+    corr = _number(src, "map.correlation_px", mp.get("correlation_px", 6.0), lo=0.0)
+    all_f = protocol_features(prot)
+    channels = data.get("channels", [])
+    if not isinstance(channels, list) or any(c not in all_f for c in channels):
+        raise _err(src, "channels", f"= {channels!r}; this protocol gives {', '.join(all_f)}")
+    desc = data.get("description", "")
+    return Scene(
+        name=name,
+        description=str(desc),
+        stages=tuple(stages),
+        channels=tuple(channels),
+        cantilever=cant,
+        protocol=prot,
+        solver=solver,
+        cell=cell,
+        noise=noise,
+        populations=pops,
+        map_cancer_fraction=frac,
+        map_correlation_px=corr,
+        source=src,
+    )
+
+
+def load_scene(name_or_path: str | Path) -> Scene:
+    """Load a built-in scene by name or a user's TOML file.
+
+    Raises
+    ------
+    SceneError
+        Unknown scene, unreadable file, invalid TOML, unknown key or value out of range.
+    """
+    s = str(name_or_path)
+    if s in BUILTIN_SCENES:
+        text = resources.files("brushmap").joinpath(f"scenes/{s}.toml").read_text()
+        src = f"<built-in scene {s}>"
+    else:
+        p = Path(s)
+        if p.suffix.lower() != ".toml" and not p.exists():
+            raise SceneError(
+                f"unknown scene {s!r}: built-in scenes are "
+                f"{', '.join(BUILTIN_SCENES)}, or give a path to a .toml file"
+            )
+        try:
+            text = p.read_text()
+        except OSError as e:
+            raise SceneError(f"{p}: cannot read scene file ({e.strerror or e})") from None
+        src = str(p)
+    try:
+        data = tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise SceneError(f"{src}: not valid TOML ({e})") from None
+    return scene_from_dict(data, src)
+
+
+def scene_to_toml(scene: Scene) -> str:
+    """The scene as TOML text (stored in output files' attributes)."""
+    import tomli_w  # local: only needed when writing
+
+    def clean(d: dict) -> dict:
+        return {
+            k: (list(v) if isinstance(v, tuple) else v)
+            for k, v in d.items()
+            if v is not None and not (isinstance(v, float) and math.isinf(v))
+        }
+
+    out: dict[str, Any] = {
+        "name": scene.name,
+        "description": scene.description,
+        "stages": list(scene.stages),
+        "channels": list(scene.channels),
+    }
+    for sec in ("cantilever", "protocol", "solver", "cell", "noise"):
+        out[sec] = clean(asdict(getattr(scene, sec)))
+    if scene.populations:
+        out["population"] = {
+            p.label: {
+                "prior": p.prior,
+                **{k: {"median": d.median, "sigma_log": d.sigma_log} for k, d in p.params.items()},
+            }
+            for p in scene.populations
+        }
+    out["map"] = {
+        "cancer_fraction": scene.map_cancer_fraction,
+        "correlation_px": scene.map_correlation_px,
+    }
+    return tomli_w.dumps(out)
