@@ -1,0 +1,296 @@
+"""The ``brushmap`` command line. Nothing imports this module.
+
+Every command has ``--help``. Bad input (files, columns, scene keys, ranges)
+ends with one line on stderr naming the input and exit code 2, without a
+traceback; set ``BRUSHMAP_DEBUG=1`` to see the traceback. Outputs are written
+atomically. Heavy libraries (PyMC, scikit-learn, Dask) are imported inside the
+commands that need them, so ``brushmap --help`` and the forward commands start fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+
+__all__ = ["main"]
+
+#: Modules that add subcommands: each has ``register(subparsers)``.
+COMMAND_MODULES = ("cli_data", "cli_classify", "cli_infer", "cli_bench", "cli_demo")
+
+
+class CLIError(ValueError):
+    """A usage error found after parsing (message is shown, exit code 2)."""
+
+
+def _progress_enabled(args: argparse.Namespace) -> bool:
+    return not getattr(args, "quiet", False) and sys.stderr.isatty()
+
+
+def progress(iterable, *, total: int | None = None, desc: str = "", args=None, enabled=None):
+    """tqdm progress bar on stderr, off with ``--quiet`` or when stderr is not a terminal."""
+    from tqdm.auto import tqdm
+
+    on = enabled if enabled is not None else (args is None or _progress_enabled(args))
+    return tqdm(iterable, total=total, desc=desc, disable=not on, leave=False, file=sys.stderr)
+
+
+# --------------------------------------------------------------------------- forward commands
+def _load_params(path: str, scene):
+    from .data.io import read_table
+    from .data.params import cell_params_from_table
+
+    df = read_table(path)
+    cell = cell_params_from_table(df, scene.cell, src=path)
+    return df, cell
+
+
+def _chunks(n: int, size: int) -> list[np.ndarray]:
+    return [np.arange(i, min(n, i + size)) for i in range(0, n, size)]
+
+
+def cmd_features(args: argparse.Namespace) -> int:
+    from .data.io import write_table
+    from .forward.features import scene_features
+    from .scene import load_scene
+
+    scene = load_scene(args.scene)
+    route = args.route or scene.solver.route
+    if args.dqm_points:
+        scene = scene.with_solver(dqm_points=args.dqm_points)
+    df, cell = _load_params(args.params, scene)
+    size = 100_000 if route == "steady" else (256 if route == "exact" else 1)
+    parts: list[dict[str, np.ndarray]] = []
+    for idx in progress(_chunks(cell.n_cells, size), desc=f"features ({route})", args=args):
+        parts.append(scene_features(scene, cell.take(idx), route))
+    feats = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    out = df.copy()
+    for k, v in feats.items():
+        out[k] = v
+    write_table(out, args.out)
+    return 0
+
+
+def cmd_signals(args: argparse.Namespace) -> int:
+    import xarray as xr
+
+    from .data.io import write_netcdf
+    from .forward.features import drives, scene_signals
+    from .scene import load_scene, scene_to_toml
+
+    scene = load_scene(args.scene)
+    df, cell = _load_params(args.params, scene)
+    route = args.route
+    sigs = []
+    for idx in progress(_chunks(cell.n_cells, 64), desc=f"signals ({route})", args=args):
+        sigs.append(scene_signals(scene, cell.take(idx), route))
+    p = scene.protocol
+    freqs = [d.frequency_Hz for d in drives(p)]
+    t = sigs[0][0].t_s
+    cell_id = df["cell_id"].to_numpy() if "cell_id" in df else np.arange(len(df))
+
+    def stack(name: str) -> np.ndarray:
+        return np.stack(
+            [np.concatenate([getattr(s[j], name) for s in sigs]) for j in range(len(freqs))]
+        )
+
+    attrs_u = {"units": "m", "long_name": "bending deflection w(l,t) - w(0,t)"}
+    attrs_f = {"units": "N", "long_name": "interaction force S*sigma (Eq. 14)"}
+    ds = xr.Dataset(
+        {
+            "u_dynamic_m": (("frequency", "cell", "time"), stack("u_dynamic_m"), attrs_u),
+            "u_quasistatic_m": (("frequency", "cell", "time"), stack("u_quasistatic_m"), attrs_u),
+            "force_dynamic_N": (("frequency", "cell", "time"), stack("force_dynamic_N"), attrs_f),
+            "force_quasistatic_N": (
+                ("frequency", "cell", "time"),
+                stack("force_quasistatic_N"),
+                attrs_f,
+            ),
+            "n_switches": (("frequency", "cell"), stack("n_switches")),
+        },
+        coords={
+            "time": ("time", t, {"units": "s"}),
+            "cell": ("cell", cell_id),
+            "frequency": ("frequency", np.asarray(freqs), {"units": "Hz"}),
+        },
+        attrs={
+            "scene": scene_to_toml(scene),
+            "route": sigs[0][0].route,
+            "brushmap_version": __version__,
+        },
+    )
+    if p.kind == "relaxation":
+        ds = ds.drop_vars(["u_dynamic_m", "force_dynamic_N"]).squeeze("frequency", drop=True)
+    write_netcdf(ds, args.out)
+    return 0
+
+
+def cmd_cantilever(args: argparse.Namespace) -> int:
+    from .forward.cantilever import natural_frequencies
+    from .scene import load_scene
+
+    scene = load_scene(args.scene)
+    n = args.dqm_points or scene.solver.dqm_points
+    if args.modes < 1:
+        raise CLIError(f"--modes = {args.modes}: must be ≥ 1")
+    r = natural_frequencies(scene.cantilever, args.modes, n)
+    pd.DataFrame(r).to_csv(sys.stdout, index=False, float_format="%.10g")
+    return 0
+
+
+def cmd_modulus(args: argparse.Namespace) -> int:
+    from .data.io import write_table
+    from .forward.cell import relaxation_parameters, storage_loss_modulus_Pa
+    from .scene import load_scene
+
+    scene = load_scene(args.scene)
+    df, cell = _load_params(args.params, scene)
+    freqs = np.asarray(args.freq_Hz, dtype=float)
+    if not np.all(np.isfinite(freqs)) or np.any(freqs < 0):
+        raise CLIError(f"--freq-Hz {args.freq_Hz}: frequencies must be finite and ≥ 0")
+    ops = cell.stage_operators()
+    p1, q0, q1 = ops.p1_s[0], ops.q0_Pa[0], ops.q1_Pa_s[0]
+    e0i, e1i, ai = relaxation_parameters(p1, q0, q1)
+    rows = []
+    ids = df["cell_id"].to_numpy() if "cell_id" in df else np.arange(len(df))
+    for f in freqs:
+        Es, El = storage_loss_modulus_Pa(2 * np.pi * f, p1, q0, q1)
+        rows.append(
+            pd.DataFrame(
+                {
+                    "cell_id": ids,
+                    "frequency_Hz": f,
+                    "storage_modulus_Pa": Es,
+                    "loss_modulus_Pa": El,
+                    "e0i_Pa": e0i,
+                    "e1i_Pa": e1i,
+                    "alphai_per_s": ai,
+                }
+            )
+        )
+    out = pd.concat(rows, ignore_index=True)
+    if args.out:
+        write_table(out, args.out)
+    else:
+        out.to_csv(sys.stdout, index=False, float_format="%.10g")
+    return 0
+
+
+# --------------------------------------------------------------------------- parser
+def add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="brushmap",
+        description="Tell cancerous from normal cells by the mechanics of their surface brush, "
+        "from multi-channel AFM dynamic force-clamp signals.",
+    )
+    ap.add_argument("--version", action="version", version=f"brushmap {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser(
+        "features",
+        help="feature table from a parameter table",
+        description="Compute the scene's features for every row of a parameter "
+        "table (MODEL.md §1 column names; missing columns take the "
+        "scene's defaults).",
+    )
+    p.add_argument("--scene", required=True, help="built-in scene name or a TOML file")
+    p.add_argument("--params", required=True, help="parameter table (.csv or .parquet)")
+    p.add_argument("--out", required=True, help="output table (.csv or .parquet)")
+    p.add_argument(
+        "--route",
+        choices=("steady", "exact", "reference"),
+        help="solver route for dynamic features (default: the scene's)",
+    )
+    p.add_argument("--dqm-points", type=int, help="DQM points N (default: the scene's)")
+    add_common(p)
+    p.set_defaults(func=cmd_features)
+
+    p = sub.add_parser(
+        "signals",
+        help="time series per cell as NetCDF",
+        description="Simulate the time series (time, dynamic and quasi-static "
+        "bending deflection, force) of every cell.",
+    )
+    p.add_argument("--scene", required=True)
+    p.add_argument("--params", required=True)
+    p.add_argument("--out", required=True, help="output NetCDF (.nc)")
+    p.add_argument("--route", choices=("exact", "reference"), default="exact")
+    add_common(p)
+    p.set_defaults(func=cmd_signals)
+
+    p = sub.add_parser(
+        "cantilever",
+        help="natural frequencies of the free cantilever (CSV)",
+        description="Natural frequencies of the clamped-free cantilever from DQM "
+        "(Eqs. 19-22), CSV on stdout: mode, beta_l, frequency_Hz.",
+    )
+    p.add_argument("--scene", default="force-clamp")
+    p.add_argument("--modes", type=int, default=4)
+    p.add_argument("--dqm-points", type=int, default=None)
+    p.set_defaults(func=cmd_cantilever)
+
+    p = sub.add_parser(
+        "modulus",
+        help="storage and loss modulus table (Eq. 12)",
+        description="Storage and loss modulus (Eq. 12b) and the cell relaxation "
+        "parameters (Eq. 10) of every cell at the given frequencies.",
+    )
+    p.add_argument("--params", required=True)
+    p.add_argument("--freq-Hz", type=float, nargs="+", required=True)
+    p.add_argument("--scene", default="force-clamp", help="scene whose [cell] gives defaults")
+    p.add_argument("--out", help="output table (default: CSV on stdout)")
+    p.set_defaults(func=cmd_modulus)
+
+    import importlib
+
+    for name in COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(f".{name}", __package__)
+        except ModuleNotFoundError as e:
+            if e.name != f"{__package__}.{name}":
+                raise
+            continue
+        mod.register(sub)
+    return ap
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from .forward.dynamic import RouteError
+
+    return (ValueError, RouteError, FileNotFoundError, PermissionError, IsADirectoryError)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``brushmap`` console script."""
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return int(func(args) or 0)
+    except _user_errors() as e:
+        if os.environ.get("BRUSHMAP_DEBUG"):
+            raise
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        print(f"brushmap {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"brushmap {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
+
+
+_ = Path  # re-exported for command modules' type hints

@@ -1,0 +1,181 @@
+"""Parameter tables: column names, validation and conversion to :class:`CellParams`.
+
+A parameter table has one row per cell and MODEL.md §1 column names. Missing
+columns take the scene's defaults (``[cell]``); ``cell_id`` and, for
+populations, ``label`` and derived columns are carried through; any other
+column is an error listing the known names.
+
+Two-stage brushes can be given in either of two forms (not both):
+
+* generic: ``brush_stiffness_stage2_N_per_m`` (k_b2) and
+  ``critical_brush_strain`` (ε_c);
+* double brush (Sokolov, paper §4.2): ``short_brush_density_per_m2`` and
+  ``short_brush_length_m`` beside the long brush's ``brush_density_per_m2`` /
+  ``brush_length_m``; k_b is shared.
+
+No brush: ``brush_density_per_m2 = 0`` or ``brush_length_m = 0`` is the SLS
+alone (Decision, MODEL.md §3).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+import pandas as pd
+
+from ..forward.cell import CellParams, double_brush
+from ..scene import CellDefaults
+
+__all__ = [
+    "CARRIED_COLUMNS",
+    "PARAM_COLUMNS",
+    "ParamTableError",
+    "cell_params_from_table",
+    "derived_columns",
+]
+
+#: Parameter columns and their allowed ranges (lo, hi, lo_open).
+PARAM_COLUMNS: dict[str, tuple[float, float, bool]] = {
+    "brush_density_per_m2": (0.0, 1e20, False),
+    "brush_stiffness_N_per_m": (0.0, 1e6, True),
+    "brush_length_m": (0.0, 1e-4, False),
+    "brush_stiffness_stage2_N_per_m": (0.0, 1e6, True),
+    "critical_brush_strain": (0.0, math.inf, True),
+    "short_brush_density_per_m2": (0.0, 1e20, False),
+    "short_brush_length_m": (0.0, 1e-4, False),
+    "area_ratio": (0.0, 1e6, True),
+    "cell_length_m": (0.0, 1e-2, True),
+    "e0_Pa": (0.0, 1e12, True),
+    "e1_Pa": (0.0, 1e12, False),
+    "alpha_per_s": (0.0, 1e12, True),
+}
+
+#: Columns a parameter table may carry that are not parameters (kept untouched).
+CARRIED_COLUMNS = ("cell_id", "label", "brush_modulus_Pa", "effective_brush_modulus_Pa", "x", "y")
+
+
+class ParamTableError(ValueError):
+    """A parameter table is invalid; the message names the file, column and row."""
+
+
+def _check_column(name: str, values: np.ndarray, src: str) -> None:
+    lo, hi, lo_open = PARAM_COLUMNS[name]
+    bad = ~np.isfinite(values)
+    if name == "critical_brush_strain":
+        bad = np.isnan(values) | (values == -np.inf)
+    bad |= (values < lo) | (values > hi) | ((values == lo) & lo_open)
+    if bad.any():
+        i = int(np.argmax(bad))
+        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        raise ParamTableError(
+            f"{src}: column {name!r}, row {i}: value {values[i]!r} is out of range; "
+            f"expected a finite number in {rng}"
+            + (f" ({int(bad.sum())} bad rows in all)" if bad.sum() > 1 else "")
+        )
+
+
+def cell_params_from_table(
+    table: pd.DataFrame | Mapping[str, np.ndarray],
+    defaults: CellDefaults | None = None,
+    *,
+    src: str = "<table>",
+    allow_extra: bool = False,
+) -> CellParams:
+    """Validate a parameter table and build :class:`CellParams` (double brush converted).
+
+    Parameters
+    ----------
+    table
+        DataFrame (or mapping of columns) with MODEL.md §1 names.
+    defaults
+        Values for missing columns (the scene's ``[cell]``).
+    src
+        Name of the input for error messages (the file).
+    allow_extra
+        Ignore unknown columns instead of raising (for feature/population tables
+        that carry features beside the parameters).
+    """
+    defaults = defaults or CellDefaults()
+    df = pd.DataFrame(table) if not isinstance(table, pd.DataFrame) else table
+    if len(df) == 0:
+        raise ParamTableError(f"{src}: the table has no rows")
+    unknown = [c for c in df.columns if c not in PARAM_COLUMNS and c not in CARRIED_COLUMNS]
+    if unknown and not allow_extra:
+        raise ParamTableError(
+            f"{src}: unknown column {unknown[0]!r}; known parameter columns: "
+            f"{', '.join(PARAM_COLUMNS)} (and carried: {', '.join(CARRIED_COLUMNS)})"
+        )
+    n = len(df)
+    cols: dict[str, np.ndarray] = {}
+    for name in PARAM_COLUMNS:
+        if name in df.columns:
+            try:
+                v = pd.to_numeric(df[name], errors="raise").to_numpy(dtype=np.float64)
+            except (ValueError, TypeError):
+                vals = pd.to_numeric(df[name], errors="coerce")
+                i = int(np.argmax(vals.isna().to_numpy()))
+                raise ParamTableError(
+                    f"{src}: column {name!r}, row {i}: {df[name].iloc[i]!r} is not a number"
+                ) from None
+            _check_column(name, v, src)
+            cols[name] = v
+        else:
+            dv = getattr(defaults, name)
+            cols[name] = np.full(n, np.nan if dv is None else dv, dtype=np.float64)
+    generic = any(
+        c in df.columns for c in ("brush_stiffness_stage2_N_per_m", "critical_brush_strain")
+    )
+    double = any(c in df.columns for c in ("short_brush_density_per_m2", "short_brush_length_m"))
+    if generic and double:
+        raise ParamTableError(
+            f"{src}: give a two-stage brush either as brush_stiffness_stage2_N_per_m + "
+            "critical_brush_strain or as short_brush_density_per_m2 + short_brush_length_m, "
+            "not both"
+        )
+    kb2 = cols["brush_stiffness_stage2_N_per_m"]
+    kb2 = np.where(np.isnan(kb2), cols["brush_stiffness_N_per_m"], kb2)
+    eps_c = cols["critical_brush_strain"]
+    use_double = (cols["short_brush_density_per_m2"] > 0) & ~generic
+    if use_double.any():
+        ls, ll = cols["short_brush_length_m"], cols["brush_length_m"]
+        bad = use_double & ((ls <= 0) | (ls >= ll))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ParamTableError(
+                f"{src}: column 'short_brush_length_m', row {i}: {ls[i]!r} must lie in "
+                f"(0, brush_length_m = {ll[i]!r}) for a double brush"
+            )
+        db = double_brush(
+            cols["brush_density_per_m2"],
+            ll,
+            cols["short_brush_density_per_m2"],
+            ls,
+            cols["brush_stiffness_N_per_m"],
+        )
+        kb2 = np.where(use_double, db["brush_stiffness_stage2_N_per_m"], kb2)
+        eps_c = np.where(use_double, db["critical_brush_strain"], eps_c)
+    return CellParams.from_arrays(
+        brush_density_per_m2=cols["brush_density_per_m2"],
+        brush_stiffness_N_per_m=cols["brush_stiffness_N_per_m"],
+        brush_length_m=cols["brush_length_m"],
+        brush_stiffness_stage2_N_per_m=kb2,
+        critical_brush_strain=eps_c,
+        area_ratio=cols["area_ratio"],
+        cell_length_m=cols["cell_length_m"],
+        e0_Pa=cols["e0_Pa"],
+        e1_Pa=cols["e1_Pa"],
+        alpha_per_s=cols["alpha_per_s"],
+    )
+
+
+def derived_columns(cell: CellParams) -> dict[str, np.ndarray]:
+    """``brush_modulus_Pa`` (E_b1, Eq. 1) and ``effective_brush_modulus_Pa`` (λE_b1, Eq. 4).
+
+    A cell without brush has E_b = 0 and λE_b = ∞ (the SLS limit).
+    """
+    return {
+        "brush_modulus_Pa": cell.brush_modulus_Pa,
+        "effective_brush_modulus_Pa": cell.effective_brush_modulus_Pa,
+    }
