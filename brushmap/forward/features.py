@@ -178,7 +178,8 @@ def scene_features(
 ) -> dict[str, FloatArray]:
     """The scene's features for every cell, computing only what the scene needs.
 
-    A relaxation scene uses the closed forms only (no DQM system is built). For
+    A relaxation scene, or a dynamic scene whose channels are quasi-static only,
+    uses the closed forms (no DQM system is built, no dynamic solve). For
     dynamic scenes ``route`` (default: the scene's ``solver.route``) selects
     steady (no time series), exact or reference; ``qs_force_N`` comes from the
     closed form on the steady route and from the quasi-static run otherwise.
@@ -210,8 +211,10 @@ def scene_features(
         feats = _assemble(p, qs.final_force_N, spectral)
         return {k: feats[k] for k in wanted}
     if not need_dynamic:
-        sig = _signals_for(scene, cell, route, drives(p)[0], dynamic=False)
-        return {"qs_force_N": sig.final_force_quasistatic_N}
+        # quasi-static channels only: the closed form on every route (no dynamic solve)
+        qs = quasistatic_response(cell, bp, np.array([p.record_s]), step_m=p.step_m,
+                                  velocity_m_per_s=p.velocity_m_per_s)
+        return {"qs_force_N": qs.final_force_N}
     spectral, qs_force = [], None
     for i, dr in enumerate(drives(p)):
         sig = _signals_for(scene, cell, route, dr, dynamic=True, quasistatic=(i == 0))
