@@ -229,7 +229,9 @@ def _number(
     x = float(v)
     if math.isnan(x) or (math.isinf(x) and not allow_inf):
         raise _err(src, key, f"must be finite, got {x!r}")
-    rng = f"{'(' if lo_open else '['}{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    rng = f"{'(' if lo_open else '['}{lo_s}, {hi_s}]"
     if lo is not None and (x < lo or (lo_open and x == lo)):
         raise _err(src, key, f"= {x!r} is out of range; expected {rng}")
     if hi is not None and x > hi:

@@ -19,7 +19,6 @@ alone (Decision, MODEL.md §3).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 
 import numpy as np
@@ -27,6 +26,7 @@ import pandas as pd
 
 from ..forward.cell import CellParams, double_brush
 from ..scene import CellDefaults
+from .schema import FIELDS, SchemaError, check_values, parameter_names
 
 __all__ = [
     "CARRIED_COLUMNS",
@@ -36,44 +36,17 @@ __all__ = [
     "derived_columns",
 ]
 
-#: Parameter columns and their allowed ranges (lo, hi, lo_open).
+#: Parameter columns and their allowed ranges (lo, hi, lo_open), from :mod:`.schema`.
 PARAM_COLUMNS: dict[str, tuple[float, float, bool]] = {
-    "brush_density_per_m2": (0.0, 1e20, False),
-    "brush_stiffness_N_per_m": (0.0, 1e6, True),
-    "brush_length_m": (0.0, 1e-4, False),
-    "brush_stiffness_stage2_N_per_m": (0.0, 1e6, True),
-    "critical_brush_strain": (0.0, math.inf, True),
-    "short_brush_density_per_m2": (0.0, 1e20, False),
-    "short_brush_length_m": (0.0, 1e-4, False),
-    "area_ratio": (0.0, 1e6, True),
-    "cell_length_m": (0.0, 1e-2, True),
-    "e0_Pa": (0.0, 1e12, True),
-    "e1_Pa": (0.0, 1e12, False),
-    "alpha_per_s": (0.0, 1e12, True),
+    name: (FIELDS[name].lo, FIELDS[name].hi, FIELDS[name].lo_open) for name in parameter_names()
 }
 
 #: Columns a parameter table may carry that are not parameters (kept untouched).
 CARRIED_COLUMNS = ("cell_id", "label", "brush_modulus_Pa", "effective_brush_modulus_Pa", "x", "y")
 
 
-class ParamTableError(ValueError):
+class ParamTableError(SchemaError):
     """A parameter table is invalid; the message names the file, column and row."""
-
-
-def _check_column(name: str, values: np.ndarray, src: str) -> None:
-    lo, hi, lo_open = PARAM_COLUMNS[name]
-    bad = ~np.isfinite(values)
-    if name == "critical_brush_strain":
-        bad = np.isnan(values) | (values == -np.inf)
-    bad |= (values < lo) | (values > hi) | ((values == lo) & lo_open)
-    if bad.any():
-        i = int(np.argmax(bad))
-        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
-        raise ParamTableError(
-            f"{src}: column {name!r}, row {i}: value {values[i]!r} is out of range; "
-            f"expected a finite number in {rng}"
-            + (f" ({int(bad.sum())} bad rows in all)" if bad.sum() > 1 else "")
-        )
 
 
 def cell_params_from_table(
@@ -111,16 +84,7 @@ def cell_params_from_table(
     cols: dict[str, np.ndarray] = {}
     for name in PARAM_COLUMNS:
         if name in df.columns:
-            try:
-                v = pd.to_numeric(df[name], errors="raise").to_numpy(dtype=np.float64)
-            except (ValueError, TypeError):
-                vals = pd.to_numeric(df[name], errors="coerce")
-                i = int(np.argmax(vals.isna().to_numpy()))
-                raise ParamTableError(
-                    f"{src}: column {name!r}, row {i}: {df[name].iloc[i]!r} is not a number"
-                ) from None
-            _check_column(name, v, src)
-            cols[name] = v
+            cols[name] = check_values(FIELDS[name], df[name], src, error=ParamTableError)
         else:
             dv = getattr(defaults, name)
             cols[name] = np.full(n, np.nan if dv is None else dv, dtype=np.float64)
