@@ -56,26 +56,85 @@ def _chunks(n: int, size: int) -> list[np.ndarray]:
     return [np.arange(i, min(n, i + size)) for i in range(0, n, size)]
 
 
-def cmd_features(args: argparse.Namespace) -> int:
-    from .data.io import write_table
-    from .forward.features import scene_features
-    from .scene import load_scene
+def add_batch(p: argparse.ArgumentParser, chunk: int | None = None) -> None:
+    """Options shared by batch commands (Dask scheduler, chunking, resumable run folder)."""
+    g = p.add_argument_group("batch")
+    g.add_argument(
+        "--scheduler",
+        default="local",
+        help="local (embedded Dask LocalCluster, default), sync (in-process) or "
+        "the address of a Dask scheduler, tcp://host:port",
+    )
+    g.add_argument(
+        "--chunk-size", type=int, default=chunk, help="cells per chunk (default: chosen per route)"
+    )
+    g.add_argument(
+        "--run-dir",
+        type=Path,
+        default=None,
+        help="folder for finished chunks; rerunning the same command resumes "
+        "(default: .OUT.run beside the output)",
+    )
+    g.add_argument("--keep-run", action="store_true", help="keep the run folder afterwards")
 
+
+def cmd_features(args: argparse.Namespace) -> int:
+    import time
+
+    from .batch import finish_run_dir, map_chunks, run_dir_for, write_run_log
+    from .data.io import write_table
+    from .scene import load_scene, scene_to_toml
+    from .tasks import features_chunk
+
+    started = time.time()
     scene = load_scene(args.scene)
     route = args.route or scene.solver.route
     if args.dqm_points:
         scene = scene.with_solver(dqm_points=args.dqm_points)
     df, cell = _load_params(args.params, scene)
-    size = 100_000 if route == "steady" else (256 if route == "exact" else 1)
-    parts: list[dict[str, np.ndarray]] = []
-    for idx in progress(_chunks(cell.n_cells, size), desc=f"features ({route})", args=args):
-        parts.append(scene_features(scene, cell.take(idx), route))
+    size = args.chunk_size or {"steady": 100_000, "exact": 256, "reference": 1}[route]
+    if size < 1:
+        raise CLIError(f"--chunk-size = {size}: must be ≥ 1")
+    chunks = [(scene, cell.take(idx), route) for idx in _chunks(cell.n_cells, size)]
+    run_dir = args.run_dir or run_dir_for(args.out)
+    manifest = {
+        "command": "features",
+        "scene": scene_to_toml(scene),
+        "route": route,
+        "params": str(Path(args.params).resolve()),
+        "chunk_size": size,
+        "checksum": _checksum(args.params),
+    }
+    parts = map_chunks(
+        features_chunk,
+        chunks,
+        scheduler=args.scheduler,
+        run_dir=run_dir,
+        manifest=manifest,
+        desc=f"features ({route})",
+        progress=lambda it, **kw: progress(it, args=args, **kw),
+    )
     feats = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     out = df.copy()
     for k, v in feats.items():
         out[k] = v
     write_table(out, args.out)
+    write_run_log(
+        args.out,
+        command=sys.argv,
+        inputs=[args.params],
+        scene_toml=scene_to_toml(scene),
+        extra={"route": route},
+        started=started,
+    )
+    finish_run_dir(run_dir, args.keep_run)
     return 0
+
+
+def _checksum(path: str) -> str:
+    from .batch import file_checksum
+
+    return file_checksum(path)
 
 
 def cmd_signals(args: argparse.Namespace) -> int:
@@ -213,6 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="solver route for dynamic features (default: the scene's)",
     )
     p.add_argument("--dqm-points", type=int, help="DQM points N (default: the scene's)")
+    add_batch(p)
     add_common(p)
     p.set_defaults(func=cmd_features)
 

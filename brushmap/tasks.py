@@ -1,0 +1,17 @@
+"""Picklable chunk functions for :func:`brushmap.batch.map_chunks` (run on Dask workers)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .forward.cell import CellParams
+from .forward.features import scene_features
+from .scene import Scene
+
+__all__ = ["features_chunk"]
+
+
+def features_chunk(task: tuple[Scene, CellParams, str]) -> dict[str, np.ndarray]:
+    """Features of one chunk of cells: ``(scene, cells, route)`` → dict of arrays."""
+    scene, cells, route = task
+    return scene_features(scene, cells, route)
