@@ -152,6 +152,14 @@ class Noise:
 
 
 @dataclass(frozen=True)
+class Measured:
+    """How measured curves are featurised: ``qs_indentation_m`` is the indentation at
+    which ``qs_force_N`` is read (``None``: at the end of the approach)."""
+
+    qs_indentation_m: float | None = None
+
+
+@dataclass(frozen=True)
 class Scene:
     """A complete, validated scene."""
 
@@ -165,6 +173,7 @@ class Scene:
     cell: CellDefaults = field(default_factory=CellDefaults)
     noise: Noise = field(default_factory=Noise)
     populations: tuple[Population, ...] = ()
+    measured: Measured = field(default_factory=Measured)
     map_cancer_fraction: float = 0.3
     map_correlation_px: float = 6.0
     source: str = "<built-in>"
@@ -336,6 +345,7 @@ _TOP_KEYS = {
     "noise",
     "population",
     "map",
+    "measured",
 }
 _STAGES = ("forward", "inference", "classify")
 
@@ -469,6 +479,13 @@ def scene_from_dict(data: dict[str, Any], src: str = "<scene>") -> Scene:
     cell = _section(src, "cell", CellDefaults, data.get("cell", {}), _CELL_RANGES)
     noise = _section(src, "noise", Noise, data.get("noise", {}), _NOISE_RANGES)
     pops = _populations(src, data["population"]) if "population" in data else ()
+    measured = _section(
+        src,
+        "measured",
+        Measured,
+        data.get("measured", {}),
+        {"qs_indentation_m": {"lo": 0.0, "lo_open": True, "hi": 1e-3}},
+    )
     mp = data.get("map", {})
     if not isinstance(mp, dict) or set(mp) - {"cancer_fraction", "correlation_px"}:
         raise _err(src, "map", "keys: cancer_fraction, correlation_px")
@@ -490,6 +507,7 @@ def scene_from_dict(data: dict[str, Any], src: str = "<scene>") -> Scene:
         cell=cell,
         noise=noise,
         populations=pops,
+        measured=measured,
         map_cancer_fraction=frac,
         map_correlation_px=corr,
         source=src,
@@ -544,7 +562,7 @@ def scene_to_toml(scene: Scene) -> str:
         "stages": list(scene.stages),
         "channels": list(scene.channels),
     }
-    for sec in ("cantilever", "protocol", "solver", "cell", "noise"):
+    for sec in ("cantilever", "protocol", "solver", "cell", "noise", "measured"):
         out[sec] = clean(asdict(getattr(scene, sec)))
     if scene.populations:
         out["population"] = {

@@ -15,21 +15,50 @@ only (a 2 % "relative" error of an angle or of the 100 Hz peak interval has no
 physical meaning). Floors: 1e-14 N (force), 1.5e-12 m (amplitudes), 1e-3 rad
 (phase), 0.125 Hz (one frequency bin), ``rate_per_s`` for rates.
 
+Two channels are not on the real line, so the noisy value is mapped back
+(Decision): an amplitude (``*amplitude*_m``) is a magnitude, reported as
+|x + ε| (folded normal: what a detector returns for a peak buried in noise, as
+``lf_amplitude_m`` of the cervical cells, ≈ 1e-15 m under a 1.5e-12 m floor, is);
+a phase (``*_rad``) is wrapped into (−π, π]. Where x ≫ sd both maps are the
+identity, so ``feature_noise_sd`` is the noise sd.
+
+Two-stage brushes: the generic columns (``brush_stiffness_stage2_N_per_m``,
+``critical_brush_strain``) and the double-brush columns (``short_brush_*``) are
+written only when some class (or the scene's ``[cell]``) gives them. When one
+class gives k_b2 and another does not, the other's cells get k_b2 = k_b (single
+stage), so that the column has no missing values.
+
 Reproducibility: one ``numpy.random.SeedSequence(seed)`` is split into
 independent streams for labels, parameters and noise; the same seed gives the
-same table on any machine.
+same table. The random streams (PCG64, ziggurat normals) are platform-independent
+by NumPy's policy; the float arithmetic after them (exp, the forward model) is
+deterministic for one NumPy build, and could differ in the last bits between
+builds whose SIMD math routines differ. CSV is written with 17 significant digits,
+so equal values give a byte-identical file.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
+
 import numpy as np
 import pandas as pd
 
-from ..forward.features import scene_features
+from ..forward.features import scene_features, wrap_phase
 from ..scene import Noise, Scene, SceneError
 from .params import PARAM_COLUMNS, cell_params_from_table, derived_columns
 
-__all__ = ["feature_noise_sd", "add_feature_noise", "sample_parameters", "make_population"]
+__all__ = [
+    "CHUNK_SIZE",
+    "add_feature_noise",
+    "feature_noise_sd",
+    "features_with_noise",
+    "make_population",
+    "sample_parameters",
+]
+
+#: Cells per call of the feature computation, per route (memory bound of each route).
+CHUNK_SIZE = {"steady": 100_000, "exact": 256, "reference": 1}
 
 
 def _floor_and_relative(name: str, noise: Noise) -> tuple[float, float]:
@@ -55,11 +84,19 @@ def feature_noise_sd(name: str, values: np.ndarray, noise: Noise) -> np.ndarray:
 def add_feature_noise(
     features: dict[str, np.ndarray], noise: Noise, rng: np.random.Generator
 ) -> dict[str, np.ndarray]:
-    """Noisy copy of a feature dict (features in sorted order for a stable stream)."""
+    """Noisy copy of a feature dict (features in sorted order for a stable stream).
+
+    Amplitudes are folded (|x + ε|) and phases wrapped into (−π, π] (module docstring).
+    """
     out = {}
     for k in sorted(features):
         v = np.asarray(features[k], dtype=np.float64)
-        out[k] = v + feature_noise_sd(k, v, noise) * rng.standard_normal(v.shape)
+        y = v + feature_noise_sd(k, v, noise) * rng.standard_normal(v.shape)
+        if k.endswith("_rad"):
+            y = wrap_phase(y)
+        elif "amplitude" in k and k.endswith("_m"):
+            y = np.abs(y)
+        out[k] = y
     return {k: out[k] for k in features}
 
 
@@ -80,7 +117,16 @@ def sample_parameters(
         priors = np.array([p.prior for p in pops])
         idx = rng_lab.choice(len(pops), size=n, p=priors)
     else:
-        idx = np.array([names.index(str(lab)) for lab in labels])
+        labels = np.asarray(labels).astype(str)
+        unknown = sorted(set(labels.tolist()) - set(names))
+        if unknown:
+            raise ValueError(
+                f"labels: {unknown[0]!r} is not a class of scene {scene.name!r} "
+                f"(classes: {', '.join(names)})"
+            )
+        if labels.shape != (n,):
+            raise ValueError(f"labels: expected {n} labels, got shape {labels.shape}")
+        idx = pd.Categorical(labels, categories=names).codes.astype(np.int64)
     cols: dict[str, np.ndarray] = {}
     z = rng_par.standard_normal((len(PARAM_COLUMNS), n))
     for j, name in enumerate(PARAM_COLUMNS):
@@ -95,36 +141,97 @@ def sample_parameters(
                 dv = getattr(scene.cell, name)
                 med[sel] = np.nan if dv is None else dv
         cols[name] = med * np.exp(sig * z[j])
-    # a generic two-stage law is only written when some class gives one
+    # a generic two-stage law is only written when some class gives one; classes
+    # without it are single-stage (k_b2 = k_b)
+    kb2 = cols["brush_stiffness_stage2_N_per_m"]
+    cols["brush_stiffness_stage2_N_per_m"] = np.where(
+        np.isnan(kb2), cols["brush_stiffness_N_per_m"], kb2
+    )
+    given = {name for p in pops for name in p.params}
     for name in ("brush_stiffness_stage2_N_per_m", "critical_brush_strain"):
-        if np.all(np.isnan(cols[name]) | np.isinf(cols[name])):
+        default = getattr(scene.cell, name)
+        if name not in given and (default is None or np.isinf(default)):
             del cols[name]
+    # likewise a double brush: no short-brush columns when no class has a short brush
+    if not given & {"short_brush_density_per_m2", "short_brush_length_m"} and (
+        scene.cell.short_brush_density_per_m2 == 0
+    ):
+        del cols["short_brush_density_per_m2"], cols["short_brush_length_m"]
     df = pd.DataFrame(
         {"cell_id": np.arange(n), "label": np.array(names, dtype=object)[idx], **cols}
     )
     return df
 
 
-def make_population(
-    scene: Scene, n: int, seed: int, *, noisy: bool = True, route: str = "steady"
+def features_with_noise(
+    scene: Scene,
+    df: pd.DataFrame,
+    rng_noise: np.random.Generator,
+    *,
+    noisy: bool = True,
+    route: str = "steady",
+    progress: Callable[[Iterable, int], Iterable] | None = None,
+    src: str = "population",
 ) -> pd.DataFrame:
-    """A synthetic population: truth, derived moduli and (noisy) features per cell.
+    """Add derived moduli and the scene's (noisy) features to a parameter table.
 
-    Columns: ``cell_id``, ``label``, the parameters, ``brush_modulus_Pa``,
-    ``effective_brush_modulus_Pa``, then the scene's features (with measurement
-    noise unless ``noisy=False``).
+    Features are computed in chunks of :data:`CHUNK_SIZE` cells (``progress`` wraps
+    the chunk iterable, e.g. a progress bar: ``progress(chunks, total)``); noise is
+    drawn once for the whole table, so the result does not depend on the chunking.
     """
-    if n < 1:
-        raise ValueError(f"n = {n}: a population needs at least one cell")
-    ss = np.random.SeedSequence(seed)
-    rng_pop, rng_noise = (np.random.default_rng(s) for s in ss.spawn(2))
-    df = sample_parameters(scene, n, rng_pop)
-    cell = cell_params_from_table(df.drop(columns=["label"]), scene.cell, src="population")
+    cell = cell_params_from_table(df.drop(columns=["label"]), scene.cell, src=src)
+    out = df.copy()
     for k, v in derived_columns(cell).items():
-        df[k] = v
-    feats = scene_features(scene, cell, route)
+        out[k] = v
+    size = CHUNK_SIZE.get(route, 1)
+    chunks = [np.arange(i, min(cell.n_cells, i + size)) for i in range(0, cell.n_cells, size)]
+    it = progress(chunks, len(chunks)) if progress is not None else chunks
+    parts = [scene_features(scene, cell.take(idx), route) for idx in it]
+    feats = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     if noisy:
         feats = add_feature_noise(feats, scene.noise, rng_noise)
     for k, v in feats.items():
-        df[k] = v
-    return df
+        out[k] = v
+    return out
+
+
+def make_population(
+    scene: Scene,
+    n: int,
+    seed: int,
+    *,
+    noisy: bool = True,
+    route: str = "steady",
+    progress: Callable[[Iterable, int], Iterable] | None = None,
+) -> pd.DataFrame:
+    """A synthetic population: truth, derived moduli and (noisy) features per cell.
+
+    Parameters
+    ----------
+    scene : Scene
+        With ``[population.*]`` tables (e.g. the built-in ``cervical``).
+    n : int
+        Number of cells (≥ 1).
+    seed : int
+        Seed (≥ 0) of one ``SeedSequence``; the same seed gives the same table.
+    noisy : bool
+        Add the scene's feature noise (``False``: the forward model's values).
+    route : str
+        Solver route of the dynamic features (``steady``, ``exact``, ``reference``).
+    progress : callable, optional
+        ``progress(chunks, total)`` wraps the feature chunks (a progress bar).
+
+    Returns
+    -------
+    DataFrame
+        ``cell_id``, ``label``, the parameters, ``brush_modulus_Pa``,
+        ``effective_brush_modulus_Pa``, then the scene's features.
+    """
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+        raise ValueError(f"n = {n!r}: a population needs a whole number ≥ 1 of cells")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed = {seed!r}: expected a whole number ≥ 0")
+    ss = np.random.SeedSequence(int(seed))
+    rng_pop, rng_noise = (np.random.default_rng(s) for s in ss.spawn(2))
+    df = sample_parameters(scene, int(n), rng_pop)
+    return features_with_noise(scene, df, rng_noise, noisy=noisy, route=route, progress=progress)
