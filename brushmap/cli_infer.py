@@ -1,0 +1,126 @@
+"""``brushmap infer``: Bayesian inference of the brush parameters per cell (PyMC + nutpie).
+
+Registered by :mod:`brushmap.cli` (``register(subparsers)``). PyMC, nutpie and
+ArviZ are imported inside the command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["register"]
+
+
+def cmd_infer(args: argparse.Namespace) -> int:
+    from .cli import progress
+    from .data.io import write_netcdf, write_table
+    from .inference.inputs import read_input
+    from .inference.model import likelihood_features
+    from .inference.priors import make_prior
+    from .inference.run import infer_cells
+    from .scene import load_scene
+
+    scene = load_scene(args.scene)
+    prior = make_prior(scene, args.prior)
+    channels = list(likelihood_features(scene))
+    if args.channels:
+        want = [c.strip() for c in args.channels.split(",") if c.strip()]
+        bad = [c for c in want if c not in channels]
+        if bad:
+            raise ValueError(
+                f"--channels: {bad[0]!r} is not a likelihood channel of scene "
+                f"{scene.name!r}; allowed: {', '.join(channels)}"
+            )
+        channels = want
+    inp = read_input(args.input, channels)
+    feats = inp.features[[c for c in channels if inp.features[c].notna().any()]]
+    bar = progress(range(len(feats)), total=len(feats), desc="infer", args=args)
+    it = iter(bar)
+
+    def tick() -> None:
+        next(it, None)
+
+    res = infer_cells(
+        scene,
+        prior,
+        feats,
+        inp.cell,
+        carried=inp.carried,
+        map_shape=inp.shape,
+        method=args.method,
+        draws=args.draws,
+        tune=args.tune,
+        chains=args.chains,
+        seed=args.seed,
+        cores=args.cores,
+        hdi_prob=args.hdi_prob,
+        thin=args.thin,
+        target_accept=args.target_accept,
+        tick=tick,
+    )
+    bar.close()
+    write_netcdf(res.idata, args.out)
+    write_table(res.summary, args.summary)
+    if res.skipped.size:
+        ids = ", ".join(str(v) for v in res.skipped[:10])
+        more = " …" if res.skipped.size > 10 else ""
+        print(
+            f"brushmap infer: {res.skipped.size} cell(s) without any usable channel were "
+            f"skipped: {ids}{more}",
+            file=sys.stderr,
+        )
+    flagged = int((~res.summary["diagnostics_ok"] & ~res.summary["skipped"]).sum())
+    if flagged and args.method == "nuts":
+        print(
+            f"brushmap infer: {flagged} cell(s) fail the diagnostics (R-hat > 1.01, bulk "
+            "ESS < 100 or divergences); they are flagged in diagnostics_ok",
+            file=sys.stderr,
+        )
+    if args.report:
+        from .inference.report import write_report
+
+        write_report(res, scene, args.report, map_shape=inp.shape, hdi_prob=args.hdi_prob)
+    return 0
+
+
+def register(sub) -> None:
+    """Add the ``infer`` subcommand to ``sub`` (argparse subparsers)."""
+    from .cli import add_common
+
+    p = sub.add_parser(
+        "infer",
+        help="posterior of the brush parameters per cell (PyMC, nutpie)",
+        description="Estimate the brush parameters of every cell (row of a feature table or "
+        "pixel of a map) with PyMC: steady-state forward model in PyTensor, the scene's "
+        "priors and feature-noise model, NUTS (nutpie, compiled once, re-run per cell). "
+        "Writes an ArviZ InferenceData (float32, dim 'cell') and a per-cell summary.",
+    )
+    p.add_argument("input", help="feature table (.csv/.parquet) or map (.nc)")
+    p.add_argument("--scene", required=True, help="built-in scene name or a TOML file")
+    p.add_argument("--out", required=True, help="posterior InferenceData (.nc)")
+    p.add_argument("--summary", required=True, help="per-cell summary table (.csv/.parquet)")
+    p.add_argument("--draws", type=int, default=500, help="draws per chain (default 500)")
+    p.add_argument("--tune", type=int, default=500, help="tuning steps per chain (default 500)")
+    p.add_argument("--chains", type=int, default=4, help="chains per cell (default 4)")
+    p.add_argument("--cores", type=int, default=2, help="threads for the chains (default 2)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--hdi-prob", type=float, default=0.94, help="HDI probability (default 0.94)")
+    p.add_argument("--thin", type=int, default=1, help="keep every k-th draw in --out")
+    p.add_argument(
+        "--prior",
+        choices=("broad", "population"),
+        default="broad",
+        help="broad log-normal brush priors (default) or the scene's population mixture",
+    )
+    p.add_argument(
+        "--method",
+        choices=("nuts", "advi"),
+        default="nuts",
+        help="nuts (nutpie, default) or advi (fast mean-field approximation, batched)",
+    )
+    p.add_argument("--target-accept", type=float, default=0.9, help="NUTS target acceptance")
+    p.add_argument("--channels", help="comma-separated subset of likelihood channels")
+    p.add_argument("--report", metavar="DIR", help="write per-cell PNGs and index.html here")
+    add_common(p)
+    p.set_defaults(func=cmd_infer)

@@ -1,0 +1,94 @@
+"""Calibration of the posterior on synthetic cells with known truth.
+
+Truth is drawn from the distribution the model uses as its prior, so that
+HDI coverage is a fair check (a calibrated posterior covers the truth with
+the HDI probability, averaged over the prior):
+
+* ``population`` prior: cells from :func:`brushmap.data.population.make_population`
+  (the data code: its own draws, the project's NumPy steady route, its noise);
+  the cancerous cells' double brush is included in the truth — in stage 1 the
+  short brush does not change the features, so the long-brush parameters are
+  the truth of ``brush_*``.
+* ``broad`` prior: parameters from the broad prior, features from
+  :func:`brushmap.forward.features.scene_features` plus
+  :func:`brushmap.data.population.add_feature_noise`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pandas as pd
+
+from ..data.params import cell_params_from_table
+from ..data.population import add_feature_noise, make_population
+from ..forward.features import scene_features
+from ..scene import Scene
+from .model import likelihood_features
+from .posterior import QUANTITIES, derived_quantities
+from .priors import make_prior
+from .run import infer_cells
+
+__all__ = ["coverage", "synthetic_cells", "calibrate"]
+
+
+def synthetic_cells(scene: Scene, prior_kind: str, n: int, seed: int) -> pd.DataFrame:
+    """Truth (raw + derived) and noisy features for ``n`` cells drawn from the model's prior."""
+    if prior_kind == "population":
+        df = make_population(scene, n, seed)
+    else:
+        ss = np.random.SeedSequence(seed)
+        r1, r2 = (np.random.default_rng(s) for s in ss.spawn(2))
+        raw = make_prior(scene, "broad").sample_raw(n, r1)
+        df = pd.DataFrame({"cell_id": np.arange(n), **raw})
+        cell = cell_params_from_table(df, scene.cell, src="calibration")
+        feats = add_feature_noise(scene_features(scene, cell, "steady"), scene.noise, r2)
+        for k, v in feats.items():
+            df[k] = v
+    truth = {k: df[k].to_numpy(dtype=np.float64) for k in QUANTITIES[:6]}
+    omega = 2 * np.pi * scene.protocol.dither_frequency_Hz[0]
+    der = derived_quantities(truth, scene.cell.area_ratio, scene.cell.cell_length_m, omega)
+    for k, v in der.items():
+        df[f"true_{k}"] = v
+    return df
+
+
+def coverage(summary: pd.DataFrame, truth: pd.DataFrame) -> dict[str, float]:
+    """Fraction of (sampled) cells whose HDI holds the truth, per quantity."""
+    ok = ~summary["skipped"].to_numpy(dtype=bool)
+    out = {}
+    for q in QUANTITIES:
+        t = truth[f"true_{q}"] if f"true_{q}" in truth else truth[q]
+        t = t.to_numpy(dtype=np.float64)[ok]
+        lo = summary[f"{q}_hdi_low"].to_numpy(dtype=np.float64)[ok]
+        hi = summary[f"{q}_hdi_high"].to_numpy(dtype=np.float64)[ok]
+        out[q] = float(np.mean((t >= lo) & (t <= hi)))
+    return out
+
+
+def calibrate(
+    scene: Scene,
+    prior_kind: str = "population",
+    n: int = 100,
+    seed: int = 0,
+    *,
+    hdi_prob: float = 0.9,
+    **sampler,
+) -> tuple[pd.DataFrame, dict[str, float], float]:
+    """Infer ``n`` synthetic cells; returns (summary, coverage per quantity, wall time)."""
+    df = synthetic_cells(scene, prior_kind, n, seed)
+    ch = list(likelihood_features(scene))
+    t0 = time.perf_counter()
+    res = infer_cells(
+        scene,
+        make_prior(scene, prior_kind),
+        df[ch],
+        df["cell_id"].to_numpy(),
+        carried=df,
+        hdi_prob=hdi_prob,
+        seed=seed,
+        **sampler,
+    )
+    wall = time.perf_counter() - t0
+    return res.summary, coverage(res.summary, res.summary), wall

@@ -1,0 +1,126 @@
+"""``brushmap infer`` end to end (ADVI for speed; NUTS in the slow calibration test)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import xarray as xr
+
+from brushmap.cli import main
+from brushmap.data.io import write_table
+from brushmap.data.population import make_population
+from brushmap.scene import load_scene
+
+FEATS = ["qs_force_N", "hf_amplitude_m", "hf_phase_rad", "lf_amplitude_m"]
+
+
+@pytest.fixture(scope="module")
+def pop_csv(tmp_path_factory):
+    d = tmp_path_factory.mktemp("infer")
+    df = make_population(load_scene("cervical"), 5, 2)
+    df.loc[1, ["hf_amplitude_m", "hf_phase_rad"]] = np.nan  # missing channels
+    df.loc[2, FEATS] = np.nan  # no channel at all
+    p = d / "pop.csv"
+    write_table(df, p)
+    return d, p, df
+
+
+def test_infer_advi_end_to_end(pop_csv, capsys):
+    d, p, df = pop_csv
+    out, summ = d / "post.nc", d / "summary.csv"
+    rc = main(
+        [
+            "infer",
+            str(p),
+            "--scene",
+            "cervical",
+            "--out",
+            str(out),
+            "--summary",
+            str(summ),
+            "--method",
+            "advi",
+            "--draws",
+            "100",
+            "--chains",
+            "2",
+            "--quiet",
+        ]
+    )
+    assert rc == 0
+    assert "skipped: 2" in capsys.readouterr().err
+    s = pd.read_csv(summ)
+    assert len(s) == 5
+    # non-feature columns carried through untouched
+    np.testing.assert_array_equal(s["label"], df["label"])
+    np.testing.assert_allclose(s["brush_length_m"], df["brush_length_m"], rtol=1e-15)
+    for q in ("effective_brush_modulus_Pa", "e0i_Pa", "storage_modulus_Pa"):
+        for suf in ("mean", "sd", "hdi_low", "hdi_high"):
+            assert f"{q}_{suf}" in s
+    assert {"r_hat_max", "ess_bulk_min", "divergences"} <= set(s.columns)
+    assert bool(s["skipped"][2]) and not s["skipped"][[0, 1, 3, 4]].any()
+    assert s["channels"][1] == "qs_force_N+lf_amplitude_m"
+    import arviz as az
+
+    idata = az.from_netcdf(out)
+    for g in (
+        "posterior",
+        "sample_stats",
+        "observed_data",
+        "prior",
+        "prior_predictive",
+        "posterior_predictive",
+    ):
+        assert g in idata.groups()
+    assert idata.posterior["effective_brush_modulus_Pa"].dtype == np.float32
+    np.testing.assert_array_equal(idata.posterior["cell"].values, df["cell_id"].values)
+    # summary mean = mean of the stored draws (float32)
+    m = idata.posterior["e0_Pa"].mean(("chain", "draw")).values
+    np.testing.assert_allclose(m[[0, 1, 3, 4]], s["e0_Pa_mean"][[0, 1, 3, 4]], rtol=1e-4)
+
+
+@pytest.mark.parametrize(
+    "value, msg", [(np.inf, "cell 3, feature 'qs_force_N'"), (-1e-9, "cell 3, feature")]
+)
+def test_bad_feature_names_the_cell(pop_csv, capsys, value, msg):
+    d, _, df = pop_csv
+    bad = df.copy()
+    col = "qs_force_N" if np.isinf(value) else "hf_amplitude_m"
+    bad.loc[3, col] = value
+    p = d / "bad.csv"
+    write_table(bad, p)
+    rc = main(
+        [
+            "infer",
+            str(p),
+            "--scene",
+            "cervical",
+            "--out",
+            str(d / "x.nc"),
+            "--summary",
+            str(d / "x.csv"),
+            "--quiet",
+        ]
+    )
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert msg in err and len(err.strip().splitlines()) == 1
+
+
+def test_map_input_reads_pixels(tmp_path):
+    from brushmap.inference.inputs import read_input
+
+    ds = xr.Dataset(
+        {
+            "qs_force_N": (("y", "x"), np.array([[1e-12, np.nan, 2e-12], [3e-12, 4e-12, 5e-12]])),
+            "label": (("y", "x"), np.array([["a", "b", "c"], ["d", "e", "f"]], dtype=object)),
+        },
+        coords={"y": [0, 1], "x": [0, 1, 2]},
+    )
+    p = tmp_path / "m.nc"
+    ds.to_netcdf(p, engine="h5netcdf")
+    inp = read_input(p, FEATS)
+    assert inp.shape == (2, 3) and len(inp.features) == 6
+    np.testing.assert_array_equal(inp.carried["label"], list("abcdef"))
+    assert np.isnan(inp.features["qs_force_N"][1]) and inp.features["hf_amplitude_m"].isna().all()

@@ -1,0 +1,92 @@
+"""The PyTensor steady route against the project's NumPy route (features.scene_features)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from brushmap.data.params import cell_params_from_table
+from brushmap.data.population import make_population
+from brushmap.forward.cantilever import beam_properties
+from brushmap.forward.features import scene_features
+from brushmap.forward.quasistatic import quasistatic_response
+from brushmap.inference.steady_pt import check_stage_one, steady_constants, steady_features
+from brushmap.scene import load_scene
+
+
+@pytest.fixture(scope="module")
+def population():
+    scene = load_scene("cervical")
+    df = make_population(scene, 2000, 11, noisy=False)
+    cell = cell_params_from_table(df.drop(columns=["label"]), scene.cell, allow_extra=True)
+    return scene, cell
+
+
+def _args(cell):
+    return (
+        cell.effective_brush_modulus_Pa,
+        cell.brush_length_m,
+        cell.e0_Pa,
+        cell.e1_Pa,
+        cell.alpha_per_s,
+    )
+
+
+def test_population_never_reaches_stage_two(population):
+    scene, cell = population
+    p = scene.protocol
+    qs = quasistatic_response(
+        cell,
+        beam_properties(scene.cantilever),
+        np.array([p.record_s]),
+        step_m=p.step_m,
+        velocity_m_per_s=p.velocity_m_per_s,
+    )
+    assert np.all(qs.stage == 1) and np.all(qs.n_switches == 0)
+    sigma = qs.final_force_N / beam_properties(scene.cantilever).contact_area_m2
+    assert sigma.max() < 0.5 * np.nanmin(cell.stage_operators().critical_stress_Pa)
+    c = steady_constants(scene)
+    assert not check_stage_one(*_args(cell), cell.critical_brush_strain, c).any()
+    # the check does fire: a critical strain far below the cell strain
+    assert check_stage_one(*_args(cell), np.full(cell.n_cells, 1e-6), c).all()
+
+
+def test_numpy_version_equals_project_route(population):
+    scene, cell = population
+    ref = scene_features(scene, cell, "steady")
+    got = steady_features(*_args(cell), steady_constants(scene))
+    for k, v in ref.items():
+        np.testing.assert_allclose(got[k], v, rtol=1e-10, atol=0, err_msg=k)
+
+
+def test_pytensor_graph_equals_project_route(population):
+    import pytensor
+    import pytensor.tensor as pt
+
+    scene, cell = population
+    ref = scene_features(scene, cell, "steady")
+    vs = [pt.dvector(n) for n in ("K", "lb", "e0", "e1", "a")]
+    g = steady_features(*vs, steady_constants(scene), xp=pt)
+    f = pytensor.function(vs, list(g.values()))
+    for k, v in zip(g, f(*_args(cell)), strict=True):
+        rel = np.max(np.abs(v - ref[k]) / np.abs(ref[k]))
+        assert rel <= 1e-10, (k, rel)
+
+
+def test_gradient_matches_finite_difference():
+    import pytensor
+    import pytensor.tensor as pt
+
+    scene = load_scene("cervical")
+    c = steady_constants(scene)
+    x = pt.dvector("x")
+    feats = steady_features(*[pt.exp(x[i]) for i in range(5)], c, xp=pt)
+    out = pt.log(feats["hf_amplitude_m"]) + feats["hf_phase_rad"] + pt.log(feats["qs_force_N"])
+    fg = pytensor.function([x], [out, pytensor.grad(out, x)])
+    x0 = np.log([700.0, 2.4e-6, 230.0, 210.0, 0.125])
+    _, g = fg(x0)
+    h = 1e-6
+    fd = np.array([(fg(x0 + h * e)[0] - fg(x0 - h * e)[0]) / (2 * h) for e in np.eye(5)])
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-8)
+    # the brush length cancels at fixed K = λE_b (identifiability finding)
+    assert abs(g[1]) < 1e-8 * np.abs(g).max()
