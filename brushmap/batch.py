@@ -24,15 +24,20 @@ the final output has been written (unless kept).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import os
 import platform
 import shutil
+import signal
 import sys
+import threading
 import time
-from collections.abc import Callable, Sequence
+import uuid
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +46,18 @@ import pandas as pd
 
 from .data.io import atomic_path
 
-__all__ = ["BatchError", "file_checksum", "map_chunks", "run_dir_for", "write_run_log"]
+__all__ = [
+    "BatchError",
+    "check_scheduler",
+    "deferred_interrupts",
+    "file_checksum",
+    "finish_run_dir",
+    "map_chunks",
+    "run_dir_for",
+    "write_run_log",
+]
+
+log = logging.getLogger(__name__)
 
 
 class BatchError(ValueError):
@@ -77,9 +93,13 @@ def _save(result: Any, stem: Path) -> None:
             result.to_netcdf(tmp, engine="h5netcdf")
     elif isinstance(result, dict):
         path = stem.with_suffix(".npz")
+        arrays = {str(k): np.asarray(v) for k, v in result.items()}
+        bad = [k for k, v in arrays.items() if v.dtype.hasobject]
+        if bad:  # would need pickles to store, and pickles are never loaded
+            raise TypeError(f"chunk result {bad[0]!r} has object dtype and cannot be stored")
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
-                np.savez(f, **{k: np.asarray(v) for k, v in result.items()})
+                np.savez(f, **arrays)
     else:
         raise TypeError(f"chunk result of type {type(result).__name__} cannot be stored")
 
@@ -100,47 +120,206 @@ def _load(stem: Path) -> Any | None:
     return None
 
 
-def _prepare_run_dir(run_dir: Path, manifest: dict) -> None:
+def _manifest_text(manifest: dict) -> str:
+    return json.dumps(manifest, sort_keys=True, default=str)
+
+
+def _check_run_dir(run_dir: Path, manifest: dict) -> bool:
+    """Check an existing run folder against the manifest; True if it exists and matches.
+
+    Raises :class:`BatchError` (naming the folder) if it is not a run folder or
+    belongs to a different run.
+    """
+    if not run_dir.exists():
+        return False
     man_path = run_dir / "manifest.json"
-    text = json.dumps(manifest, sort_keys=True, default=str)
-    if run_dir.exists():
-        if not man_path.exists():
-            raise BatchError(
-                f"{run_dir}: exists but is not a brushmap run folder "
-                "(no manifest.json); remove it or choose another --run-dir"
-            )
-        old = man_path.read_text()
-        if old != text:
-            raise BatchError(
-                f"{run_dir}: holds an unfinished run of a different command or "
-                "input; remove it to start afresh"
-            )
-        return
+    if not run_dir.is_dir() or not man_path.is_file():
+        raise BatchError(
+            f"{run_dir}: exists but is not a brushmap run folder "
+            "(no manifest.json); remove it or choose another --run-dir"
+        )
+    text = _manifest_text(manifest)
+    old = man_path.read_text(errors="replace")
+    if old != text:
+        try:
+            old_d = json.loads(old)
+            new_d = json.loads(text)
+            keys = sorted(k for k in set(old_d) | set(new_d) if old_d.get(k) != new_d.get(k))
+            what = f" (differs in {', '.join(k.lstrip('_') for k in keys)})" if keys else ""
+        except (ValueError, AttributeError):
+            what = " (its manifest.json is unreadable)"
+        raise BatchError(
+            f"{run_dir}: holds an unfinished run of a different command or input{what}; "
+            "remove it to start afresh"
+        )
+    return True
+
+
+def _create_run_dir(run_dir: Path, manifest: dict) -> None:
     run_dir.mkdir(parents=True)
-    with atomic_path(man_path) as tmp:
-        tmp.write_text(text)
+    with atomic_path(run_dir / "manifest.json") as tmp:
+        tmp.write_text(_manifest_text(manifest))
+
+
+def _chunk_stem(run_dir: Path, i: int) -> Path:
+    return run_dir / f"chunk-{i:06d}"
+
+
+def _load_finished(run_dir: Path, n: int, results: list[Any]) -> list[int]:
+    """Fill ``results`` from the run folder's chunk files; return the chunks still to do.
+
+    Temporary files of a killed run (``*.part``) are removed; a chunk file that
+    cannot be read is removed and its chunk recomputed.
+    """
+    for tmp in run_dir.glob(".*.part"):
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+    todo = []
+    for i in range(n):
+        stem = _chunk_stem(run_dir, i)
+        try:
+            r = _load(stem)
+        except Exception:  # corrupt chunk file: recompute it
+            log.warning("%s: unreadable chunk file, recomputing chunk %d", run_dir, i)
+            for suf in (".parquet", ".nc", ".npz"):
+                with contextlib.suppress(OSError):
+                    stem.with_suffix(suf).unlink()
+            r = None
+        if r is None:
+            todo.append(i)
+        else:
+            results[i] = r
+    return todo
 
 
 # --------------------------------------------------------------------------- schedulers
+_REMOTE = ("tcp://", "tls://", "inproc://")
+
+
+def check_scheduler(scheduler: str) -> str:
+    """Validate a ``--scheduler`` value (``local``, ``sync`` or an address); return it."""
+    if scheduler in ("local", "sync"):
+        return scheduler
+    if scheduler.startswith(_REMOTE):
+        rest = scheduler.split("://", 1)[1]
+        if scheduler.startswith("inproc://") or (
+            rest.rpartition(":")[0] and rest.rpartition(":")[2].isdigit()
+        ):
+            return scheduler
+        raise BatchError(f"--scheduler {scheduler}: expected an address tcp://host:port")
+    raise BatchError(f"--scheduler {scheduler!r}: expected local, sync or tcp://host:port")
+
+
+def _connect_timeout() -> str:
+    return os.environ.get("BRUSHMAP_CONNECT_TIMEOUT", "5s")
+
+
 def _client(scheduler: str, n_workers: int | None):
     from dask.distributed import Client, LocalCluster
 
     if scheduler == "local":
         n = n_workers or os.cpu_count() or 1
-        cluster = LocalCluster(
-            n_workers=n,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            silence_logs=logging.ERROR,
-        )
-        return Client(cluster), cluster
-    if scheduler.startswith(("tcp://", "tls://", "inproc://")):
+        with warnings.catch_warnings():
+            # its HTTP server (health checks) falls back from a busy port 8787 with a warning
+            warnings.filterwarnings("ignore", message="Port .* is already in use")
+            cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                # task errors come back through their futures; worker logs (shutdown races,
+                # duplicated task tracebacks) would break the one-line error of the CLI
+                silence_logs=logging.CRITICAL,
+            )
         try:
-            return Client(scheduler, timeout="10s"), None
-        except (OSError, TimeoutError) as e:
-            raise BatchError(f"--scheduler {scheduler}: cannot connect ({e})") from None
-    raise BatchError(f"--scheduler {scheduler!r}: expected local, sync or tcp://host:port")
+            return Client(cluster), cluster
+        except BaseException:
+            cluster.close()
+            raise
+    try:
+        return Client(scheduler, timeout=_connect_timeout()), None
+    except Exception as e:  # OSError (refused, timed out, unknown host), ValueError (address)
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise BatchError(f"--scheduler {scheduler}: cannot connect ({msg})") from None
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """Turn SIGTERM into KeyboardInterrupt while a batch runs (main thread only), so a
+    job manager's ``kill`` closes the cluster and keeps the finished chunks."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except (ValueError, OSError):  # not allowed here (embedded interpreter)
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+@contextlib.contextmanager
+def _blas_threads() -> Iterator[None]:
+    """In-process chunks run with single-threaded BLAS, like the Dask workers (which
+    start with ``OPENBLAS_NUM_THREADS=1``): the same arithmetic on every scheduler, and
+    no thread oversubscription on the small per-cell matrices (``expm`` of the exact
+    route ran 19× slower with OpenBLAS threads on a loaded 2-core machine).
+    ``BRUSHMAP_BLAS_THREADS`` overrides the limit."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
+        yield
+        return
+    n = os.environ.get("BRUSHMAP_BLAS_THREADS", "1")
+    try:
+        limit = max(1, int(n))
+    except ValueError:
+        raise BatchError(f"BRUSHMAP_BLAS_THREADS={n!r}: expected a whole number ≥ 1") from None
+    with threadpool_limits(limits=limit, user_api="blas"):
+        yield
+
+
+@contextlib.contextmanager
+def deferred_interrupts() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM until the block ends (main thread only), then act on them.
+
+    For short writes: an interrupt inside a writer (``zipfile``, pyarrow) can surface
+    as an unrelated ValueError (e.g. "Can't close the ZIP file while there is an
+    open writing handle") instead of KeyboardInterrupt; deferred, the write
+    completes or fails on its own and the interrupt follows as itself.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+
+    def hold(signum, frame):
+        pending.append(signum)
+
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    try:
+        old = {s: signal.signal(s, hold) for s in sigs}
+    except (ValueError, OSError):  # pragma: no cover - no signals here
+        yield
+        return
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        for s in dict.fromkeys(pending):
+            h = old[s]
+            if callable(h):
+                h(s, None)
+            elif h == signal.SIG_DFL:
+                signal.raise_signal(s)
 
 
 def map_chunks(
@@ -159,54 +338,143 @@ def map_chunks(
     Parameters
     ----------
     fn
-        A module-level (picklable) pure function of one chunk.
+        A module-level (picklable) pure function of one chunk. Its result is a
+        DataFrame, an xarray Dataset or a dict of arrays (what a run folder stores).
     chunks
         The chunk arguments (small: cell index ranges plus what ``fn`` needs).
     scheduler
-        ``sync``, ``local`` or a scheduler address.
+        ``sync``, ``local`` or a scheduler address (``tcp://host:port``).
     run_dir, manifest
-        Resumable run folder and the fingerprint of the run (required together).
+        Resumable run folder and the fingerprint of the run. The stored manifest
+        also records ``fn`` and the number of chunks, so a rerun with another
+        chunking or task is refused rather than mixed.
     progress
         ``progress(iterable, total=, desc=)`` wrapper (a tqdm bar) or None.
+    n_workers
+        Workers of the embedded LocalCluster (default: one per core, at most one
+        per chunk to do).
+
+    Raises
+    ------
+    BatchError
+        Bad ``scheduler``, unreachable scheduler, a run folder that is not one or
+        that belongs to another run. Nothing is written in these cases.
     """
+    check_scheduler(scheduler)
     n = len(chunks)
     results: list[Any] = [None] * n
     todo = list(range(n))
+    full_manifest = None
+    resuming = False
     if run_dir is not None:
-        _prepare_run_dir(run_dir, manifest or {})
-        todo = []
-        for i in range(n):
-            r = _load(run_dir / f"chunk-{i:06d}")
-            if r is None:
-                todo.append(i)
-            else:
+        run_dir = Path(run_dir)
+        full_manifest = {
+            **(manifest or {}),
+            "_task": f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', fn)}",
+            "_n_chunks": n,
+        }
+        resuming = _check_run_dir(run_dir, full_manifest)
+        if resuming:
+            todo = _load_finished(run_dir, n, results)
+        if not todo:
+            return results
+
+    use_cluster = scheduler != "sync" and not (scheduler == "local" and len(todo) <= 1)
+    client = cluster = None
+    created = False
+    with _sigterm_as_interrupt():
+        try:
+            if use_cluster:
+                nw = n_workers or min(os.cpu_count() or 1, len(todo))
+                client, cluster = _client(scheduler, nw)
+            if run_dir is not None and not resuming:
+                _create_run_dir(run_dir, full_manifest)
+                created = True
+
+            def done(i: int, r: Any) -> None:
                 results[i] = r
+                if run_dir is not None:
+                    with deferred_interrupts():
+                        _save(r, _chunk_stem(run_dir, i))
 
-    def done(i: int, r: Any) -> None:
-        results[i] = r
-        if run_dir is not None:
-            _save(r, run_dir / f"chunk-{i:06d}")
+            bar = progress if progress is not None else (lambda it, **kw: it)
+            if client is None:
+                with _blas_threads():
+                    for i in bar(todo, total=len(todo), desc=desc):
+                        done(i, fn(chunks[i]))
+            else:
+                _run_on_client(client, fn, chunks, todo, done, bar, desc, scheduler)
+        except BaseException:
+            # a failure or interrupt before any chunk finished leaves nothing behind;
+            # after some chunks the folder keeps them for the rerun
+            if created and saved_count(run_dir) == 0:
+                shutil.rmtree(run_dir, ignore_errors=True)
+            if client is not None:
+                # shutting down mid-run makes distributed and tornado log tracebacks of
+                # their own (cancelled gathers, closed comms): keep the error to one line
+                with _quiet_loggers("tornado", "tornado.application", "distributed", "asyncio"):
+                    _close(client, cluster)
+                client = cluster = None
+            raise
+        finally:
+            _close(client, cluster)
+    return results
 
-    bar = progress if progress is not None else (lambda it, **kw: it)
-    if scheduler == "sync" or (scheduler == "local" and len(todo) <= 1) or not todo:
-        for i in bar(todo, total=len(todo), desc=desc):
-            done(i, fn(chunks[i]))
-        return results
+
+@contextlib.contextmanager
+def _quiet_loggers(*names: str) -> Iterator[None]:
+    loggers = [logging.getLogger(n) for n in names]
+    old = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for lg, lvl in zip(loggers, old, strict=True):
+            lg.setLevel(lvl)
+
+
+def saved_count(run_dir: Path | None) -> int:
+    """Number of finished chunk files in a run folder."""
+    if run_dir is None or not Path(run_dir).is_dir():
+        return 0
+    return sum(1 for p in Path(run_dir).glob("chunk-*") if p.suffix in (".parquet", ".nc", ".npz"))
+
+
+def _run_on_client(client, fn, chunks, todo, done, bar, desc, scheduler) -> None:
     from dask.distributed import as_completed
 
-    client, cluster = _client(scheduler, n_workers)
+    tag = uuid.uuid4().hex[:12]
+    name = "".join(c if c.isalnum() else "-" for c in desc).strip("-") or "chunk"
+    futs = {
+        client.submit(fn, chunks[i], key=f"brushmap-{name}-{tag}-{i}", pure=False): i for i in todo
+    }
+    # with_results: results are gathered on the client's loop thread, so the main
+    # thread only waits on a queue and Ctrl-C interrupts it cleanly
+    pairs = as_completed(futs, with_results=True, raise_errors=True)
     try:
-        futs = {
-            client.submit(fn, chunks[i], key=f"brushmap-{desc}-{i}-{os.getpid()}", pure=False): i
-            for i in todo
-        }
-        for fut in bar(as_completed(futs), total=len(futs), desc=desc):
-            done(futs[fut], fut.result())
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-    return results
+        for fut, r in bar(pairs, total=len(futs), desc=desc):
+            done(futs[fut], r)
+    except ImportError as e:
+        raise BatchError(
+            f"--scheduler {scheduler}: the workers cannot import the task "
+            f"({e}); install brushmap in the workers' environment"
+        ) from None
+
+
+def _close(client, cluster) -> None:
+    """Close the client and the embedded cluster; a second Ctrl-C does not skip the cluster."""
+    for obj in (client, cluster):
+        if obj is None:
+            continue
+        try:
+            obj.close()
+        except KeyboardInterrupt:
+            with contextlib.suppress(Exception):
+                obj.close()
+            raise
+        except Exception:  # pragma: no cover - best effort on shutdown
+            log.debug("closing %r failed", obj, exc_info=True)
 
 
 def finish_run_dir(run_dir: Path | None, keep: bool = False) -> None:

@@ -49,9 +49,11 @@ FloatArray = NDArray[np.float64]
 __all__ = [
     "BeamProperties",
     "DQMBeam",
+    "StableBeam",
     "beam_properties",
     "clamped_free_roots",
     "dqm_beam",
+    "dqm_beam_stable",
     "dqm_grid",
     "dqm_weights",
     "natural_frequencies",
@@ -240,6 +242,102 @@ def dqm_beam(n_points: int) -> DQMBeam:
         b_per_EI=b_per_EI,
         cond_boundary=float(np.linalg.cond(Rb)),
         cond_K=float(np.linalg.cond(K)),
+    )
+
+
+@dataclass(frozen=True)
+class StableBeam:
+    """The DQM beam for time integration: relative coordinates, spurious modes static.
+
+    With w = w₀·1 + w_r (rigid base motion plus bending; K·1 + g₀ = 0) and the
+    real Schur form K = U T Uᵀ ordered so that T₁₁ holds the n₁ real positive
+    eigenvalues, the modal coordinates y₁ = U₁ᵀw_r obey
+
+        m ÿ₁ + γẏ₁ + (EI/l⁴) K y₁ = r F_in + (g_P/l) P,   F_in = −m ẅ₀ − γ ẇ₀,
+        u = w_tip − w₀ = a·y₁ + ρ (l⁴/EI) F_in + b P,
+
+    where the spurious coordinates y₂ (complex or non-positive (βl)⁴) are held at
+    their static value T₂₂ y₂ = U₂ᵀ[(l⁴/EI) F_in 1 + (l³/EI) g_P P] and folded
+    into r, g_P, ρ and b. The rigid-body inertia m ẅ₀ acts on every degree of
+    freedom (it is in F_in), so only the relative inertia of modes the grid does
+    not resolve is dropped; statics are exact.
+
+    Attributes
+    ----------
+    K : (n₁, n₁) T₁₁, multiplied by EI/l⁴.
+    r : (n₁,) load vector of the inertial line load F_in.
+    gP : (n₁,) coupling of the tip load P, multiplied by 1/l.
+    a : (n₁,) bending deflection per modal coordinate.
+    one : (n₁,) U₁ᵀ1, the rigid translation in modal coordinates (initial conditions).
+    rho : bending deflection per (l⁴/EI) F_in (static feed-through of y₂).
+    b_per_EI : bending deflection per tip load, times EI/l³.
+    n_static : number of spurious eigenvalues held static.
+    """
+
+    n_points: int
+    K: FloatArray
+    r: FloatArray
+    gP: FloatArray
+    a: FloatArray
+    one: FloatArray
+    rho: float
+    b_per_EI: float
+    n_static: int
+    cond_K: float
+
+    @property
+    def n_dof(self) -> int:
+        return int(self.K.shape[0])
+
+
+@lru_cache(maxsize=64)
+def dqm_beam_stable(n_points: int) -> StableBeam:
+    """The condensed DQM beam of :func:`dqm_beam` in the stable form of :class:`StableBeam`.
+
+    The δ-free collocation K is not symmetric. For N ≥ 11 a few of its
+    eigenvalues (βl)⁴ come in complex pairs (N = 11: one pair, 21: two, 41:
+    four); as modes of m ẅ + γẇ + (EI/l⁴)Kw they grow like
+    exp(√(EI/ml⁴)·|Im √λ|·t) ≈ exp(10⁵…10⁸ s⁻¹ · t), far faster than γ/2m damps,
+    so a time integration of the raw system (Eqs. 22–24) diverges for N ≥ 11.
+    The physical eigenvalues are real and accurate (:func:`natural_frequencies`).
+    The orthogonal Schur basis avoids an ill-conditioned eigenvector basis.
+    For N ≤ 9 nothing is held static and the system equals the raw one.
+    """
+    import scipy.linalg
+
+    raw = dqm_beam(n_points)
+    n = raw.K.shape[0]
+
+    def good(re: float, im: float) -> bool:
+        return bool(abs(im) <= 1e-8 * abs(re) and re > 0)
+
+    T, U, n1 = scipy.linalg.schur(raw.K, output="real", sort=good)
+    U1, U2 = U[:, :n1], U[:, n1:]
+    T11, T12, T22 = T[:n1, :n1], T[:n1, n1:], T[n1:, n1:]
+    one = np.ones(n)
+    r = U1.T @ one
+    gP = U1.T @ raw.gP
+    a = U1.T @ raw.a
+    rho, b_per_EI = 0.0, raw.b_per_EI
+    if n1 < n:
+        S1 = np.linalg.solve(T22, U2.T @ one)
+        SP = np.linalg.solve(T22, U2.T @ raw.gP)
+        r = r - T12 @ S1
+        gP = gP - T12 @ SP
+        a2 = U2.T @ raw.a
+        rho = float(a2 @ S1)
+        b_per_EI = raw.b_per_EI + float(a2 @ SP)
+    return StableBeam(
+        n_points=n_points,
+        K=T11,
+        r=r,
+        gP=gP,
+        a=a,
+        one=U1.T @ one,
+        rho=rho,
+        b_per_EI=b_per_EI,
+        n_static=int(n - n1),
+        cond_K=float(np.linalg.cond(T11)),
     )
 
 

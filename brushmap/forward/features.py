@@ -33,7 +33,15 @@ from numpy.typing import NDArray
 from ..scene import Protocol, Scene, protocol_features, sweep_feature_names
 from .cantilever import beam_properties
 from .cell import CellParams
-from .dynamic import Drive, Signals, beam_coefficients, exact_lti, reference, steady_state
+from .dynamic import (
+    Drive,
+    RouteError,
+    Signals,
+    beam_coefficients,
+    exact_lti,
+    reference,
+    steady_state,
+)
 from .quasistatic import quasistatic_response, relaxation_closed_form
 
 FloatArray = NDArray[np.float64]
@@ -125,7 +133,40 @@ def drives(p: Protocol) -> list[Drive]:
     ]
 
 
-def _steady_spectral(cell: CellParams, scene: Scene, qs_stage: NDArray) -> list[dict]:
+def _check_no_dithered_switch(
+    ops,
+    qs_stage: NDArray,
+    qs_force: FloatArray,
+    U,
+    omega: float,
+    amplitude_m: float,
+    contact_area_m2: float,
+) -> None:
+    """The steady route linearises about the stage at t = T; refuse cells whose stress
+    swings across the critical stress there (the two-stage law switches every period)."""
+    sc = ops.critical_stress_Pa
+    two = np.isfinite(sc)
+    if not two.any():
+        return
+    idx = np.arange(qs_stage.shape[0])
+    p1, q0, q1 = ops.p1_s[qs_stage, idx], ops.q0_Pa[qs_stage, idx], ops.q1_Pa_s[qs_stage, idx]
+    E = (q0 + 1j * omega * q1) / (1 + 1j * omega * p1)
+    sigma_amp = np.abs(E * (U + amplitude_m)) / ops.total_length_m
+    sigma_T = qs_force / contact_area_m2
+    bad = two & (np.abs(sigma_T - sc) <= sigma_amp)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise RouteError(
+            f"steady route: cell {i}'s stress ({sigma_T[i]:.4g} ± {sigma_amp[i]:.3g} Pa) dithers "
+            f"across its critical stress {sc[i]:.4g} Pa, so its brush switches stage every "
+            f"period ({int(bad.sum())} such cells); the steady route cannot represent that — "
+            "use --route exact"
+        )
+
+
+def _steady_spectral(
+    cell: CellParams, scene: Scene, qs_stage: NDArray, qs_force: FloatArray | None = None
+) -> list[dict]:
     p = scene.protocol
     bp = beam_properties(scene.cantilever)
     ops = cell.stage_operators()
@@ -137,6 +178,10 @@ def _steady_spectral(cell: CellParams, scene: Scene, qs_stage: NDArray) -> list[
     for j, fd in enumerate(freqs):
         ss = steady_state(ops, qs_stage, coeffs, j, bp.contact_area_m2, p.dither_amplitude_m)
         U, sp, c = ss["U"], ss["pole_per_s"], ss["transient_m"]
+        if qs_force is not None:
+            _check_no_dithered_switch(
+                ops, qs_stage, qs_force, U, 2 * np.pi * fd, p.dither_amplitude_m, bp.contact_area_m2
+            )
         kf = int(round(fd * p.record_s))
         r = np.exp(sp / fs)
         rn = np.exp(sp * n / fs)
@@ -204,7 +249,9 @@ def scene_features(
             cell, bp, np.array([p.record_s]), step_m=p.step_m, velocity_m_per_s=p.velocity_m_per_s
         )
         spectral = (
-            _steady_spectral(cell, scene, (qs.stage - 1).astype(np.int64)) if need_dynamic else []
+            _steady_spectral(cell, scene, (qs.stage - 1).astype(np.int64), qs.final_force_N)
+            if need_dynamic
+            else []
         )
         if not need_dynamic:
             return {"qs_force_N": qs.final_force_N}
@@ -212,8 +259,9 @@ def scene_features(
         return {k: feats[k] for k in wanted}
     if not need_dynamic:
         # quasi-static channels only: the closed form on every route (no dynamic solve)
-        qs = quasistatic_response(cell, bp, np.array([p.record_s]), step_m=p.step_m,
-                                  velocity_m_per_s=p.velocity_m_per_s)
+        qs = quasistatic_response(
+            cell, bp, np.array([p.record_s]), step_m=p.step_m, velocity_m_per_s=p.velocity_m_per_s
+        )
         return {"qs_force_N": qs.final_force_N}
     spectral, qs_force = [], None
     for i, dr in enumerate(drives(p)):

@@ -1,0 +1,99 @@
+"""Forward-model throughput: steady route, exact LTI and its speed-up over the reference.
+
+Run as ``python benchmarks/bench_forward.py`` (prints Markdown); :func:`run` returns
+the figures as a DataFrame (columns figure, value, unit, note).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+
+
+def _cells(n: int, seed: int = 0):
+    from brushmap.forward.cell import CellParams
+
+    rng = np.random.default_rng(seed)
+    ln = lambda m, s=0.25: m * np.exp(s * rng.standard_normal(n))  # noqa: E731
+    return CellParams.from_arrays(
+        brush_density_per_m2=ln(300e12),
+        brush_stiffness_N_per_m=ln(0.01),
+        brush_length_m=ln(2.4e-6),
+        area_ratio=1e-4,
+        cell_length_m=8e-6,
+        e0_Pa=ln(230.0, 0.6),
+        e1_Pa=ln(210.0, 0.6),
+        alpha_per_s=ln(0.125),
+    )
+
+
+def _best(fn, repeats: int = 3) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def run(quick: bool = False) -> pd.DataFrame:
+    """Steady cells/s (1e5 cells), exact cells/s (default record) and speed-up over reference."""
+    from brushmap.forward.dynamic import exact_lti, reference
+    from brushmap.forward.features import drives, scene_features
+    from brushmap.scene import load_scene
+
+    scene = load_scene("force-clamp")
+    rows = []
+    n = 100_000
+    cells = _cells(n)
+    scene_features(scene, cells.take(np.arange(10)), "steady")
+    t = _best(lambda: scene_features(scene, cells, "steady"))
+    rows.append(("steady cells/s (1e5 cells, one call)", n / t, "cells/s", f"{t:.3f} s"))
+    m = 64 if quick else 256
+    c = _cells(m, 1)
+    scene_features(scene, c.take(np.arange(2)), "exact")
+    t = _best(lambda: scene_features(scene, c, "exact"), 1 if quick else 2)
+    rows.append((f"exact cells/s ({m} cells, 8 s at 2 kHz, N=9)", m / t, "cells/s", f"{t:.2f} s"))
+    # reference at equal accuracy: adaptive Radau on the ring-down (4 ms) vs exact
+    one = c.take(np.arange(1))
+    dr = replace(drives(scene.protocol)[0], record_s=0.004)
+    ex = exact_lti(one, scene.cantilever, dr, quasistatic=False)
+    t_ex = _best(lambda: exact_lti(one, scene.cantilever, dr, quasistatic=False))
+    t0 = time.perf_counter()
+    r = reference(one, scene.cantilever, dr, rtol=1e-6, quasistatic=False)
+    t_ref = time.perf_counter() - t0
+    err = float(np.max(np.abs(r.u_dynamic_m - ex.u_dynamic_m)) / np.max(np.abs(ex.u_dynamic_m)))
+    rows.append(
+        (
+            "exact speed-up over adaptive reference (4 ms record, rtol=1e-6)",
+            t_ref / t_ex,
+            "x",
+            f"reference {t_ref:.1f} s vs exact {t_ex * 1e3:.1f} ms; reference error {err:.1e}",
+        )
+    )
+    full = drives(scene.protocol)[0]
+    t_fx = _best(lambda: reference(one, scene.cantilever, full, method="fixed"))
+    t_e8 = _best(lambda: exact_lti(one, scene.cantilever, full))
+    rows.append(
+        (
+            "fixed-step Radau (m from rtol=1e-8) vs exact, full 8 s record, 1 cell",
+            t_fx / t_e8,
+            "x time",
+            f"{t_fx * 1e3:.0f} ms vs {t_e8 * 1e3:.0f} ms",
+        )
+    )
+    return pd.DataFrame(rows, columns=["figure", "value", "unit", "note"])
+
+
+def markdown(df: pd.DataFrame) -> str:
+    lines = ["| figure | value | unit | note |", "|---|---|---|---|"]
+    for r in df.itertuples(index=False):
+        lines.append(f"| {r.figure} | {r.value:.4g} | {r.unit} | {r.note} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(markdown(run()))

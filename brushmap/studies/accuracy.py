@@ -1,0 +1,356 @@
+"""Error against run time: every solver route and its resolution knobs (MODEL.md §5).
+
+The report is a table of rows ``study, method, setting, metric, value,
+wall_time_s`` (wall time per cell). Studies are registered functions
+``study(quick: bool) -> DataFrame``; other subpackages add theirs through
+benchmark modules ``benchmarks/bench_<name>.py`` with ``run(out_dir, quick=False)``
+returning the same columns (``brushmap bench accuracy --with infer,classify``).
+
+Built-in studies
+----------------
+routes
+    For the representative cells (normal, cancerous, no brush, two-stage
+    dithering across ε_c) and each feature: the error against the converged
+    reference, exact LTI at N = 21 (Eqs. 19–24), of exact LTI at other N and
+    sampling rates, fixed-step Radau IIA at steps-per-sample m, adaptive Radau at
+    rtol (signal error on the first milliseconds, where it spends its steps),
+    and the steady-state fast path.
+closed-form
+    Quasi-static closed form (Eqs. 15–18 with the ramp) against the exact
+    route's A = 0 run: force at t = T and the largest relative force error after
+    the beam ring-down (t ≥ 10 ms).
+record
+    Cost of the record length T on the spectral features: error of
+    ``hf_amplitude_m``, ``lf_amplitude_m`` and ``peak_interval_Hz`` at T against
+    a 32 s record, and the wall time.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..forward.cantilever import beam_properties
+from ..forward.cell import CellParams
+from ..forward.dynamic import Drive, exact_lti, reference
+from ..forward.features import drives, scene_features
+from ..forward.quasistatic import quasistatic_response
+from ..scene import Scene
+from .stability import case_by_name, signal_features
+
+__all__ = ["COLUMNS", "STUDIES", "register", "run_report", "write_report"]
+
+COLUMNS = ["study", "method", "setting", "metric", "value", "wall_time_s"]
+FEATURES = ("qs_force_N", "hf_amplitude_m", "hf_phase_rad", "lf_amplitude_m", "peak_interval_Hz")
+
+#: name → study(quick) -> DataFrame with :data:`COLUMNS`.
+STUDIES: dict[str, Callable[[bool], pd.DataFrame]] = {}
+
+#: External benchmark modules (``--with``): name → path relative to the repository root.
+EXTERNAL = {"infer": "benchmarks/bench_infer.py", "classify": "benchmarks/bench_classify.py"}
+
+
+def register(name: str) -> Callable:
+    """Decorator: add a study to :data:`STUDIES`."""
+
+    def deco(fn: Callable[[bool], pd.DataFrame]) -> Callable[[bool], pd.DataFrame]:
+        STUDIES[name] = fn
+        return fn
+
+    return deco
+
+
+def _err(a: float, b: float, name: str) -> float:
+    if name == "hf_phase_rad":
+        return float(abs((a - b + math.pi) % (2 * math.pi) - math.pi))
+    if name == "peak_interval_Hz":
+        return float(abs(a - b))
+    return float(abs(a - b) / abs(b)) if b != 0 else float(abs(a - b))
+
+
+def _cells() -> dict[str, tuple[Scene, CellParams]]:
+    out = {}
+    for label, case in (
+        ("normal", "baseline"),
+        ("cancerous", "cancer"),
+        ("no-brush", "no-brush"),
+        ("two-stage", "two-stage-dither"),
+    ):
+        c = case_by_name(case)
+        out[label] = (c.scene(), c.cell_params())
+    return out
+
+
+def _timed(fn, *args, **kw):
+    t0 = time.perf_counter()
+    out = fn(*args, **kw)
+    return out, time.perf_counter() - t0
+
+
+def _rows(study, method, setting, errs, wall, cell):
+    return [
+        {
+            "study": study,
+            "method": method,
+            "setting": setting,
+            "metric": f"{k}|{cell}",
+            "value": v,
+            "wall_time_s": wall,
+        }
+        for k, v in errs.items()
+    ]
+
+
+@register("routes")
+def study_routes(quick: bool = False) -> pd.DataFrame:
+    """Error of every route and knob against exact LTI at N = 21, per cell and feature."""
+    rows: list[dict] = []
+    Ns = (5, 9, 13, 31) if not quick else (5, 9)
+    ms = (1, 4, 16, 64, 256) if not quick else (1, 16)
+    rtols = (1e-4, 1e-6) if not quick else (1e-4,)
+    for label, (scene, cell) in _cells().items():
+        if quick or label == "two-stage":
+            scene = scene.with_protocol(record_s=1.0)  # thousands of switches: shorter
+        dr = drives(scene.protocol)[0]
+        sig, w = _timed(exact_lti, cell, scene.cantilever, dr, dqm_points=21)
+        anchor = {k: float(v[0]) for k, v in signal_features(scene, sig).items()}
+        rows += _rows("routes", "exact", "N=21", dict.fromkeys(FEATURES, 0.0), w, label)
+
+        def feats_of(sig, scene=scene):
+            return {k: float(v[0]) for k, v in signal_features(scene, sig).items()}
+
+        def errs(f, anchor=anchor):
+            return {k: _err(f[k], anchor[k], k) for k in FEATURES}
+
+        for N in Ns:
+            s, w = _timed(exact_lti, cell, scene.cantilever, dr, dqm_points=N)
+            rows += _rows("routes", "exact", f"N={N}", errs(feats_of(s)), w, label)
+        for fs in (4000.0,) if not quick else ():
+            sc2 = scene.with_protocol(sample_rate_Hz=fs)
+            d2 = drives(sc2.protocol)[0]
+            a2, _ = _timed(exact_lti, cell, sc2.cantilever, d2, dqm_points=21)
+            s, w = _timed(exact_lti, cell, sc2.cantilever, d2, dqm_points=9)
+            f2, fa = feats_of(s, sc2), feats_of(a2, sc2)
+            e = {k: _err(f2[k], fa[k], k) for k in FEATURES}
+            rows += _rows("routes", "exact", f"N=9,fs={fs:g}", e, w, label)
+        for m in ms:
+            s, w = _timed(
+                reference,
+                cell,
+                scene.cantilever,
+                dr,
+                dqm_points=21,
+                method="fixed",
+                steps_per_sample=m,
+            )
+            rows += _rows("routes", "reference-fixed", f"N=21,m={m}", errs(feats_of(s)), w, label)
+        for N in (9, 21):
+            sc2 = scene.with_solver(dqm_points=N)
+            scene_features(sc2, cell, "steady")
+            f, w = _timed(scene_features, sc2, cell, "steady")
+            rows += _rows(
+                "routes", "steady", f"N={N}", errs({k: float(v[0]) for k, v in f.items()}), w, label
+            )
+        if label in ("normal", "two-stage"):
+            short = replace(dr, record_s=0.004)
+            ex = exact_lti(cell, scene.cantilever, short, dqm_points=9, quasistatic=False)
+            for rt in rtols:
+                r, w = _timed(
+                    reference,
+                    cell,
+                    scene.cantilever,
+                    short,
+                    dqm_points=9,
+                    rtol=rt,
+                    quasistatic=False,
+                )
+                e = float(np.max(np.abs(r.u_dynamic_m - ex.u_dynamic_m)))
+                e /= float(np.max(np.abs(ex.u_dynamic_m)))
+                rows.append(
+                    {
+                        "study": "routes",
+                        "method": "reference",
+                        "setting": f"N=9,rtol={rt:g},T=4ms",
+                        "metric": f"signal|{label}",
+                        "value": e,
+                        "wall_time_s": w,
+                    }
+                )
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+@register("closed-form")
+def study_closed_form(quick: bool = False) -> pd.DataFrame:
+    """Quasi-static closed form against the exact route's A = 0 run."""
+    rows = []
+    for label, (scene, cell) in _cells().items():
+        if label == "two-stage":
+            continue
+        p = scene.protocol
+        dr = Drive(p.step_m, p.velocity_m_per_s, 0.0, 0.0, p.record_s, p.sample_rate_Hz)
+        ex = exact_lti(cell, scene.cantilever, dr, dynamic=False, dqm_points=21)
+        bp = beam_properties(scene.cantilever)
+        t = dr.t_s
+        qs, w = _timed(
+            quasistatic_response,
+            cell,
+            bp,
+            t,
+            step_m=p.step_m,
+            velocity_m_per_s=p.velocity_m_per_s,
+            end_s=p.record_s,
+        )
+        late = t >= 10e-3
+        e_t = np.abs(qs.force_N[0, late] - ex.force_quasistatic_N[0, late])
+        e_t = float(np.max(e_t / np.abs(ex.force_quasistatic_N[0, late])))
+        e_T = _err(float(qs.final_force_N[0]), float(ex.final_force_quasistatic_N[0]), "qs")
+        for metric, v in (("qs_force_N", e_T), ("force_t>=10ms_max", e_t)):
+            rows.append(
+                {
+                    "study": "closed-form",
+                    "method": "closed-form",
+                    "setting": "vs exact N=21, A=0",
+                    "metric": f"{metric}|{label}",
+                    "value": v,
+                    "wall_time_s": w,
+                }
+            )
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+@register("record")
+def study_record(quick: bool = False) -> pd.DataFrame:
+    """Spectral features against record length T (anchor: a 32 s record), exact N = 9."""
+    scene, cell = _cells()["normal"]
+    Ts = (0.1, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0) if not quick else (0.1, 1.0, 8.0)
+    T_ref = 32.0 if not quick else 16.0
+    sa = scene.with_protocol(record_s=T_ref)
+    fa = scene_features(sa, cell, "exact")
+    rows = []
+    for T in Ts:
+        st = scene.with_protocol(record_s=T)
+        f, w = _timed(scene_features, st, cell, "exact")
+        for k in ("hf_amplitude_m", "lf_amplitude_m", "peak_interval_Hz"):
+            rows.append(
+                {
+                    "study": "record",
+                    "method": "exact",
+                    "setting": f"T={T:g}s",
+                    "metric": f"{k}|normal",
+                    "value": _err(float(f[k][0]), float(fa[k][0]), k),
+                    "wall_time_s": w,
+                }
+            )
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+# --------------------------------------------------------------------------- report
+def _external(name: str, root: Path, out_dir: Path, quick: bool) -> pd.DataFrame:
+    path = root / EXTERNAL[name]
+    if not path.is_file():
+        raise FileNotFoundError(f"--with {name}: {path} not found")
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(mod)
+    df = mod.run(out_dir, quick=quick)
+    missing = set(COLUMNS) - set(df.columns)
+    if missing:
+        raise ValueError(f"{path}: run() returned no columns {sorted(missing)}")
+    return df[COLUMNS]
+
+
+def run_report(
+    quick: bool = False,
+    studies: tuple[str, ...] | None = None,
+    with_: tuple[str, ...] = (),
+    out_dir: Path | None = None,
+    root: Path | None = None,
+) -> pd.DataFrame:
+    """Run the registered studies (and external benchmark modules) into one table."""
+    parts = [STUDIES[s](quick) for s in (studies or tuple(STUDIES))]
+    root = root or Path(__file__).resolve().parents[2]
+    for name in with_:
+        parts.append(_external(name, root, out_dir or Path("."), quick))
+    return pd.concat(parts, ignore_index=True)
+
+
+def markdown(df: pd.DataFrame) -> str:
+    """Per study: method × setting rows, worst error over cells per feature, time per cell."""
+    out = []
+    for study, g in df.groupby("study", sort=False):
+        g = g.copy()
+        g["feature"] = g["metric"].str.split("|").str[0]
+        piv = g.pivot_table(
+            index=["method", "setting"],
+            columns="feature",
+            values="value",
+            aggfunc="max",
+            sort=False,
+        )
+        wall = g.groupby(["method", "setting"], sort=False)["wall_time_s"].median()
+        piv.insert(0, "wall_time_s_per_cell", wall)
+        cols = list(piv.columns)
+        out.append(
+            f"### {study}\n\n(worst over cells; phase in rad, interval in Hz, else relative)\n"
+        )
+        out.append("| method | setting | " + " | ".join(cols) + " |")
+        out.append("|---|---|" + "---|" * len(cols))
+        for (m, s), row in piv.iterrows():
+            out.append(
+                f"| {m} | {s} | "
+                + " | ".join("" if pd.isna(v) else f"{v:.2g}" for v in row.to_numpy())
+                + " |"
+            )
+        out.append("")
+    return "\n".join(out)
+
+
+def plot(df: pd.DataFrame, path: Path, feature: str = "hf_amplitude_m") -> None:
+    """Log–log error vs wall time per cell, one curve per route (worst over cells)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = df[(df.study == "routes") & df.metric.str.startswith(feature + "|")]
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    for method, gm in g.groupby("method", sort=False):
+        agg = gm.groupby("setting", sort=False).agg(
+            err=("value", "max"), t=("wall_time_s", "median")
+        )
+        agg = agg.sort_values("t")
+        err = np.maximum(agg.err.to_numpy(), 1e-16)
+        ax.loglog(agg.t, err, "o-", label=method)
+        for s, x, y in zip(agg.index, agg.t, err, strict=True):
+            ax.annotate(s.replace("N=21,", ""), (x, y), fontsize=6)
+    r = df[(df.study == "routes") & (df.method == "reference")]
+    if len(r):
+        agg = r.groupby("setting", sort=False).agg(
+            err=("value", "max"), t=("wall_time_s", "median")
+        )
+        ax.loglog(agg.t, agg.err, "s--", label="reference (adaptive, 4 ms signal)")
+    ax.set_xlabel("wall time per cell [s]")
+    ax.set_ylabel(f"error of {feature} vs exact N=21 (worst cell)")
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_report(df: pd.DataFrame, out_dir: Path) -> dict[str, Path]:
+    """Write ``accuracy.csv``, ``accuracy.md`` and ``accuracy.png`` into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {k: out_dir / f"accuracy.{k}" for k in ("csv", "md", "png")}
+    df.to_csv(paths["csv"], index=False, float_format="%.6g")
+    paths["md"].write_text("# Error against run time\n\n" + markdown(df) + "\n")
+    plot(df, paths["png"])
+    return paths
