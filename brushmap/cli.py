@@ -78,6 +78,17 @@ def add_batch(p: argparse.ArgumentParser, chunk: int | None = None) -> None:
     g.add_argument("--keep-run", action="store_true", help="keep the run folder afterwards")
 
 
+def check_output(path: str | Path, suffixes: tuple[str, ...]) -> None:
+    """Fail before any work when an output path cannot be written."""
+    p = Path(path)
+    if p.suffix.lower() not in suffixes:
+        raise CLIError(f"{p}: output must end in {' or '.join(suffixes)}")
+    if not p.parent.is_dir():
+        raise CLIError(f"{p}: output folder {p.parent} does not exist")
+    if p.is_dir():
+        raise CLIError(f"{p}: is a folder, not a file")
+
+
 def cmd_features(args: argparse.Namespace) -> int:
     import time
 
@@ -87,6 +98,7 @@ def cmd_features(args: argparse.Namespace) -> int:
     from .tasks import features_chunk
 
     started = time.time()
+    check_output(args.out, (".csv", ".parquet"))
     scene = load_scene(args.scene)
     route = args.route or scene.solver.route
     if args.dqm_points:
@@ -144,6 +156,7 @@ def cmd_signals(args: argparse.Namespace) -> int:
     from .forward.features import drives, scene_signals
     from .scene import load_scene, scene_to_toml
 
+    check_output(args.out, (".nc",))
     scene = load_scene(args.scene)
     df, cell = _load_params(args.params, scene)
     route = args.route

@@ -534,7 +534,9 @@ def load_scene(name_or_path: str | Path) -> Scene:
                 f"{', '.join(BUILTIN_SCENES)}, or give a path to a .toml file"
             )
         try:
-            text = p.read_text()
+            text = p.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise SceneError(f"{p}: not a UTF-8 text file (a scene is TOML text)") from None
         except OSError as e:
             raise SceneError(f"{p}: cannot read scene file ({e.strerror or e})") from None
         src = str(p)

@@ -265,12 +265,6 @@ def test_unusable_paths_exit_2(capsys, tmp_path, what):
         assert_clean_failure(rc, lines, str(params), tmp_path, keep)
 
 
-@pytest.mark.xfail(
-    reason="data/io.py read_table: pandas reads a CSV whose every row has more fields than "
-    "the header by moving the first columns into the index, so the values land under the "
-    "wrong column names silently",
-    strict=False,
-)
 def test_uniformly_ragged_csv_exit_2(capsys, tmp_path):
     params = tmp_path / "params.csv"
     params.write_text("cell_id,alpha_per_s\nc0,1.0,1.0,2.0\nc1,1.0,1.0,2.0\n")
@@ -278,11 +272,6 @@ def test_uniformly_ragged_csv_exit_2(capsys, tmp_path):
     assert_clean_failure(rc, lines, str(params), tmp_path, {"params.csv"})
 
 
-@pytest.mark.xfail(
-    reason="cli.py cmd_features checks --out only when writing, after computing: the run "
-    "folder (.OUT.run, or the missing output folder itself) is left behind",
-    strict=False,
-)
 def test_bad_output_path_leaves_nothing(capsys, tmp_path):
     """A bad --out must fail before any work: no run folder, no temporary file."""
     params = tmp_path / "params.csv"
@@ -294,11 +283,6 @@ def test_bad_output_path_leaves_nothing(capsys, tmp_path):
     assert_clean_failure(rc, lines, "no-such-folder", tmp_path, {"params.csv"})
 
 
-@pytest.mark.xfail(
-    reason="forward: a double brush under a zero long brush (brush_density_per_m2 = 0, "
-    "short_brush_density_per_m2 > 0) computes 0*inf and prints a RuntimeWarning",
-    strict=False,
-)
 def test_zero_long_brush_with_short_brush_no_warning(tmp_path):
     params = tmp_path / "params.csv"
     pd.DataFrame(
@@ -454,11 +438,6 @@ def test_bad_scenes_exit_2(capsys, text):
             assert_clean_failure(rc, lines, str(scene), d, {"scene.toml", "params.csv"})
 
 
-@pytest.mark.xfail(
-    reason="scene.py load_scene: p.read_text() raises UnicodeDecodeError outside its "
-    "`except OSError`, so the message does not name the scene file",
-    strict=False,
-)
 @pytest.mark.parametrize("blob", [b"\x80", b"name = \xff\xfe", "name='é'".encode("latin-1")])
 def test_non_utf8_scene_exit_2(capsys, tmp_path, blob):
     scene = tmp_path / "scene.toml"

@@ -46,6 +46,9 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     tmp_p = Path(tmp)
     try:
         yield tmp_p
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp_p, 0o666 & ~umask)
         os.replace(tmp_p, path)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -81,13 +84,21 @@ def read_table(path: str | Path) -> pd.DataFrame:
         if suf == ".parquet":
             df = pd.read_parquet(path)
         elif suf == ".csv":
-            df = pd.read_csv(path)
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", pd.errors.ParserWarning)
+                df = pd.read_csv(path, index_col=False)
         else:
             raise InputError(f"{path}: expected a .csv or .parquet table")
     except InputError:
         raise
     except pd.errors.EmptyDataError:
         raise InputError(f"{path}: the file is empty") from None
+    except pd.errors.ParserWarning as e:
+        raise InputError(
+            f"{path}: rows have more fields than the header ({str(e).splitlines()[0]})"
+        ) from None
     except (ValueError, OSError, UnicodeDecodeError, pd.errors.ParserError) as e:
         raise InputError(f"{path}: cannot read as {suf[1:]} ({str(e).splitlines()[0]})") from None
     except Exception as e:  # pyarrow raises its own error types

@@ -102,6 +102,13 @@ def cell_params_from_table(
     kb2 = np.where(np.isnan(kb2), cols["brush_stiffness_N_per_m"], kb2)
     eps_c = cols["critical_brush_strain"]
     use_double = (cols["short_brush_density_per_m2"] > 0) & ~generic
+    orphan = use_double & ~((cols["brush_density_per_m2"] > 0) & (cols["brush_length_m"] > 0))
+    if orphan.any():
+        i = int(np.argmax(orphan))
+        raise ParamTableError(
+            f"{src}: column 'short_brush_density_per_m2', row {i}: a short brush needs a long "
+            "brush (brush_density_per_m2 > 0 and brush_length_m > 0) to form a double brush"
+        )
     if use_double.any():
         ls, ll = cols["short_brush_length_m"], cols["brush_length_m"]
         bad = use_double & ((ls <= 0) | (ls >= ll))

@@ -173,7 +173,10 @@ def quasistatic_response(
         b_, c0_, c1_ = beta[rows], c0[rows], c1[rows]
         ta_r, sa_r, sc_r = ta[rows], sa[rows], sc[rows]
         x = 0.5 * (lo + hi)
-        f = lambda tt: _sigma(tt, ta_r, sa_r, b_, c0_, c1_) - sc_r  # noqa: E731
+
+        def f(tt, ta_r=ta_r, sa_r=sa_r, b_=b_, c0_=c0_, c1_=c1_, sc_r=sc_r):
+            return _sigma(tt, ta_r, sa_r, b_, c0_, c1_) - sc_r
+
         flo = f(lo)
         for _it in range(100):
             fx = f(x)
