@@ -1,0 +1,65 @@
+"""``brushmap demo`` and ``brushmap report``: the main job and a lab's report of a map."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .cli import main, progress
+    from .studies.demo import run_demo
+
+    idx = run_demo(
+        args.out,
+        main,
+        quick=args.quick,
+        seed=args.seed,
+        progress=lambda it, **kw: progress(it, args=args, **kw),
+        quiet=True,
+    )
+    print(f"report: {idx}", file=sys.stderr)
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from .cli import main
+    from .studies.demo import map_report
+
+    idx = map_report(args.map, args.model, args.out, main)
+    print(f"report: {idx}", file=sys.stderr)
+    return 0
+
+
+def register(sub) -> None:
+    from .cli import add_common
+
+    p = sub.add_parser(
+        "demo",
+        help="the whole method on a simulated map, as an HTML report",
+        description="Simulate a 32x32 map of the cervical scene, train the classifier, classify "
+        "the map, infer posteriors, run the feature-importance study and the "
+        "error-vs-run-time table, and write DIR/index.html (about 5 minutes; "
+        "--quick: about 1 minute).",
+    )
+    p.add_argument("--out", type=Path, default=Path("demo"), help="output folder (default demo)")
+    p.add_argument("--quick", action="store_true", help="small budgets (used by the tests)")
+    p.add_argument("--seed", type=int, default=0)
+    add_common(p)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser(
+        "report",
+        help="HTML report of a map (simulated or measured)",
+        description="Classify a map with a trained model and write DIR/index.html with the "
+        "channels the map has, the mapping index, its ROC when the map carries a "
+        "truth, and the curve-quality flags of a measured map.",
+    )
+    p.add_argument("map", help="map (.nc) from simulate-map or read")
+    p.add_argument("--model", required=True, help="model from `brushmap train`")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    add_common(p)
+    p.set_defaults(func=cmd_report)

@@ -1,0 +1,582 @@
+"""The main job end to end (``brushmap demo``) and the report of a map (``brushmap report``).
+
+The demo runs the same commands a user would — ``simulate-map``, ``train``,
+``classify``, ``infer``, ``importance``, ``bench accuracy`` — in-process, into
+one folder, and assembles their outputs into ``index.html``:
+
+1. a 32×32 map of the ``cervical`` scene with a coherent cancerous region;
+2. a classifier trained on a synthetic population of the same scene;
+3. the mapping index over the map and its ROC curve against the truth;
+4. posterior inference on the whole map (posterior maps of λE_b) and per-cell
+   reports for a sample of cells;
+5. the feature-importance study on a small budget;
+6. the error-vs-run-time table of the solver routes.
+
+``--quick`` shrinks every budget (the tests run it); the figures of the full
+run are in the README.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from ..data.io import read_netcdf, read_table  # noqa: E402
+from .report import Figure, Section, write_report  # noqa: E402
+
+__all__ = ["DemoSettings", "run_demo", "map_report"]
+
+
+class DemoSettings:
+    """Budgets of the demo (full or quick)."""
+
+    def __init__(self, quick: bool = False, seed: int = 0) -> None:
+        self.quick = quick
+        self.seed = seed
+        self.shape = "16x16" if quick else "32x32"
+        self.n_train = 2000 if quick else 10000
+        self.train_extra = ["--candidates", "logistic-quadratic", "--folds", "3"] if quick else []
+        self.importance_n = 1500 if quick else 4000
+        self.importance_extra = ["--folds", "3", "--sweep", "none"] if quick else []
+        self.infer_sample = 2 if quick else 8
+        self.draws = 150 if quick else 500
+        self.tune = 150 if quick else 500
+        self.chains = 2 if quick else 4
+        self.fast_method = "laplace"
+
+
+def _plot_feature_maps(ds, names: Sequence[str], path: Path, title: str) -> None:
+    n = len(names)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.4 * rows), squeeze=False)
+    for ax, name in zip(axes.flat, names, strict=False):
+        v = ds[name].values.astype(float)
+        im = ax.imshow(v, origin="lower", cmap="viridis")
+        ax.set_title(f"{name} [{ds[name].attrs.get('units', '')}]", fontsize=9)
+        ax.set_xlabel("x (pixel)")
+        ax.set_ylabel("y (pixel)")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _roc(ds, path: Path) -> float:
+    from sklearn.metrics import roc_auc_score, roc_curve
+
+    y = ds["is_cancer"].values.ravel().astype(int)
+    p = ds["mapping_index"].values.ravel()
+    ok = np.isfinite(p)
+    fpr, tpr, _ = roc_curve(y[ok], p[ok])
+    auc = float(roc_auc_score(y[ok], p[ok]))
+    fig, ax = plt.subplots(figsize=(4, 4))
+    ax.plot(fpr, tpr, label=f"mapping index, AUC = {auc:.3f}")
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.set_xlabel("false-positive rate")
+    ax.set_ylabel("true-positive rate")
+    ax.set_title("ROC against the map's truth")
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return auc
+
+
+def _call(cli_main: Callable[[list[str]], int], argv: list[str]) -> None:
+    try:
+        rc = cli_main(argv)
+    except SystemExit as e:  # argparse usage errors
+        rc = e.code if isinstance(e.code, int) else 2
+    if rc != 0:
+        raise RuntimeError(f"brushmap {' '.join(argv)} failed with exit code {rc}")
+
+
+def _copy_pngs(src: Path, dst: Path, prefix: str, limit: int | None = None) -> list[str]:
+    out = []
+    for p in sorted(src.glob("*.png"))[:limit]:
+        name = f"{prefix}{p.name}"
+        shutil.copy(p, dst / name)
+        out.append(name)
+    return out
+
+
+def run_demo(
+    out_dir: str | Path,
+    cli_main: Callable[[list[str]], int],
+    *,
+    quick: bool = False,
+    seed: int = 0,
+    progress: Callable | None = None,
+    quiet: bool = True,
+) -> Path:
+    """Run the demo into ``out_dir`` and return the path of ``index.html``."""
+    s = DemoSettings(quick, seed)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    work = out / "work"
+    work.mkdir(exist_ok=True)
+    q = ["--quiet"] if quiet else []
+    times: dict[str, float] = {}
+    steps = ["map", "train", "classify", "infer", "importance", "accuracy"]
+    bar = progress(steps, total=len(steps), desc="demo") if progress else steps
+    sections: list[Section] = []
+    for step in bar:
+        t0 = time.time()
+        if step == "map":
+            _call(
+                cli_main,
+                [
+                    "simulate-map",
+                    "--scene",
+                    "cervical",
+                    "--shape",
+                    s.shape,
+                    "--seed",
+                    str(seed),
+                    "--out",
+                    str(work / "map.nc"),
+                    *q,
+                ],
+            )
+        elif step == "train":
+            _call(
+                cli_main,
+                [
+                    "train",
+                    "--scene",
+                    "cervical",
+                    "--seed",
+                    str(seed + 1),
+                    "--out",
+                    str(work / "model.skops"),
+                    "--n",
+                    str(s.n_train),
+                    *s.train_extra,
+                    *q,
+                ],
+            )
+        elif step == "classify":
+            _call(
+                cli_main,
+                [
+                    "classify",
+                    str(work / "map.nc"),
+                    "--model",
+                    str(work / "model.skops"),
+                    "--out",
+                    str(work / "classified.nc"),
+                    "--png",
+                    str(out / "mapping_index.png"),
+                ],
+            )
+        elif step == "infer":
+            _infer_step(cli_main, work, out, s, q)
+        elif step == "importance":
+            _call(
+                cli_main,
+                [
+                    "importance",
+                    "--scene",
+                    "cervical",
+                    "--out",
+                    str(work / "importance"),
+                    "--n",
+                    str(s.importance_n),
+                    *s.importance_extra,
+                    "--repeats",
+                    "1",
+                    "--permutation-repeats",
+                    "2",
+                    "--seed",
+                    str(seed),
+                    *q,
+                ],
+            )
+        elif step == "accuracy":
+            if quick:
+                _mini_accuracy(work / "map.nc", work / "accuracy")
+            else:
+                _call(
+                    cli_main, ["bench", "accuracy", "--quick", "--out", str(work / "accuracy"), *q]
+                )
+        times[step] = time.time() - t0
+    ds = read_netcdf(work / "classified.nc")
+    auc = _roc(ds, out / "roc.png")
+    feats = [v for v in ("qs_force_N", "hf_amplitude_m", "hf_phase_rad") if v in ds]
+    _plot_feature_maps(ds, feats, out / "features.png", "measured channels (with noise)")
+    truth = ds["is_cancer"].values
+    frac = float(truth.mean())
+    sections.append(
+        Section(
+            "map",
+            "The map and its truth",
+            (
+                f"A {s.shape} map of the <code>cervical</code> scene: {frac:.0%} of the cells are "
+                "cancerous, in spatially coherent regions (a thresholded smooth random field). "
+                "Each pixel carries the features of one simulated cell with measurement noise.",
+            ),
+            (Figure("features.png", "features per pixel"),),
+        )
+    )
+    metrics = _read_json(work / "model.metrics.json")
+    para = (
+        f"Classifier trained on {s.n_train} synthetic cells "
+        f"(method: {metrics.get('method', '?')}; cross-validated ROC AUC "
+        f"{_fmt(metrics, 'roc_auc')}, Brier {_fmt(metrics, 'brier')}, expected "
+        f"calibration error {_fmt(metrics, 'ece')}). On this map the mapping index "
+        f"separates the classes with ROC AUC = {auc:.3f}."
+    )
+    sections.append(
+        Section(
+            "mapping-index",
+            "Mapping index",
+            (para,),
+            (
+                Figure("mapping_index.png", "mapping index (left) and truth"),
+                Figure("roc.png", "ROC curve against the truth"),
+            ),
+        )
+    )
+    sections.append(_posterior_section(work, out))
+    sections.append(_importance_section(work, out))
+    sections.append(_accuracy_section(work, out))
+    tt = pd.DataFrame({"step": list(times), "wall_time_s": [round(v, 2) for v in times.values()]})
+    sections.append(
+        Section(
+            "timing",
+            "Run time of this report",
+            ("Wall time of each step on this machine.",),
+            tables=(("steps", tt),),
+        )
+    )
+    return write_report(
+        out,
+        "brushmap demo: cervical epithelial cells",
+        sections,
+        meta=f"seed {seed}; {'quick' if quick else 'full'} budget; "
+        f"total {sum(times.values()):.0f} s",
+    )
+
+
+def _fmt(d: dict, key: str) -> str:
+    for k, v in d.items():
+        if k.lower().startswith(key) and isinstance(v, (int, float)):
+            return f"{v:.3f}"
+    m = d.get("metrics", {})
+    if isinstance(m, dict) and m is not d:
+        return _fmt(m, key)
+    return "?"
+
+
+def _read_json(path: Path) -> dict:
+    import json
+
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _infer_step(cli_main, work: Path, out: Path, s: DemoSettings, q: list[str]) -> None:
+    """Posterior maps over the whole map (fast method) and NUTS reports for a sample."""
+    ds = read_netcdf(work / "map.nc")
+    rng = np.random.default_rng(s.seed)
+    ny, nx = ds.sizes["y"], ds.sizes["x"]
+    lab = ds["is_cancer"].values
+    picks = []
+    for cls in (0, 1):
+        yy, xx = np.nonzero(lab == cls)
+        k = rng.choice(len(yy), size=min(len(yy), -(-s.infer_sample // 2)), replace=False)
+        picks += [(int(yy[i]), int(xx[i])) for i in k]
+    rows = []
+    for y, x in picks:
+        row = {"cell_id": f"y{y}x{x}", "y": y, "x": x, "label": str(ds["label"].values[y, x])}
+        for v in ("qs_force_N", "hf_amplitude_m", "hf_phase_rad", "lf_amplitude_m"):
+            if v in ds:
+                row[v] = float(ds[v].values[y, x])
+        row["true_effective_brush_modulus_Pa"] = (
+            float(ds["true_effective_brush_modulus_Pa"].values[y, x])
+            if "true_effective_brush_modulus_Pa" in ds
+            else np.nan
+        )
+        rows.append(row)
+    sample = pd.DataFrame(rows)
+    sample.to_csv(work / "sample.csv", index=False)
+    _call(
+        cli_main,
+        [
+            "infer",
+            str(work / "sample.csv"),
+            "--scene",
+            "cervical",
+            "--out",
+            str(work / "posterior_sample.nc"),
+            "--summary",
+            str(work / "posterior_sample.csv"),
+            "--draws",
+            str(s.draws),
+            "--tune",
+            str(s.tune),
+            "--chains",
+            str(s.chains),
+            "--seed",
+            str(s.seed),
+            "--report",
+            str(work / "posterior_sample"),
+            *q,
+        ],
+    )
+    _call(
+        cli_main,
+        [
+            "infer",
+            str(work / "map.nc"),
+            "--scene",
+            "cervical",
+            "--out",
+            str(work / "posterior_map.nc"),
+            "--summary",
+            str(work / "posterior_map.csv"),
+            "--method",
+            s.fast_method,
+            "--seed",
+            str(s.seed),
+            *q,
+        ],
+    )
+    _posterior_maps(read_table(work / "posterior_map.csv"), (ny, nx), out / "posterior_map.png")
+
+
+def _posterior_maps(summary: pd.DataFrame, shape: tuple[int, int], path: Path) -> None:
+    """Posterior mean and HDI width of λE_b over the map (from the summary table)."""
+    q = "effective_brush_modulus_Pa"
+    grid = np.full(shape, np.nan)
+    width = np.full(shape, np.nan)
+    y, x = summary["y"].to_numpy(int), summary["x"].to_numpy(int)
+    grid[y, x] = summary[f"{q}_mean"]
+    width[y, x] = summary[f"{q}_hdi_high"] - summary[f"{q}_hdi_low"]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.8))
+    for ax, v, t in (
+        (axes[0], grid, "posterior mean λE_b [Pa]"),
+        (axes[1], width, "HDI width of λE_b [Pa]"),
+    ):
+        im = ax.imshow(v, origin="lower", cmap="magma")
+        ax.set_title(t, fontsize=10)
+        ax.set_xlabel("x (pixel)")
+        ax.set_ylabel("y (pixel)")
+        fig.colorbar(im, ax=ax, shrink=0.85)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _posterior_section(work: Path, out: Path) -> Section:
+    figs: list[Figure] = [
+        Figure("posterior_map.png", "posterior of the effective brush modulus over the map")
+    ]
+    cells = _copy_pngs(work / "posterior_sample", out, "posterior_cell_", limit=8)
+    figs += [Figure(n, n.replace("posterior_cell_", "").replace(".png", "")) for n in cells]
+    summ = read_table(work / "posterior_sample.csv")
+    keep = [
+        c
+        for c in (
+            "cell_id",
+            "label",
+            "true_effective_brush_modulus_Pa",
+            "effective_brush_modulus_Pa_mean",
+            "effective_brush_modulus_Pa_hdi_low",
+            "effective_brush_modulus_Pa_hdi_high",
+            "r_hat_max",
+            "divergences",
+        )
+        if c in summ.columns
+    ]
+    text = (
+        "Posterior of each cell's brush parameters from its features (PyMC model of the "
+        "steady-state route). The data inform the effective brush modulus λE_b together "
+        "with the intracellular relaxation; the brush density, segmental stiffness and "
+        "length are informed only through their product E_b = C k_b l_b (the length "
+        "cancels from every feature at fixed λE_b), so their individual posteriors follow "
+        "the prior along that product. The map shows a fast approximation over every "
+        "pixel; the per-cell reports are NUTS runs on a sample of pixels."
+    )
+    return Section(
+        "posterior", "Posterior inference", (text,), tuple(figs), (("sampled cells", summ[keep]),)
+    )
+
+
+def _importance_section(work: Path, out: Path) -> Section:
+    d = work / "importance"
+    figs = [
+        Figure(n, "channel ablation and permutation importance")
+        for n in _copy_pngs(d, out, "importance_")
+    ]
+    tables = []
+    for csv in sorted(d.glob("*.csv"))[:2]:
+        df = read_table(csv)
+        tables.append((csv.stem, df.head(20)))
+    text = []
+    f = d / "findings.md"
+    if f.exists():
+        text.append(f.read_text().replace("\n", "<br>"))
+    return Section(
+        "importance",
+        "Which channel carries the information",
+        tuple(text) or ("Permutation importance and channel ablation.",),
+        tuple(figs),
+        tuple(tables),
+    )
+
+
+def _mini_accuracy(map_path: Path, out_dir: Path, n_cells: int = 4) -> None:
+    """Error against run time of the routes on a few of the map's own cells (quick demo).
+
+    Anchor: exact LTI at N = 21 (the converged reference of ``brushmap bench accuracy``).
+    """
+    from ..data.params import cell_params_from_table
+    from ..forward.features import scene_features
+    from ..scene import load_scene
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ds = read_netcdf(map_path)
+    scene = load_scene("cervical")
+    names = [n[len("true_") :] for n in ds.data_vars if n.startswith("true_")]
+    from ..data.params import PARAM_COLUMNS
+
+    names = [n for n in names if n in PARAM_COLUMNS]
+    flat = {n: ds[f"true_{n}"].values.ravel()[:n_cells] for n in names}
+    cells = cell_params_from_table(pd.DataFrame(flat), scene.cell, src=str(map_path))
+    anchor = scene_features(scene.with_solver(dqm_points=21), cells, "exact")
+    rows = []
+    for route, N in (("steady", 9), ("exact", 9), ("exact", 13)):
+        t0 = time.perf_counter()
+        f = scene_features(scene.with_solver(dqm_points=N), cells, route)
+        wall = (time.perf_counter() - t0) / cells.n_cells
+        for k in ("qs_force_N", "hf_amplitude_m", "hf_phase_rad"):
+            err = np.abs(f[k] - anchor[k])
+            if k != "hf_phase_rad":
+                err = err / np.abs(anchor[k])
+            rows.append(
+                {
+                    "study": "routes",
+                    "method": route,
+                    "setting": f"N={N}",
+                    "metric": k,
+                    "value": float(err.max()),
+                    "wall_time_s": wall,
+                }
+            )
+    pd.DataFrame(rows).to_csv(out_dir / "accuracy.csv", index=False)
+
+
+def _accuracy_section(work: Path, out: Path) -> Section:
+    d = work / "accuracy"
+    figs = [
+        Figure(n, "error against run time per solver route")
+        for n in _copy_pngs(d, out, "accuracy_")
+    ]
+    tables = []
+    csv = d / "accuracy.csv"
+    if csv.exists():
+        df = read_table(csv)
+        tables.append(("error vs run time (quick settings)", df.head(40)))
+    return Section(
+        "accuracy",
+        "Error against run time",
+        (
+            "Error of every feature against a converged reference (exact LTI at N = 21) "
+            "and wall time per cell, for each solver route and setting (quick "
+            "budget; `brushmap bench accuracy` for the full report).",
+        ),
+        tuple(figs),
+        tuple(tables),
+    )
+
+
+def map_report(
+    map_path: str | Path,
+    model_path: str | Path,
+    out_dir: str | Path,
+    cli_main: Callable[[list[str]], int],
+) -> Path:
+    """Report of one map (simulated or measured), showing only what its channels allow."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _call(
+        cli_main,
+        [
+            "classify",
+            str(map_path),
+            "--model",
+            str(model_path),
+            "--out",
+            str(out / "classified.nc"),
+            "--png",
+            str(out / "mapping_index.png"),
+        ],
+    )
+    ds = read_netcdf(out / "classified.nc")
+    from ..data.schema import feature_names
+
+    feats = [v for v in feature_names(list(ds.data_vars))]
+    sections = []
+    kind = ds.attrs.get("kind", "map")
+    chans = ", ".join(feats) or "none"
+    if feats:
+        _plot_feature_maps(ds, feats, out / "features.png", f"channels of this {kind} map")
+    figs = (Figure("features.png", "channels per pixel"),) if feats else ()
+    sections.append(
+        Section(
+            "channels",
+            "Channels in this map",
+            (
+                f"Map kind: <b>{kind}</b>; channels recorded: {chans}. Only "
+                "these channels are used below.",
+            ),
+            figs,
+        )
+    )
+    para = [
+        "The mapping index is the classifier's calibrated probability that a cell is "
+        "cancerous, computed from the channels this map has."
+    ]
+    figs2 = [Figure("mapping_index.png", "mapping index")]
+    if "is_cancer" in ds:
+        auc = _roc(ds, out / "roc.png")
+        para.append(f"ROC AUC against the map's truth: {auc:.3f}.")
+        figs2.append(Figure("roc.png", "ROC curve"))
+    sections.append(Section("mapping-index", "Mapping index", tuple(para), tuple(figs2)))
+    if "qc_flag" in ds:
+        flags = (
+            pd.Series(ds["qc_flag"].values.ravel())
+            .value_counts()
+            .rename_axis("qc_flag")
+            .reset_index(name="pixels")
+        )
+        sections.append(
+            Section(
+                "quality",
+                "Curve quality",
+                ("Curves that could not be processed have NaN features and a flag saying why.",),
+                tables=(("flags", flags),),
+            )
+        )
+    return write_report(
+        out,
+        f"brushmap report: {Path(map_path).name}",
+        sections,
+        meta=f"model {Path(model_path).name}",
+    )
