@@ -101,9 +101,11 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="posterior InferenceData (.nc)")
     p.add_argument("--summary", required=True, help="per-cell summary table (.csv/.parquet)")
     p.add_argument("--draws", type=int, default=500, help="draws per chain (default 500)")
-    p.add_argument("--tune", type=int, default=500, help="tuning steps per chain (default 500)")
+    p.add_argument("--tune", type=int, default=300, help="tuning steps per chain (default 300)")
     p.add_argument("--chains", type=int, default=4, help="chains per cell (default 4)")
-    p.add_argument("--cores", type=int, default=2, help="threads for the chains (default 2)")
+    p.add_argument(
+        "--cores", type=int, default=2, help="worker processes for large inputs (default 2)"
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--hdi-prob", type=float, default=0.94, help="HDI probability (default 0.94)")
     p.add_argument("--thin", type=int, default=1, help="keep every k-th draw in --out")
@@ -115,11 +117,11 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--method",
-        choices=("nuts", "advi"),
+        choices=("nuts", "laplace"),
         default="nuts",
-        help="nuts (nutpie, default) or advi (fast mean-field approximation, batched)",
+        help="nuts (nutpie, default) or laplace (fast Gaussian approximation, vectorised)",
     )
-    p.add_argument("--target-accept", type=float, default=0.9, help="NUTS target acceptance")
+    p.add_argument("--target-accept", type=float, default=0.8, help="NUTS target acceptance")
     p.add_argument("--channels", help="comma-separated subset of likelihood channels")
     p.add_argument("--report", metavar="DIR", help="write per-cell PNGs and index.html here")
     add_common(p)

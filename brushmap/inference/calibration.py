@@ -41,6 +41,7 @@ def synthetic_cells(scene: Scene, prior_kind: str, n: int, seed: int) -> pd.Data
         ss = np.random.SeedSequence(seed)
         r1, r2 = (np.random.default_rng(s) for s in ss.spawn(2))
         raw = make_prior(scene, "broad").sample_raw(n, r1)
+        raw.pop("class_index")
         df = pd.DataFrame({"cell_id": np.arange(n), **raw})
         cell = cell_params_from_table(df, scene.cell, src="calibration")
         feats = add_feature_noise(scene_features(scene, cell, "steady"), scene.noise, r2)

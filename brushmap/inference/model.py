@@ -2,26 +2,31 @@
 
 Generative model (per cell)
 ---------------------------
-* prior: y ~ Σ_k w_k N(μ_k, Σ_k) in the prior coordinates of
-  :mod:`brushmap.inference.priors` (log λE_b, log l_b, log C − log k_b,
-  log e₀, log e₁, log α); λ, l_v, the cantilever and the protocol are known
-  scene constants. NUTS moves in the sampler coordinates w of
-  :func:`~brushmap.inference.priors.y_from_latent` (series moduli, cell rate,
-  and the prior-only directions), with the prior density and the Jacobian as a
-  ``pm.Potential`` on a ``pm.Flat`` vector ``w``.
-* forward map: f(θ) = the steady-state route, stage 1, in PyTensor
-  (:func:`brushmap.inference.steady_pt.steady_features`).
+* parameters: z = (log λE_b, log e₀, log e₁, log α) with the scene's prior
+  (a mixture of diagonal Gaussians, one per class, the class marginalised by
+  log-sum-exp; :mod:`brushmap.inference.priors`). C, k_b, l_b do not enter:
+  the features see them only through λE_b, and their conditional given λE_b
+  is drawn exactly after sampling (:func:`~brushmap.inference.priors.raw_from_z`).
+  λ, l_v, the cantilever and the protocol are known scene constants.
+* sampler coordinates: ξ ∈ ℝ⁴ (``pm.Flat``), ψ = m + Lξ with the per-cell
+  whitening ``centre`` m and ``chol`` L passed as data, z = z(ψ)
+  (:func:`~brushmap.inference.priors.z_from_psi`; |∂z/∂ψ| = 1 identically, so the
+  prior density of z is the density of ψ).
+* forward map: the steady-state route, stage 1, in the series moduli (a, g, αᵢ)
+  (:func:`brushmap.inference.steady_pt.series_features`; real arithmetic for the
+  complex terms).
 * likelihood: the scene's feature-noise model (MODEL.md §7,
   :func:`brushmap.data.population.feature_noise_sd`),
   obs ~ N(f(θ), sd(f(θ))²) with sd² = (rel·|f|)² + floor², the relative part on
-  magnitudes only; the phase residual is wrapped to (−π, π] first.
+  magnitudes only; the phase residual is wrapped to (−π, π] first. (The data
+  fold amplitudes, |x + ε|; for the HF amplitude f ≫ sd and for the LF
+  amplitude f ≪ sd, where the folded and the plain normal differ by a constant.)
   Only the channels the cell has enter; ``peak_interval_Hz`` never does (see
   :data:`brushmap.inference.steady_pt.LIKELIHOOD_FEATURES`).
 
-A model is built once per (scene, channel set) and its observed values are
-``pm.Data`` containers, so it is compiled once and re-run per cell with new
-data (:mod:`brushmap.inference.sampling`). With ``n_cells`` it is instead
-vectorised over a ``cell`` dimension, with a 0/1 mask per cell and channel.
+A model is built once per (scene, prior, channel set); observed values and the
+whitening are ``pm.Data`` containers, so it is compiled once and re-run per cell
+(:mod:`brushmap.inference.sampling`).
 """
 
 from __future__ import annotations
@@ -33,10 +38,18 @@ import numpy as np
 
 from ..data.population import feature_noise_sd
 from ..scene import Noise, Scene
-from .priors import LATENT, Prior, latent_from_y, prior_logp_y, y_from_latent
-from .steady_pt import SteadyConstants, steady_constants, steady_features, wrap_phase
+from .priors import Prior, prior_logp_parts, psi_from_z, z_parts_from_psi
+from .steady_pt import SteadyConstants, series_features, steady_constants, wrap_phase
 
-__all__ = ["ModelSpec", "build_model", "likelihood_features", "noise_parameters"]
+__all__ = [
+    "ModelSpec",
+    "build_model",
+    "log_likelihood",
+    "log_posterior_psi",
+    "likelihood_features",
+    "noise_parameters",
+    "whitening_data",
+]
 
 
 def noise_parameters(name: str, noise: Noise) -> tuple[float, float]:
@@ -54,6 +67,35 @@ def likelihood_features(scene: Scene) -> tuple[str, ...]:
     return tuple(f for f in scene.features if f in given and f != "peak_interval_Hz")
 
 
+def log_likelihood(feats, obs, channels, noise: Noise, xp=np, mask=None):
+    """Σ over channels of log N(obs | f, sd(f)²) (``mask[ch]`` 0/1 drops a channel)."""
+    total = 0.0
+    for ch in channels:
+        f = feats[ch]
+        rel, floor = noise_parameters(ch, noise)
+        sd = xp.sqrt((rel * f) ** 2 + floor**2)
+        resid = obs[ch] - f
+        if ch.endswith("_rad"):
+            resid = wrap_phase(resid, xp)
+        lp = -0.5 * (resid / sd) ** 2 - xp.log(sd) - 0.5 * np.log(2 * np.pi)
+        total = total + (lp if mask is None else lp * mask[ch])
+    return total
+
+
+def log_posterior_psi(
+    psi, obs, channels, prior: Prior, c: SteadyConstants, noise, xp=np, mask=None
+):
+    """Unnormalised log posterior density of ψ (last axis 4, or a tuple of its four
+    components; |∂z/∂ψ| = 1)."""
+    parts = tuple(psi) if isinstance(psi, (tuple, list)) else tuple(psi[..., i] for i in range(4))
+    zs, _, (a, g, ai) = z_parts_from_psi(*parts, xp=xp)
+    lp = prior_logp_parts(zs, prior, xp)
+    if channels:
+        feats = series_features(a, g, ai, c, names=list(channels), xp=xp)
+        lp = lp + log_likelihood(feats, obs, channels, noise, xp, mask)
+    return lp
+
+
 @dataclass
 class ModelSpec:
     """A built model and what it needs: ``model``, ``channels``, data names, constants."""
@@ -63,52 +105,15 @@ class ModelSpec:
     data_names: dict[str, str]
     constants: SteadyConstants
     prior: Prior
-    n_cells: int | None
 
 
-def _logp_terms(pt, feats, obs, channels, noise: Noise, mask=None):
-    terms = []
-    for ch in channels:
-        f = feats[ch]
-        rel, floor = noise_parameters(ch, noise)
-        sd = pt.sqrt((rel * f) ** 2 + floor**2)
-        resid = obs[ch] - f
-        if ch.endswith("_rad"):
-            resid = wrap_phase(resid, pt)
-        lp = -0.5 * (resid / sd) ** 2 - pt.log(sd) - 0.5 * np.log(2 * np.pi)
-        terms.append(lp if mask is None else lp * mask[ch])
-    return terms
+def build_model(scene: Scene, channels: Sequence[str], prior: Prior):
+    """Build the per-cell PyMC model for ``channels`` (compiled once, re-run per cell).
 
-
-def build_model(
-    scene: Scene,
-    channels: Sequence[str],
-    prior: Prior,
-    *,
-    n_cells: int | None = None,
-    observed: dict[str, np.ndarray] | None = None,
-):
-    """Build the PyMC model for ``channels`` (one cell, or ``n_cells`` batched).
-
-    Parameters
-    ----------
-    scene
-        Gives the constants (cantilever, protocol, λ, l_v) and the noise model.
-    channels
-        Observed features entering the likelihood (subset of
-        :func:`likelihood_features`; may be empty for a prior-only model).
-    prior
-        :class:`~brushmap.inference.priors.Prior` in sampler coordinates.
-    n_cells
-        ``None``: scalar data containers ``obs_<feature>`` (per-cell re-run).
-        An integer: containers of shape (n_cells,) plus ``mask_<feature>``
-        (1 where the cell has the channel), latent of dims ("cell", "latent").
-    observed
-        Initial container values (default: a typical value per channel).
-
-    Returns
-    -------
-    ModelSpec
+    Data containers (all scalar): ``obs_<feature>``, ``centre_<i>`` and the lower
+    triangle ``chol_<ij>`` of the whitening ψ = centre + chol·ξ
+    (:func:`whitening_data`). Free variables: ``xi_0`` … ``xi_3``.
+    ``channels`` may be empty (a prior-only model).
     """
     import pymc as pm
     import pytensor.tensor as pt
@@ -121,36 +126,29 @@ def build_model(
                 f"allowed: {', '.join(allowed)}"
             )
     c = steady_constants(scene)
-    coords = {"latent": list(LATENT)}
-    batched = n_cells is not None
-    if batched:
-        coords["cell"] = np.arange(n_cells)
-    observed = observed or {}
-    with pm.Model(coords=coords) as model:
-        dims = ("cell", "latent") if batched else ("latent",)
-        w0 = latent_from_y(prior.means[np.argmax(prior.weights)])
-        init = np.broadcast_to(w0, (n_cells, 6)) if batched else w0
-        w = pm.Flat("w", dims=dims, initval=init)
-        y, logdet = y_from_latent(w, pt)
-        pm.Potential("prior", pt.sum(prior_logp_y(y, prior, pt) + logdet))
-        K = pt.exp(y[..., 0])
-        lb = pt.exp(y[..., 1])
-        e0 = pt.exp(y[..., 3])
-        e1 = pt.exp(y[..., 4])
-        alpha = pt.exp(y[..., 5])
-        feats = steady_features(K, lb, e0, e1, alpha, c, names=list(channels), xp=pt)
-        obs, mask, names = {}, {}, {}
+    m0, _ = prior.moments()
+    c0 = psi_from_z(m0)
+    with pm.Model() as model:
+        # scalars only: the whole log density is elementwise and fuses into one kernel
+        centre = [pm.Data(f"centre_{i}", np.float64(c0[i])) for i in range(4)]
+        chol = {
+            (i, j): pm.Data(f"chol_{i}{j}", np.float64(0.5 if i == j else 0.0))
+            for i in range(4)
+            for j in range(i + 1)
+        }
+        xi = [pm.Flat(f"xi_{i}", initval=np.float64(0.0)) for i in range(4)]
+        psi = tuple(centre[i] + sum(chol[i, j] * xi[j] for j in range(i + 1)) for i in range(4))
+        obs, names = {}, {}
         for ch in channels:
-            nm = f"obs_{ch}"
-            names[ch] = nm
-            if batched:
-                v = np.asarray(observed.get(ch, np.zeros(n_cells)), dtype=np.float64)
-                m = np.isfinite(v).astype(np.float64)
-                obs[ch] = pm.Data(nm, np.where(m > 0, v, 0.0), dims="cell")
-                mask[ch] = pm.Data(f"mask_{ch}", m, dims="cell")
-            else:
-                obs[ch] = pm.Data(nm, np.float64(observed.get(ch, 0.0)))
-        terms = _logp_terms(pt, feats, obs, channels, scene.noise, mask if batched else None)
-        if terms:
-            pm.Potential("loglike", sum(pt.sum(t) for t in terms))
-    return ModelSpec(model, tuple(channels), names, c, prior, n_cells)
+            names[ch] = f"obs_{ch}"
+            obs[ch] = pm.Data(names[ch], np.float64(0.0))
+        lp = log_posterior_psi(psi, obs, tuple(channels), prior, c, scene.noise, xp=pt)
+        pm.Potential("logp", lp)
+    return ModelSpec(model, tuple(channels), names, c, prior)
+
+
+def whitening_data(centre: np.ndarray, chol: np.ndarray) -> dict[str, float]:
+    """``with_data`` keyword arguments of one cell's whitening (centre (4,), chol (4, 4))."""
+    out = {f"centre_{i}": float(centre[i]) for i in range(4)}
+    out.update({f"chol_{i}{j}": float(chol[i, j]) for i in range(4) for j in range(i + 1)})
+    return out

@@ -1,23 +1,47 @@
-"""Priors of the inference model, in the sampler's coordinates.
+"""Priors of the inference model and the coordinates NUTS samples in.
 
 Raw parameters (MODEL.md §1, §3): brush density C, segmental stiffness k_b,
 brush length l_b (Eq. 1) and the intracellular SLS e₀, e₁, α (Eq. 3). Every
-prior is log-normal, so in x = (log C, log k_b, log l_b, log e₀, log e₁, log α)
-it is Gaussian (or a mixture of Gaussians).
+prior is log-normal within a class, so x = (log C, log k_b, log l_b) and
+(log e₀, log e₁, log α) are Gaussian per class.
 
-Sampler coordinates (decision)
-------------------------------
-The features depend on (C, k_b, l_b) only through K = λE_b = λ C k_b l_b
-(Eqs. 1, 4) and through l_b in the strain length L = l_b + l_v (Eq. 5); C and
-k_b enter only through their product. NUTS therefore samples the linear map
+What the likelihood sees (decision)
+-----------------------------------
+At fixed K = λE_b = λ C k_b l_b the brush length cancels from every feature
+(:func:`brushmap.inference.steady_pt.series_moduli`), so (C, k_b, l_b) enter
+the likelihood only through log K = log λ + log C + log k_b + log l_b. The
+model therefore has four parameters, z = (log K, log e₀, log e₁, log α), with
+the Gaussian (per class) prior
 
-    y = (log K, log l_b, log C − log k_b, log e₀, log e₁, log α),
-    log K = log λ + log C + log k_b + log l_b,
+    log K ~ N(log λ + Σμₓ, Σσₓ²),   log e₀, log e₁, log α as in the scene,
 
-whose first two axes are the informed directions and whose third is the
-prior-only direction; the Gaussian prior in x becomes a Gaussian in y with the
-transformed covariance (exact: the map is linear with unit Jacobian up to a
-constant). The raw parameters are recovered after sampling.
+and the raw brush parameters are drawn *after* sampling, for every posterior
+draw, from their exact conditional x | log K (a Gaussian: Matheron's rule
+x = x′ + σₓ²(s − 1ᵀx′)/Σσₓ², x′ from the class prior, s = log K − log λ). With
+the population (mixture) prior the class is marginalised in the model
+(log-sum-exp) and drawn afterwards from p(class | z); then x | log K, class.
+This is the exact posterior of the raw parameters, not an approximation.
+
+Sampler coordinates ψ (decision, from the measured geometry)
+------------------------------------------------------------
+The features depend on z only through the series moduli (a, g, αᵢ), and of
+these mostly through g (the HF amplitude and the HF phase both measure the
+glassy modulus; the phase to ~0.5 %) and e₁ᵢαᵢ (the quasi-static force of the
+slow ramp, ~20 %), while a/e₁ᵢ and K/E₂ are prior-only (posterior sd ≈ 10²–10³
+in a Fisher analysis of the cervical scene). NUTS moves in
+
+    ψ = (log g, log(e₁ᵢαᵢ), log(a/e₁ᵢ), log(K/E₂)),   e₁ᵢ = g − a,
+
+whose axes are the informed and the prior-only directions (sampling z itself
+puts a 0.5 % wide, curved ridge across all four axes: deep trees and
+divergences). Inverse: a = g σ(ψ₃), e₁ᵢ = g σ(−ψ₃), αᵢ = e^{ψ₂}/e₁ᵢ,
+K = g(1 + e^{ψ₄}), E₂ = g/σ(ψ₄), e₀ = 1/(1/a − 1/K), e₁ = E₂ − e₀,
+α = αᵢ(K + E₂)/(K + e₀). The map is one-to-one onto K > g > a > 0 (all
+moduli positive) and log|det ∂z/∂ψ| = log e₁ᵢ − 2 log g − log a + log σ(ψ₄)
++ log e₀ + 2 log E₂ − log e₁ (:func:`z_from_psi`). Per cell the model is
+further whitened, ψ = m + Lξ, with the Laplace mode m and the Cholesky factor
+L of its covariance passed in as data (:mod:`brushmap.inference.laplace`), so
+NUTS sees unit scales; the constant Jacobian does not change the posterior.
 
 Prior choices (decision)
 ------------------------
@@ -31,11 +55,10 @@ Prior choices (decision)
 ``population``
     The scene's population mixture itself: one Gaussian component per class
     with its prior weight. A cancerous class's short brush (C_short, l_short)
-    is not a parameter of the model: in the stage-1 forward model
-    (:mod:`brushmap.inference.steady_pt`) it cannot affect the features, so its
-    posterior equals its prior; its ``brush_*`` entries (the long brush) are
-    used. A class parameter with σ_log below 0.01 is given σ_log = 0.01 so that
-    the covariance stays positive definite.
+    is not a parameter of the model: in the stage-1 forward model it cannot
+    affect the features, so its posterior equals its prior; its ``brush_*``
+    entries (the long brush) are used. A class parameter with σ_log below 0.01
+    is given σ_log = 0.01.
 """
 
 from __future__ import annotations
@@ -48,21 +71,25 @@ import numpy as np
 from ..scene import Scene
 
 __all__ = [
-    "LATENT",
+    "MODEL_COORDS",
+    "PRIOR_KINDS",
     "RAW",
-    "PRIOR_COORDS",
+    "SAMPLED",
     "Prior",
     "broad_prior",
-    "latent_from_raw",
-    "latent_from_y",
-    "prior_logp_y",
-    "y_from_latent",
+    "class_log_prob",
     "make_prior",
     "population_prior",
-    "raw_from_latent",
+    "psi_from_z",
+    "raw_from_z",
+    "prior_logp_parts",
+    "prior_logp_z",
+    "z_from_psi",
+    "z_from_raw",
+    "z_parts_from_psi",
 ]
 
-#: Raw parameters, in the order of x.
+#: Raw parameters.
 RAW = (
     "brush_density_per_m2",
     "brush_stiffness_N_per_m",
@@ -71,47 +98,34 @@ RAW = (
     "e1_Pa",
     "alpha_per_s",
 )
-#: Prior coordinates y (Gaussian), in order.
-PRIOR_COORDS = (
-    "log_effective_brush_modulus",
-    "log_brush_length",
-    "log_density_over_stiffness",
-    "log_e0",
-    "log_e1",
-    "log_alpha",
-)
-#: Sampler coordinates w (what NUTS moves in), in order; see :func:`y_from_latent`.
-LATENT = (
-    "log_relaxed_modulus",
-    "log_glassy_minus_relaxed",
-    "log_cell_rate",
-    "log_brush_over_glassy",
-    "log_brush_length",
-    "log_density_over_stiffness",
+#: Model parameters z (what the likelihood sees), in order.
+MODEL_COORDS = ("log_effective_brush_modulus", "log_e0", "log_e1", "log_alpha")
+#: Sampler coordinates ψ (before per-cell whitening), in order.
+SAMPLED = (
+    "log_glassy_modulus",
+    "log_relaxation_strength_rate",
+    "log_relaxed_over_relaxing",
+    "log_brush_over_sls_glassy",
 )
 PRIOR_KINDS = ("broad", "population")
 MIN_SIGMA_LOG = 0.01
 
 
-def _T() -> np.ndarray:
-    T = np.eye(6)
-    T[0, :3] = 1.0
-    T[1, :3] = (0.0, 0.0, 1.0)
-    T[2, :3] = (1.0, -1.0, 0.0)
-    return T
-
-
 @dataclass(frozen=True)
 class Prior:
-    """Gaussian mixture in sampler coordinates y (see the module docstring).
+    """Mixture of diagonal Gaussians in z, one per class, and the brush block per class.
 
-    ``weights`` (k,), ``means`` (k, 6), ``cov`` (k, 6, 6); ``log_area_ratio`` = log λ.
+    ``weights`` (k,); ``means``, ``sds`` (k, 4) of z = (log K, log e₀, log e₁, log α);
+    ``brush_means``, ``brush_sds`` (k, 3) of x = (log C, log k_b, log l_b);
+    ``log_area_ratio`` = log λ (so ``means[:, 0]`` = log λ + Σ ``brush_means``).
     """
 
     kind: str
     weights: np.ndarray
     means: np.ndarray
-    cov: np.ndarray
+    sds: np.ndarray
+    brush_means: np.ndarray
+    brush_sds: np.ndarray
     log_area_ratio: float
     labels: tuple[str, ...]
 
@@ -119,28 +133,20 @@ class Prior:
     def n_components(self) -> int:
         return int(self.weights.size)
 
-    def sample_latent(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """Draw ``n`` latent vectors y (n, 6)."""
+    def sample_z(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Draw ``n`` model-parameter vectors z (n, 4) from the prior."""
         comp = rng.choice(self.n_components, size=n, p=self.weights)
-        out = np.empty((n, 6))
-        for k in range(self.n_components):
-            sel = comp == k
-            out[sel] = rng.multivariate_normal(self.means[k], self.cov[k], size=int(sel.sum()))
-        return out
+        return self.means[comp] + self.sds[comp] * rng.standard_normal((n, 4))
 
     def sample_raw(self, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Draw ``n`` cells' raw parameters from the prior."""
-        return raw_from_latent(self.sample_latent(n, rng), self.log_area_ratio)
+        return raw_from_z(self.sample_z(n, rng), self, rng)
 
-
-def _from_log_normals(
-    mu_x: np.ndarray, sd_x: np.ndarray, log_area_ratio: float
-) -> tuple[np.ndarray, np.ndarray]:
-    T = _T()
-    mean = T @ mu_x
-    mean[0] += log_area_ratio
-    cov = T @ np.diag(np.maximum(sd_x, MIN_SIGMA_LOG) ** 2) @ T.T
-    return mean, cov
+    def moments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and sd of z under the whole mixture (for scales and starting points)."""
+        m = self.weights @ self.means
+        v = self.weights @ (self.sds**2 + (self.means - m) ** 2)
+        return m, np.sqrt(v)
 
 
 def _class_log_normal(scene: Scene, pop, name: str) -> tuple[float, float]:
@@ -155,6 +161,7 @@ def _nuisance(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     if not scene.populations:
         return (np.log([getattr(scene.cell, n) for n in names]), np.full(3, 0.5))
     w = np.array([p.prior for p in scene.populations])
+    w = w / w.sum()
     mu = np.empty(3)
     sd = np.empty(3)
     for i, n in enumerate(names):
@@ -165,6 +172,14 @@ def _nuisance(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     return mu, sd
 
 
+def _component(mu_x, sd_x, mu_n, sd_n, log_area_ratio):
+    sd_x = np.maximum(np.asarray(sd_x, dtype=np.float64), MIN_SIGMA_LOG)
+    sd_n = np.maximum(np.asarray(sd_n, dtype=np.float64), MIN_SIGMA_LOG)
+    mean = np.concatenate([[log_area_ratio + np.sum(mu_x)], mu_n])
+    sd = np.concatenate([[math.sqrt(float(np.sum(sd_x**2)))], sd_n])
+    return mean, sd, np.asarray(mu_x, dtype=np.float64), sd_x
+
+
 def broad_prior(scene: Scene, sigma_log: float = 1.0) -> Prior:
     """Default prior: broad log-normals on C, k_b, l_b; the scene's priors on e₀, e₁, α."""
     if not (sigma_log > 0 and math.isfinite(sigma_log)):
@@ -172,41 +187,29 @@ def broad_prior(scene: Scene, sigma_log: float = 1.0) -> Prior:
     c = scene.cell
     mu_b = np.log([c.brush_density_per_m2, c.brush_stiffness_N_per_m, c.brush_length_m])
     mu_n, sd_n = _nuisance(scene)
-    mean, cov = _from_log_normals(
-        np.concatenate([mu_b, mu_n]),
-        np.concatenate([np.full(3, sigma_log), sd_n]),
-        math.log(c.area_ratio),
-    )
-    return Prior("broad", np.ones(1), mean[None], cov[None], math.log(c.area_ratio), ("all",))
+    la = math.log(c.area_ratio)
+    m, s, bm, bs = _component(mu_b, np.full(3, sigma_log), mu_n, sd_n, la)
+    return Prior("broad", np.ones(1), m[None], s[None], bm[None], bs[None], la, ("all",))
 
 
 def population_prior(scene: Scene) -> Prior:
     """The scene's population mixture as the prior (one Gaussian per class)."""
     if not scene.populations:
         raise ValueError(f"scene {scene.name!r} has no [population.*] tables; use the broad prior")
-    means, covs = [], []
     la = math.log(scene.cell.area_ratio)
+    parts = []
     for p in scene.populations:
         if "area_ratio" in p.params or "cell_length_m" in p.params:
             raise ValueError(
                 f"scene {scene.name!r}, class {p.label!r}: area_ratio and cell_length_m are "
                 "known constants of the inference model; they must not vary by class"
             )
-        mu = np.empty(6)
-        sd = np.empty(6)
-        for i, n in enumerate(RAW):
-            mu[i], sd[i] = _class_log_normal(scene, p, n)
-        m, cv = _from_log_normals(mu, sd, la)
-        means.append(m)
-        covs.append(cv)
+        ms = np.array([_class_log_normal(scene, p, n) for n in RAW])
+        parts.append(_component(ms[:3, 0], ms[:3, 1], ms[3:, 0], ms[3:, 1], la))
     w = np.array([p.prior for p in scene.populations], dtype=np.float64)
+    m, s, bm, bs = (np.array([q[i] for q in parts]) for i in range(4))
     return Prior(
-        "population",
-        w / w.sum(),
-        np.array(means),
-        np.array(covs),
-        la,
-        tuple(p.label for p in scene.populations),
+        "population", w / w.sum(), m, s, bm, bs, la, tuple(p.label for p in scene.populations)
     )
 
 
@@ -219,88 +222,136 @@ def make_prior(scene: Scene, kind: str = "broad") -> Prior:
     raise ValueError(f"prior = {kind!r}; expected one of {', '.join(PRIOR_KINDS)}")
 
 
-def raw_from_latent(y: np.ndarray, log_area_ratio: float) -> dict[str, np.ndarray]:
-    """Raw parameters from sampler coordinates (last axis of ``y`` has length 6)."""
-    y = np.asarray(y, dtype=np.float64)
-    lb = y[..., 1]
-    s = y[..., 0] - log_area_ratio - lb  # log C + log k_b
-    d = y[..., 2]
+# --------------------------------------------------------------------------- coordinates
+def _softplus(x, xp):
+    if xp is np:
+        return np.logaddexp(0.0, x)
+    return xp.softplus(x)
+
+
+def z_parts_from_psi(p1, p2, p3, p4, xp=np):
+    """Component form of :func:`z_from_psi`: ((log K, log e₀, log e₁, log α), logdet,
+    (a, g, αᵢ)) from the four ψ components (elementwise only: one fused graph)."""
+    sp_m3 = _softplus(-p3, xp)  # −log σ(ψ₃)
+    sp_p3 = _softplus(p3, xp)  # −log σ(−ψ₃)
+    sp_p4 = _softplus(p4, xp)
+    sp_m4 = _softplus(-p4, xp)  # −log σ(ψ₄)
+    log_a = p1 - sp_m3
+    log_e1i = p1 - sp_p3
+    log_ai = p2 - log_e1i
+    logK = p1 + sp_p4
+    # e₀ = a/(1 − a/K), a/K = σ(ψ₃)/(1 + e^{ψ₄})
+    log_e0 = log_a - xp.log1p(-xp.exp(-sp_m3 - sp_p4))
+    log_E2 = p1 + sp_m4
+    log_e1 = log_E2 + xp.log1p(-xp.exp(log_e0 - log_E2))
+    K = xp.exp(logK)
+    log_alpha = log_ai + xp.log(K + xp.exp(log_E2)) - xp.log(K + xp.exp(log_e0))
+    logdet = log_e1i - 2 * p1 - log_a - sp_m4 + log_e0 + 2 * log_E2 - log_e1
+    return (logK, log_e0, log_e1, log_alpha), logdet, (xp.exp(log_a), xp.exp(p1), xp.exp(log_ai))
+
+
+def z_from_psi(psi, xp=np):
+    """z, log|det ∂z/∂ψ| and the series moduli (a, g, αᵢ) from ψ (last axis 4).
+
+    See the module docstring for the map; all logs are formed without
+    cancellation (softplus, log1p). The log-determinant is identically zero
+    (the map preserves volume; checked by finite differences in the tests).
+    """
+    zs, logdet, moduli = z_parts_from_psi(*(psi[..., i] for i in range(4)), xp=xp)
+    return xp.stack(zs, axis=-1), logdet, moduli
+
+
+def psi_from_z(z: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`z_from_psi` (NumPy)."""
+    z = np.asarray(z, dtype=np.float64)
+    K, e0, e1, alpha = (np.exp(z[..., i]) for i in range(4))
+    E2 = e0 + e1
+    a = K * e0 / (K + e0)
+    g = K * E2 / (K + E2)
+    e1i = K**2 * e1 / ((K + E2) * (K + e0))  # g − a without cancellation
+    ai = alpha * (K + e0) / (K + E2)
+    return np.stack([np.log(g), np.log(e1i * ai), np.log(a / e1i), np.log(K / E2)], axis=-1)
+
+
+def prior_logp_parts(zs, prior: Prior, xp=np):
+    """log density of the prior mixture at z given as four components (elementwise)."""
+    terms = []
+    for k in range(prior.n_components):
+        c = (
+            math.log(prior.weights[k])
+            - float(np.sum(np.log(prior.sds[k])))
+            - 2 * math.log(2 * math.pi)
+        )
+        q = sum(((zs[i] - prior.means[k, i]) / prior.sds[k, i]) ** 2 for i in range(4))
+        terms.append(c - 0.5 * q)
+    out = terms[0]
+    for t in terms[1:]:  # log-sum-exp, pairwise and elementwise
+        hi = xp.maximum(out, t)
+        out = hi + xp.log1p(xp.exp(-xp.abs(out - t)))
+    return out
+
+
+def prior_logp_z(z, prior: Prior, xp=np):
+    """log density of the prior mixture at z (last axis 4), normalised."""
+    return prior_logp_parts(tuple(z[..., i] for i in range(4)), prior, xp)
+
+
+def class_log_prob(z: np.ndarray, prior: Prior) -> np.ndarray:
+    """log p(class | z) (last axis: classes) — the class posterior given the model parameters."""
+    z = np.asarray(z, dtype=np.float64)
+    st = np.stack(
+        [
+            math.log(prior.weights[k])
+            - float(np.sum(np.log(prior.sds[k])))
+            - 0.5 * np.sum(((z - prior.means[k]) / prior.sds[k]) ** 2, axis=-1)
+            for k in range(prior.n_components)
+        ],
+        axis=-1,
+    )
+    m = st.max(axis=-1, keepdims=True)
+    return st - (m + np.log(np.sum(np.exp(st - m), axis=-1, keepdims=True)))
+
+
+def draw_class(z: np.ndarray, prior: Prior, rng: np.random.Generator) -> np.ndarray:
+    """One class index per z (shape of z without the last axis) from p(class | z)."""
+    if prior.n_components == 1:
+        return np.zeros(np.shape(z)[:-1], dtype=np.int64)
+    p = np.exp(class_log_prob(z, prior))
+    u = rng.random(p.shape[:-1])[..., None]
+    return np.minimum((np.cumsum(p, axis=-1) < u).sum(axis=-1), prior.n_components - 1)
+
+
+def raw_from_z(
+    z: np.ndarray, prior: Prior, rng: np.random.Generator, classes: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """Raw parameters for every z: class from p(class | z), then (log C, log k_b, log l_b) |
+    log K exactly (Matheron's rule); e₀, e₁, α are z's. Adds ``class_index``."""
+    z = np.asarray(z, dtype=np.float64)
+    k = draw_class(z, prior, rng) if classes is None else np.asarray(classes)
+    mu = prior.brush_means[k]  # (..., 3)
+    sd = prior.brush_sds[k]
+    xp_ = mu + sd * rng.standard_normal(mu.shape)
+    s = z[..., 0] - prior.log_area_ratio
+    var = sd**2
+    x = xp_ + var * ((s - xp_.sum(axis=-1)) / var.sum(axis=-1))[..., None]
     return {
-        "brush_density_per_m2": np.exp(0.5 * (s + d)),
-        "brush_stiffness_N_per_m": np.exp(0.5 * (s - d)),
-        "brush_length_m": np.exp(lb),
-        "e0_Pa": np.exp(y[..., 3]),
-        "e1_Pa": np.exp(y[..., 4]),
-        "alpha_per_s": np.exp(y[..., 5]),
+        "brush_density_per_m2": np.exp(x[..., 0]),
+        "brush_stiffness_N_per_m": np.exp(x[..., 1]),
+        "brush_length_m": np.exp(x[..., 2]),
+        "e0_Pa": np.exp(z[..., 1]),
+        "e1_Pa": np.exp(z[..., 2]),
+        "alpha_per_s": np.exp(z[..., 3]),
+        "class_index": k,
     }
 
 
-def y_from_latent(w, xp=np):
-    """Prior coordinates y and log|det ∂y/∂w| from sampler coordinates w (last axis 6).
-
-    The features see the brush in series with the SLS over the length l_v
-    (l_b cancels at fixed K: the strain length L and the factor r = L/l_v of
-    Eq. 8 divide out of Z = S E*(iω)/L and of the quasi-static law). The
-    sampler therefore moves in the relaxed and glassy series moduli
-    a = K e₀/(K + e₀), g = K E₂/(K + E₂) (E₂ = e₀ + e₁; a = e₀ᵢ/r, g = (e₀ᵢ + e₁ᵢ)/r
-    of Eq. 10) and the cell rate αᵢ = α(K + e₀)/(K + E₂), with
-    w = (log a, log(g − a), log αᵢ, u = log(K/E₂), log l_b, log C − log k_b).
-    Inverse: K = g(1 + eᵘ), 1/e₀ = 1/a − 1/K, 1/E₂ = 1/g − 1/K, e₁ = E₂ − e₀,
-    α = αᵢ(K + E₂)/(K + e₀). The map is one-to-one onto K > g > a > 0, and
-    log|det J| = log(g − a) − 2 log g − log a + log σ(u) + log e₀ + 2 log E₂ − log e₁
-    (σ the logistic function; a chain of triangular Jacobians).
-    """
-    a = xp.exp(w[..., 0])
-    gma = xp.exp(w[..., 1])
-    g = a + gma
-    u = w[..., 3]
-    logK = xp.log(g) + xp.log1p(xp.exp(u))
-    K = xp.exp(logK)
-    e0 = 1.0 / (1.0 / a - 1.0 / K)
-    E2 = 1.0 / (1.0 / g - 1.0 / K)
-    e1 = E2 - e0
-    log_alpha = w[..., 2] + xp.log(K + E2) - xp.log(K + e0)
-    parts = [logK, w[..., 4], w[..., 5], xp.log(e0), xp.log(e1), log_alpha]
-    y = xp.stack(parts, axis=-1)
-    log_sig = -xp.log1p(xp.exp(-u))
-    logdet = (
-        w[..., 1] - 2 * xp.log(g) - w[..., 0] + log_sig + xp.log(e0) + 2 * xp.log(E2) - xp.log(e1)
+def z_from_raw(raw: dict[str, np.ndarray], log_area_ratio: float) -> np.ndarray:
+    """z = (log K, log e₀, log e₁, log α) from raw parameters."""
+    logK = (
+        log_area_ratio
+        + np.log(np.asarray(raw["brush_density_per_m2"], dtype=np.float64))
+        + np.log(np.asarray(raw["brush_stiffness_N_per_m"], dtype=np.float64))
+        + np.log(np.asarray(raw["brush_length_m"], dtype=np.float64))
     )
-    return y, logdet
-
-
-def latent_from_y(y: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`y_from_latent` (NumPy)."""
-    y = np.asarray(y, dtype=np.float64)
-    K, e0, e1, alpha = (np.exp(y[..., i]) for i in (0, 3, 4, 5))
-    E2 = e0 + e1
-    a = K * e0 / (K + e0)
-    gma = K**2 * e1 / ((K + E2) * (K + e0))
-    ai = alpha * (K + e0) / (K + E2)
-    return np.stack(
-        [np.log(a), np.log(gma), np.log(ai), np.log(K / E2), y[..., 1], y[..., 2]], axis=-1
-    )
-
-
-def prior_logp_y(y, prior: Prior, xp=np):
-    """log density of the Gaussian mixture prior at y (up to a constant)."""
-    terms = []
-    for k in range(prior.n_components):
-        P = np.linalg.inv(prior.cov[k])
-        _, logdet = np.linalg.slogdet(prior.cov[k])
-        d = y - prior.means[k]
-        quad = xp.sum(xp.dot(d, P) * d, axis=-1)
-        terms.append(np.log(prior.weights[k]) - 0.5 * logdet - 0.5 * quad)
-    if len(terms) == 1:
-        return terms[0]
-    st = xp.stack(terms, axis=0)
-    m = xp.max(st, axis=0)
-    return m + xp.log(xp.sum(xp.exp(st - m), axis=0))
-
-
-def latent_from_raw(raw: dict[str, np.ndarray], log_area_ratio: float) -> np.ndarray:
-    """Inverse of :func:`raw_from_latent`."""
-    x = np.stack([np.log(np.asarray(raw[n], dtype=np.float64)) for n in RAW], axis=-1)
-    y = x @ _T().T
-    y[..., 0] += log_area_ratio
-    return y
+    rest = [np.log(np.asarray(raw[n], dtype=np.float64)) for n in RAW[3:]]
+    return np.stack([logK, *rest], axis=-1)

@@ -181,10 +181,15 @@ Cells failing diagnostics (R-hat &gt; 1.01, bulk ESS &lt; 100 or divergences): {
         int((~s["diagnostics_ok"] & ~s["skipped"]).sum())
     }.</p>
 <h2>What the data inform</h2>
-<p>Contraction = 1 − Var(posterior)/Var(prior) of the log of each quantity, median over
-cells. C and k_b enter the features only through their product, and at fixed λE_b the
-brush length cancels from every feature, so C, k_b and l_b are informed only through
-λE_b = λ C k_b l_b.</p>
+<p>The model has four parameters, z = (log λE_b, log e₀, log e₁, log α): the brush
+enters the features only through λE_b = λ C k_b l_b (at fixed λE_b the brush length
+cancels from every feature), so <b>C, k_b and l_b are individually prior-only given
+λE_b</b> — each posterior draw carries them from their exact prior conditional given
+λE_b. Of z the features measure mostly the glassy series modulus
+g = λE_b·E₂/(λE_b + E₂) (HF amplitude and phase; ≈ E′ at the dithering frequency)
+and e₁ᵢαᵢ (quasi-static force); the split of g into λE_b and the SLS is set by the
+prior. Contraction = 1 − Var(posterior)/Var(prior) of the log of each quantity,
+median over cells (informed: ≥ {INFORMED_CONTRACTION:g}).</p>
 <table border=1><tr><th>quantity</th><th>median contraction</th><th></th></tr>
 {"".join(con)}</table>
 {"".join(f'<p><img src="{m}"></p>' for m in maps)}

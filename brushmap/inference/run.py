@@ -1,10 +1,13 @@
 """End-to-end inference of a set of cells: fit, derived quantities, InferenceData, summary.
 
 :func:`infer_cells` is the library entry point behind ``brushmap infer``.
-Posterior files store float32 (``w`` sampler coordinates, raw parameters and
-derived quantities on dims ``(chain, draw, cell)``); ``thin`` keeps every k-th
-draw. The prior and prior-predictive groups do not depend on the data and are
-stored once, without a ``cell`` dimension. The summary is kept separately.
+Posterior files store float32 (``psi`` sampler coordinates, ``z`` model
+parameters, raw parameters and derived quantities on dims ``(chain, draw, cell)``);
+``thin`` keeps every k-th draw. The raw brush parameters (C, k_b, l_b) of every
+draw come from their exact conditional given λE_b (and, for the population
+prior, the class drawn from p(class | z)); see :mod:`brushmap.inference.priors`.
+The prior and prior-predictive groups do not depend on the data and are stored
+once, without a ``cell`` dimension. The summary is kept separately.
 """
 
 from __future__ import annotations
@@ -20,12 +23,21 @@ from .. import __version__
 from ..data.population import add_feature_noise
 from ..scene import Scene, scene_to_toml
 from .model import likelihood_features
-from .posterior import DERIVED, QUANTITIES, derived_quantities, summarise
-from .priors import LATENT, RAW, Prior, latent_from_y, raw_from_latent, y_from_latent
+from .posterior import QUANTITIES, derived_quantities, summarise
+from .priors import (
+    MODEL_COORDS,
+    RAW,
+    SAMPLED,
+    Prior,
+    class_log_prob,
+    psi_from_z,
+    raw_from_z,
+    z_from_psi,
+)
 from .sampling import Fit, fit_cells
 from .steady_pt import StageTwoError, steady_constants, steady_features
 
-__all__ = ["InferenceResult", "infer_cells", "quantities_from_latent"]
+__all__ = ["InferenceResult", "infer_cells", "quantities_from_psi"]
 
 
 @dataclass
@@ -38,13 +50,27 @@ class InferenceResult:
     skipped: np.ndarray
 
 
-def quantities_from_latent(w: np.ndarray, scene: Scene, prior: Prior) -> dict[str, np.ndarray]:
-    """Raw parameters and derived quantities from sampler coordinates (last axis 6)."""
-    y, _ = y_from_latent(np.asarray(w, dtype=np.float64))
-    raw = raw_from_latent(y, prior.log_area_ratio)
+def quantities_from_psi(
+    psi: np.ndarray, scene: Scene, prior: Prior, rng: np.random.Generator
+) -> dict[str, np.ndarray]:
+    """Raw parameters and derived quantities from sampler coordinates ψ (last axis 4).
+
+    Also returns ``z`` (model parameters) and ``class_index`` (class drawn per draw).
+    """
+    psi = np.asarray(psi, dtype=np.float64)
+    bad = ~np.isfinite(psi).all(axis=-1)
+    with np.errstate(all="ignore"):
+        z = z_from_psi(np.where(bad[..., None], 0.0, psi))[0]
+    raw = raw_from_z(z, prior, rng)
+    cls = raw.pop("class_index")
     omega = 2 * np.pi * scene.protocol.dither_frequency_Hz[0]
     der = derived_quantities(raw, scene.cell.area_ratio, scene.cell.cell_length_m, omega)
-    return {**raw, **der}
+    out = {**raw, **der}
+    for k in out:
+        out[k] = np.where(bad, np.nan, out[k])
+    out["z"] = np.where(bad[..., None], np.nan, z)
+    out["class_index"] = cls
+    return out
 
 
 def _predict(q: dict[str, np.ndarray], scene: Scene, channels, rng) -> dict[str, np.ndarray]:
@@ -119,15 +145,14 @@ def infer_cells(
     map_shape: tuple[int, int] | None = None,
     method: str = "nuts",
     draws: int = 500,
-    tune: int = 500,
+    tune: int = 300,
     chains: int = 4,
     seed: int = 0,
     cores: int = 2,
     hdi_prob: float = 0.94,
     thin: int = 1,
     n_prior: int = 2000,
-    target_accept: float = 0.9,
-    advi_iterations: int = 20_000,
+    target_accept: float = 0.8,
     tick: Callable[[], None] | None = None,
 ) -> InferenceResult:
     """Infer every cell (row of ``features``) and build the posterior and the summary.
@@ -145,7 +170,8 @@ def infer_cells(
     map_shape
         (ny, nx) for a map input (adds ``y``, ``x`` coordinates on ``cell``).
     method, draws, tune, chains, seed, cores, target_accept
-        Sampler settings (:func:`brushmap.inference.sampling.fit_cells`).
+        Sampler settings (:func:`brushmap.inference.sampling.fit_cells`; ``cores``
+        cells are sampled in parallel).
     hdi_prob
         Probability of the reported HDIs.
     thin
@@ -169,24 +195,23 @@ def infer_cells(
         seed=seed,
         cores=cores,
         target_accept=target_accept,
-        advi_iterations=advi_iterations,
         tick=tick,
     )
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
-    q = quantities_from_latent(fit.latent, scene, prior)  # (n, chains, draws)
+    q = quantities_from_psi(fit.psi, scene, prior, rng)  # (n, chains, draws)
     ok = ~fit.skipped
-    y_prior = prior.sample_latent(n_prior, rng)
-    qp = quantities_from_latent(latent_from_y(y_prior), scene, prior)
-    # diagnostics over raw parameters and derived quantities
+    qp = quantities_from_psi(psi_from_z(prior.sample_z(n_prior, rng)), scene, prior, rng)
+    # diagnostics over the sampled coordinates, raw parameters and derived quantities
     import arviz as az
 
     n = len(features)
     rh = np.full(n, np.nan)
     ess = np.full(n, np.nan)
     if ok.any():
-        ds = xr.Dataset({k: (("cell", "chain", "draw"), q[k][ok]) for k in QUANTITIES}).transpose(
-            "chain", "draw", "cell"
-        )
+        vars_ = {k: (("cell", "chain", "draw"), q[k][ok]) for k in QUANTITIES}
+        for i, nm in enumerate(SAMPLED):
+            vars_[nm] = (("cell", "chain", "draw"), fit.psi[ok][..., i])
+        ds = xr.Dataset(vars_).transpose("chain", "draw", "cell")
         if chains >= 2:
             rh[ok] = az.rhat(ds).to_array().max("variable").values
         ess[ok] = az.ess(ds, method="bulk").to_array().min("variable").values
@@ -200,6 +225,10 @@ def infer_cells(
     )
     if fit.method != "nuts":
         summ["diagnostics_ok"] = False
+    if prior.n_components > 1:
+        lp = class_log_prob(q["z"], prior)  # (n, chains, draws, k)
+        for k, lab in enumerate(prior.labels):
+            summ[f"p_class_{lab}"] = np.exp(lp[..., k]).reshape(n, -1).mean(axis=1)
     summ.insert(0, "channels", ["+".join(s) for s in fit.channels])
     summ.insert(1, "skipped", fit.skipped)
     num = [c for c in summ.columns[2:] if summ[c].dtype.kind == "f"]
@@ -224,12 +253,16 @@ def _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, t
         k: (("chain", "draw", "cell"), np.moveaxis(q[k][:, :, sl], 0, -1).astype(np.float32))
         for k in QUANTITIES
     }
-    post["w"] = (
-        ("chain", "draw", "cell", "latent"),
-        np.moveaxis(fit.latent[:, :, sl], 0, 2).astype(np.float32),
+    post["psi"] = (
+        ("chain", "draw", "cell", "sampled"),
+        np.moveaxis(fit.psi[:, :, sl], 0, 2).astype(np.float32),
     )
-    nd = post["w"][1].shape[1]
-    base = {"chain": np.arange(fit.latent.shape[1]), "draw": np.arange(nd), **coords}
+    post["z"] = (
+        ("chain", "draw", "cell", "model_coord"),
+        np.moveaxis(q["z"][:, :, sl], 0, 2).astype(np.float32),
+    )
+    nd = post["psi"][1].shape[1]
+    base = {"chain": np.arange(fit.psi.shape[1]), "draw": np.arange(nd), **coords}
     extra = {}
     if map_shape is not None:
         ny, nx = map_shape
@@ -240,14 +273,21 @@ def _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, t
         "prior": prior.kind,
         "method": fit.method,
         "brushmap_version": __version__,
-        "sampler_coordinates": ",".join(LATENT),
+        "sampler_coordinates": ",".join(SAMPLED),
+        "model_coordinates": ",".join(MODEL_COORDS),
         "identifiability": (
-            "C and k_b enter only through C*k_b; at fixed lambda*E_b the brush length "
-            "cancels from every feature (see *_contraction in the summary)"
+            "C, k_b and l_b enter the features only through lambda*E_b = lambda*C*k_b*l_b "
+            "(l_b cancels at fixed lambda*E_b); given it they are drawn from their exact "
+            "prior conditional. The features inform mostly the glassy series modulus g and "
+            "e1i*alphai (see *_contraction in the summary)"
         ),
     }
     units = {k: k.rsplit("_", 1)[-1] for k in QUANTITIES}
-    ds_post = xr.Dataset(post, coords={**base, "latent": list(LATENT), **extra}, attrs=attrs)
+    ds_post = xr.Dataset(
+        post,
+        coords={**base, "sampled": list(SAMPLED), "model_coord": list(MODEL_COORDS), **extra},
+        attrs=attrs,
+    )
     for k in QUANTITIES:
         ds_post[k].attrs["units"] = units[k]
     ss = {"diverging": (("chain", "draw", "cell"), np.moveaxis(fit.diverging[:, :, sl], 0, -1))}
@@ -261,7 +301,7 @@ def _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, t
     # posterior predictive (features + noise) from the thinned draws
     ok = ~fit.skipped
     chans = list(features.columns)
-    qthin = {k: v[:, :, sl] for k, v in q.items()}
+    qthin = {k: v[:, :, sl] for k, v in q.items() if k in QUANTITIES}
     pp = {c: np.full(qthin["e0_Pa"].shape, np.nan) for c in chans}
     if ok.any():
         pred = _predict({k: v[ok] for k, v in qthin.items()}, scene, chans, rng)
@@ -274,6 +314,7 @@ def _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, t
         },
         coords={**base, **extra},
     )
+    qp = {k: v for k, v in qp.items() if k in QUANTITIES}
     pri = {k: (("chain", "draw"), v[None].astype(np.float32)) for k, v in qp.items()}
     pcoords = {"chain": [0], "draw": np.arange(qp["e0_Pa"].size)}
     ds_prior = xr.Dataset(pri, coords=pcoords, attrs={"prior": prior.kind})
@@ -289,6 +330,3 @@ def _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, t
         prior=ds_prior,
         prior_predictive=ds_ppr,
     )
-
-
-_ = (RAW, DERIVED)

@@ -1,22 +1,30 @@
-"""Posterior sampling per cell: nutpie NUTS compiled once, re-run per cell; ADVI batched.
+"""Posterior sampling per cell: nutpie NUTS compiled once, re-run per cell; Laplace; ADVI.
 
 Decision (sampler)
 ------------------
-``nuts`` (default): one model per (scene, channel set) is compiled once with
-``nutpie.compile_pymc_model`` and re-run per cell with
-``compiled.with_data(obs_<feature>=value)`` — never compiled per cell; each
-cell gets its own step-size and mass-matrix adaptation, so a hard cell cannot
-spoil the diagnostics of the others (a batched model shares one step size).
+``nuts`` (default): one model per (scene, prior, channel set) is compiled once
+with ``nutpie.compile_pymc_model`` and kept in a module-level cache
+(:data:`_COMPILED`, keyed by the scene's TOML hash, the prior and the
+channels), then re-run per cell with ``compiled.with_data(...)`` — the cell's
+observed values and its whitening ψ = m + Lξ from the vectorised Laplace fit
+(:mod:`brushmap.inference.laplace`). Each cell gets its own step-size and
+mass-matrix adaptation (a batched model shares one step size); each cell's
+chains run on one thread. With ``cores`` > 1 and enough cells (a map), chunks
+of cells go to ``cores`` worker processes through
+:func:`brushmap.batch.map_chunks` (a Dask LocalCluster); each worker compiles
+once and reuses the model (threads do not help: two threads sampling
+different cells in one process measured no speed-up).
 Cells are grouped by the set of channels they have; a cell with none is
 skipped (reported, not sampled).
 
-``advi``: mean-field ADVI (``pymc.fit``) on one model vectorised over a
-``cell`` dimension, with a 0/1 mask per cell and channel — a fast
+``laplace``: ψ ~ N(mode, Σ) of the Laplace fit, vectorised over cells — a fast
 approximation for the error-versus-time report, not a replacement for NUTS.
 """
 
 from __future__ import annotations
 
+import hashlib
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -24,25 +32,30 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from ..scene import Scene
-from .model import build_model
+from ..scene import Scene, scene_to_toml
+from .laplace import LaplaceFit, fit_laplace, sample_laplace
+from .model import build_model, whitening_data
 from .priors import Prior
 
-__all__ = ["Fit", "channel_sets", "fit_cells"]
+__all__ = ["Fit", "channel_sets", "compiled_model", "fit_cells"]
 
-METHODS = ("nuts", "advi")
+METHODS = ("nuts", "laplace")
+_STATS = ("n_steps", "step_size", "depth", "energy")
+#: (scene hash, prior, channels) → (ModelSpec, nutpie compiled model, compile seconds)
+_COMPILED: dict[tuple, tuple] = {}
+_LOCK = threading.Lock()
 
 
 @dataclass
 class Fit:
     """Sampler output for n cells.
 
-    ``latent`` (n, chains, draws, 6) sampler coordinates w (NaN for skipped
-    cells); ``diverging`` (n, chains, draws); ``stats`` other sample stats of the
-    same shape; ``skipped`` cells without channels; ``channels`` per cell (tuple).
+    ``psi`` (n, chains, draws, 4) sampler coordinates ψ (NaN for skipped cells);
+    ``diverging`` (n, chains, draws); ``stats`` other sample stats of the same
+    shape; ``skipped`` cells without channels; ``channels`` per cell (tuple).
     """
 
-    latent: np.ndarray
+    psi: np.ndarray
     diverging: np.ndarray
     stats: dict[str, np.ndarray]
     skipped: np.ndarray
@@ -51,6 +64,7 @@ class Fit:
     wall_time_s: float
     compile_time_s: float
     sample_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    laplace: LaplaceFit | None = None
 
 
 def channel_sets(obs: pd.DataFrame, channels: Sequence[str]) -> list[tuple[str, ...]]:
@@ -59,111 +73,222 @@ def channel_sets(obs: pd.DataFrame, channels: Sequence[str]) -> list[tuple[str, 
     return [tuple(c for c, ok in zip(channels, row, strict=True) if ok) for row in fin]
 
 
-def _nuts(
-    scene: Scene,
-    prior: Prior,
-    obs: pd.DataFrame,
-    sets: list[tuple[str, ...]],
-    *,
-    draws: int,
-    tune: int,
-    chains: int,
-    seed: int,
-    cores: int,
-    target_accept: float,
-    tick: Callable[[], None] | None,
-) -> Fit:
+def _prior_key(prior: Prior) -> str:
+    h = hashlib.sha256(prior.kind.encode())
+    for a in (prior.weights, prior.means, prior.sds):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
+def compiled_model(scene: Scene, prior: Prior, channels: tuple[str, ...]):
+    """(spec, compiled, compile seconds) from the cache, compiling on first use."""
     import nutpie
 
+    key = (hashlib.sha256(scene_to_toml(scene).encode()).hexdigest(), _prior_key(prior), channels)
+    with _LOCK:
+        hit = _COMPILED.get(key)
+        if hit is None:
+            t0 = time.perf_counter()
+            spec = build_model(scene, channels, prior)
+            compiled = nutpie.compile_pymc_model(spec.model)
+            hit = (spec, compiled, time.perf_counter() - t0)
+            _COMPILED[key] = hit
+            return hit
+    return hit[0], hit[1], 0.0
+
+
+def _sample_one(compiled, data, draws, tune, chains, seed, target_accept):
+    import nutpie
+
+    tr = nutpie.sample(
+        compiled.with_data(**data),
+        draws=draws,
+        tune=tune,
+        chains=chains,
+        cores=1,
+        seed=seed,
+        progress_bar=False,
+        target_accept=target_accept,
+        save_warmup=False,
+        return_raw_trace=True,
+    )
+    draw_b, stat_b = tr.get_arrow_trace()
+    psi = np.full((chains, draws, 4), np.nan)
+    div = np.zeros((chains, draws), dtype=bool)
+    st = {k: np.full((chains, draws), np.nan) for k in _STATS}
+    for ch, (db, sb) in enumerate(zip(draw_b, stat_b, strict=True)):
+        xs = np.stack([_col(db, f"xi_{i}") for i in range(4)], axis=-1)[-draws:]
+        psi[ch, : len(xs)] = xs
+        d = _col(sb, "diverging")[-draws:]
+        div[ch, : len(d)] = d.astype(bool)
+        for k in _STATS:
+            try:
+                v = _col(sb, k)[-draws:]
+            except KeyError:
+                continue
+            st[k][ch, : len(v)] = v
+    return psi, div, st
+
+
+def _col(batch, name: str) -> np.ndarray:
+    """Column ``name`` of an arrow RecordBatch/Table as a flat float array."""
+    names = batch.schema.names
+    if name not in names:
+        raise KeyError(name)
+    col = batch.column(names.index(name))
+    try:
+        return np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.float64).reshape(-1)
+    except Exception:  # list-typed column (vector per draw)
+        return np.asarray(col.to_pylist(), dtype=np.float64).reshape(len(col), -1)[:, 0]
+
+
+def _sample_cells(compiled, spec, cs, obs_rows, modes, chols, seeds, draws, tune, chains, ta):
+    m = len(seeds)
+    psi = np.full((m, chains, draws, 4), np.nan)
+    div = np.zeros((m, chains, draws), dtype=bool)
+    stats = {k: np.full((m, chains, draws), np.nan) for k in _STATS}
+    t_cell = np.zeros(m)
+    for j in range(m):
+        ts = time.perf_counter()
+        data = {spec.data_names[c]: float(obs_rows[c][j]) for c in cs}
+        data.update(whitening_data(modes[j], chols[j]))
+        xi, d, st = _sample_one(compiled, data, draws, tune, chains, int(seeds[j]), ta)
+        psi[j] = np.einsum("ij,cdj->cdi", chols[j], xi) + modes[j]  # ψ = m + Lξ
+        div[j] = d
+        for k in _STATS:
+            stats[k][j] = st[k]
+        t_cell[j] = time.perf_counter() - ts
+    return psi, div, stats, t_cell
+
+
+def nuts_chunk(task: dict) -> dict:
+    """Sample one chunk of cells in a worker process (module level, picklable).
+
+    The compiled model is cached per worker (:func:`compiled_model`), so a worker
+    compiles once per (scene, prior, channel set) and reuses it for every chunk.
+    """
+    import tomllib
+
+    from ..scene import scene_from_dict
+    from .priors import make_prior
+
+    scene = scene_from_dict(tomllib.loads(task["scene_toml"]), "<worker>")
+    prior = make_prior(scene, task["prior"])
+    cs = tuple(task["channels"])
+    spec, compiled, tc = compiled_model(scene, prior, cs)
+    psi, div, st, t_cell = _sample_cells(
+        compiled,
+        spec,
+        cs,
+        task["obs"],
+        task["mode"],
+        task["chol"],
+        task["seeds"],
+        task["draws"],
+        task["tune"],
+        task["chains"],
+        task["target_accept"],
+    )
+    return {
+        "index": task["index"],
+        "psi": psi,
+        "diverging": div,
+        "t_cell": t_cell,
+        "compile_s": np.float64(tc),
+        **{f"stat_{k}": v for k, v in st.items()},
+    }
+
+
+#: Cells per worker task when sampling runs on worker processes.
+CHUNK_CELLS = 64
+#: Fewer cells than this per core are sampled in this process (a worker compiles
+#: the model again, ~40–60 s, which only pays off for many cells).
+MIN_CELLS_PER_WORKER = 256
+
+
+def _nuts(
+    scene, prior, obs, sets, lap, *, draws, tune, chains, seed, cores, target_accept, tick
+) -> Fit:
     n = len(obs)
-    lat = np.full((n, chains, draws, 6), np.nan)
+    psi = np.full((n, chains, draws, 4), np.nan)
     div = np.zeros((n, chains, draws), dtype=bool)
-    stat_names = ("n_steps", "step_size", "depth", "energy")
-    stats = {k: np.full((n, chains, draws), np.nan) for k in stat_names}
+    stats = {k: np.full((n, chains, draws), np.nan) for k in _STATS}
     skipped = np.array([len(s) == 0 for s in sets])
     t_compile = 0.0
     t_cell = np.zeros(n)
     t0 = time.perf_counter()
+    seeds = int(seed) * 1_000_003 + np.arange(n)
     for cs in sorted({s for s in sets if s}):
-        idx = [i for i, s in enumerate(sets) if s == cs]
-        tc = time.perf_counter()
-        spec = build_model(scene, cs, prior)
-        compiled = nutpie.compile_pymc_model(spec.model)
-        t_compile += time.perf_counter() - tc
-        for i in idx:
-            ts = time.perf_counter()
-            data = {spec.data_names[c]: float(obs[c].iloc[i]) for c in cs}
-            tr = nutpie.sample(
-                compiled.with_data(**data),
-                draws=draws,
-                tune=tune,
-                chains=chains,
-                cores=cores,
-                seed=int(seed) * 1_000_003 + i,
-                progress_bar=False,
-                target_accept=target_accept,
-                save_warmup=False,
+        idx = np.array([i for i, s in enumerate(sets) if s == cs])
+        lf = lap[cs]
+        rows = {c: obs[c].to_numpy(np.float64) for c in cs}
+        if cores > 1 and len(idx) >= MIN_CELLS_PER_WORKER * cores:
+            from ..batch import map_chunks
+
+            tasks = [
+                {
+                    "scene_toml": scene_to_toml(scene),
+                    "prior": prior.kind,
+                    "channels": list(cs),
+                    "index": part,
+                    "obs": {c: rows[c][part] for c in cs},
+                    "mode": lf.mode[part],
+                    "chol": lf.chol[part],
+                    "seeds": seeds[part],
+                    "draws": draws,
+                    "tune": tune,
+                    "chains": chains,
+                    "target_accept": target_accept,
+                }
+                for part in np.array_split(idx, max(1, -(-len(idx) // CHUNK_CELLS)))
+            ]
+
+            results = map_chunks(
+                nuts_chunk, tasks, scheduler="local", n_workers=int(cores), desc="infer"
             )
-            lat[i] = tr.posterior["w"].values
-            ss = tr.sample_stats
-            div[i] = ss["diverging"].values
-            for k in stat_names:
-                if k in ss:
-                    stats[k][i] = ss[k].values
-            t_cell[i] = time.perf_counter() - ts
+            t_compile += max(float(r["compile_s"]) for r in results)
+            for r in results:
+                part = r["index"]
+                psi[part], div[part], t_cell[part] = r["psi"], r["diverging"], r["t_cell"]
+                for k in _STATS:
+                    stats[k][part] = r[f"stat_{k}"]
+                if tick:
+                    for _ in part:
+                        tick()
+            continue
+        spec, compiled, tc = compiled_model(scene, prior, cs)
+        t_compile += tc
+        for i in idx:
+            p, d, st, dt = _sample_cells(
+                compiled,
+                spec,
+                cs,
+                {c: rows[c][[i]] for c in cs},
+                lf.mode[[i]],
+                lf.chol[[i]],
+                seeds[[i]],
+                draws,
+                tune,
+                chains,
+                target_accept,
+            )
+            psi[i], div[i], t_cell[i] = p[0], d[0], dt[0]
+            for k in _STATS:
+                stats[k][i] = st[k][0]
             if tick:
                 tick()
     for _i in np.nonzero(skipped)[0]:
         if tick:
             tick()
-    return Fit(
-        lat,
-        div,
-        stats,
-        skipped,
-        sets,
-        "nuts",
-        time.perf_counter() - t0,
-        t_compile,
-        t_cell,
-    )
+    return Fit(psi, div, stats, skipped, sets, "nuts", time.perf_counter() - t0, t_compile, t_cell)
 
 
-def _advi(
-    scene: Scene,
-    prior: Prior,
-    obs: pd.DataFrame,
-    sets: list[tuple[str, ...]],
-    channels: Sequence[str],
-    *,
-    draws: int,
-    chains: int,
-    seed: int,
-    n_iter: int,
-) -> Fit:
-    import pymc as pm
-
-    t0 = time.perf_counter()
-    n = len(obs)
-    used = [c for c in channels if any(c in s for s in sets)]
-    observed = {c: obs[c].to_numpy(dtype=np.float64) for c in used}
-    spec = build_model(scene, used, prior, n_cells=n, observed=observed)
-    with spec.model:
-        approx = pm.fit(
-            n=n_iter,
-            method="advi",
-            random_seed=seed,
-            progressbar=False,
-            obj_optimizer=pm.adam(learning_rate=0.02),
-        )
-        tr = approx.sample(draws * chains, random_seed=seed)
-    w = tr.posterior["w"].values  # (1, draws*chains, n, 6)
-    lat = np.moveaxis(w[0].reshape(chains, draws, n, 6), 2, 0).copy()
-    skipped = np.array([len(s) == 0 for s in sets])
-    lat[skipped] = np.nan
-    div = np.zeros((n, chains, draws), dtype=bool)
-    wall = time.perf_counter() - t0
-    return Fit(lat, div, {}, skipped, sets, "advi", wall, 0.0, np.full(n, wall / max(n, 1)))
+def _laplace_by_set(scene, prior, obs, sets):
+    """One vectorised Laplace fit per channel set (rows of other sets are ignored)."""
+    out = {}
+    for cs in sorted({s for s in sets if s}):
+        out[cs] = fit_laplace(scene, prior, {c: obs[c].to_numpy(np.float64) for c in cs}, cs)
+    return out
 
 
 def fit_cells(
@@ -174,12 +299,11 @@ def fit_cells(
     *,
     method: str = "nuts",
     draws: int = 500,
-    tune: int = 500,
+    tune: int = 300,
     chains: int = 4,
     seed: int = 0,
     cores: int = 2,
-    target_accept: float = 0.9,
-    advi_iterations: int = 20_000,
+    target_accept: float = 0.8,
     tick: Callable[[], None] | None = None,
 ) -> Fit:
     """Sample the posterior of every row of ``obs`` (columns = channels; NaN = missing).
@@ -193,9 +317,10 @@ def fit_cells(
     channels
         Likelihood channels to use where a cell has them.
     method
-        ``nuts`` (nutpie, per cell) or ``advi`` (batched mean-field ADVI).
+        ``nuts`` (nutpie, per cell) or ``laplace`` (vectorised Laplace approximation).
     draws, tune, chains, seed, cores, target_accept
-        Sampler settings; ``cores`` threads run the chains of one cell.
+        Sampler settings; ``cores`` worker processes sample cells in parallel
+        for large inputs (one chain thread per cell).
     tick
         Called once per finished cell (progress bars).
     """
@@ -207,12 +332,15 @@ def fit_cells(
     if method == "nuts" and chains < 2:
         raise ValueError("--chains must be ≥ 2 for R-hat")
     sets = channel_sets(obs, channels)
+    t0 = time.perf_counter()
+    lap = _laplace_by_set(scene, prior, obs, sets)
     if method == "nuts":
-        return _nuts(
+        fit = _nuts(
             scene,
             prior,
             obs,
             sets,
+            lap,
             draws=draws,
             tune=tune,
             chains=chains,
@@ -221,14 +349,28 @@ def fit_cells(
             target_accept=target_accept,
             tick=tick,
         )
-    return _advi(
-        scene,
-        prior,
-        obs,
+        fit.wall_time_s = time.perf_counter() - t0
+        return fit
+    n = len(obs)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 2]))
+    psi = np.full((n, chains, draws, 4), np.nan)
+    for cs, lf in lap.items():
+        idx = np.array([i for i, s in enumerate(sets) if s == cs])
+        sub = LaplaceFit(lf.mode[idx], lf.cov[idx], lf.chol[idx], lf.logp[idx], lf.converged[idx])
+        psi[idx] = sample_laplace(sub, chains, draws, rng)
+    if tick:
+        for _ in range(n):
+            tick()
+    skipped = np.array([len(s) == 0 for s in sets])
+    wall = time.perf_counter() - t0
+    return Fit(
+        psi,
+        np.zeros((n, chains, draws), dtype=bool),
+        {},
+        skipped,
         sets,
-        channels,
-        draws=draws,
-        chains=chains,
-        seed=seed,
-        n_iter=advi_iterations,
+        "laplace",
+        wall,
+        0.0,
+        np.full(n, wall / max(n, 1)),
     )

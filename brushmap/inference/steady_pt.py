@@ -51,6 +51,8 @@ __all__ = [
     "check_stage_one",
     "operators",
     "quasistatic_force",
+    "series_features",
+    "series_moduli",
     "steady_constants",
     "steady_features",
 ]
@@ -276,6 +278,55 @@ def steady_features(K, lb, e0, e1, alpha, c: SteadyConstants, names=None, xp=np)
         else:  # interval
             df = 1.0 / c.record_s
             out[nm] = kf * df - xp.where(a0 > a1, 0.0, df)
+    return out
+
+
+def series_moduli(K, e0, e1, alpha, xp=np):
+    """(a, g, αᵢ): the three combinations of (K, e₀, e₁, α) that the features see.
+
+    a = K e₀/(K + e₀) (relaxed), g = K E₂/(K + E₂) (glassy; E₂ = e₀ + e₁) are the
+    brush and the SLS in series over the length l_v, and αᵢ = α(K + e₀)/(K + E₂)
+    is the cell's relaxation rate (Eq. 10 with r = 1: e₀ᵢ/r = a, (e₀ᵢ + e₁ᵢ)/r = g).
+    The strain length cancels: at r = L/l_v the operators of Eq. 8 scale q₀, q₁ by r
+    and every feature divides them by L, so the features are those of a cell with
+    l_b = 0 (brush length only through K).
+    """
+    E2 = e0 + e1
+    return K * e0 / (K + e0), K * E2 / (K + E2), alpha * (K + e0) / (K + E2)
+
+
+def series_features(a, g, ai, c: SteadyConstants, names=None, xp=np) -> dict:
+    """Features of the steady route (stage 1) written in the series moduli (a, g, αᵢ).
+
+    The forward map of the likelihood: p₁ = 1/αᵢ, q₀ = a, q₁ = g/αᵢ and L = l_v
+    (see :func:`series_moduli`); equal to :func:`steady_features` for any l_b.
+    ``peak_interval_Hz`` is not offered (not differentiable; see
+    :data:`LIKELIHOOD_FEATURES`).
+    """
+    table = c.feature_names()
+    names = [n for n in table if n != "peak_interval_Hz"] if names is None else list(names)
+    p1 = 1.0 / ai
+    q0 = a
+    q1 = g / ai
+    L = c.cell_length_m
+    out = {}
+    cache: dict[int, tuple] = {}
+    for nm in names:
+        kind, j = table[nm]
+        if kind == "qs":
+            out[nm] = quasistatic_force(p1, q0, q1, L, c, xp)[0]
+            continue
+        if kind == "interval":
+            raise KeyError("peak_interval_Hz is not a likelihood feature")
+        if j not in cache:
+            cache[j] = _spectral(p1, q0, q1, L, c, j, xp)
+        X, a0, a1, _ = cache[j]
+        if kind == "amp":
+            out[nm] = 2 * _cabs(X, xp) / c.n_samples
+        elif kind == "phase":
+            out[nm] = wrap_phase(xp.arctan2(X[1], X[0]) + np.pi / 2, xp)
+        else:  # lf
+            out[nm] = xp.maximum(a0, a1)
     return out
 
 

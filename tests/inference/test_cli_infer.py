@@ -1,4 +1,4 @@
-"""``brushmap infer`` end to end (ADVI for speed; NUTS in the slow calibration test)."""
+"""``brushmap infer`` end to end (Laplace for speed; NUTS in test_calibration)."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def pop_csv(tmp_path_factory):
     return d, p, df
 
 
-def test_infer_advi_end_to_end(pop_csv, capsys):
+def test_infer_laplace_end_to_end(pop_csv, capsys):
     d, p, df = pop_csv
     out, summ = d / "post.nc", d / "summary.csv"
     rc = main(
@@ -40,7 +40,7 @@ def test_infer_advi_end_to_end(pop_csv, capsys):
             "--summary",
             str(summ),
             "--method",
-            "advi",
+            "laplace",
             "--draws",
             "100",
             "--chains",

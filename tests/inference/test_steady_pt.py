@@ -10,7 +10,13 @@ from brushmap.data.population import make_population
 from brushmap.forward.cantilever import beam_properties
 from brushmap.forward.features import scene_features
 from brushmap.forward.quasistatic import quasistatic_response
-from brushmap.inference.steady_pt import check_stage_one, steady_constants, steady_features
+from brushmap.inference.steady_pt import (
+    check_stage_one,
+    series_features,
+    series_moduli,
+    steady_constants,
+    steady_features,
+)
 from brushmap.scene import load_scene
 
 
@@ -71,6 +77,29 @@ def test_pytensor_graph_equals_project_route(population):
     for k, v in zip(g, f(*_args(cell)), strict=True):
         rel = np.max(np.abs(v - ref[k]) / np.abs(ref[k]))
         assert rel <= 1e-10, (k, rel)
+
+
+def _series(cell):
+    return series_moduli(cell.effective_brush_modulus_Pa, cell.e0_Pa, cell.e1_Pa, cell.alpha_per_s)
+
+
+def test_series_route_equals_project_route(population):
+    """The likelihood's forward map in (a, g, αᵢ) — l_b gone — against the NumPy route."""
+    import pytensor
+    import pytensor.tensor as pt
+
+    scene, cell = population
+    ref = scene_features(scene, cell, "steady")
+    c = steady_constants(scene)
+    got = series_features(*_series(cell), c)
+    vs = [pt.dvector(n) for n in ("a", "g", "ai")]
+    g = series_features(*vs, c, xp=pt)
+    f = pytensor.function(vs, list(g.values()))
+    assert "peak_interval_Hz" not in g
+    for k, v in zip(g, f(*_series(cell)), strict=True):
+        for arr in (got[k], v):
+            rel = np.max(np.abs(arr - ref[k]) / np.abs(ref[k]))
+            assert rel <= 1e-10, (k, rel)
 
 
 def test_gradient_matches_finite_difference():
