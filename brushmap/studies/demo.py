@@ -235,7 +235,7 @@ def run_demo(
     para = (
         f"Classifier trained on {s.n_train} synthetic cells "
         f"(method: {metrics.get('method', '?')}; cross-validated ROC AUC "
-        f"{_fmt(metrics, 'roc_auc')}, Brier {_fmt(metrics, 'brier')}, expected "
+        f"{_fmt(metrics, 'auc')}, Brier {_fmt(metrics, 'brier')}, expected "
         f"calibration error {_fmt(metrics, 'ece')}). On this map the mapping index "
         f"separates the classes with ROC AUC = {auc:.3f}."
     )
@@ -272,13 +272,9 @@ def run_demo(
 
 
 def _fmt(d: dict, key: str) -> str:
-    for k, v in d.items():
-        if k.lower().startswith(key) and isinstance(v, (int, float)):
-            return f"{v:.3f}"
-    m = d.get("metrics", {})
-    if isinstance(m, dict) and m is not d:
-        return _fmt(m, key)
-    return "?"
+    """``d["metrics"][key]`` formatted, or ``?``."""
+    v = d.get("metrics", {}).get(key)
+    return f"{v:.3f}" if isinstance(v, (int, float)) else "?"
 
 
 def _read_json(path: Path) -> dict:

@@ -1,0 +1,123 @@
+"""Feature transforms of the classifier: channel selection, logs, centred phases.
+
+Which transform each channel gets follows from its unit suffix (MODEL.md §1):
+
+* magnitudes (``*_N``, ``*_m``: forces and amplitudes) →
+  ``asinh(x / (2 s))``, with ``s`` the channel's absolute noise floor. For
+  x ≫ s this is ``log(x / s)`` up to a constant, so the multiplicative
+  cell-to-cell variability (log-normal parameters, MODEL.md §7) and the relative
+  noise become additive and roughly Gaussian, which keeps the log likelihood
+  ratio close to quadratic; for |x| ≲ s (a channel buried in its noise floor,
+  such as the LF amplitude of the default scene, whose noisy values can be
+  negative) it is linear and finite.
+* phases (``*_rad``) → ``wrap(φ − φ̄)`` in (−π, π], with φ̄ the circular mean of
+  the training cells, so a phase cluster near ±π is not cut in two.
+* anything else (``*_Hz``, ``*_per_s``, …) → unchanged.
+
+:class:`ChannelTransform` is a scikit-learn transformer that takes a DataFrame
+(or an array whose columns are in ``channels`` order) and returns a float array.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from sklearn.base import BaseEstimator, TransformerMixin
+from sklearn.utils.validation import check_is_fitted
+
+__all__ = ["ChannelTransform", "channel_kind"]
+
+
+def channel_kind(name: str) -> str:
+    """``"magnitude"``, ``"phase"`` or ``"linear"`` from the unit suffix of ``name``."""
+    if name.endswith("_N") or name.endswith("_m"):
+        return "magnitude"
+    if name.endswith("_rad"):
+        return "phase"
+    return "linear"
+
+
+def _wrap(phi: np.ndarray) -> np.ndarray:
+    return np.pi - np.mod(np.pi - phi, 2 * np.pi)
+
+
+class ChannelTransform(TransformerMixin, BaseEstimator):
+    """Select the model's channels and apply the per-channel transform.
+
+    Parameters
+    ----------
+    channels : tuple of str
+        Feature names, in order. A DataFrame input must have these columns;
+        an array input must have them as its columns in this order.
+    floors : tuple of float or None
+        Absolute noise floor of each channel (the scale of ``asinh``), same
+        order. ``None`` or a zero floor uses 1e-3 × the median |x| of the
+        training cells.
+
+    Attributes
+    ----------
+    kinds_ : list of str
+        Transform per channel (:func:`channel_kind`).
+    scales_ : ndarray
+        Scale s of each magnitude channel (1 for the others).
+    centres_ : ndarray
+        Circular mean of each phase channel (0 for the others).
+    """
+
+    def __init__(self, channels: tuple[str, ...] = (), floors: tuple[float, ...] | None = None):
+        self.channels = channels
+        self.floors = floors
+
+    def _matrix(self, X) -> np.ndarray:
+        chans = list(self.channels)
+        if isinstance(X, pd.DataFrame):
+            missing = [c for c in chans if c not in X.columns]
+            if missing:
+                raise ValueError(f"input lacks channel column(s) {', '.join(missing)}")
+            return X[chans].to_numpy(dtype=np.float64)
+        A = np.asarray(X, dtype=np.float64)
+        if A.ndim != 2 or A.shape[1] != len(chans):
+            raise ValueError(
+                f"expected a 2-D array with {len(chans)} columns ({', '.join(chans)}), "
+                f"got shape {A.shape}"
+            )
+        return A
+
+    def fit(self, X, y=None) -> ChannelTransform:
+        """Learn the magnitude scales (when no floor is given) and the phase centres."""
+        if not self.channels:
+            raise ValueError("ChannelTransform needs at least one channel")
+        A = self._matrix(X)
+        floors = self.floors if self.floors is not None else (None,) * len(self.channels)
+        if len(floors) != len(self.channels):
+            raise ValueError(f"{len(floors)} floors for {len(self.channels)} channels")
+        self.kinds_ = [channel_kind(c) for c in self.channels]
+        self.scales_ = np.ones(len(self.channels))
+        self.centres_ = np.zeros(len(self.channels))
+        for j, (kind, fl) in enumerate(zip(self.kinds_, floors, strict=True)):
+            col = A[:, j][np.isfinite(A[:, j])]
+            if kind == "magnitude":
+                if fl is not None and fl > 0:
+                    self.scales_[j] = 2.0 * float(fl)
+                else:
+                    med = float(np.median(np.abs(col))) if col.size else 1.0
+                    self.scales_[j] = 1e-3 * med if med > 0 else 1.0
+            elif kind == "phase" and col.size:
+                self.centres_[j] = float(np.angle(np.mean(np.exp(1j * col))))
+        self.n_features_in_ = len(self.channels)
+        return self
+
+    def transform(self, X) -> np.ndarray:
+        """Transformed channels as a float array (n_cells, n_channels)."""
+        check_is_fitted(self, "scales_")
+        A = self._matrix(X).copy()
+        for j, kind in enumerate(self.kinds_):
+            if kind == "magnitude":
+                A[:, j] = np.arcsinh(A[:, j] / self.scales_[j])
+            elif kind == "phase":
+                A[:, j] = _wrap(A[:, j] - self.centres_[j])
+        return A
+
+    def get_feature_names_out(self, input_features=None) -> np.ndarray:
+        prefix = {"magnitude": "asinh", "phase": "dphase", "linear": "id"}
+        return np.array([f"{prefix[channel_kind(c)]}({c})" for c in self.channels], dtype=object)

@@ -1,0 +1,338 @@
+"""Commands ``train``, ``classify``, ``importance`` and ``ceiling`` (the mapping index).
+
+Registered by :mod:`brushmap.cli`; scikit-learn is imported inside the commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["register"]
+
+
+def _cli():
+    from . import cli
+
+    return cli
+
+
+def _floors(channels, noise) -> list[float]:
+    from .data.population import feature_noise_sd
+
+    return [float(feature_noise_sd(c, np.zeros(1), noise)[0]) for c in channels]
+
+
+def _channels_arg(value: str | None, available, src: str) -> tuple[str, ...]:
+    cli = _cli()
+    if not value:
+        return tuple(available)
+    chans = tuple(c.strip() for c in value.replace(",", " ").split() if c.strip())
+    bad = [c for c in chans if c not in available]
+    if bad:
+        raise cli.CLIError(
+            f"--channels: {', '.join(bad)} not in {src} (available: {', '.join(available)})"
+        )
+    if len(set(chans)) != len(chans):
+        raise cli.CLIError(f"--channels {value!r}: a channel is listed twice")
+    return chans
+
+
+def _metrics_path(model_path: Path) -> Path:
+    return model_path.with_name(model_path.stem + ".metrics.json")
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from .classify.model import TrainSettings, train_classifier, truth_from_table
+    from .data.io import read_table, write_text
+    from .data.population import make_population
+    from .scene import load_scene, scene_to_toml
+
+    cli = _cli()
+    scene = load_scene(args.scene)
+    out = Path(args.out)
+    if out.suffix.lower() != ".skops":
+        raise cli.CLIError(f"--out {out}: a model file ends in .skops")
+    if not out.parent.exists():
+        raise cli.CLIError(f"--out {out}: folder {out.parent} does not exist")
+    if args.population:
+        table = read_table(args.population)
+        src = args.population
+        available = (
+            [c for c in scene.features if c in table.columns]
+            if not args.channels
+            else [c for c in table.columns]
+        )
+        if not args.channels and not available:
+            raise cli.CLIError(
+                f"{src}: has none of the scene's channels ({', '.join(scene.features)})"
+            )
+        channels = _channels_arg(args.channels, available, src)
+    else:
+        if args.n < 100:
+            raise cli.CLIError(f"--n = {args.n}: train on at least 100 cells")
+        if not scene.populations:
+            raise cli.CLIError(
+                f"--scene {args.scene}: has no [population.*] tables to draw cells from; "
+                "give --population POP.csv or a scene with populations (e.g. cervical)"
+            )
+        channels = _channels_arg(args.channels, scene.features, f"scene {scene.name}")
+        table = make_population(scene, args.n, args.seed)
+        src = f"population of scene {scene.name} (n={args.n}, seed={args.seed})"
+    y = truth_from_table(table, src)
+    from .classify.model import ModelError
+
+    missing = [c for c in channels if c not in table.columns]
+    if missing:
+        raise ModelError(f"{src}: lacks channel column(s) {', '.join(missing)}")
+    settings = TrainSettings(
+        candidates=tuple(args.candidates) if args.candidates else TrainSettings().candidates,
+        cv_folds=args.folds,
+        calibration=args.calibration,
+        seed=args.seed,
+    )
+    meta = {
+        "scene": scene.name,
+        "scene_toml": scene_to_toml(scene),
+        "seed": args.seed,
+        "training_data": src,
+    }
+
+    def bar(jobs):
+        return cli.progress(jobs, total=len(jobs), desc="cross-validation", args=args)
+
+    model = train_classifier(
+        table, y, channels, _floors(channels, scene.noise), settings, meta=meta, progress=bar
+    )
+    model.save(out)
+    report = {
+        "model": str(out),
+        "method": model.method,
+        "channels": list(model.channels),
+        "n_train": model.meta["n_train"],
+        "metrics": model.meta["metrics"],
+        "candidates": model.meta["cv"],
+        "train_time_s": model.meta["train_time_s"],
+    }
+    mpath = Path(args.metrics) if args.metrics else _metrics_path(out)
+    write_text(json.dumps(report, indent=2, sort_keys=True) + "\n", mpath)
+    m = model.meta["metrics"]
+    print(f"model {out}: {model.method} on {', '.join(model.channels)} (n = {len(table)})")
+    print(f"{'candidate':<24} {'ROC AUC':>8} {'Brier':>8} {'ECE':>8} {'log loss':>9}")
+    for c, cm in model.meta["cv"].items():
+        mark = " *" if c == model.method else ""
+        print(
+            f"{c:<24} {cm['auc']:8.4f} {cm['brier']:8.4f} {cm['ece']:8.4f} "
+            f"{cm['log_loss']:9.4f}{mark}"
+        )
+    print(
+        f"cross-validated ({settings.cv_folds}-fold) ROC AUC {m['auc']:.4f}, "
+        f"Brier {m['brier']:.4f}, ECE {m['ece']:.4f} (15 bins); metrics in {mpath}"
+    )
+    return 0
+
+
+def cmd_classify(args: argparse.Namespace) -> int:
+    from .classify.mapping import classify_file
+    from .classify.model import load_model
+
+    model = load_model(args.model)
+    t0 = time.perf_counter()
+    res = classify_file(model, args.input, args.out, args.png)
+    total = time.perf_counter() - t0
+    if not args.quiet:
+        print(
+            f"{res.out}: mapping_index for {res.n_classified} of {res.n_cells} cells "
+            f"(classify {res.classify_time_s:.3f} s, with IO {total:.3f} s)"
+            + (f"; map {res.png}" if res.png else ""),
+            file=sys.stderr,
+        )
+    return 0
+
+
+def cmd_importance(args: argparse.Namespace) -> int:
+    from .classify.importance import (
+        ImportanceSettings,
+        ablation_and_permutation,
+        importance_population,
+        plot_importance,
+        summarise_findings,
+    )
+    from .data.io import write_table, write_text
+    from .scene import load_scene
+
+    cli = _cli()
+    scene = load_scene(args.scene)
+    if not scene.populations:
+        raise cli.CLIError(f"--scene {args.scene}: has no [population.*] tables")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = ImportanceSettings(
+        n_cells=args.n,
+        folds=args.folds,
+        repeats=args.repeats,
+        permutation_repeats=args.permutation_repeats,
+        method=args.method,
+        seed=args.seed,
+    )
+    sweep = None if args.sweep.lower() == "none" else args.sweep
+    table, channels, floors = importance_population(scene, settings.n_cells, args.seed, sweep)
+    t0 = time.perf_counter()
+
+    def bar(jobs):
+        return cli.progress(jobs, total=len(jobs), desc="ablation fits", args=args)
+
+    abl, perm = ablation_and_permutation(table, channels, floors, settings, progress=bar)
+    write_table(abl, out / "ablation.csv")
+    write_table(perm, out / "permutation.csv")
+    plot_importance(abl, perm, out / "importance.png")
+    text = (
+        f"# Channel importance — scene {scene.name}\n\n"
+        f"{settings.n_cells} cells, {settings.repeats}×{settings.folds}-fold CV, "
+        f"classifier {settings.method}, seed {args.seed}"
+        + (f", sweep channels from scene {sweep}" if sweep else "")
+        + f"; {time.perf_counter() - t0:.0f} s.\n\n"
+        + summarise_findings(abl, perm)
+    )
+    write_text(text, out / "findings.md")
+    print(text)
+    return 0
+
+
+def cmd_ceiling(args: argparse.Namespace) -> int:
+    from .classify.model import load_model
+    from .data.io import write_table
+    from .scene import load_scene
+    from .studies.ceiling import CeilingSettings, ceiling_study
+
+    cli = _cli()
+    model = load_model(args.model)
+    scene = load_scene(args.scene) if args.scene else None
+    if scene is None:
+        import tomllib
+
+        from .scene import scene_from_dict
+
+        scene = scene_from_dict(tomllib.loads(model.meta["scene_toml"]), f"{args.model} (scene)")
+    if args.test_seed == model.meta.get("seed"):
+        raise cli.CLIError(
+            f"--test-seed {args.test_seed} is the training seed; held-out cells need another"
+        )
+    settings = CeilingSettings(n_draws=args.draws, seed=args.seed, qmc=not args.no_qmc)
+
+    def bar(it):
+        return cli.progress(it, total=args.repeats, desc="ceiling repeats", args=args)
+
+    summary, cells = ceiling_study(
+        scene,
+        model,
+        n_test=args.n_test,
+        test_seed=args.test_seed,
+        repeats=args.repeats,
+        settings=settings,
+        progress=bar,
+    )
+    if args.out:
+        write_table(summary, args.out)
+    if args.cells:
+        write_table(cells, args.cells)
+    for _, r in summary.iterrows():
+        v = r["value"]
+        vs = f"{v:.5f}" if isinstance(v, float) else str(v)
+        print(f"{r['quantity']:<22} {vs:>14}  {r['note']}")
+    return 0
+
+
+def register(sub) -> None:
+    """Add the classify commands to the ``brushmap`` parser."""
+    cli = _cli()
+    from .classify.model import CANDIDATES
+
+    p = sub.add_parser(
+        "train",
+        help="train the mapping-index classifier",
+        description="Draw a training population from the scene (or read --population), "
+        "select a classifier by cross-validation, calibrate it and save it (skops) with "
+        "the scene, channels, seed and versions. Prints the cross-validated ROC AUC, "
+        "Brier score and expected calibration error, and saves them as JSON.",
+    )
+    p.add_argument("--scene", required=True, help="built-in scene name or TOML file")
+    p.add_argument("--seed", type=int, default=0, help="seed of the population and the folds")
+    p.add_argument("--out", required=True, help="model file (.skops)")
+    p.add_argument("--n", type=int, default=10000, help="training cells drawn (default 10000)")
+    p.add_argument(
+        "--population", help="train on this table (.csv/.parquet, with label or is_cancer)"
+    )
+    p.add_argument(
+        "--channels",
+        help="comma- or space-separated channels to train on (default: all the scene gives)",
+    )
+    p.add_argument(
+        "--candidates", nargs="+", choices=CANDIDATES, help="classifiers to choose among"
+    )
+    p.add_argument("--folds", type=int, default=5, help="cross-validation folds (default 5)")
+    p.add_argument("--calibration", choices=("sigmoid", "isotonic"), default="sigmoid")
+    p.add_argument("--metrics", help="metrics JSON (default: MODEL with .metrics.json)")
+    cli.add_common(p)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser(
+        "classify",
+        help="add the mapping index to a table or map",
+        description="Add mapping_index = calibrated P(cancer | features) in [0, 1] to a "
+        "table (.csv/.parquet) or a map (.nc, dims y, x), carrying every other column or "
+        "variable through untouched; --png draws the index of a map (and its truth).",
+    )
+    p.add_argument("input", help="table (.csv/.parquet) or map (.nc)")
+    p.add_argument("--model", required=True, help="model file from `brushmap train`")
+    p.add_argument("--out", required=True, help="output (.csv/.parquet, or .nc for a map)")
+    p.add_argument("--png", help="PNG of the mapping index of a map")
+    cli.add_common(p)
+    p.set_defaults(func=cmd_classify)
+
+    p = sub.add_parser(
+        "importance",
+        help="channel ablation and permutation importance",
+        description="Held-out ROC AUC of every subset of channel groups (ablation) and "
+        "permutation importance, with corrected repeated-CV 95 %% intervals; writes "
+        "ablation.csv, permutation.csv, importance.png and findings.md to DIR.",
+    )
+    p.add_argument("--scene", required=True)
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--n", type=int, default=8000, help="cells (default 8000)")
+    p.add_argument("--folds", type=int, default=5)
+    p.add_argument("--repeats", type=int, default=2, help="CV repeats (default 2)")
+    p.add_argument("--permutation-repeats", type=int, default=5)
+    p.add_argument("--method", choices=CANDIDATES, default="logistic-quadratic")
+    p.add_argument(
+        "--sweep",
+        default="sweep",
+        help="scene whose sweep protocol adds the sweep channels (default sweep; none to skip)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    cli.add_common(p)
+    p.set_defaults(func=cmd_importance)
+
+    p = sub.add_parser(
+        "ceiling",
+        help="the classifier's AUC beside the Bayes-optimal ceiling",
+        description="Bayes-optimal P(cancer | features) under the scene's generative model "
+        "by quasi-Monte Carlo over the parameters, on held-out cells, beside the model's.",
+    )
+    p.add_argument("--model", required=True)
+    p.add_argument("--scene", help="scene (default: the one stored in the model)")
+    p.add_argument("--n-test", type=int, default=4000)
+    p.add_argument("--test-seed", type=int, default=12345)
+    p.add_argument("--draws", type=int, default=2**18, help="draws per class (default 2^18)")
+    p.add_argument("--repeats", type=int, default=3, help="independent estimates (MC error)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    p.add_argument("--no-qmc", action="store_true", help="pseudo-random instead of Sobol draws")
+    p.add_argument("--out", help="summary table (.csv)")
+    p.add_argument("--cells", help="per-cell table (.csv): truth, mapping index, p_bayes, ESS")
+    cli.add_common(p)
+    p.set_defaults(func=cmd_ceiling)

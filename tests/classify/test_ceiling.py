@@ -1,0 +1,163 @@
+"""The Bayes ceiling against closed forms.
+
+1. Linear-Gaussian toy: θ ~ N(μ_c, Σ_c), f(θ) = A θ + b, homoscedastic noise σ →
+   p(x|c) = N(x; A μ_c + b, A Σ_c Aᵀ + σ² I) exactly; the Monte Carlo estimator
+   :func:`mc_log_likelihood` must reproduce it (and the posterior) within its MC error.
+2. The real scene with every σ_log set to 0: each class is one cell, so p(x|c) is a
+   single Gaussian at that cell's features (computed here independently, through
+   ``scene_features`` and ``feature_noise_sd``), and the posterior is analytic.
+3. The ceiling's parameter draws are those of ``sample_parameters`` for the same normals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.special import expit
+from scipy.stats import multivariate_normal, norm
+
+from brushmap.data.params import PARAM_COLUMNS, cell_params_from_table
+from brushmap.data.population import feature_noise_sd, make_population, sample_parameters
+from brushmap.forward.features import scene_features
+from brushmap.scene import ParamDistribution
+from brushmap.studies.ceiling import (
+    CeilingSettings,
+    FeatureDraws,
+    bayes_posterior,
+    class_parameters,
+    mc_log_likelihood,
+    scene_feature_draws,
+    varying_parameters,
+)
+
+
+def test_linear_gaussian_closed_form():
+    rng = np.random.default_rng(3)
+    d_theta, d_x = 3, 2
+    A = np.array([[1.0, 0.5, -0.3], [0.2, -1.0, 0.8]])
+    b = np.array([10.0, -4.0])
+    sigma = 0.4
+    mus = [np.array([0.0, 0.0, 0.0]), np.array([0.6, -0.4, 0.3])]
+    Ls = [np.diag([1.0, 0.7, 0.5]), np.array([[0.8, 0, 0], [0.3, 0.9, 0], [0.1, -0.2, 0.6]])]
+    # held-out cells drawn from the generative model itself (half of each class)
+    x = np.vstack(
+        [
+            (mu + rng.standard_normal((200, d_theta)) @ L.T) @ A.T
+            + b
+            + sigma * rng.standard_normal((200, d_x))
+            for mu, L in zip(mus, Ls, strict=True)
+        ]
+    )
+    M = 200_000
+    ll_mc, ll_exact = [], []
+    for mu, L in zip(mus, Ls, strict=True):
+        theta = mu + rng.standard_normal((M, d_theta)) @ L.T
+        draws = FeatureDraws(theta @ A.T + b, np.full((M, d_x), sigma))
+        ll, ess = mc_log_likelihood(x, draws, chunk_elements=2**22)
+        cov = A @ (L @ L.T) @ A.T + sigma**2 * np.eye(d_x)
+        exact = multivariate_normal(A @ mu + b, cov).logpdf(x)
+        # relative MC error of p̂ is ≈ 1/sqrt(ESS): within 4 of those for 99 % of cells
+        # (the far tail, where the draws are sparse, is biased low, as any MC estimate)
+        z = np.abs(ll - exact) * np.sqrt(ess)
+        assert np.mean(z < 4) > 0.99, np.sort(z)[-5:]
+        assert np.median(np.abs(ll - exact)) < 0.005
+        ll_mc.append(ll)
+        ll_exact.append(exact)
+    post_mc = 1 / (1 + np.exp(ll_mc[0] - ll_mc[1]))
+    post_exact = 1 / (1 + np.exp(ll_exact[0] - ll_exact[1]))
+    assert np.max(np.abs(post_mc - post_exact)) < 0.02
+    # the test can fail: a wrong noise sd is caught
+    bad = FeatureDraws(draws.mean, np.full((M, d_x), 2.0 * sigma))
+    ll_bad, _ = mc_log_likelihood(x, bad)
+    assert np.median(np.abs(ll_bad - ll_exact[1])) > 0.1
+
+
+def test_heteroscedastic_single_component_is_exact():
+    x = np.array([[1.0, 2.0], [0.0, -1.0]])
+    mu = np.array([[0.5, 1.0]])
+    s = np.array([[0.3, 2.0]])
+    ll, ess = mc_log_likelihood(x, FeatureDraws(mu, s))
+    exact = norm(mu[0], s[0]).logpdf(x).sum(axis=1)
+    np.testing.assert_allclose(ll, exact, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ess, 1.0)
+
+
+def _fixed_scene(scene):
+    pops = tuple(
+        replace(p, params={k: ParamDistribution(d.median, 0.0) for k, d in p.params.items()})
+        for p in scene.populations
+    )
+    return replace(scene, populations=pops)
+
+
+def test_point_mass_classes_give_the_analytic_posterior(scene):
+    fixed = _fixed_scene(scene)
+    ch = list(scene.features)
+    cells = make_population(fixed, 2000, 5)
+    post = bayes_posterior(fixed, cells, ch, CeilingSettings(n_draws=64, seed=1, float32=False))
+    fast = bayes_posterior(fixed, cells, ch, CeilingSettings(n_draws=64, seed=1))
+    # independent route: the one cell of each class, its features, Gaussian noise
+    logp = {}
+    for p in fixed.populations:
+        row = {k: np.array([d.median]) for k, d in p.params.items()}
+        f = scene_features(fixed, cell_params_from_table(row, fixed.cell), "steady")
+        lp = 0.0
+        for c in ch:
+            sd = feature_noise_sd(c, f[c], fixed.noise)
+            lp = lp + norm(f[c][0], sd[0]).logpdf(cells[c].to_numpy())
+        logp[p.label] = lp + np.log(p.prior)
+    exact = expit(logp["cancer"] - logp["normal"])
+    np.testing.assert_allclose(post["p_bayes"], exact, rtol=1e-9, atol=1e-12)
+    # the float32 kernel: rounding ~1e-7 of the quadratic form
+    lo_exact = logp["cancer"] - logp["normal"]
+    np.testing.assert_allclose(fast["log_odds"], lo_exact, rtol=1e-4, atol=1e-3)
+    # the point-mass classes are well separated: the ceiling is near perfect
+    assert ((exact > 0.5) == (cells["label"] == "cancer")).mean() > 0.99
+
+
+def test_class_parameters_match_sample_parameters(scene):
+    label = "cancer"
+    n = 500
+    # sample_parameters draws z = rng_par.standard_normal((len(PARAM_COLUMNS), n))
+    _, rng_par = np.random.default_rng(11).spawn(2)
+    z_all = rng_par.standard_normal((len(PARAM_COLUMNS), n))
+    var = varying_parameters(scene, label)
+    z = np.column_stack([z_all[list(PARAM_COLUMNS).index(k)] for k in var])
+    mine = class_parameters(scene, label, z)
+    ref = sample_parameters(scene, n, np.random.default_rng(11), labels=np.array([label] * n))
+    assert set(var) >= {"brush_density_per_m2", "short_brush_length_m", "e0_Pa"}
+    for k in mine.columns:
+        np.testing.assert_allclose(mine[k].to_numpy(), ref[k].to_numpy(), rtol=1e-14)
+
+
+def test_feature_draws_follow_the_population_distribution(scene):
+    # second route: the noiseless features of make_population have the same quantiles
+    ch = ["qs_force_N", "hf_amplitude_m", "hf_phase_rad"]
+    dr = scene_feature_draws(scene, "normal", ch, 2**14, seed=2)
+    pop = make_population(scene, 40000, 9, noisy=False)
+    pop = pop[pop["label"] == "normal"]
+    for j, c in enumerate(ch):
+        qa = np.quantile(dr.mean[:, j], [0.1, 0.5, 0.9])
+        qb = np.quantile(pop[c], [0.1, 0.5, 0.9])
+        np.testing.assert_allclose(qa, qb, rtol=0.03 if c != "hf_phase_rad" else 0.003)
+
+
+@pytest.mark.parametrize("qmc", [True, False])
+def test_ceiling_auc_is_stable_across_seeds(scene, qmc):
+    cells = make_population(scene, 600, 21)
+    from sklearn.metrics import roc_auc_score
+
+    y = (cells["label"] == "cancer").to_numpy()
+    aucs = [
+        roc_auc_score(
+            y,
+            bayes_posterior(scene, cells, scene.features, CeilingSettings(2**13, qmc, seed=s))[
+                "p_bayes"
+            ],
+        )
+        for s in (0, 1)
+    ]
+    assert abs(aucs[0] - aucs[1]) < 0.02
+    assert 0.6 < aucs[0] < 0.8
