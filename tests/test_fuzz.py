@@ -604,11 +604,6 @@ def test_bad_maps_exit_2_for_classify(capsys, trained, data):
         assert_clean_failure(rc, lines, str(bad), d, {"map.nc"})
 
 
-@pytest.mark.xfail(
-    reason="classify: a map's feature values are not checked against the schema "
-    "(inf, negative amplitude, 1e300 are classified)",
-    strict=False,
-)
 @pytest.mark.parametrize("value", [np.inf, -1.0, 1e300], ids=["inf", "negative", "huge"])
 def test_out_of_range_map_values_exit_2_for_classify(capsys, trained, tmp_path, value):
     import xarray as xr

@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from ..data.io import InputError, atomic_path, read_netcdf, read_table, write_netcdf, write_table
+from ..data.schema import validate_table
 from .model import NEGATIVE_LABEL, POSITIVE_LABEL, ClassifierModel
 
 __all__ = [
@@ -183,6 +184,8 @@ def classify_file(
         )
     if kind_in == "table":
         table = read_table(inp)
+        present = [c for c in model.channels if c in table.columns]
+        validate_table(table[present], str(inp), kind="features")
         t0 = time.perf_counter()
         res = classify_table(model, table, str(inp))
         dt = time.perf_counter() - t0
@@ -190,6 +193,9 @@ def classify_file(
         idx = res[INDEX_NAME].to_numpy()
     else:
         ds = read_netcdf(inp)
+        present = [c for c in model.channels if c in ds.data_vars]
+        flat = pd.DataFrame({c: np.asarray(ds[c].values, dtype=float).ravel() for c in present})
+        validate_table(flat, f"{inp} (pixels in row-major y, x order)", kind="features")
         t0 = time.perf_counter()
         res = classify_map(model, ds, str(inp))
         dt = time.perf_counter() - t0

@@ -100,6 +100,25 @@ def add_feature_noise(
     return {k: out[k] for k in features}
 
 
+_PARAM_INDEX = {name: j for j, name in enumerate(PARAM_COLUMNS)}
+
+
+def _class_medians(scene: Scene, pops, idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-cell median and σ_log of every parameter, shape (n_params, n)."""
+    med = np.empty((len(PARAM_COLUMNS), n))
+    sig = np.zeros((len(PARAM_COLUMNS), n))
+    for j, name in enumerate(PARAM_COLUMNS):
+        for k, p in enumerate(pops):
+            sel = idx == k
+            if name in p.params:
+                med[j, sel] = p.params[name].median
+                sig[j, sel] = p.params[name].sigma_log
+            else:
+                dv = getattr(scene.cell, name)
+                med[j, sel] = np.nan if dv is None else dv
+    return med, sig
+
+
 def sample_parameters(
     scene: Scene, n: int, rng: np.random.Generator, labels: np.ndarray | None = None
 ) -> pd.DataFrame:
@@ -129,18 +148,21 @@ def sample_parameters(
         idx = pd.Categorical(labels, categories=names).codes.astype(np.int64)
     cols: dict[str, np.ndarray] = {}
     z = rng_par.standard_normal((len(PARAM_COLUMNS), n))
+    med_all, sig_all = _class_medians(scene, pops, idx, n)
+    # A double brush needs its short brush shorter than its long one; the log-normal
+    # tails allow the opposite (about 1 draw in 3 million for the cervical scene).
+    # Such cells are redrawn (rejection sampling, so the distribution is the log-normal
+    # conditioned on a valid brush); the redraws come from the same stream.
+    jl, js = _PARAM_INDEX["brush_length_m"], _PARAM_INDEX["short_brush_length_m"]
+    jd = _PARAM_INDEX["short_brush_density_per_m2"]
+    for _ in range(100):
+        val = med_all * np.exp(sig_all * z)
+        bad = (val[jd] > 0) & (val[js] >= val[jl])
+        if not bad.any():
+            break
+        z[:, bad] = rng_par.standard_normal((len(PARAM_COLUMNS), int(bad.sum())))
     for j, name in enumerate(PARAM_COLUMNS):
-        med = np.empty(n)
-        sig = np.zeros(n)
-        for k, p in enumerate(pops):
-            sel = idx == k
-            if name in p.params:
-                med[sel] = p.params[name].median
-                sig[sel] = p.params[name].sigma_log
-            else:
-                dv = getattr(scene.cell, name)
-                med[sel] = np.nan if dv is None else dv
-        cols[name] = med * np.exp(sig * z[j])
+        cols[name] = med_all[j] * np.exp(sig_all[j] * z[j])
     # a generic two-stage law is only written when some class gives one; classes
     # without it are single-stage (k_b2 = k_b)
     kb2 = cols["brush_stiffness_stage2_N_per_m"]
