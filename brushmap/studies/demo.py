@@ -36,6 +36,10 @@ from .report import Figure, Section, write_report  # noqa: E402
 __all__ = ["DemoSettings", "run_demo", "map_report"]
 
 
+class StepError(ValueError):
+    """A step of the demo or report failed; the step printed why."""
+
+
 class DemoSettings:
     """Budgets of the demo (full or quick)."""
 
@@ -101,7 +105,7 @@ def _call(cli_main: Callable[[list[str]], int], argv: list[str]) -> None:
     except SystemExit as e:  # argparse usage errors
         rc = e.code if isinstance(e.code, int) else 2
     if rc != 0:
-        raise RuntimeError(f"brushmap {' '.join(argv)} failed with exit code {rc}")
+        raise StepError(f"step `brushmap {argv[0]}` failed (exit code {rc}); its message is above")
 
 
 def _copy_pngs(src: Path, dst: Path, prefix: str, limit: int | None = None) -> list[str]:
