@@ -56,6 +56,16 @@ def _chunks(n: int, size: int) -> list[np.ndarray]:
     return [np.arange(i, min(n, i + size)) for i in range(0, n, size)]
 
 
+def add_scheduler(p) -> None:
+    """``--scheduler`` of every batch command (see brushmap.batch)."""
+    p.add_argument(
+        "--scheduler",
+        default="local",
+        help="local (embedded Dask LocalCluster, default), sync (in-process) or the "
+        "address of a Dask scheduler, tcp://host:port",
+    )
+
+
 def add_batch(p: argparse.ArgumentParser, chunk: int | None = None) -> None:
     """Options shared by batch commands (Dask scheduler, chunking, resumable run folder)."""
     g = p.add_argument_group("batch")

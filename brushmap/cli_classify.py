@@ -143,7 +143,19 @@ def cmd_classify(args: argparse.Namespace) -> int:
 
     model = load_model(args.model)
     t0 = time.perf_counter()
-    res = classify_file(model, args.input, args.out, args.png)
+    from .batch import map_chunks
+    from .cli import progress
+
+    def runner(fn, tasks):
+        return map_chunks(
+            fn,
+            tasks,
+            scheduler=args.scheduler,
+            desc="classify",
+            progress=lambda it, **kw: progress(it, args=args, **kw),
+        )
+
+    res = classify_file(model, args.input, args.out, args.png, runner)
     total = time.perf_counter() - t0
     if not args.quiet:
         print(
@@ -293,6 +305,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output (.csv/.parquet, or .nc for a map)")
     p.add_argument("--png", help="PNG of the mapping index of a map")
     cli.add_common(p)
+    _cli().add_scheduler(p)
     p.set_defaults(func=cmd_classify)
 
     p = sub.add_parser(

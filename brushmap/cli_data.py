@@ -11,7 +11,7 @@ import argparse
 import math
 from pathlib import Path
 
-from .cli import CLIError, add_common, progress
+from .cli import CLIError, add_common, add_scheduler, progress
 
 __all__ = ["register"]
 
@@ -64,6 +64,22 @@ def cmd_population(args: argparse.Namespace) -> int:
     return 0
 
 
+def _runner(args: argparse.Namespace, desc: str):
+    """Run chunk tasks on ``--scheduler`` (bit-identical to sync; see brushmap.batch)."""
+    from .batch import map_chunks
+
+    def run(fn, tasks):
+        return map_chunks(
+            fn,
+            tasks,
+            scheduler=args.scheduler,
+            desc=desc,
+            progress=lambda it, **kw: progress(it, args=args, **kw),
+        )
+
+    return run
+
+
 def cmd_simulate_map(args: argparse.Namespace) -> int:
     """``brushmap simulate-map``: a simulated map as NetCDF."""
     from .data.io import write_netcdf
@@ -87,6 +103,7 @@ def cmd_simulate_map(args: argparse.Namespace) -> int:
         route=args.route,
         pixel_size_m=pixel,
         progress=_bar(args, f"map features ({args.route})"),
+        runner=_runner(args, "map features"),
     )
     validate_map(ds, args.out)
     write_netcdf(ds, args.out)
@@ -168,6 +185,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pixel-size-um", type=float, help="pixel spacing in µm (adds x_m, y_m)")
     p.add_argument("--route", choices=routes, default="steady", help="solver route (steady)")
     p.add_argument("--noise-free", action="store_true", help="features without measurement noise")
+    add_scheduler(p)
     add_common(p)
     p.set_defaults(func=cmd_simulate_map)
 

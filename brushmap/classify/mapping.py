@@ -47,10 +47,33 @@ class ClassifyResult:
     png: Path | None
 
 
-def classify_table(model: ClassifierModel, table: pd.DataFrame, src: str = "<table>"):
-    """Copy of ``table`` with a ``mapping_index`` column added (or replaced)."""
+#: Rows per chunk when classifying on a scheduler.
+CHUNK_ROWS = 65536
+
+
+def predict_chunk(task: tuple[ClassifierModel, pd.DataFrame, str]) -> dict[str, np.ndarray]:
+    """Mapping index of one chunk of rows (a picklable task for brushmap.batch)."""
+    model, table, src = task
+    return {INDEX_NAME: model.predict_proba(table, src)}
+
+
+def _predict(model: ClassifierModel, table: pd.DataFrame, src: str, runner=None) -> np.ndarray:
+    if runner is None or len(table) <= CHUNK_ROWS:
+        return model.predict_proba(table, src)
+    model.check_channels(table.columns, src)
+    cols = table[list(model.channels)]
+    tasks = [(model, cols.iloc[i : i + CHUNK_ROWS], src) for i in range(0, len(cols), CHUNK_ROWS)]
+    return np.concatenate([r[INDEX_NAME] for r in runner(predict_chunk, tasks)])
+
+
+def classify_table(model: ClassifierModel, table: pd.DataFrame, src: str = "<table>", runner=None):
+    """Copy of ``table`` with a ``mapping_index`` column added (or replaced).
+
+    ``runner(fn, tasks)`` (brushmap.batch.map_chunks) classifies row chunks on a
+    scheduler; each row's index depends only on that row, so the result is identical.
+    """
     out = table.copy()
-    out[INDEX_NAME] = model.predict_proba(table, src)
+    out[INDEX_NAME] = _predict(model, table, src, runner)
     return out
 
 
@@ -66,14 +89,14 @@ def map_channels_table(ds, channels, src: str = "<map>") -> pd.DataFrame:
     return pd.DataFrame(cols)
 
 
-def classify_map(model: ClassifierModel, ds, src: str = "<map>"):
+def classify_map(model: ClassifierModel, ds, src: str = "<map>", runner=None):
     """Copy of map ``ds`` with a (y, x) variable ``mapping_index`` added."""
     missing_dims = [d for d in MAP_DIMS if d not in ds.dims]
     if missing_dims:
         raise InputError(f"{src}: a map needs dims {MAP_DIMS}; it has {tuple(ds.dims)}")
     model.check_channels(ds.data_vars, src)
     table = map_channels_table(ds, model.channels, src)
-    idx = model.predict_proba(table, src).reshape(ds.sizes["y"], ds.sizes["x"])
+    idx = _predict(model, table, src, runner).reshape(ds.sizes["y"], ds.sizes["x"])
     out = ds.copy()
     out[INDEX_NAME] = (
         MAP_DIMS,
@@ -167,6 +190,7 @@ def classify_file(
     input_path: str | Path,
     out_path: str | Path,
     png_path: str | Path | None = None,
+    runner=None,
 ) -> ClassifyResult:
     """Classify a table or map file and write the result (and the PNG of a map).
 
@@ -187,7 +211,7 @@ def classify_file(
         present = [c for c in model.channels if c in table.columns]
         validate_table(table[present], str(inp), kind="features")
         t0 = time.perf_counter()
-        res = classify_table(model, table, str(inp))
+        res = classify_table(model, table, str(inp), runner)
         dt = time.perf_counter() - t0
         write_table(res, out)
         idx = res[INDEX_NAME].to_numpy()
@@ -197,7 +221,7 @@ def classify_file(
         flat = pd.DataFrame({c: np.asarray(ds[c].values, dtype=float).ravel() for c in present})
         validate_table(flat, f"{inp} (pixels in row-major y, x order)", kind="features")
         t0 = time.perf_counter()
-        res = classify_map(model, ds, str(inp))
+        res = classify_map(model, ds, str(inp), runner)
         dt = time.perf_counter() - t0
         if kind_out == "map":
             write_netcdf(res, out)

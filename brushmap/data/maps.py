@@ -159,6 +159,7 @@ def simulate_map(
     route: str = "steady",
     pixel_size_m: float | None = None,
     progress=None,
+    runner=None,
 ) -> xr.Dataset:
     """Simulate a map of cells with coherent cancerous regions (module docstring).
 
@@ -200,7 +201,14 @@ def simulate_map(
     labels = np.where(mask.ravel(), cancer, background).astype(object)
     params = sample_parameters(scene, ny * nx, rng_par, labels=labels)
     table = features_with_noise(
-        scene, params, rng_noise, noisy=noisy, route=route, progress=progress, src="map"
+        scene,
+        params,
+        rng_noise,
+        noisy=noisy,
+        route=route,
+        progress=progress,
+        src="map",
+        runner=runner,
     )
     features = list(scene.features)
     dims = ("y", "x")

@@ -194,12 +194,14 @@ def features_with_noise(
     route: str = "steady",
     progress: Callable[[Iterable, int], Iterable] | None = None,
     src: str = "population",
+    runner: Callable | None = None,
 ) -> pd.DataFrame:
     """Add derived moduli and the scene's (noisy) features to a parameter table.
 
     Features are computed in chunks of :data:`CHUNK_SIZE` cells (``progress`` wraps
     the chunk iterable, e.g. a progress bar: ``progress(chunks, total)``); noise is
     drawn once for the whole table, so the result does not depend on the chunking.
+    ``runner(fn, tasks) -> results`` runs the chunks elsewhere (a Dask scheduler).
     """
     cell = cell_params_from_table(df.drop(columns=["label"]), scene.cell, src=src)
     out = df.copy()
@@ -207,8 +209,14 @@ def features_with_noise(
         out[k] = v
     size = CHUNK_SIZE.get(route, 1)
     chunks = [np.arange(i, min(cell.n_cells, i + size)) for i in range(0, cell.n_cells, size)]
-    it = progress(chunks, len(chunks)) if progress is not None else chunks
-    parts = [scene_features(scene, cell.take(idx), route) for idx in it]
+    if runner is not None:
+        # chunks on a scheduler (brushmap.batch.map_chunks): same numbers, in order
+        from ..tasks import features_chunk
+
+        parts = runner(features_chunk, [(scene, cell.take(idx), route) for idx in chunks])
+    else:
+        it = progress(chunks, len(chunks)) if progress is not None else chunks
+        parts = [scene_features(scene, cell.take(idx), route) for idx in it]
     feats = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     if noisy:
         feats = add_feature_noise(feats, scene.noise, rng_noise)
