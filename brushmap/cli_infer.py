@@ -58,6 +58,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
         thin=args.thin,
         target_accept=args.target_accept,
         tick=tick,
+        scheduler=args.scheduler,
     )
     bar.close()
     write_netcdf(res.idata, args.out)
@@ -103,8 +104,14 @@ def register(sub) -> None:
     p.add_argument("--draws", type=int, default=500, help="draws per chain (default 500)")
     p.add_argument("--tune", type=int, default=300, help="tuning steps per chain (default 300)")
     p.add_argument("--chains", type=int, default=4, help="chains per cell (default 4)")
+    from .cli import add_scheduler
+
+    add_scheduler(p)
     p.add_argument(
-        "--cores", type=int, default=2, help="worker processes for large inputs (default 2)"
+        "--cores",
+        type=int,
+        default=2,
+        help="worker processes of the local scheduler for large inputs (default 2)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--hdi-prob", type=float, default=0.94, help="HDI probability (default 0.94)")

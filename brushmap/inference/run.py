@@ -154,6 +154,7 @@ def infer_cells(
     n_prior: int = 2000,
     target_accept: float = 0.8,
     tick: Callable[[], None] | None = None,
+    scheduler: str = "local",
 ) -> InferenceResult:
     """Infer every cell (row of ``features``) and build the posterior and the summary.
 
@@ -196,6 +197,7 @@ def infer_cells(
         cores=cores,
         target_accept=target_accept,
         tick=tick,
+        scheduler=scheduler,
     )
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     q = quantities_from_psi(fit.psi, scene, prior, rng)  # (n, chains, draws)

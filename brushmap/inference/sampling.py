@@ -203,11 +203,24 @@ def nuts_chunk(task: dict) -> dict:
 CHUNK_CELLS = 64
 #: Fewer cells than this per core are sampled in this process (a worker compiles
 #: the model again, ~40–60 s, which only pays off for many cells).
-MIN_CELLS_PER_WORKER = 256
+MIN_CELLS_PER_WORKER = 128
 
 
 def _nuts(
-    scene, prior, obs, sets, lap, *, draws, tune, chains, seed, cores, target_accept, tick
+    scene,
+    prior,
+    obs,
+    sets,
+    lap,
+    *,
+    draws,
+    tune,
+    chains,
+    seed,
+    cores,
+    target_accept,
+    tick,
+    scheduler="local",
 ) -> Fit:
     n = len(obs)
     psi = np.full((n, chains, draws, 4), np.nan)
@@ -222,7 +235,10 @@ def _nuts(
         idx = np.array([i for i, s in enumerate(sets) if s == cs])
         lf = lap[cs]
         rows = {c: obs[c].to_numpy(np.float64) for c in cs}
-        if cores > 1 and len(idx) >= MIN_CELLS_PER_WORKER * cores:
+        remote = scheduler not in ("local", "sync")
+        if remote or (
+            scheduler == "local" and cores > 1 and len(idx) >= MIN_CELLS_PER_WORKER * cores
+        ):
             from ..batch import map_chunks
 
             tasks = [
@@ -244,7 +260,7 @@ def _nuts(
             ]
 
             results = map_chunks(
-                nuts_chunk, tasks, scheduler="local", n_workers=int(cores), desc="infer"
+                nuts_chunk, tasks, scheduler=scheduler, n_workers=int(cores), desc="infer"
             )
             t_compile += max(float(r["compile_s"]) for r in results)
             for r in results:
@@ -305,6 +321,7 @@ def fit_cells(
     cores: int = 2,
     target_accept: float = 0.8,
     tick: Callable[[], None] | None = None,
+    scheduler: str = "local",
 ) -> Fit:
     """Sample the posterior of every row of ``obs`` (columns = channels; NaN = missing).
 
@@ -348,6 +365,7 @@ def fit_cells(
             cores=cores,
             target_accept=target_accept,
             tick=tick,
+            scheduler=scheduler,
         )
         fit.wall_time_s = time.perf_counter() - t0
         return fit

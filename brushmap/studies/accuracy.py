@@ -39,7 +39,7 @@ import pandas as pd
 
 from ..forward.cantilever import beam_properties
 from ..forward.cell import CellParams
-from ..forward.dynamic import Drive, exact_lti, reference
+from ..forward.dynamic import Drive, RouteError, exact_lti, reference
 from ..forward.features import drives, scene_features
 from ..forward.quasistatic import quasistatic_response
 from ..scene import Scene
@@ -153,7 +153,11 @@ def study_routes(quick: bool = False) -> pd.DataFrame:
             rows += _rows("routes", "reference-fixed", f"N=21,m={m}", errs(feats_of(s)), w, label)
         for N in (9, 21):
             sc2 = scene.with_solver(dqm_points=N)
-            scene_features(sc2, cell, "steady")
+            try:
+                scene_features(sc2, cell, "steady")
+            except RouteError:
+                # the steady route refuses a cell whose stress dithers across σ_c
+                continue
             f, w = _timed(scene_features, sc2, cell, "steady")
             rows += _rows(
                 "routes", "steady", f"N={N}", errs({k: float(v[0]) for k, v in f.items()}), w, label
