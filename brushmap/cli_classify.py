@@ -156,6 +156,15 @@ def cmd_classify(args: argparse.Namespace) -> int:
         )
 
     res = classify_file(model, args.input, args.out, args.png, runner)
+    from .batch import write_run_log
+
+    write_run_log(
+        args.out,
+        command=sys.argv,
+        inputs=[args.input, args.model],
+        scene_toml=model.meta.get("scene_toml"),
+        seeds={"train_seed": model.meta.get("seed")},
+    )
     total = time.perf_counter() - t0
     if not args.quiet:
         print(

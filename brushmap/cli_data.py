@@ -61,6 +61,7 @@ def cmd_population(args: argparse.Namespace) -> int:
     )
     validate_table(df, args.out, kind="population")
     write_table(df, args.out)
+    _log(args, scene, [])
     return 0
 
 
@@ -78,6 +79,23 @@ def _runner(args: argparse.Namespace, desc: str):
         )
 
     return run
+
+
+def _log(args: argparse.Namespace, scene, inputs) -> None:
+    """Run log beside the output (command, scene hash, seed, versions, input checksums)."""
+    import sys
+
+    from .batch import write_run_log
+    from .scene import scene_to_toml
+
+    seed = getattr(args, "seed", None)
+    write_run_log(
+        args.out,
+        command=sys.argv,
+        inputs=inputs,
+        scene_toml=scene_to_toml(scene) if scene is not None else None,
+        seeds={} if seed is None else {"seed": seed},
+    )
 
 
 def cmd_simulate_map(args: argparse.Namespace) -> int:
@@ -107,6 +125,7 @@ def cmd_simulate_map(args: argparse.Namespace) -> int:
     )
     validate_map(ds, args.out)
     write_netcdf(ds, args.out)
+    _log(args, scene, [])
     return 0
 
 
@@ -146,6 +165,7 @@ def cmd_read(args: argparse.Namespace) -> int:
         ds.attrs["scene"] = scene_to_toml(scene)
     validate_map(ds, args.out)
     write_netcdf(ds, args.out)
+    _log(args, scene, list(args.files))
     return 0
 
 

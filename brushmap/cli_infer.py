@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
+from pathlib import Path
 
 __all__ = ["register"]
 
@@ -41,6 +43,22 @@ def cmd_infer(args: argparse.Namespace) -> int:
     def tick() -> None:
         next(it, None)
 
+    from .batch import file_checksum, finish_run_dir, run_dir_for, write_run_log
+    from .cli import check_output
+    from .scene import scene_to_toml
+
+    started = time.time()
+    check_output(args.out, (".nc",))
+    check_output(args.summary, (".csv", ".parquet"))
+    run_dir = args.run_dir or run_dir_for(args.out)
+    manifest = {
+        "command": "infer",
+        "input": str(Path(args.input).resolve()),
+        "checksum": file_checksum(args.input),
+        "scene": scene_to_toml(scene),
+        "prior": args.prior,
+        "method": args.method,
+    }
     res = infer_cells(
         scene,
         prior,
@@ -59,10 +77,22 @@ def cmd_infer(args: argparse.Namespace) -> int:
         target_accept=args.target_accept,
         tick=tick,
         scheduler=args.scheduler,
+        run_dir=run_dir if args.method == "nuts" else None,
+        manifest=manifest,
     )
     bar.close()
     write_netcdf(res.idata, args.out)
     write_table(res.summary, args.summary)
+    write_run_log(
+        args.out,
+        command=sys.argv,
+        inputs=[args.input],
+        scene_toml=scene_to_toml(scene),
+        seeds={"seed": args.seed},
+        extra={"method": args.method, "prior": args.prior},
+        started=started,
+    )
+    finish_run_dir(run_dir, args.keep_run)
     if res.skipped.size:
         ids = ", ".join(str(v) for v in res.skipped[:10])
         more = " …" if res.skipped.size > 10 else ""
@@ -107,6 +137,14 @@ def register(sub) -> None:
     from .cli import add_scheduler
 
     add_scheduler(p)
+    p.add_argument(
+        "--run-dir",
+        type=Path,
+        default=None,
+        help="folder for finished chunks of cells; rerunning resumes (default: "
+        ".OUT.run beside the output)",
+    )
+    p.add_argument("--keep-run", action="store_true", help="keep the run folder afterwards")
     p.add_argument(
         "--cores",
         type=int,

@@ -155,6 +155,8 @@ def infer_cells(
     target_accept: float = 0.8,
     tick: Callable[[], None] | None = None,
     scheduler: str = "local",
+    run_dir=None,
+    manifest: dict | None = None,
 ) -> InferenceResult:
     """Infer every cell (row of ``features``) and build the posterior and the summary.
 
@@ -198,6 +200,8 @@ def infer_cells(
         target_accept=target_accept,
         tick=tick,
         scheduler=scheduler,
+        run_dir=run_dir,
+        manifest=manifest,
     )
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     q = quantities_from_psi(fit.psi, scene, prior, rng)  # (n, chains, draws)

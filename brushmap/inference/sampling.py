@@ -221,6 +221,8 @@ def _nuts(
     target_accept,
     tick,
     scheduler="local",
+    run_dir=None,
+    manifest=None,
 ) -> Fit:
     n = len(obs)
     psi = np.full((n, chains, draws, 4), np.nan)
@@ -236,9 +238,10 @@ def _nuts(
         lf = lap[cs]
         rows = {c: obs[c].to_numpy(np.float64) for c in cs}
         remote = scheduler not in ("local", "sync")
-        if remote or (
+        parallel = remote or (
             scheduler == "local" and cores > 1 and len(idx) >= MIN_CELLS_PER_WORKER * cores
-        ):
+        )
+        if parallel or run_dir is not None:
             from ..batch import map_chunks
 
             tasks = [
@@ -259,8 +262,28 @@ def _nuts(
                 for part in np.array_split(idx, max(1, -(-len(idx) // CHUNK_CELLS)))
             ]
 
+            sub = None if run_dir is None else run_dir / ("set-" + "+".join(cs))
+            man = None
+            if manifest is not None:
+                man = {
+                    **manifest,
+                    "channels": list(cs),
+                    "n_cells": int(len(idx)),
+                    "draws": draws,
+                    "tune": tune,
+                    "chains": chains,
+                    "seed": int(seed),
+                    "target_accept": target_accept,
+                    "chunk_cells": CHUNK_CELLS,
+                }
             results = map_chunks(
-                nuts_chunk, tasks, scheduler=scheduler, n_workers=int(cores), desc="infer"
+                nuts_chunk,
+                tasks,
+                scheduler=scheduler if parallel else "sync",
+                n_workers=int(cores),
+                desc="infer",
+                run_dir=sub,
+                manifest=man,
             )
             t_compile += max(float(r["compile_s"]) for r in results)
             for r in results:
@@ -322,6 +345,8 @@ def fit_cells(
     target_accept: float = 0.8,
     tick: Callable[[], None] | None = None,
     scheduler: str = "local",
+    run_dir=None,
+    manifest: dict | None = None,
 ) -> Fit:
     """Sample the posterior of every row of ``obs`` (columns = channels; NaN = missing).
 
@@ -366,6 +391,8 @@ def fit_cells(
             target_accept=target_accept,
             tick=tick,
             scheduler=scheduler,
+            run_dir=run_dir,
+            manifest=manifest,
         )
         fit.wall_time_s = time.perf_counter() - t0
         return fit

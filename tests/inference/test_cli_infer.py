@@ -124,3 +124,59 @@ def test_map_input_reads_pixels(tmp_path):
     assert inp.shape == (2, 3) and len(inp.features) == 6
     np.testing.assert_array_equal(inp.carried["label"], list("abcdef"))
     assert np.isnan(inp.features["qs_force_N"][1]) and inp.features["hf_amplitude_m"].isna().all()
+
+
+def test_infer_resumes_from_its_run_folder(tmp_path):
+    """A rerun reuses the finished chunks (files untouched) and gives identical output."""
+    import subprocess
+    import sys
+
+    from brushmap.data.population import make_population
+    from brushmap.scene import load_scene
+
+    pop = make_population(load_scene("cervical"), 3, seed=4)
+    src = tmp_path / "pop.csv"
+    pop.to_csv(src, index=False)
+    run = tmp_path / "run"
+
+    def infer(tag: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "brushmap.cli",
+                "infer",
+                str(src),
+                "--scene",
+                "cervical",
+                "--out",
+                str(tmp_path / f"{tag}.nc"),
+                "--summary",
+                str(tmp_path / f"{tag}.csv"),
+                "--draws",
+                "100",
+                "--tune",
+                "100",
+                "--chains",
+                "2",
+                "--scheduler",
+                "sync",
+                "--run-dir",
+                str(run),
+                "--keep-run",
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+        )
+
+    r1 = infer("a")
+    assert r1.returncode == 0, r1.stderr
+    chunks = sorted(run.rglob("chunk-*.npz"))
+    assert chunks
+    stamps = [c.stat().st_mtime_ns for c in chunks]
+    r2 = infer("b")
+    assert r2.returncode == 0, r2.stderr
+    assert [c.stat().st_mtime_ns for c in chunks] == stamps
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+    assert (tmp_path / "a.nc.log.json").is_file()
