@@ -56,6 +56,23 @@ def _chunks(n: int, size: int) -> list[np.ndarray]:
     return [np.arange(i, min(n, i + size)) for i in range(0, n, size)]
 
 
+def scheduler_runner(args: argparse.Namespace, desc: str):
+    """``runner(fn, tasks)`` running chunk tasks on ``--scheduler`` (see brushmap.batch);
+    the results are in task order and identical to a sync run."""
+    from .batch import map_chunks
+
+    def run(fn, tasks):
+        return map_chunks(
+            fn,
+            tasks,
+            scheduler=args.scheduler,
+            desc=desc,
+            progress=lambda it, **kw: progress(it, args=args, **kw),
+        )
+
+    return run
+
+
 def add_scheduler(p) -> None:
     """``--scheduler`` of every batch command (see brushmap.batch)."""
     p.add_argument(

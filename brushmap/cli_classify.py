@@ -143,18 +143,7 @@ def cmd_classify(args: argparse.Namespace) -> int:
 
     model = load_model(args.model)
     t0 = time.perf_counter()
-    from .batch import map_chunks
-    from .cli import progress
-
-    def runner(fn, tasks):
-        return map_chunks(
-            fn,
-            tasks,
-            scheduler=args.scheduler,
-            desc="classify",
-            progress=lambda it, **kw: progress(it, args=args, **kw),
-        )
-
+    runner = _cli().scheduler_runner(args, "classify")
     res = classify_file(model, args.input, args.out, args.png, runner)
     from .batch import write_run_log
 

@@ -11,7 +11,7 @@ import argparse
 import math
 from pathlib import Path
 
-from .cli import CLIError, add_common, add_scheduler, progress
+from .cli import CLIError, add_common, add_scheduler, progress, scheduler_runner
 
 __all__ = ["register"]
 
@@ -65,22 +65,6 @@ def cmd_population(args: argparse.Namespace) -> int:
     return 0
 
 
-def _runner(args: argparse.Namespace, desc: str):
-    """Run chunk tasks on ``--scheduler`` (bit-identical to sync; see brushmap.batch)."""
-    from .batch import map_chunks
-
-    def run(fn, tasks):
-        return map_chunks(
-            fn,
-            tasks,
-            scheduler=args.scheduler,
-            desc=desc,
-            progress=lambda it, **kw: progress(it, args=args, **kw),
-        )
-
-    return run
-
-
 def _log(args: argparse.Namespace, scene, inputs) -> None:
     """Run log beside the output (command, scene hash, seed, versions, input checksums)."""
     import sys
@@ -121,7 +105,7 @@ def cmd_simulate_map(args: argparse.Namespace) -> int:
         route=args.route,
         pixel_size_m=pixel,
         progress=_bar(args, f"map features ({args.route})"),
-        runner=_runner(args, "map features"),
+        runner=scheduler_runner(args, "map features"),
     )
     validate_map(ds, args.out)
     write_netcdf(ds, args.out)

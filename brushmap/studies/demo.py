@@ -425,9 +425,18 @@ def _importance_section(work: Path, out: Path) -> Section:
         for n in _copy_pngs(d, out, "importance_")
     ]
     tables = []
-    for csv in sorted(d.glob("*.csv"))[:2]:
-        df = read_table(csv)
-        tables.append((csv.stem, df.head(20)))
+    abl, perm = d / "ablation.csv", d / "permutation.csv"
+    if abl.exists():
+        a = read_table(abl)
+        cols = [c for c in ("subset", "auc_mean", "auc_lo", "auc_hi") if c in a.columns]
+        singles = a[a["n_groups"] == 1] if "n_groups" in a.columns else a.head(0)
+        best = a.sort_values("auc_mean", ascending=False).head(5)
+        tables.append(("AUC of each channel alone", singles[cols]))
+        tables.append(("best channel subsets", best[cols]))
+    if perm.exists():
+        pm = read_table(perm)
+        cols = [c for c in pm.columns if c != "channels" and c != "n_splits"]
+        tables.append(("permutation importance (AUC drop)", pm[cols]))
     text = []
     f = d / "findings.md"
     if f.exists():
