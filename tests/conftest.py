@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from brushmap.forward.cell import CellParams, double_brush
+
+# CI is reproducible: the same examples every run (locally hypothesis explores afresh)
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 #: ../shared/data/afm relative to the repository root
 AFM_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "afm"

@@ -296,6 +296,14 @@ def _numeric(
 ) -> np.ndarray:
     """Values as float64; a non-number raises naming the first offending row."""
     s = pd.Series(np.asarray(values).ravel()) if not isinstance(values, pd.Series) else values
+    is_bool = np.array([isinstance(v, (bool, np.bool_)) for v in s], dtype=bool)
+    if is_bool.any() and not str(f.dtype).startswith(("int", "bool")):
+        # True/False is not a measurement: a float column holding one is a bad file
+        i = int(np.argmax(is_bool))
+        raise SchemaError(
+            f"{src}: {where(i)}: {s.iloc[i]!r} is not a number; "
+            f"expected {f.range_text()}{_count(int(is_bool.sum()), noun)}"
+        )
     if pd.api.types.is_bool_dtype(s):
         s = s.astype(np.int64)
     if pd.api.types.is_numeric_dtype(s):
