@@ -259,6 +259,11 @@ def steady_features(K, lb, e0, e1, alpha, c: SteadyConstants, names=None, xp=np)
     lv = c.cell_length_m
     p1, q0, q1 = operators(K, lb, e0, e1, alpha, lv)
     L = lb + lv
+    return _assemble(p1, q0, q1, L, c, table, names, xp)
+
+
+def _assemble(p1, q0, q1, L, c, table, names, xp) -> dict:
+    """Named steady-route features from the cell operators (shared by both entry points)."""
     out = {}
     cache: dict[int, tuple] = {}
     for nm in names:
@@ -309,25 +314,9 @@ def series_features(a, g, ai, c: SteadyConstants, names=None, xp=np) -> dict:
     q0 = a
     q1 = g / ai
     L = c.cell_length_m
-    out = {}
-    cache: dict[int, tuple] = {}
-    for nm in names:
-        kind, j = table[nm]
-        if kind == "qs":
-            out[nm] = quasistatic_force(p1, q0, q1, L, c, xp)[0]
-            continue
-        if kind == "interval":
-            raise KeyError("peak_interval_Hz is not a likelihood feature")
-        if j not in cache:
-            cache[j] = _spectral(p1, q0, q1, L, c, j, xp)
-        X, a0, a1, _ = cache[j]
-        if kind == "amp":
-            out[nm] = 2 * _cabs(X, xp) / c.n_samples
-        elif kind == "phase":
-            out[nm] = wrap_phase(xp.arctan2(X[1], X[0]) + np.pi / 2, xp)
-        else:  # lf
-            out[nm] = xp.maximum(a0, a1)
-    return out
+    if "peak_interval_Hz" in names:
+        raise KeyError("peak_interval_Hz is not a likelihood feature")
+    return _assemble(p1, q0, q1, L, c, table, names, xp)
 
 
 def check_stage_one(K, lb, e0, e1, alpha, critical_strain, c: SteadyConstants) -> np.ndarray:
