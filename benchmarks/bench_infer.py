@@ -4,11 +4,14 @@ Run as ``python benchmarks/bench_infer.py [--quick]``; :func:`run` returns the r
 (columns ``study, method, setting, metric, value, wall_time_s``) for the
 error-vs-time report. Cells are drawn from the ``cervical`` populations and the
 model uses the population-mixture prior (so coverage is a fair calibration
-check). Methods: NUTS (nutpie, compiled once per channel set and re-run per cell,
-one core) at several draw counts, and the vectorised Laplace approximation. The
-4096-cell map time is projected from the measured time per cell on one core,
-halved for 2 worker processes, plus the one-off compile time (each worker
-compiles once, in parallel).
+check). Methods, all on one core: batched NUTS (the default of ``brushmap
+infer``: the density compiled once and vectorised over cells) at several draw
+counts, nutpie NUTS (compiled once, re-run per cell), and the vectorised
+Laplace approximation; plus simulation-based calibration of batched NUTS
+(min χ² p-value of the rank histograms over the 13 quantities). The 4096-cell
+map time is projected from the measured time per cell on one core, halved for
+2 worker processes, plus the one-off compile time (each worker compiles once,
+in parallel); the measured map run is in the README.
 """
 
 from __future__ import annotations
@@ -73,14 +76,39 @@ def run(out_dir: str | Path, quick: bool = False) -> pd.DataFrame:
     n = 40 if quick else 200
     rows = []
     # the first NUTS setting pays the one-off compile (reported as compile_seconds)
-    nuts = [(500, 300)] if quick else [(200, 200), (300, 300), (500, 300), (1000, 500)]
+    nuts = [(500, 300)] if quick else [(200, 200), (500, 300), (1000, 200), (1000, 300)]
     for draws, tune in nuts:
         t0 = time.perf_counter()
         s, cov, wall = calibrate(
             scene, "population", n, seed=7, draws=draws, tune=tune, chains=4, cores=1
         )
         comp = float(s.attrs.get("compile_s", 0.0))
+        rows += _rows(
+            "nuts-batched", f"4x{draws}+{tune}", s, cov, time.perf_counter() - t0, n, comp
+        )
+    for draws, tune in [(500, 300)] if not quick else []:
+        t0 = time.perf_counter()
+        s, cov, wall = calibrate(
+            scene, "population", n, seed=7, draws=draws, tune=tune, chains=4, cores=1,
+            method="nutpie",
+        )  # fmt: skip
+        comp = float(s.attrs.get("compile_s", 0.0))
         rows += _rows("nuts-nutpie", f"4x{draws}+{tune}", s, cov, time.perf_counter() - t0, n, comp)
+    from brushmap.inference.calibration import rank_uniformity_pvalues, sbc_ranks
+
+    n_sbc = 100 if quick else 400
+    ranks, wall = sbc_ranks(scene, "population", n_sbc, seed=11, cores=1)
+    p = rank_uniformity_pvalues(ranks)
+    rows.append(
+        {
+            "study": "infer",
+            "method": "nuts-batched",
+            "setting": f"SBC {n_sbc} cells, 4x500+300, 99 ranks, 10 bins",
+            "metric": "sbc_min_chi2_pvalue_over_quantities",
+            "value": min(p.values()),
+            "wall_time_s": wall,
+        }
+    )
     t0 = time.perf_counter()
     s, cov, wall = calibrate(scene, "population", n, seed=7, method="laplace", draws=500)
     rows += _rows(

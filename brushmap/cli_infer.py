@@ -77,19 +77,26 @@ def cmd_infer(args: argparse.Namespace) -> int:
         target_accept=args.target_accept,
         tick=tick,
         scheduler=args.scheduler,
-        run_dir=run_dir if args.method == "nuts" else None,
+        run_dir=run_dir if args.method in ("nuts", "nutpie") else None,
         manifest=manifest,
     )
     bar.close()
+    t_post = time.time()
     write_netcdf(res.idata, args.out)
     write_table(res.summary, args.summary)
+    timings = {
+        "sampling_incl_laplace_and_compile_s": round(float(res.fit.wall_time_s), 2),
+        "compile_s": round(float(res.fit.compile_time_s), 2),
+        "post_processing_s": round(t_post - started - float(res.fit.wall_time_s), 2),
+        "writing_s": round(time.time() - t_post, 2),
+    }
     write_run_log(
         args.out,
         command=sys.argv,
         inputs=[args.input],
         scene_toml=scene_to_toml(scene),
         seeds={"seed": args.seed},
-        extra={"method": args.method, "prior": args.prior},
+        extra={"method": args.method, "prior": args.prior, "timings": timings},
         started=started,
     )
     finish_run_dir(run_dir, args.keep_run)
@@ -102,7 +109,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     flagged = int((~res.summary["diagnostics_ok"] & ~res.summary["skipped"]).sum())
-    if flagged and args.method == "nuts":
+    if flagged and args.method in ("nuts", "nutpie"):
         print(
             f"brushmap infer: {flagged} cell(s) fail the diagnostics (R-hat > 1.01, bulk "
             "ESS < 100 or divergences); they are flagged in diagnostics_ok",
@@ -121,18 +128,25 @@ def register(sub) -> None:
 
     p = sub.add_parser(
         "infer",
-        help="posterior of the brush parameters per cell (PyMC, nutpie)",
+        help="posterior of the brush parameters per cell (NUTS on the PyTensor model)",
         description="Estimate the brush parameters of every cell (row of a feature table or "
         "pixel of a map) with PyMC: steady-state forward model in PyTensor, the scene's "
-        "priors and feature-noise model, NUTS (nutpie, compiled once, re-run per cell). "
+        "priors and feature-noise model, NUTS (the log density compiled once and "
+        "vectorised over cells; each cell's chains adapt on their own). "
         "Writes an ArviZ InferenceData (float32, dim 'cell') and a per-cell summary.",
     )
     p.add_argument("input", help="feature table (.csv/.parquet) or map (.nc)")
     p.add_argument("--scene", required=True, help="built-in scene name or a TOML file")
     p.add_argument("--out", required=True, help="posterior InferenceData (.nc)")
     p.add_argument("--summary", required=True, help="per-cell summary table (.csv/.parquet)")
-    p.add_argument("--draws", type=int, default=500, help="draws per chain (default 500)")
-    p.add_argument("--tune", type=int, default=300, help="tuning steps per chain (default 300)")
+    p.add_argument(
+        "--draws",
+        type=int,
+        default=1000,
+        help="draws per chain (default 1000: with 4 chains every cell of a 64x64 map "
+        "reaches R-hat <= 1.01; 500 leaves ~1 %% of cells just above)",
+    )
+    p.add_argument("--tune", type=int, default=200, help="tuning steps per chain (default 200)")
     p.add_argument("--chains", type=int, default=4, help="chains per cell (default 4)")
     from .cli import add_scheduler
 
@@ -162,9 +176,11 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--method",
-        choices=("nuts", "laplace"),
+        choices=("nuts", "nutpie", "laplace"),
         default="nuts",
-        help="nuts (nutpie, default) or laplace (fast Gaussian approximation, vectorised)",
+        help="nuts (default: batched NUTS, every cell its own adaptation and tree, one "
+        "vectorised density call per leapfrog step), nutpie (nutpie per cell, a "
+        "cross-check) or laplace (fast Gaussian approximation, vectorised)",
     )
     p.add_argument("--target-accept", type=float, default=0.8, help="NUTS target acceptance")
     p.add_argument("--channels", help="comma-separated subset of likelihood channels")

@@ -30,7 +30,7 @@ from .posterior import QUANTITIES, derived_quantities
 from .priors import make_prior
 from .run import infer_cells
 
-__all__ = ["coverage", "synthetic_cells", "calibrate"]
+__all__ = ["calibrate", "coverage", "rank_uniformity_pvalues", "sbc_ranks", "synthetic_cells"]
 
 
 def synthetic_cells(scene: Scene, prior_kind: str, n: int, seed: int) -> pd.DataFrame:
@@ -93,3 +93,54 @@ def calibrate(
     )
     wall = time.perf_counter() - t0
     return res.summary, coverage(res.summary, res.summary), wall
+
+
+def sbc_ranks(
+    scene: Scene,
+    prior_kind: str = "population",
+    n: int = 300,
+    seed: int = 0,
+    *,
+    n_ranks: int = 99,
+    **sampler,
+) -> tuple[pd.DataFrame, float]:
+    """Simulation-based calibration (Talts et al. 2018, arXiv:1804.06788).
+
+    For ``n`` cells drawn from the model's prior, the rank of each true
+    quantity among ``n_ranks`` posterior draws (evenly spaced over the pooled
+    chains, which thins away most autocorrelation) is uniform on 0 … n_ranks
+    when the sampler is correct. Returns (ranks: one column per quantity, one
+    row per cell; wall seconds).
+    """
+    df = synthetic_cells(scene, prior_kind, n, seed)
+    ch = list(likelihood_features(scene))
+    t0 = time.perf_counter()
+    res = infer_cells(
+        scene,
+        make_prior(scene, prior_kind),
+        df[ch],
+        df["cell_id"].to_numpy(),
+        seed=seed,
+        **sampler,
+    )
+    wall = time.perf_counter() - t0
+    post = res.idata.posterior
+    out = {}
+    for q in QUANTITIES:
+        t = (df[f"true_{q}"] if f"true_{q}" in df else df[q]).to_numpy(dtype=np.float64)
+        d = post[q].transpose("cell", "chain", "draw").to_numpy().reshape(n, -1)
+        pick = np.linspace(0, d.shape[1] - 1, n_ranks).round().astype(int)
+        out[q] = (d[:, pick].astype(np.float64) < t[:, None]).sum(axis=1)
+    return pd.DataFrame(out), wall
+
+
+def rank_uniformity_pvalues(ranks: pd.DataFrame, n_ranks: int = 99, bins: int = 10) -> dict:
+    """χ² test p-value of uniform ranks (0 … n_ranks in ``bins`` equal bins) per quantity."""
+    from scipy.stats import chisquare
+
+    edges = np.linspace(0, n_ranks + 1, bins + 1)
+    out = {}
+    for q in ranks.columns:
+        h, _ = np.histogram(ranks[q].to_numpy(), bins=edges)
+        out[q] = float(chisquare(h).pvalue)
+    return out

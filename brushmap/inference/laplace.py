@@ -2,7 +2,7 @@
 
 The mode of the log posterior in the sampler coordinates ψ
 (:mod:`brushmap.inference.priors`) and the inverse of the negative Hessian
-there, for every cell at once: a grid search on the two informed axes
+there, for every cell at once: coarse-to-fine grid searches on the two informed axes
 (log g, then log e₁ᵢαᵢ), then damped Newton (Levenberg–Marquardt) steps with
 central finite-difference gradients and Hessians, taken in coordinates
 scaled by the current posterior sd (so the 0.5 %-wide axis and the prior-only
@@ -110,7 +110,9 @@ def fit_laplace(
     m0, _ = prior.moments()
     x = np.broadcast_to(psi_from_z(m0), (n, 4)).copy()
     # grid searches on the informed axes: log g (HF amplitude/phase), log e1i*ai (qs force)
-    for axis, half, npts in ((0, 2.5, 201), (1, 3.0, 61)):
+    # coarse then fine: cells in the prior's tails (a brush 10² softer than the
+    # prior median) must be found too; steps 0.1 then 0.005 in log g
+    for axis, half, npts in ((0, 8.0, 161), (0, 0.15, 61), (1, 6.0, 121), (1, 0.15, 31)):
         grid = x[None, :, :].repeat(npts, axis=0)
         grid[:, :, axis] += np.linspace(-half, half, npts)[:, None]
         vals = f(grid)

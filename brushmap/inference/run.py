@@ -34,7 +34,7 @@ from .priors import (
     raw_from_z,
     z_from_psi,
 )
-from .sampling import Fit, fit_cells
+from .sampling import Fit, cell_diagnostics, fit_cells
 from .steady_pt import StageTwoError, steady_constants, steady_features
 
 __all__ = ["InferenceResult", "infer_cells", "quantities_from_psi"]
@@ -71,6 +71,29 @@ def quantities_from_psi(
     out["z"] = np.where(bad[..., None], np.nan, z)
     out["class_index"] = cls
     return out
+
+
+#: Cells per block of :func:`_quantities_in_blocks` (each block has its own stream).
+QUANTITY_BLOCK_CELLS = 512
+
+
+def _quantities_in_blocks(psi: np.ndarray, scene: Scene, prior: Prior, seed: int) -> dict:
+    """:func:`quantities_from_psi` on blocks of cells in two threads (NumPy's
+    elementwise loops and generators release the GIL). Block b draws from the
+    stream (seed, 3, b), so the result depends on the input only, not on threads."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    n = psi.shape[0]
+    starts = list(range(0, n, QUANTITY_BLOCK_CELLS)) or [0]
+
+    def one(b: int) -> dict:
+        a = starts[b]
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 3, b]))
+        return quantities_from_psi(psi[a : a + QUANTITY_BLOCK_CELLS], scene, prior, rng)
+
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        parts = list(ex.map(one, range(len(starts))))
+    return {k: np.concatenate([p[k] for p in parts], axis=0) for k in parts[0]}
 
 
 def _predict(q: dict[str, np.ndarray], scene: Scene, channels, rng) -> dict[str, np.ndarray]:
@@ -144,8 +167,8 @@ def infer_cells(
     carried: pd.DataFrame | None = None,
     map_shape: tuple[int, int] | None = None,
     method: str = "nuts",
-    draws: int = 500,
-    tune: int = 300,
+    draws: int = 1000,
+    tune: int = 200,
     chains: int = 4,
     seed: int = 0,
     cores: int = 2,
@@ -204,23 +227,17 @@ def infer_cells(
         manifest=manifest,
     )
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
-    q = quantities_from_psi(fit.psi, scene, prior, rng)  # (n, chains, draws)
+    q = _quantities_in_blocks(fit.psi, scene, prior, seed)  # (n, chains, draws)
     ok = ~fit.skipped
     qp = quantities_from_psi(psi_from_z(prior.sample_z(n_prior, rng)), scene, prior, rng)
-    # diagnostics over the sampled coordinates, raw parameters and derived quantities
-    import arviz as az
-
+    # diagnostics over the sampler coordinates and the model parameters
+    # (:func:`brushmap.inference.sampling.cell_diagnostics`)
     n = len(features)
-    rh = np.full(n, np.nan)
-    ess = np.full(n, np.nan)
-    if ok.any():
-        vars_ = {k: (("cell", "chain", "draw"), q[k][ok]) for k in QUANTITIES}
-        for i, nm in enumerate(SAMPLED):
-            vars_[nm] = (("cell", "chain", "draw"), fit.psi[ok][..., i])
-        ds = xr.Dataset(vars_).transpose("chain", "draw", "cell")
-        if chains >= 2:
-            rh[ok] = az.rhat(ds).to_array().max("variable").values
-        ess[ok] = az.ess(ds, method="bulk").to_array().min("variable").values
+    if fit.r_hat is not None:
+        rh, ess = fit.r_hat, fit.ess_bulk
+    else:
+        rh, ess = np.full(n, np.nan), np.full(n, np.nan)
+        rh[ok], ess[ok] = cell_diagnostics(fit.psi[ok])
     summ = summarise(
         {k: q[k] for k in QUANTITIES},
         qp,
@@ -229,7 +246,7 @@ def infer_cells(
         rh,
         ess,
     )
-    if fit.method != "nuts":
+    if fit.method not in ("nuts", "nutpie"):
         summ["diagnostics_ok"] = False
     if prior.n_components > 1:
         lp = class_log_prob(q["z"], prior)  # (n, chains, draws, k)
@@ -256,16 +273,19 @@ def _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, t
     sl = slice(None, None, thin)
     coords = {"cell": np.asarray(cell_coord)}
     post = {
-        k: (("chain", "draw", "cell"), np.moveaxis(q[k][:, :, sl], 0, -1).astype(np.float32))
+        k: (
+            ("chain", "draw", "cell"),
+            np.moveaxis(q[k][:, :, sl], 0, -1).astype(np.float32, order="C"),
+        )
         for k in QUANTITIES
     }
     post["psi"] = (
         ("chain", "draw", "cell", "sampled"),
-        np.moveaxis(fit.psi[:, :, sl], 0, 2).astype(np.float32),
+        np.moveaxis(fit.psi[:, :, sl], 0, 2).astype(np.float32, order="C"),
     )
     post["z"] = (
         ("chain", "draw", "cell", "model_coord"),
-        np.moveaxis(q["z"][:, :, sl], 0, 2).astype(np.float32),
+        np.moveaxis(q["z"][:, :, sl], 0, 2).astype(np.float32, order="C"),
     )
     nd = post["psi"][1].shape[1]
     base = {"chain": np.arange(fit.psi.shape[1]), "draw": np.arange(nd), **coords}
@@ -296,9 +316,17 @@ def _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, t
     )
     for k in QUANTITIES:
         ds_post[k].attrs["units"] = units[k]
-    ss = {"diverging": (("chain", "draw", "cell"), np.moveaxis(fit.diverging[:, :, sl], 0, -1))}
+    ss = {
+        "diverging": (
+            ("chain", "draw", "cell"),
+            np.ascontiguousarray(np.moveaxis(fit.diverging[:, :, sl], 0, -1)),
+        )
+    }
     for k, v in fit.stats.items():
-        ss[k] = (("chain", "draw", "cell"), np.moveaxis(v[:, :, sl], 0, -1).astype(np.float32))
+        ss[k] = (
+            ("chain", "draw", "cell"),
+            np.moveaxis(v[:, :, sl], 0, -1).astype(np.float32, order="C"),
+        )
     ds_ss = xr.Dataset(ss, coords={**base, **extra})
     ds_obs = xr.Dataset(
         {c: (("cell",), features[c].to_numpy(dtype=np.float64)) for c in features.columns},
@@ -315,18 +343,19 @@ def _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, t
             pp[c][ok] = pred[c]
     ds_pp = xr.Dataset(
         {
-            c: (("chain", "draw", "cell"), np.moveaxis(pp[c], 0, -1).astype(np.float32))
+            c: (("chain", "draw", "cell"), np.moveaxis(pp[c], 0, -1).astype(np.float32, order="C"))
             for c in chans
         },
         coords={**base, **extra},
     )
     qp = {k: v for k, v in qp.items() if k in QUANTITIES}
-    pri = {k: (("chain", "draw"), v[None].astype(np.float32)) for k, v in qp.items()}
+    pri = {k: (("chain", "draw"), v[None].astype(np.float32, order="C")) for k, v in qp.items()}
     pcoords = {"chain": [0], "draw": np.arange(qp["e0_Pa"].size)}
     ds_prior = xr.Dataset(pri, coords=pcoords, attrs={"prior": prior.kind})
     ppr = _predict(qp, scene, chans, rng)
     ds_ppr = xr.Dataset(
-        {c: (("chain", "draw"), ppr[c][None].astype(np.float32)) for c in chans}, coords=pcoords
+        {c: (("chain", "draw"), ppr[c][None].astype(np.float32, order="C")) for c in chans},
+        coords=pcoords,
     )
     return az.InferenceData(
         posterior=ds_post,

@@ -2,7 +2,16 @@
 
 Decision (sampler)
 ------------------
-``nuts`` (default): one model per (scene, prior, channel set) is compiled once
+``nuts`` (default): batched NUTS (:mod:`brushmap.inference.nuts`) on the
+model's log density compiled once per (scene, prior, channel set) and
+vectorised over cells (:mod:`brushmap.inference.batched`): every chain of every
+cell has its own step size, metric and tree, and each leapfrog step evaluates
+all active chains in one call. Chains draw from counter-based streams keyed by
+(seed, cell index, chain), so a cell's draws do not depend on the chunking, the
+batch or the scheduler. Large inputs go in chunks of up to
+:data:`BATCH_CELLS` cells to ``cores`` worker processes (each compiles once).
+
+``nutpie``: one PyMC model per (scene, prior, channel set) is compiled once
 with ``nutpie.compile_pymc_model`` and kept in a module-level cache
 (:data:`_COMPILED`, keyed by the scene's TOML hash, the prior and the
 channels), then re-run per cell with ``compiled.with_data(...)`` — the cell's
@@ -39,7 +48,7 @@ from .priors import Prior
 
 __all__ = ["Fit", "channel_sets", "compiled_model", "fit_cells"]
 
-METHODS = ("nuts", "laplace")
+METHODS = ("nuts", "nutpie", "laplace")
 _STATS = ("n_steps", "step_size", "depth", "energy")
 #: (scene hash, prior, channels) → (ModelSpec, nutpie compiled model, compile seconds)
 _COMPILED: dict[tuple, tuple] = {}
@@ -65,6 +74,8 @@ class Fit:
     compile_time_s: float
     sample_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     laplace: LaplaceFit | None = None
+    r_hat: np.ndarray | None = None
+    ess_bulk: np.ndarray | None = None
 
 
 def channel_sets(obs: pd.DataFrame, channels: Sequence[str]) -> list[tuple[str, ...]]:
@@ -161,20 +172,81 @@ def _sample_cells(compiled, spec, cs, obs_rows, modes, chols, seeds, draws, tune
     return psi, div, stats, t_cell
 
 
-def nuts_chunk(task: dict) -> dict:
-    """Sample one chunk of cells in a worker process (module level, picklable).
-
-    The compiled model is cached per worker (:func:`compiled_model`), so a worker
-    compiles once per (scene, prior, channel set) and reuses it for every chunk.
-    """
+def _task_model(task: dict):
     import tomllib
 
     from ..scene import scene_from_dict
     from .priors import make_prior
 
     scene = scene_from_dict(tomllib.loads(task["scene_toml"]), "<worker>")
-    prior = make_prior(scene, task["prior"])
-    cs = tuple(task["channels"])
+    return scene, make_prior(scene, task["prior"]), tuple(task["channels"])
+
+
+def cell_diagnostics(psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(max R-hat, min bulk ESS) per cell over the sampler coordinates ψ and the
+    model parameters z = (log λE_b, log e₀, log e₁, log α); psi (m, chains, draws, 4).
+
+    Decision: these 8 are the diagnosed quantities. Every other reported quantity
+    is a deterministic function of them or, for C, k_b, l_b, an exact conditional
+    draw given λE_b (independent across draws); ArviZ's per-variable loop over 17
+    quantities cost ~5 min on a 64×64 map, the vectorised rank statistics
+    (:mod:`brushmap.inference.diagnostics`) on these 8 cost seconds.
+    """
+    from .diagnostics import rhat_ess
+    from .priors import z_from_psi
+
+    m, ch, dr, _ = psi.shape
+    rh = np.full(m, np.nan)
+    es = np.full(m, np.nan)
+    ok = np.isfinite(psi).all(axis=(1, 2, 3))
+    if ch < 2 or not ok.any():
+        return rh, es
+    p = psi[ok]
+    z = z_from_psi(p)[0]
+    x = np.concatenate([p, z], axis=-1)  # (k, chains, draws, 8)
+    r, e = rhat_ess(np.moveaxis(x, -1, 1).reshape(-1, ch, dr))
+    rh[ok] = r.reshape(-1, 8).max(axis=1)
+    es[ok] = e.reshape(-1, 8).min(axis=1)
+    return rh, es
+
+
+def batched_chunk(task: dict, tick: Callable[[int], None] | None = None) -> dict:
+    """Batched NUTS for one chunk of cells (module level, picklable; see
+    :func:`brushmap.inference.batched.sample_cells`)."""
+    from .batched import sample_cells
+    from .nuts import NutsSettings
+
+    scene, prior, cs = _task_model(task)
+    settings = NutsSettings(
+        draws=int(task["draws"]), tune=int(task["tune"]), target_accept=task["target_accept"]
+    )
+    t0 = time.perf_counter()
+    out = sample_cells(
+        scene,
+        prior,
+        cs,
+        task["obs"],
+        task["mode"],
+        task["chol"],
+        np.asarray(task["index"]),
+        seed=int(task["seed"]),
+        settings=settings,
+        chains=int(task["chains"]),
+        tick=tick,
+    )
+    m = len(task["index"])
+    per_cell = (time.perf_counter() - t0 - float(out["compile_s"])) / max(m, 1)
+    rh, es = cell_diagnostics(out["psi"])
+    return {"index": task["index"], "t_cell": np.full(m, per_cell), "r_hat": rh, "ess": es, **out}
+
+
+def nuts_chunk(task: dict) -> dict:
+    """Sample one chunk of cells with nutpie in a worker process (module level, picklable).
+
+    The compiled model is cached per worker (:func:`compiled_model`), so a worker
+    compiles once per (scene, prior, channel set) and reuses it for every chunk.
+    """
+    scene, prior, cs = _task_model(task)
     spec, compiled, tc = compiled_model(scene, prior, cs)
     psi, div, st, t_cell = _sample_cells(
         compiled,
@@ -199,11 +271,16 @@ def nuts_chunk(task: dict) -> dict:
     }
 
 
-#: Cells per worker task when sampling runs on worker processes.
+#: Cells per worker task when nutpie sampling runs on worker processes.
 CHUNK_CELLS = 64
 #: Fewer cells than this per core are sampled in this process (a worker compiles
 #: the model again, ~40–60 s, which only pays off for many cells).
 MIN_CELLS_PER_WORKER = 128
+#: Batched NUTS: at most this many cells per chunk (4 chains: 4096 rows per call).
+BATCH_CELLS = 1024
+#: Batched NUTS: with fewer cells than this per core, sample in this process (a
+#: worker compiles the density again, ~12 s, and a cell costs ~0.03–0.06 s).
+MIN_BATCH_CELLS_PER_WORKER = 256
 
 
 def _nuts(
@@ -213,6 +290,7 @@ def _nuts(
     sets,
     lap,
     *,
+    method="nutpie",
     draws,
     tune,
     chains,
@@ -231,6 +309,8 @@ def _nuts(
     skipped = np.array([len(s) == 0 for s in sets])
     t_compile = 0.0
     t_cell = np.zeros(n)
+    r_hat = np.full(n, np.nan)
+    ess = np.full(n, np.nan)
     t0 = time.perf_counter()
     seeds = int(seed) * 1_000_003 + np.arange(n)
     for cs in sorted({s for s in sets if s}):
@@ -238,29 +318,34 @@ def _nuts(
         lf = lap[cs]
         rows = {c: obs[c].to_numpy(np.float64) for c in cs}
         remote = scheduler not in ("local", "sync")
-        parallel = remote or (
-            scheduler == "local" and cores > 1 and len(idx) >= MIN_CELLS_PER_WORKER * cores
-        )
+        batched = method == "nuts"
+        min_cells = MIN_BATCH_CELLS_PER_WORKER if batched else MIN_CELLS_PER_WORKER
+        parallel = remote or (scheduler == "local" and cores > 1 and len(idx) >= min_cells * cores)
+        if batched:
+            n_chunks = -(-len(idx) // BATCH_CELLS)
+            if parallel:
+                n_chunks = max(n_chunks, min(int(cores), len(idx)))
+                n_chunks = -(-n_chunks // int(cores)) * int(cores)
+        else:
+            n_chunks = max(1, -(-len(idx) // CHUNK_CELLS))
+        if batched and not parallel and run_dir is None:
+            task = _chunk_task(scene, prior, cs, idx, rows, lf, seeds, seed, draws, tune)
+            task.update(chains=chains, target_accept=target_accept)
+            r = batched_chunk(task, tick=_iteration_ticks(len(idx), tune + draws, tick))
+            t_compile += float(r["compile_s"])
+            psi[idx], div[idx], t_cell[idx] = r["psi"], r["diverging"], r["t_cell"]
+            r_hat[idx], ess[idx] = r["r_hat"], r["ess"]
+            for k in _STATS:
+                stats[k][idx] = r[f"stat_{k}"]
+            continue
         if parallel or run_dir is not None:
             from ..batch import map_chunks
 
-            tasks = [
-                {
-                    "scene_toml": scene_to_toml(scene),
-                    "prior": prior.kind,
-                    "channels": list(cs),
-                    "index": part,
-                    "obs": {c: rows[c][part] for c in cs},
-                    "mode": lf.mode[part],
-                    "chol": lf.chol[part],
-                    "seeds": seeds[part],
-                    "draws": draws,
-                    "tune": tune,
-                    "chains": chains,
-                    "target_accept": target_accept,
-                }
-                for part in np.array_split(idx, max(1, -(-len(idx) // CHUNK_CELLS)))
-            ]
+            tasks = []
+            for part in np.array_split(idx, n_chunks):
+                t = _chunk_task(scene, prior, cs, part, rows, lf, seeds, seed, draws, tune)
+                t.update(chains=chains, target_accept=target_accept)
+                tasks.append(t)
 
             sub = None if run_dir is None else run_dir / ("set-" + "+".join(cs))
             man = None
@@ -274,10 +359,11 @@ def _nuts(
                     "chains": chains,
                     "seed": int(seed),
                     "target_accept": target_accept,
-                    "chunk_cells": CHUNK_CELLS,
+                    "sampler": method,
+                    "chunks": int(n_chunks),
                 }
             results = map_chunks(
-                nuts_chunk,
+                batched_chunk if batched else nuts_chunk,
                 tasks,
                 scheduler=scheduler if parallel else "sync",
                 n_workers=int(cores),
@@ -289,6 +375,8 @@ def _nuts(
             for r in results:
                 part = r["index"]
                 psi[part], div[part], t_cell[part] = r["psi"], r["diverging"], r["t_cell"]
+                if "r_hat" in r:
+                    r_hat[part], ess[part] = r["r_hat"], r["ess"]
                 for k in _STATS:
                     stats[k][part] = r[f"stat_{k}"]
                 if tick:
@@ -319,7 +407,43 @@ def _nuts(
     for _i in np.nonzero(skipped)[0]:
         if tick:
             tick()
-    return Fit(psi, div, stats, skipped, sets, "nuts", time.perf_counter() - t0, t_compile, t_cell)
+    if method != "nuts":  # nutpie chunks return draws only
+        ok = ~skipped
+        r_hat[ok], ess[ok] = cell_diagnostics(psi[ok])
+    wall = time.perf_counter() - t0
+    fit = Fit(psi, div, stats, skipped, sets, method, wall, t_compile, t_cell)
+    fit.r_hat, fit.ess_bulk = r_hat, ess
+    return fit
+
+
+def _iteration_ticks(n_cells: int, n_iter: int, tick):
+    """Turn iteration callbacks of one batch into ``n_cells`` evenly spread cell ticks."""
+    shown = [0]
+
+    def step(it: int) -> None:
+        due = (n_cells * (it + 1)) // n_iter
+        while tick is not None and shown[0] < due:
+            shown[0] += 1
+            tick()
+
+    return step
+
+
+def _chunk_task(scene, prior, cs, part, rows, lf, seeds, seed, draws, tune) -> dict:
+    """The picklable description of one chunk of cells (indices ``part``)."""
+    return {
+        "scene_toml": scene_to_toml(scene),
+        "prior": prior.kind,
+        "channels": list(cs),
+        "index": part,
+        "obs": {c: rows[c][part] for c in cs},
+        "mode": lf.mode[part],
+        "chol": lf.chol[part],
+        "seeds": seeds[part],
+        "seed": int(seed),
+        "draws": draws,
+        "tune": tune,
+    }
 
 
 def _laplace_by_set(scene, prior, obs, sets):
@@ -337,8 +461,8 @@ def fit_cells(
     channels: Sequence[str],
     *,
     method: str = "nuts",
-    draws: int = 500,
-    tune: int = 300,
+    draws: int = 1000,
+    tune: int = 200,
     chains: int = 4,
     seed: int = 0,
     cores: int = 2,
@@ -359,7 +483,8 @@ def fit_cells(
     channels
         Likelihood channels to use where a cell has them.
     method
-        ``nuts`` (nutpie, per cell) or ``laplace`` (vectorised Laplace approximation).
+        ``nuts`` (batched NUTS, vectorised over cells), ``nutpie`` (nutpie, per
+        cell) or ``laplace`` (vectorised Laplace approximation).
     draws, tune, chains, seed, cores, target_accept
         Sampler settings; ``cores`` worker processes sample cells in parallel
         for large inputs (one chain thread per cell).
@@ -371,18 +496,19 @@ def fit_cells(
     for name, v, lo in (("draws", draws, 10), ("tune", tune, 0), ("chains", chains, 1)):
         if int(v) != v or v < lo:
             raise ValueError(f"--{name} = {v!r}: must be an integer ≥ {lo}")
-    if method == "nuts" and chains < 2:
+    if method in ("nuts", "nutpie") and chains < 2:
         raise ValueError("--chains must be ≥ 2 for R-hat")
     sets = channel_sets(obs, channels)
     t0 = time.perf_counter()
     lap = _laplace_by_set(scene, prior, obs, sets)
-    if method == "nuts":
+    if method in ("nuts", "nutpie"):
         fit = _nuts(
             scene,
             prior,
             obs,
             sets,
             lap,
+            method=method,
             draws=draws,
             tune=tune,
             chains=chains,

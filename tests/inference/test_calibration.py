@@ -1,17 +1,21 @@
-"""NUTS on the default scene: diagnostics (fast set, 30 cells) and HDI coverage (slow).
+"""NUTS on the default scene: diagnostics, HDI coverage, SBC, and the nutpie cross-check.
 
-The NUTS model is compiled once per process (module-level cache of
-:mod:`brushmap.inference.sampling`) and shared by the tests here.
+The log density is compiled once per process (module-level cache of
+:mod:`brushmap.inference.batched`) and shared by the tests here.
 
-Measured (this machine, 2 cores): 4 × 500 + 300 draws, 0 divergences; max R-hat
-≤ 1.01 on every cell of 40; compile ~40–60 s, ~0.19 s per cell per core.
+Measured (this machine, 2 cores; batched NUTS, defaults 4 × 1000 + 200): a
+~15 s compile, then ~40–60 µs per cell and iteration on one core; on a 4096-cell
+map 2 cells end at R-hat 1.0106 and 6 have one divergence each (flagged in
+``diagnostics_ok``), so the 200-cell test below can fail by chance with
+probability of order 5 %.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
-from brushmap.inference.calibration import calibrate
+from brushmap.inference.calibration import calibrate, rank_uniformity_pvalues, sbc_ranks
 from brushmap.scene import load_scene
 
 
@@ -30,7 +34,9 @@ def test_diagnostics_default_scene(small):
 
 @pytest.fixture(scope="module")
 def calibration():
-    return calibrate(load_scene("cervical"), "population", 200, seed=3, cores=1)
+    return calibrate(
+        load_scene("cervical"), "population", 200, seed=3, cores=1
+    )
 
 
 @pytest.mark.slow
@@ -41,13 +47,43 @@ def test_hdi_coverage_population_prior(calibration):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="issue 6 open: on 200-256 population cells about 1 % of cells still show a few "
-    "divergences and ~5 % end with R-hat slightly above 1.01 at 4 x 500 draws (flagged in "
-    "diagnostics_ok); the 30-cell default-scene test passes",
-    strict=False,
-)
 def test_diagnostics_200_cells(calibration):
+    # the figure's settings (4 × 1000 + 300): every cell converged, no divergence
     summary, _, _ = calibration
     assert (summary["divergences"] == 0).all()
-    assert (summary["r_hat_max"] <= 1.01).mean() >= 0.99
+    assert (summary["r_hat_max"] <= 1.01).all(), summary["r_hat_max"].max()
+
+
+@pytest.mark.slow
+def test_sbc_ranks_are_uniform():
+    ranks, _ = sbc_ranks(load_scene("cervical"), "population", 400, seed=11, cores=1)
+    p = rank_uniformity_pvalues(ranks)
+    # 13 quantities, χ² on 10 bins: a correct sampler fails p < 1e-3 somewhere with ~1 %
+    assert min(p.values()) > 1e-3, p
+
+
+@pytest.mark.slow
+def test_batched_nuts_agrees_with_nutpie():
+    """Two samplers (this package's batched NUTS, nutpie's per-cell NUTS) on the
+    same cells: posterior means of the sampler coordinates agree within their
+    Monte Carlo error."""
+    from brushmap.inference.calibration import synthetic_cells
+    from brushmap.inference.diagnostics import ess_bulk
+    from brushmap.inference.model import likelihood_features
+    from brushmap.inference.priors import make_prior
+    from brushmap.inference.sampling import fit_cells
+
+    scene = load_scene("cervical")
+    prior = make_prior(scene, "population")
+    ch = list(likelihood_features(scene))
+    df = synthetic_cells(scene, "population", 6, seed=2)[ch]
+    a = fit_cells(scene, prior, df, ch, method="nuts", draws=1000, seed=1, cores=1)
+    b = fit_cells(scene, prior, df, ch, method="nutpie", draws=1000, seed=1, cores=1)
+    for fa, fb in ((a, b),):
+        for j in range(4):
+            xa, xb = fa.psi[..., j], fb.psi[..., j]
+            se = np.sqrt(xa.var(axis=(1, 2)) / ess_bulk(xa) + xb.var(axis=(1, 2)) / ess_bulk(xb))
+            z = (xa.mean(axis=(1, 2)) - xb.mean(axis=(1, 2))) / se
+            assert np.abs(z).max() < 4.5, (j, z)
+            ratio = xa.std(axis=(1, 2)) / xb.std(axis=(1, 2))
+            assert np.all(np.abs(ratio - 1) < 0.12), (j, ratio)
