@@ -34,9 +34,7 @@ def test_diagnostics_default_scene(small):
 
 @pytest.fixture(scope="module")
 def calibration():
-    return calibrate(
-        load_scene("cervical"), "population", 200, seed=3, cores=1
-    )
+    return calibrate(load_scene("cervical"), "population", 200, seed=3, cores=1)
 
 
 @pytest.mark.slow
