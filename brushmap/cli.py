@@ -375,7 +375,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``brushmap`` console script."""
     import warnings
 
-    # nutpie samples through numba, so PyTensor's C-BLAS link is never on the hot path
+    # sampling runs through numba, so PyTensor's C-BLAS link is never on the hot path
     warnings.filterwarnings(
         "ignore", message="PyTensor could not link to a BLAS", category=UserWarning
     )

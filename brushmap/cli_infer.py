@@ -1,7 +1,9 @@
-"""``brushmap infer``: Bayesian inference of the brush parameters per cell (PyMC + nutpie).
+"""``brushmap infer``: Bayesian inference of the brush parameters per cell.
 
-Registered by :mod:`brushmap.cli` (``register(subparsers)``). PyMC, nutpie and
-ArviZ are imported inside the command.
+NUTS batched over cells on the PyTensor model (default), nutpie per cell, or
+the vectorised Laplace approximation (:mod:`brushmap.inference.sampling`).
+Registered by :mod:`brushmap.cli` (``register(subparsers)``). PyTensor, PyMC,
+nutpie and ArviZ are imported inside the command.
 """
 
 from __future__ import annotations
