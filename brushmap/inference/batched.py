@@ -26,7 +26,7 @@ import numpy as np
 from ..scene import Scene, scene_to_toml
 from .model import log_posterior_psi, noise_parameters
 from .nuts import ChainStreams, NutsSettings, sample_nuts
-from .priors import Prior
+from .priors import Prior, prior_key
 from .steady_pt import steady_constants
 
 __all__ = ["compiled_density", "sample_cells"]
@@ -36,13 +36,6 @@ _DENSITY: dict[tuple, tuple] = {}
 _LOCK = threading.Lock()
 #: ξ of every chain starts uniformly in (−INIT_RADIUS, INIT_RADIUS)⁴ (posterior sd units)
 INIT_RADIUS = 1.0
-
-
-def _prior_key(prior: Prior) -> str:
-    h = hashlib.sha256(prior.kind.encode())
-    for a in (prior.weights, prior.means, prior.sds):
-        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-    return h.hexdigest()[:16]
 
 
 def compiled_density(scene: Scene, prior: Prior, channels: tuple[str, ...]):
@@ -64,7 +57,7 @@ def compiled_density(scene: Scene, prior: Prior, channels: tuple[str, ...]):
     import pytensor
     import pytensor.tensor as pt
 
-    key = (hashlib.sha256(scene_to_toml(scene).encode()).hexdigest(), _prior_key(prior), channels)
+    key = (hashlib.sha256(scene_to_toml(scene).encode()).hexdigest(), prior_key(prior), channels)
     with _LOCK:
         hit = _DENSITY.get(key)
         if hit is not None:

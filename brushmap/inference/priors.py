@@ -355,3 +355,13 @@ def z_from_raw(raw: dict[str, np.ndarray], log_area_ratio: float) -> np.ndarray:
     )
     rest = [np.log(np.asarray(raw[n], dtype=np.float64)) for n in RAW[3:]]
     return np.stack([logK, *rest], axis=-1)
+
+
+def prior_key(prior: Prior) -> str:
+    """A short hash of a prior (kind, weights, means, sds): the cache key of compiled models."""
+    import hashlib
+
+    h = hashlib.sha256(prior.kind.encode())
+    for a in (prior.weights, prior.means, prior.sds):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]

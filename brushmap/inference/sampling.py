@@ -44,7 +44,7 @@ import pandas as pd
 from ..scene import Scene, scene_to_toml
 from .laplace import LaplaceFit, fit_laplace, sample_laplace
 from .model import build_model, whitening_data
-from .priors import Prior
+from .priors import Prior, prior_key
 
 __all__ = ["Fit", "channel_sets", "compiled_model", "fit_cells"]
 
@@ -84,18 +84,11 @@ def channel_sets(obs: pd.DataFrame, channels: Sequence[str]) -> list[tuple[str, 
     return [tuple(c for c, ok in zip(channels, row, strict=True) if ok) for row in fin]
 
 
-def _prior_key(prior: Prior) -> str:
-    h = hashlib.sha256(prior.kind.encode())
-    for a in (prior.weights, prior.means, prior.sds):
-        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-    return h.hexdigest()[:16]
-
-
 def compiled_model(scene: Scene, prior: Prior, channels: tuple[str, ...]):
     """(spec, compiled, compile seconds) from the cache, compiling on first use."""
     import nutpie
 
-    key = (hashlib.sha256(scene_to_toml(scene).encode()).hexdigest(), _prior_key(prior), channels)
+    key = (hashlib.sha256(scene_to_toml(scene).encode()).hexdigest(), prior_key(prior), channels)
     with _LOCK:
         hit = _COMPILED.get(key)
         if hit is None:
