@@ -78,6 +78,15 @@ def calibrate(
     **sampler,
 ) -> tuple[pd.DataFrame, dict[str, float], float]:
     """Infer ``n`` synthetic cells; returns (summary, coverage per quantity, wall time)."""
+    _, res, wall = _infer_synthetic(
+        scene, prior_kind, n, seed, carry=True, hdi_prob=hdi_prob, **sampler
+    )
+    return res.summary, coverage(res.summary, res.summary), wall
+
+
+def _infer_synthetic(scene: Scene, prior_kind: str, n: int, seed: int, *, carry=False, **kw):
+    """(truth table, :func:`infer_cells` result, wall seconds) for ``n`` cells drawn
+    from the model's prior (the truth columns are carried into the summary if ``carry``)."""
     df = synthetic_cells(scene, prior_kind, n, seed)
     ch = list(likelihood_features(scene))
     t0 = time.perf_counter()
@@ -86,13 +95,11 @@ def calibrate(
         make_prior(scene, prior_kind),
         df[ch],
         df["cell_id"].to_numpy(),
-        carried=df,
-        hdi_prob=hdi_prob,
+        carried=df if carry else None,
         seed=seed,
-        **sampler,
+        **kw,
     )
-    wall = time.perf_counter() - t0
-    return res.summary, coverage(res.summary, res.summary), wall
+    return df, res, time.perf_counter() - t0
 
 
 def sbc_ranks(
@@ -112,18 +119,7 @@ def sbc_ranks(
     when the sampler is correct. Returns (ranks: one column per quantity, one
     row per cell; wall seconds).
     """
-    df = synthetic_cells(scene, prior_kind, n, seed)
-    ch = list(likelihood_features(scene))
-    t0 = time.perf_counter()
-    res = infer_cells(
-        scene,
-        make_prior(scene, prior_kind),
-        df[ch],
-        df["cell_id"].to_numpy(),
-        seed=seed,
-        **sampler,
-    )
-    wall = time.perf_counter() - t0
+    df, res, wall = _infer_synthetic(scene, prior_kind, n, seed, **sampler)
     post = res.idata.posterior
     out = {}
     for q in QUANTITIES:

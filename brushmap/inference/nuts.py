@@ -207,13 +207,6 @@ def _kinetic(p: np.ndarray, inv_mass: np.ndarray) -> np.ndarray:
     return 0.5 * np.einsum("...d,...d->...", p * inv_mass, p)
 
 
-def _no_uturn(ps_minus, ps_plus, rho) -> np.ndarray:
-    """Generalised criterion: p♯₋·ρ > 0 and p♯₊·ρ > 0 (``...d`` arrays)."""
-    return (np.einsum("...d,...d->...", ps_minus, rho) > 0) & (
-        np.einsum("...d,...d->...", ps_plus, rho) > 0
-    )
-
-
 def _evaluate(f: LogpGrad, x: np.ndarray, rows: np.ndarray):
     """Log density and gradient; a non-finite value becomes −∞ with zero gradient."""
     with np.errstate(all="ignore"):
