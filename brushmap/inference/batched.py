@@ -12,14 +12,31 @@ part of the compiled graph (it fuses into the same loop), so NUTS
 
 Cost (measured with ``brushmap bench infer``): ≈ 1 µs per chain and gradient for
 the density on 16 k rows, plus about as much for the sampler's own array work.
+
+Decision (disk cache)
+---------------------
+Compiling costs 10–30 s, nearly all of it PyTensor's graph rewrites (the numba
+kernels are cached by numba itself). The rewritten function is pickled to
+``$BRUSHMAP_CACHE_DIR`` (default ``$XDG_CACHE_HOME/brushmap``, else
+``~/.cache/brushmap``) under a key of the scene, the prior, the channels, the
+versions of Python, NumPy, PyTensor, numba and brushmap, and the source of the
+modules that write the density; a later process (a Dask worker, the next
+``brushmap infer``) loads it in ~2 s. A file that fails to load is recompiled
+and rewritten; ``BRUSHMAP_CACHE_DIR=off`` disables the cache. Files are written
+atomically and only read from the user's own cache directory (pickle).
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
+import pickle
+import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -29,13 +46,74 @@ from .nuts import ChainStreams, NutsSettings, sample_nuts
 from .priors import Prior, prior_key
 from .steady_pt import steady_constants
 
-__all__ = ["compiled_density", "sample_cells"]
+__all__ = ["cache_dir", "compiled_density", "sample_cells"]
 
 #: (scene hash, prior key, channels) → (function, compile seconds)
 _DENSITY: dict[tuple, tuple] = {}
 _LOCK = threading.Lock()
 #: ξ of every chain starts uniformly in (−INIT_RADIUS, INIT_RADIUS)⁴ (posterior sd units)
 INIT_RADIUS = 1.0
+
+
+def cache_dir() -> Path | None:
+    """Directory of the compiled-density cache (None when ``BRUSHMAP_CACHE_DIR=off``)."""
+    env = os.environ.get("BRUSHMAP_CACHE_DIR")
+    if env is not None:
+        return None if env.strip().lower() in ("", "off", "0", "none") else Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "brushmap"
+
+
+def _source_versions() -> str:
+    """Versions and model source that the compiled density depends on."""
+    import numba
+    import pytensor
+
+    from .. import __version__
+    from . import model, priors, steady_pt
+
+    h = hashlib.sha256()
+    for v in (sys.version, np.__version__, pytensor.__version__, numba.__version__, __version__):
+        h.update(v.encode())
+    for mod in (model, priors, steady_pt, sys.modules[__name__]):
+        h.update(Path(mod.__file__).read_bytes())
+    return h.hexdigest()
+
+
+def _cache_file(key: tuple) -> Path | None:
+    d = cache_dir()
+    if d is None:
+        return None
+    h = hashlib.sha256(repr((key, _source_versions())).encode()).hexdigest()[:24]
+    return d / f"density-{h}.pkl"
+
+
+def _load_cached(path: Path | None):
+    if path is None or not path.is_file():
+        return None
+    try:
+        with open(path, "rb") as fh:
+            fn = pickle.load(fh)
+        fn.trust_input = True
+        return fn
+    except Exception as err:  # stale or truncated: recompile and overwrite
+        warnings.warn(
+            f"compiled-density cache {path} unreadable ({err!r}); recompiling", stacklevel=3
+        )
+        return None
+
+
+def _store_cached(path: Path | None, fn) -> None:
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        from ..data.io import atomic_path
+
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            pickle.dump(fn, fh, protocol=pickle.HIGHEST_PROTOCOL)
+    except OSError as err:  # a read-only home must not stop a run
+        warnings.warn(f"could not write the compiled-density cache {path}: {err}", stacklevel=3)
 
 
 def compiled_density(scene: Scene, prior: Prior, channels: tuple[str, ...]):
@@ -46,10 +124,9 @@ def compiled_density(scene: Scene, prior: Prior, channels: tuple[str, ...]):
     channel: ψ = m + Lξ inside the graph, so the whitening fuses into the
     same loop as the density.
 
-    Compiled on first use in this process and cached (compile seconds 0 on a hit).
+    Compiled on first use in this process and cached in memory (compile seconds 0
+    on a hit) and on disk (:func:`cache_dir`; the seconds to load on a disk hit).
     """
-    import warnings
-
     # sampling runs through numba; PyTensor's C-BLAS linkage is irrelevant here
     warnings.filterwarnings(
         "ignore", message="PyTensor could not link to a BLAS", category=UserWarning
@@ -63,6 +140,12 @@ def compiled_density(scene: Scene, prior: Prior, channels: tuple[str, ...]):
         if hit is not None:
             return hit[0], 0.0
         t0 = time.perf_counter()
+        path = _cache_file(key)
+        fn = _load_cached(path)
+        if fn is not None:
+            dt = time.perf_counter() - t0
+            _DENSITY[key] = (fn, dt)
+            return fn, dt
         c = steady_constants(scene)
         for ch in channels:
             noise_parameters(ch, scene.noise)  # fails early on an unknown channel
@@ -81,6 +164,7 @@ def compiled_density(scene: Scene, prior: Prior, channels: tuple[str, ...]):
             [xi, centre, chol, *obs.values()], [lp, grad], mode="NUMBA", on_unused_input="ignore"
         )
         fn.trust_input = True
+        _store_cached(path, fn)
         dt = time.perf_counter() - t0
         _DENSITY[key] = (fn, dt)
     return fn, dt
