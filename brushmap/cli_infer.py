@@ -77,6 +77,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
         hdi_prob=args.hdi_prob,
         thin=args.thin,
         target_accept=args.target_accept,
+        retries=args.retries,
         tick=tick,
         scheduler=args.scheduler,
         run_dir=run_dir if args.method in ("nuts", "nutpie") else None,
@@ -84,12 +85,12 @@ def cmd_infer(args: argparse.Namespace) -> int:
     )
     bar.close()
     t_post = time.time()
-    write_netcdf(res.idata, args.out)
+    write_netcdf(res.idata, args.out, compress=args.compress)
     write_table(res.summary, args.summary)
     timings = {
         "sampling_incl_laplace_and_compile_s": round(float(res.fit.wall_time_s), 2),
         "compile_s": round(float(res.fit.compile_time_s), 2),
-        "post_processing_s": round(t_post - started - float(res.fit.wall_time_s), 2),
+        "post_processing_in_main_s": round(t_post - started - float(res.fit.wall_time_s), 2),
         "writing_s": round(time.time() - t_post, 2),
     }
     write_run_log(
@@ -185,7 +186,20 @@ def register(sub) -> None:
         "cross-check) or laplace (fast Gaussian approximation, vectorised)",
     )
     p.add_argument("--target-accept", type=float, default=0.8, help="NUTS target acceptance")
+    p.add_argument(
+        "--retries",
+        type=int,
+        default=1,
+        help="sample cells that fail the diagnostics (R-hat > 1.01, bulk ESS < 100, a "
+        "divergence) again up to this many times, with twice the draws (thinned back), "
+        "a longer warm-up and target acceptance ≥ 0.9 (default 1; 0 = off)",
+    )
     p.add_argument("--channels", help="comma-separated subset of likelihood channels")
+    p.add_argument(
+        "--compress",
+        action="store_true",
+        help="zlib-compress POSTERIOR.nc (~20 %% smaller for float32 draws, ~9x slower to write)",
+    )
     p.add_argument("--report", metavar="DIR", help="write per-cell PNGs and index.html here")
     add_common(p)
     p.set_defaults(func=cmd_infer)

@@ -11,7 +11,7 @@ Derived quantities (computed in NumPy from the raw draws with
                                 E′, E″ at the (first) dithering frequency (Eq. 12b)
 
 Contraction (per cell and quantity) is 1 − Var_post/Var_prior of the log of
-the quantity (of the value itself for quantities that may be ≤ 0): about 0 for
+the quantity (of the value itself for a quantity with prior draws ≤ 0): about 0 for
 a quantity the data do not inform (posterior = prior), near 1 for a quantity
 they pin down. A quantity counts as *informed* in a cell when its contraction
 is at least :data:`INFORMED_CONTRACTION`.
@@ -29,9 +29,11 @@ __all__ = [
     "DERIVED",
     "INFORMED_CONTRACTION",
     "QUANTITIES",
-    "contraction",
     "derived_quantities",
+    "diagnostic_columns",
     "hdi",
+    "prior_spread",
+    "quantity_columns",
     "summarise",
 ]
 
@@ -87,19 +89,51 @@ def hdi(samples: np.ndarray, prob: float = 0.94) -> tuple[np.ndarray, np.ndarray
     return np.take_along_axis(x, j, -1)[..., 0], np.take_along_axis(x, j + k, -1)[..., 0]
 
 
-def _log_or_value(v: np.ndarray) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64)
-    if np.all(v > 0):
-        return np.log(v)
-    return v
+def prior_spread(prior_draws: dict[str, np.ndarray]) -> dict[str, tuple[bool, float]]:
+    """Per quantity: (on the log scale?, prior variance) — the reference of the
+    contraction. The log is used when every prior draw is positive."""
+    out = {}
+    for k, v in prior_draws.items():
+        v = np.asarray(v, dtype=np.float64).ravel()
+        use_log = bool(np.all(v > 0))
+        out[k] = (use_log, float(np.var(np.log(v) if use_log else v)))
+    return out
 
 
-def contraction(post: np.ndarray, prior: np.ndarray) -> np.ndarray:
-    """1 − Var_post/Var_prior per cell (post: cells × samples, prior: samples)."""
-    use_log = np.all(post > 0) and np.all(prior > 0)
-    pv = np.var(np.log(prior) if use_log else prior)
-    qv = np.var(np.log(post) if use_log else post, axis=-1)
-    return 1.0 - qv / pv
+def quantity_columns(
+    draws: dict[str, np.ndarray], spread: dict[str, tuple[bool, float]], hdi_prob: float
+) -> dict[str, np.ndarray]:
+    """Q_mean, Q_sd, Q_hdi_low, Q_hdi_high and (if Q is in ``spread``) Q_contraction
+    per cell; ``draws[Q]`` has the cell on axis 0 and the draws on the others."""
+    cols: dict[str, np.ndarray] = {}
+    for q, v in draws.items():
+        flat = v.reshape(v.shape[0], -1).astype(np.float64)
+        lo, hi = hdi(flat, hdi_prob)
+        cols[f"{q}_mean"] = flat.mean(axis=1)
+        cols[f"{q}_sd"] = flat.std(axis=1, ddof=1)
+        cols[f"{q}_hdi_low"] = lo
+        cols[f"{q}_hdi_high"] = hi
+        if q in spread:
+            use_log, pv = spread[q]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                x = np.log(flat) if use_log else flat
+            cols[f"{q}_contraction"] = 1.0 - np.var(x, axis=1) / pv
+    return cols
+
+
+def diagnostic_columns(
+    diverging: np.ndarray,
+    r_hat_max: np.ndarray,
+    ess_bulk_min: np.ndarray,
+    r_hat_limit: float = 1.01,
+) -> dict[str, np.ndarray]:
+    """r_hat_max, ess_bulk_min, divergences and the ``diagnostics_ok`` flag per cell."""
+    return {
+        "r_hat_max": r_hat_max,
+        "ess_bulk_min": ess_bulk_min,
+        "divergences": diverging.astype(np.int64),
+        "diagnostics_ok": (r_hat_max <= r_hat_limit) & (ess_bulk_min >= 100) & (diverging == 0),
+    }
 
 
 def summarise(
@@ -119,18 +153,7 @@ def summarise(
     False (the cell is flagged, not dropped) when R-hat > ``r_hat_limit``,
     bulk ESS < 100 or any divergence.
     """
-    cols: dict[str, np.ndarray] = {}
-    for q, v in draws.items():
-        flat = v.reshape(v.shape[0], -1).astype(np.float64)
-        lo, hi = hdi(flat, hdi_prob)
-        cols[f"{q}_mean"] = flat.mean(axis=1)
-        cols[f"{q}_sd"] = flat.std(axis=1, ddof=1)
-        cols[f"{q}_hdi_low"] = lo
-        cols[f"{q}_hdi_high"] = hi
-        if q in prior_draws:
-            cols[f"{q}_contraction"] = contraction(flat, prior_draws[q])
-    cols["r_hat_max"] = r_hat_max
-    cols["ess_bulk_min"] = ess_bulk_min
-    cols["divergences"] = diverging.astype(np.int64)
-    cols["diagnostics_ok"] = (r_hat_max <= r_hat_limit) & (ess_bulk_min >= 100) & (diverging == 0)
+    spread = prior_spread({q: prior_draws[q] for q in draws if q in prior_draws})
+    cols = quantity_columns(draws, spread, hdi_prob)
+    cols.update(diagnostic_columns(diverging, r_hat_max, ess_bulk_min, r_hat_limit))
     return pd.DataFrame(cols)

@@ -8,6 +8,10 @@ draw come from their exact conditional given λE_b (and, for the population
 prior, the class drawn from p(class | z)); see :mod:`brushmap.inference.priors`.
 The prior and prior-predictive groups do not depend on the data and are stored
 once, without a ``cell`` dimension. The summary is kept separately.
+
+The per-cell work after sampling (quantities of every draw, summary columns,
+thinning, posterior predictive) runs where the cell was sampled
+(:mod:`brushmap.inference.postprocess`); this module assembles the results.
 """
 
 from __future__ import annotations
@@ -20,22 +24,13 @@ import pandas as pd
 import xarray as xr
 
 from .. import __version__
-from ..data.population import add_feature_noise
 from ..scene import Scene, scene_to_toml
 from .model import likelihood_features
-from .posterior import QUANTITIES, derived_quantities, summarise
-from .priors import (
-    MODEL_COORDS,
-    RAW,
-    SAMPLED,
-    Prior,
-    class_log_prob,
-    psi_from_z,
-    raw_from_z,
-    z_from_psi,
-)
-from .sampling import Fit, cell_diagnostics, fit_cells
-from .steady_pt import StageTwoError, steady_constants, steady_features
+from .posterior import QUANTITIES, diagnostic_columns
+from .postprocess import PostSpec, posterior_chunk, predict, quantities_from_psi
+from .priors import MODEL_COORDS, RAW, SAMPLED, Prior, psi_from_z
+from .sampling import RETRIES, Fit, fit_cells
+from .steady_pt import StageTwoError, steady_constants
 
 __all__ = ["InferenceResult", "infer_cells", "quantities_from_psi"]
 
@@ -50,64 +45,34 @@ class InferenceResult:
     skipped: np.ndarray
 
 
-def quantities_from_psi(
-    psi: np.ndarray, scene: Scene, prior: Prior, rng: np.random.Generator
-) -> dict[str, np.ndarray]:
-    """Raw parameters and derived quantities from sampler coordinates ψ (last axis 4).
-
-    Also returns ``z`` (model parameters) and ``class_index`` (class drawn per draw).
-    """
-    psi = np.asarray(psi, dtype=np.float64)
-    bad = ~np.isfinite(psi).all(axis=-1)
-    with np.errstate(all="ignore"):
-        z = z_from_psi(np.where(bad[..., None], 0.0, psi))[0]
-    raw = raw_from_z(z, prior, rng)
-    cls = raw.pop("class_index")
-    omega = 2 * np.pi * scene.protocol.dither_frequency_Hz[0]
-    der = derived_quantities(raw, scene.cell.area_ratio, scene.cell.cell_length_m, omega)
-    out = {**raw, **der}
-    for k in out:
-        out[k] = np.where(bad, np.nan, out[k])
-    out["z"] = np.where(bad[..., None], np.nan, z)
-    out["class_index"] = cls
-    return out
-
-
-#: Cells per block of :func:`_quantities_in_blocks` (each block has its own stream).
-QUANTITY_BLOCK_CELLS = 512
-
-
-def _quantities_in_blocks(psi: np.ndarray, scene: Scene, prior: Prior, seed: int) -> dict:
-    """:func:`quantities_from_psi` on blocks of cells in two threads (NumPy's
-    elementwise loops and generators release the GIL). Block b draws from the
-    stream (seed, 3, b), so the result depends on the input only, not on threads."""
+def _post_in_process(fit: Fit, scene: Scene, prior: Prior, spec: PostSpec) -> None:
+    """Post-process draws sampled in this process (nutpie, Laplace) as a chunk would:
+    two threads over halves of the cells (NumPy's loops release the GIL). Sets
+    ``fit.post`` and thins ``fit.psi``, ``fit.diverging`` and ``fit.stats``."""
     from concurrent.futures import ThreadPoolExecutor
 
-    n = psi.shape[0]
-    starts = list(range(0, n, QUANTITY_BLOCK_CELLS)) or [0]
+    from .sampling import _assemble
 
-    def one(b: int) -> dict:
-        a = starts[b]
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 3, b]))
-        return quantities_from_psi(psi[a : a + QUANTITY_BLOCK_CELLS], scene, prior, rng)
+    ok = np.nonzero(~fit.skipped)[0]
+    halves = [h for h in np.array_split(ok, 2) if len(h)]
+    sl = slice(None, None, spec.thin)
+
+    def one(idx: np.ndarray) -> dict:
+        r = posterior_chunk(fit.psi[idx], idx, scene, prior, spec)
+        r["index"] = idx
+        return r
 
     with ThreadPoolExecutor(max_workers=2) as ex:
-        parts = list(ex.map(one, range(len(starts))))
-    return {k: np.concatenate([p[k] for p in parts], axis=0) for k in parts[0]}
-
-
-def _predict(q: dict[str, np.ndarray], scene: Scene, channels, rng) -> dict[str, np.ndarray]:
-    c = steady_constants(scene)
-    f = steady_features(
-        q["effective_brush_modulus_Pa"],
-        q["brush_length_m"],
-        q["e0_Pa"],
-        q["e1_Pa"],
-        q["alpha_per_s"],
-        c,
-        names=list(channels),
-    )
-    return add_feature_noise(f, scene.noise, rng)
+        parts = list(ex.map(one, halves))
+    n = len(fit.skipped)
+    A = _assemble(n, parts)
+    if "psi" not in A:
+        A["psi"] = fit.psi[:, :, sl].astype(np.float32)
+    fit.psi = A.pop("psi")
+    fit.post = A
+    fit.post_spec = spec
+    fit.diverging = np.ascontiguousarray(fit.diverging[:, :, sl])
+    fit.stats = {k: np.ascontiguousarray(v[:, :, sl]) for k, v in fit.stats.items()}
 
 
 def critical_stress_floor_Pa(scene: Scene, n: int = 4000, seed: int = 0) -> float:
@@ -176,6 +141,7 @@ def infer_cells(
     thin: int = 1,
     n_prior: int = 2000,
     target_accept: float = 0.8,
+    retries: int = RETRIES,
     tick: Callable[[], None] | None = None,
     scheduler: str = "local",
     run_dir=None,
@@ -204,11 +170,20 @@ def infer_cells(
         Keep every ``thin``-th draw in the posterior file (summary uses all).
     n_prior
         Prior draws for the prior groups and the contraction.
+    retries
+        Batched NUTS: cells failing the diagnostics are sampled again up to this
+        many times (:func:`brushmap.inference.sampling.batched_chunk`); the
+        summary's ``attempts`` counts the runs of each cell.
     """
     if int(thin) != thin or thin < 1:
         raise ValueError(f"--thin = {thin!r}: must be an integer ≥ 1")
+    if int(retries) != retries or retries < 0:
+        raise ValueError(f"--retries = {retries!r}: must be an integer ≥ 0")
     channels = [c for c in likelihood_features(scene) if c in features.columns]
     _stage_check(features, np.asarray(cell_coord), scene)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
+    qp = quantities_from_psi(psi_from_z(prior.sample_z(n_prior, rng)), scene, prior, rng)
+    spec = PostSpec.make(thin, hdi_prob, qp, list(features.columns), seed)
     fit = fit_cells(
         scene,
         prior,
@@ -225,33 +200,25 @@ def infer_cells(
         scheduler=scheduler,
         run_dir=run_dir,
         manifest=manifest,
+        post=spec,
+        retries=retries,
     )
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
-    q = _quantities_in_blocks(fit.psi, scene, prior, seed)  # (n, chains, draws)
-    ok = ~fit.skipped
-    qp = quantities_from_psi(psi_from_z(prior.sample_z(n_prior, rng)), scene, prior, rng)
-    # diagnostics over the sampler coordinates and the model parameters
-    # (:func:`brushmap.inference.sampling.cell_diagnostics`)
     n = len(features)
-    if fit.r_hat is not None:
+    if fit.post is None:
+        _post_in_process(fit, scene, prior, spec)
+    if fit.method in ("nuts", "nutpie"):
         rh, ess = fit.r_hat, fit.ess_bulk
-    else:
+    else:  # independent draws: no Markov chain to diagnose
         rh, ess = np.full(n, np.nan), np.full(n, np.nan)
-        rh[ok], ess[ok] = cell_diagnostics(fit.psi[ok])
-    summ = summarise(
-        {k: q[k] for k in QUANTITIES},
-        qp,
-        fit.diverging.sum(axis=(1, 2)),
-        hdi_prob,
-        rh,
-        ess,
-    )
+    cols = {k[5:]: v for k, v in fit.post.items() if k.startswith("sum__")}
+    classes = {k: cols.pop(k) for k in list(cols) if k.startswith("p_class_")}
+    cols.update(diagnostic_columns(fit.n_divergent, rh, ess))
+    summ = pd.DataFrame(cols)
+    summ.insert(summ.columns.get_loc("divergences") + 1, "attempts", fit.attempts)
     if fit.method not in ("nuts", "nutpie"):
         summ["diagnostics_ok"] = False
-    if prior.n_components > 1:
-        lp = class_log_prob(q["z"], prior)  # (n, chains, draws, k)
-        for k, lab in enumerate(prior.labels):
-            summ[f"p_class_{lab}"] = np.exp(lp[..., k]).reshape(n, -1).mean(axis=1)
+    for k, v in classes.items():
+        summ[k] = v
     summ.insert(0, "channels", ["+".join(s) for s in fit.channels])
     summ.insert(1, "skipped", fit.skipped)
     num = [c for c in summ.columns[2:] if summ[c].dtype.kind == "f"]
@@ -261,37 +228,28 @@ def infer_cells(
         summ = pd.concat([carried.reset_index(drop=True), summ], axis=1)
     summ.attrs["compile_s"] = fit.compile_time_s
     summ.attrs["wall_time_s"] = fit.wall_time_s
-    idata = _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, thin, rng)
+    idata = _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng)
     idata.posterior.attrs["hdi_prob"] = hdi_prob
     return InferenceResult(idata, summ, fit, np.asarray(cell_coord)[fit.skipped])
 
 
-def _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, thin, rng):
+def _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng):
     import arviz as az
 
     n = len(features)
-    sl = slice(None, None, thin)
     coords = {"cell": np.asarray(cell_coord)}
-    post = {
-        k: (
-            ("chain", "draw", "cell"),
-            np.moveaxis(q[k][:, :, sl], 0, -1).astype(np.float32, order="C"),
-        )
-        for k in QUANTITIES
-    }
-    post["psi"] = (
-        ("chain", "draw", "cell", "sampled"),
-        np.moveaxis(fit.psi[:, :, sl], 0, 2).astype(np.float32, order="C"),
-    )
-    post["z"] = (
-        ("chain", "draw", "cell", "model_coord"),
-        np.moveaxis(q["z"][:, :, sl], 0, 2).astype(np.float32, order="C"),
-    )
-    nd = post["psi"][1].shape[1]
+    P = fit.post
+
+    def cdc(v, dtype=np.float32):  # (cell, chain, draw, …) → (chain, draw, cell, …), C order
+        return np.ascontiguousarray(np.moveaxis(v, 0, 2), dtype=dtype)
+
+    post = {k: (("chain", "draw", "cell"), cdc(P[f"q__{k}"])) for k in QUANTITIES}
+    post["psi"] = (("chain", "draw", "cell", "sampled"), cdc(fit.psi))
+    post["z"] = (("chain", "draw", "cell", "model_coord"), cdc(P["z"]))
+    nd = fit.psi.shape[2]
     base = {"chain": np.arange(fit.psi.shape[1]), "draw": np.arange(nd), **coords}
     extra = {}
     if map_shape is not None:
-        ny, nx = map_shape
         yy, xx = np.unravel_index(np.arange(n), map_shape)
         extra = {"y": ("cell", yy), "x": ("cell", xx)}
     attrs = {
@@ -301,6 +259,7 @@ def _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, t
         "brushmap_version": __version__,
         "sampler_coordinates": ",".join(SAMPLED),
         "model_coordinates": ",".join(MODEL_COORDS),
+        "thin": int(fit.post_spec.thin),
         "identifiability": (
             "C, k_b and l_b enter the features only through lambda*E_b = lambda*C*k_b*l_b "
             "(l_b cancels at fixed lambda*E_b); given it they are drawn from their exact "
@@ -319,40 +278,30 @@ def _inference_data(scene, prior, fit, q, qp, features, cell_coord, map_shape, t
     ss = {
         "diverging": (
             ("chain", "draw", "cell"),
-            np.ascontiguousarray(np.moveaxis(fit.diverging[:, :, sl], 0, -1)),
+            np.ascontiguousarray(np.moveaxis(fit.diverging, 0, -1)),
         )
     }
     for k, v in fit.stats.items():
         ss[k] = (
             ("chain", "draw", "cell"),
-            np.moveaxis(v[:, :, sl], 0, -1).astype(np.float32, order="C"),
+            np.ascontiguousarray(np.moveaxis(v, 0, -1), dtype=np.float32),
         )
     ds_ss = xr.Dataset(ss, coords={**base, **extra})
     ds_obs = xr.Dataset(
         {c: (("cell",), features[c].to_numpy(dtype=np.float64)) for c in features.columns},
         coords={**coords, **extra},
     )
-    # posterior predictive (features + noise) from the thinned draws
-    ok = ~fit.skipped
+    # posterior predictive (features + noise) of the thinned draws, made where they were sampled
     chans = list(features.columns)
-    qthin = {k: v[:, :, sl] for k, v in q.items() if k in QUANTITIES}
-    pp = {c: np.full(qthin["e0_Pa"].shape, np.nan) for c in chans}
-    if ok.any():
-        pred = _predict({k: v[ok] for k, v in qthin.items()}, scene, chans, rng)
-        for c in chans:
-            pp[c][ok] = pred[c]
     ds_pp = xr.Dataset(
-        {
-            c: (("chain", "draw", "cell"), np.moveaxis(pp[c], 0, -1).astype(np.float32, order="C"))
-            for c in chans
-        },
+        {c: (("chain", "draw", "cell"), cdc(P[f"pp__{c}"])) for c in chans},
         coords={**base, **extra},
     )
     qp = {k: v for k, v in qp.items() if k in QUANTITIES}
     pri = {k: (("chain", "draw"), v[None].astype(np.float32, order="C")) for k, v in qp.items()}
     pcoords = {"chain": [0], "draw": np.arange(qp["e0_Pa"].size)}
     ds_prior = xr.Dataset(pri, coords=pcoords, attrs={"prior": prior.kind})
-    ppr = _predict(qp, scene, chans, rng)
+    ppr = predict(qp, scene, chans, rng)
     ds_ppr = xr.Dataset(
         {c: (("chain", "draw"), ppr[c][None].astype(np.float32, order="C")) for c in chans},
         coords=pcoords,

@@ -9,7 +9,25 @@ cell has its own step size, metric and tree, and each leapfrog step evaluates
 all active chains in one call. Chains draw from counter-based streams keyed by
 (seed, cell index, chain), so a cell's draws do not depend on the chunking, the
 batch or the scheduler. Large inputs go in chunks of up to
-:data:`BATCH_CELLS` cells to ``cores`` worker processes (each compiles once).
+:data:`BATCH_CELLS` cells to ``cores`` worker processes (each compiles once, or
+loads the compiled density from the disk cache). Each chunk also
+post-processes its own draws (quantities, summary columns, thinned arrays,
+posterior predictive: :mod:`brushmap.inference.postprocess`) and returns only
+those, so no full draws cross processes and no post-processing waits in the
+main process.
+
+Decision (retries): a cell that fails the diagnostics (R-hat > 1.01, bulk
+ESS < 100 or a divergence) is sampled again inside its chunk, up to
+``--retries`` times (default 1), with fresh streams, twice the draws (thinned
+back to ``--draws``), a warm-up of max(2·tune, 400) and target acceptance ≥ 0.9.
+With 4096 cells, R-hat's own sampling noise puts a few cells above 1.01 at any
+chain length (2 of 4096 at 4 × 1000), so "every cell at R-hat ≤ 1.01" needs
+either far longer chains for every cell or a second run of the few that fail;
+the second run is what an analyst would do by hand. The retry's draws replace
+the first ones whatever its diagnostics (no selection among runs), its R-hat,
+ESS and divergences (of the full retry chains) are reported, and the summary's
+``attempts`` column says which cells ran twice. A cell that fails again stays
+flagged.
 
 ``nutpie``: one PyMC model per (scene, prior, channel set) is compiled once
 with ``nutpie.compile_pymc_model`` and kept in a module-level cache
@@ -76,6 +94,13 @@ class Fit:
     laplace: LaplaceFit | None = None
     r_hat: np.ndarray | None = None
     ess_bulk: np.ndarray | None = None
+    #: per-cell results of :func:`brushmap.inference.postprocess.posterior_chunk`
+    #: (``psi``, ``diverging`` and ``stats`` are then thinned by ``post_spec.thin``)
+    post: dict[str, np.ndarray] | None = None
+    post_spec: object | None = None
+    #: divergences per cell over all kept draws (before thinning) and sampling attempts
+    n_divergent: np.ndarray | None = None
+    attempts: np.ndarray | None = None
 
 
 def channel_sets(obs: pd.DataFrame, channels: Sequence[str]) -> list[tuple[str, ...]]:
@@ -203,9 +228,49 @@ def cell_diagnostics(psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rh, es
 
 
+#: cells failing the diagnostics are sampled again this many times (``--retries``)
+RETRIES = 1
+R_HAT_LIMIT = 1.01
+ESS_MIN = 100
+
+
+def flagged(r_hat: np.ndarray, ess: np.ndarray, n_div: np.ndarray) -> np.ndarray:
+    """Cells that fail the diagnostics: R-hat > 1.01, bulk ESS < 100 or a divergence."""
+    with np.errstate(invalid="ignore"):
+        return ~((r_hat <= R_HAT_LIMIT) & (ess >= ESS_MIN)) | (n_div > 0)
+
+
+def retry_settings(s, attempt: int):
+    """Settings of retry ``attempt`` (1, 2, …): 2ᵃ× the draws (thinned back by 2ᵃ),
+    2× the warm-up, target acceptance raised to at least 0.9 (smaller steps)."""
+    from dataclasses import replace
+
+    return replace(
+        s,
+        draws=s.draws * 2**attempt,
+        tune=max(2 * s.tune, 400),
+        target_accept=max(s.target_accept, 0.9),
+    )
+
+
+def retry_seed(seed: int, attempt: int) -> int:
+    """Seed of the streams of retry ``attempt`` (independent of the first run's)."""
+    return int(seed) + 0x5DEECE66D * int(attempt) & 0x7FFFFFFFFFFFFFFF
+
+
 def batched_chunk(task: dict, tick: Callable[[int], None] | None = None) -> dict:
     """Batched NUTS for one chunk of cells (module level, picklable; see
-    :func:`brushmap.inference.batched.sample_cells`)."""
+    :func:`brushmap.inference.batched.sample_cells`).
+
+    Cells that fail the diagnostics (:func:`flagged`) are sampled again, up to
+    ``task["retries"]`` times, with :func:`retry_settings` and fresh streams; a
+    retry's draws replace the first ones (thinned to the same length; its R-hat,
+    ESS and divergences are those of the full retry chains) and ``attempts``
+    counts the runs. With ``task["post"]`` (a :class:`PostSpec` as a dict) the
+    chunk also does the post-processing
+    (:func:`brushmap.inference.postprocess.posterior_chunk`) and returns thinned
+    draws only.
+    """
     from .batched import sample_cells
     from .nuts import NutsSettings
 
@@ -213,24 +278,65 @@ def batched_chunk(task: dict, tick: Callable[[int], None] | None = None) -> dict
     settings = NutsSettings(
         draws=int(task["draws"]), tune=int(task["tune"]), target_accept=task["target_accept"]
     )
+    index = np.asarray(task["index"])
+    chains = int(task["chains"])
     t0 = time.perf_counter()
-    out = sample_cells(
-        scene,
-        prior,
-        cs,
-        task["obs"],
-        task["mode"],
-        task["chol"],
-        np.asarray(task["index"]),
-        seed=int(task["seed"]),
-        settings=settings,
-        chains=int(task["chains"]),
-        tick=tick,
-    )
-    m = len(task["index"])
-    per_cell = (time.perf_counter() - t0 - float(out["compile_s"])) / max(m, 1)
+
+    def run(sel, seed, st, tk=None):
+        return sample_cells(
+            scene,
+            prior,
+            cs,
+            {c: np.asarray(v)[sel] for c, v in task["obs"].items()},
+            task["mode"][sel],
+            task["chol"][sel],
+            index[sel],
+            seed=seed,
+            settings=st,
+            chains=chains,
+            tick=tk,
+        )
+
+    out = run(slice(None), int(task["seed"]), settings, tick)
+    m = len(index)
     rh, es = cell_diagnostics(out["psi"])
-    return {"index": task["index"], "t_cell": np.full(m, per_cell), "r_hat": rh, "ess": es, **out}
+    n_div = out["diverging"].sum(axis=(1, 2))
+    attempts = np.ones(m, dtype=np.int64)
+    for attempt in range(1, int(task.get("retries", 0)) + 1):
+        bad = np.nonzero(flagged(rh, es, n_div))[0]
+        if bad.size == 0:
+            break
+        k = 2**attempt
+        sub = run(bad, retry_seed(task["seed"], attempt), retry_settings(settings, attempt))
+        rh[bad], es[bad] = cell_diagnostics(sub["psi"])
+        n_div[bad] = sub["diverging"].sum(axis=(1, 2))
+        attempts[bad] += 1
+        for key in ("psi", "diverging", *(f"stat_{s}" for s in _STATS)):
+            out[key][bad] = sub[key][:, :, ::k]
+        out["n_gradients"] = out["n_gradients"] + sub["n_gradients"]
+    per_cell = (time.perf_counter() - t0 - float(out["compile_s"])) / max(m, 1)
+    res = {
+        "index": index,
+        "t_cell": np.full(m, per_cell),
+        "r_hat": rh,
+        "ess": es,
+        "n_divergent": n_div,
+        "attempts": attempts,
+        **out,
+    }
+    res.pop("tune_divergences", None)
+    if task.get("post") is None:
+        return res
+    from .postprocess import PostSpec, posterior_chunk
+
+    spec = PostSpec.from_dict(task["post"])
+    post = posterior_chunk(res.pop("psi"), index, scene, prior, spec)
+    sl = slice(None, None, spec.thin)
+    res["diverging"] = np.ascontiguousarray(res["diverging"][:, :, sl])
+    for s_ in _STATS:
+        res[f"stat_{s_}"] = np.ascontiguousarray(res[f"stat_{s_}"][:, :, sl])
+    res.update(post)
+    return res
 
 
 def nuts_chunk(task: dict) -> dict:
@@ -276,6 +382,23 @@ BATCH_CELLS = 1024
 MIN_BATCH_CELLS_PER_WORKER = 256
 
 
+def _assemble(n: int, results: list[dict]) -> dict[str, np.ndarray]:
+    """Per-cell arrays of all chunks' results (rows ``r["index"]``) in input order;
+    rows no chunk gave stay NaN (floats), False or 0."""
+    out: dict[str, np.ndarray] = {}
+    for r in results:
+        rows = np.asarray(r["index"])
+        for k, v in r.items():
+            if k in ("index", "compile_s", "n_gradients"):
+                continue
+            v = np.asarray(v)
+            if k not in out:
+                fill = np.nan if v.dtype.kind == "f" else 0
+                out[k] = np.full((n, *v.shape[1:]), fill, dtype=v.dtype)
+            out[k][rows] = v
+    return out
+
+
 def _nuts(
     scene,
     prior,
@@ -294,24 +417,21 @@ def _nuts(
     scheduler="local",
     run_dir=None,
     manifest=None,
+    post=None,
+    retries=0,
 ) -> Fit:
     n = len(obs)
-    psi = np.full((n, chains, draws, 4), np.nan)
-    div = np.zeros((n, chains, draws), dtype=bool)
-    stats = {k: np.full((n, chains, draws), np.nan) for k in _STATS}
     skipped = np.array([len(s) == 0 for s in sets])
     t_compile = 0.0
-    t_cell = np.zeros(n)
-    r_hat = np.full(n, np.nan)
-    ess = np.full(n, np.nan)
     t0 = time.perf_counter()
     seeds = int(seed) * 1_000_003 + np.arange(n)
+    batched = method == "nuts"
+    results: list[dict] = []
     for cs in sorted({s for s in sets if s}):
         idx = np.array([i for i, s in enumerate(sets) if s == cs])
         lf = lap[cs]
         rows = {c: obs[c].to_numpy(np.float64) for c in cs}
         remote = scheduler not in ("local", "sync")
-        batched = method == "nuts"
         min_cells = MIN_BATCH_CELLS_PER_WORKER if batched else MIN_CELLS_PER_WORKER
         parallel = remote or (scheduler == "local" and cores > 1 and len(idx) >= min_cells * cores)
         if batched:
@@ -321,25 +441,23 @@ def _nuts(
                 n_chunks = -(-n_chunks // int(cores)) * int(cores)
         else:
             n_chunks = max(1, -(-len(idx) // CHUNK_CELLS))
+
+        def task_of(part, cs=cs, rows=rows, lf=lf):
+            t = _chunk_task(scene, prior, cs, part, rows, lf, seeds, seed, draws, tune)
+            t.update(chains=chains, target_accept=target_accept)
+            if batched:
+                t.update(retries=int(retries), post=None if post is None else post.as_dict())
+            return t
+
         if batched and not parallel and run_dir is None:
-            task = _chunk_task(scene, prior, cs, idx, rows, lf, seeds, seed, draws, tune)
-            task.update(chains=chains, target_accept=target_accept)
-            r = batched_chunk(task, tick=_iteration_ticks(len(idx), tune + draws, tick))
+            r = batched_chunk(task_of(idx), tick=_iteration_ticks(len(idx), tune + draws, tick))
             t_compile += float(r["compile_s"])
-            psi[idx], div[idx], t_cell[idx] = r["psi"], r["diverging"], r["t_cell"]
-            r_hat[idx], ess[idx] = r["r_hat"], r["ess"]
-            for k in _STATS:
-                stats[k][idx] = r[f"stat_{k}"]
+            results.append(r)
             continue
         if parallel or run_dir is not None:
             from ..batch import map_chunks
 
-            tasks = []
-            for part in np.array_split(idx, n_chunks):
-                t = _chunk_task(scene, prior, cs, part, rows, lf, seeds, seed, draws, tune)
-                t.update(chains=chains, target_accept=target_accept)
-                tasks.append(t)
-
+            tasks = [task_of(part) for part in np.array_split(idx, n_chunks)]
             sub = None if run_dir is None else run_dir / ("set-" + "+".join(cs))
             man = None
             if manifest is not None:
@@ -354,8 +472,10 @@ def _nuts(
                     "target_accept": target_accept,
                     "sampler": method,
                     "chunks": int(n_chunks),
+                    "retries": int(retries) if batched else 0,
+                    "post": None if post is None or not batched else post.as_dict(),
                 }
-            results = map_chunks(
+            got = map_chunks(
                 batched_chunk if batched else nuts_chunk,
                 tasks,
                 scheduler=scheduler if parallel else "sync",
@@ -364,17 +484,11 @@ def _nuts(
                 run_dir=sub,
                 manifest=man,
             )
-            t_compile += max(float(r["compile_s"]) for r in results)
-            for r in results:
-                part = r["index"]
-                psi[part], div[part], t_cell[part] = r["psi"], r["diverging"], r["t_cell"]
-                if "r_hat" in r:
-                    r_hat[part], ess[part] = r["r_hat"], r["ess"]
-                for k in _STATS:
-                    stats[k][part] = r[f"stat_{k}"]
-                if tick:
-                    for _ in part:
-                        tick()
+            t_compile += max(float(r["compile_s"]) for r in got)
+            results.extend(got)
+            if tick:
+                for _ in idx:
+                    tick()
             continue
         spec, compiled, tc = compiled_model(scene, prior, cs)
         t_compile += tc
@@ -392,20 +506,39 @@ def _nuts(
                 chains,
                 target_accept,
             )
-            psi[i], div[i], t_cell[i] = p[0], d[0], dt[0]
-            for k in _STATS:
-                stats[k][i] = st[k][0]
+            results.append(
+                {"index": [i], "psi": p, "diverging": d, "t_cell": dt}
+                | {f"stat_{k}": v for k, v in st.items()}
+            )
             if tick:
                 tick()
     for _i in np.nonzero(skipped)[0]:
         if tick:
             tick()
-    if method != "nuts":  # nutpie chunks return draws only
+    A = _assemble(n, results)
+    if "psi" not in A:  # every cell skipped
+        A["psi"] = np.full((n, chains, draws, 4), np.nan)
+        A["diverging"] = np.zeros((n, chains, draws), dtype=bool)
+    if "r_hat" not in A:  # nutpie chunks return draws only
+        A["r_hat"], A["ess"] = np.full(n, np.nan), np.full(n, np.nan)
         ok = ~skipped
-        r_hat[ok], ess[ok] = cell_diagnostics(psi[ok])
+        A["r_hat"][ok], A["ess"][ok] = cell_diagnostics(A["psi"][ok])
+    if "n_divergent" not in A:
+        A["n_divergent"] = A["diverging"].sum(axis=(1, 2))
+        A["attempts"] = np.where(skipped, 0, 1)
+    stats = {k: A.get(f"stat_{k}", np.full(A["diverging"].shape, np.nan)) for k in _STATS}
     wall = time.perf_counter() - t0
-    fit = Fit(psi, div, stats, skipped, sets, method, wall, t_compile, t_cell)
-    fit.r_hat, fit.ess_bulk = r_hat, ess
+    fit = Fit(
+        A["psi"], A["diverging"], stats, skipped, sets, method, wall, t_compile,
+        A.get("t_cell", np.zeros(n)),
+    )  # fmt: skip
+    fit.r_hat, fit.ess_bulk = A["r_hat"], A["ess"]
+    fit.n_divergent, fit.attempts = A["n_divergent"], A["attempts"]
+    if batched and post is not None:
+        fit.post = {
+            k: v for k, v in A.items() if k.startswith(("sum__", "q__", "pp__")) or k == "z"
+        }
+        fit.post_spec = post
     return fit
 
 
@@ -464,6 +597,8 @@ def fit_cells(
     scheduler: str = "local",
     run_dir=None,
     manifest: dict | None = None,
+    post=None,
+    retries: int = 0,
 ) -> Fit:
     """Sample the posterior of every row of ``obs`` (columns = channels; NaN = missing).
 
@@ -483,6 +618,13 @@ def fit_cells(
         for large inputs (one chain thread per cell).
     tick
         Called once per finished cell (progress bars).
+    post
+        A :class:`brushmap.inference.postprocess.PostSpec`: batched NUTS chunks then
+        post-process their draws where they ran and return thinned draws
+        (``Fit.post``); other methods ignore it (their caller post-processes).
+    retries
+        Batched NUTS: sample cells that fail the diagnostics again up to this
+        many times (:func:`batched_chunk`).
     """
     if method not in METHODS:
         raise ValueError(f"method = {method!r}; expected one of {', '.join(METHODS)}")
@@ -512,6 +654,8 @@ def fit_cells(
             scheduler=scheduler,
             run_dir=run_dir,
             manifest=manifest,
+            post=post,
+            retries=retries,
         )
         fit.wall_time_s = time.perf_counter() - t0
         return fit
@@ -527,7 +671,7 @@ def fit_cells(
             tick()
     skipped = np.array([len(s) == 0 for s in sets])
     wall = time.perf_counter() - t0
-    return Fit(
+    fit = Fit(
         psi,
         np.zeros((n, chains, draws), dtype=bool),
         {},
@@ -538,3 +682,6 @@ def fit_cells(
         0.0,
         np.full(n, wall / max(n, 1)),
     )
+    fit.n_divergent = np.zeros(n, dtype=np.int64)
+    fit.attempts = np.where(skipped, 0, 1)
+    return fit
