@@ -53,6 +53,11 @@ def _z_rows(flat: np.ndarray, orders: np.ndarray, table2: np.ndarray) -> np.ndar
     return z
 
 
+def _table2(S: int) -> np.ndarray:
+    """Φ⁻¹((r − 3/8)/(S + 1/4)) at the 2S − 1 possible average ranks r (half-integers)."""
+    return ndtri((1.0 + 0.5 * np.arange(2 * S - 1) - 0.375) / (S + 0.25))
+
+
 def _z_scale(x: np.ndarray) -> np.ndarray:
     """Rank-normalise all draws of each batch element (last two axes together).
 
@@ -63,8 +68,38 @@ def _z_scale(x: np.ndarray) -> np.ndarray:
     shape = x.shape
     flat = np.ascontiguousarray(x.reshape(-1, shape[-2] * shape[-1]), dtype=np.float64)
     S = flat.shape[-1]
-    table2 = ndtri((1.0 + 0.5 * np.arange(2 * S - 1) - 0.375) / (S + 0.25))
-    return _z_rows(flat, np.argsort(flat, axis=-1), table2).reshape(shape)
+    return _z_rows(flat, np.argsort(flat, axis=-1), _table2(S)).reshape(shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def _folded_rows(flat: np.ndarray, orders: np.ndarray):
+    """|x − median| of every row and its sort order, from the sort order of x.
+
+    Below the median the folded values grow as x falls, above it as x rises, so
+    the folded order is a merge of the two runs (O(S), no second sort). The
+    median is NumPy's (mean of the two middle values for even S).
+    """
+    n, S = flat.shape
+    fold = np.empty((n, S))
+    ford = np.empty((n, S), dtype=orders.dtype)
+    for r in range(n):
+        o = orders[r]
+        med = 0.5 * (flat[r, o[(S - 1) // 2]] + flat[r, o[S // 2]])
+        split = 0
+        while split < S and flat[r, o[split]] < med:
+            split += 1
+        i = split - 1
+        j = split
+        for t in range(S):
+            if j >= S or (i >= 0 and med - flat[r, o[i]] <= flat[r, o[j]] - med):
+                ford[r, t] = o[i]
+                i -= 1
+            else:
+                ford[r, t] = o[j]
+                j += 1
+        for k in range(S):
+            fold[r, k] = abs(flat[r, k] - med)
+    return fold, ford
 
 
 def _rhat(z: np.ndarray) -> np.ndarray:
@@ -84,13 +119,13 @@ def rhat_rank(x: np.ndarray) -> np.ndarray:
 
 
 def _autocov(z: np.ndarray) -> np.ndarray:
-    n = z.shape[-1]
-    from scipy.fft import next_fast_len
+    from scipy import fft
 
-    m = next_fast_len(2 * n)
+    n = z.shape[-1]
+    m = fft.next_fast_len(2 * n, real=True)
     c = z - z.mean(axis=-1, keepdims=True)
-    f = np.fft.rfft(c, n=m, axis=-1)
-    return np.fft.irfft(f * np.conjugate(f), n=m, axis=-1)[..., :n] / n
+    f = fft.rfft(c, n=m, axis=-1)
+    return fft.irfft(f.real**2 + f.imag**2, n=m, axis=-1)[..., :n] / n
 
 
 def _ess(z: np.ndarray) -> np.ndarray:
@@ -144,8 +179,12 @@ def rhat_ess(x: np.ndarray, block: int = 64) -> tuple[np.ndarray, np.ndarray]:
     es = np.empty(n)
     for a in range(0, n, block):
         xs = _split(x[a : a + block])
-        z = _z_scale(xs)
-        med = np.median(xs.reshape(len(xs), -1), axis=-1)[:, None, None]
-        rh[a : a + block] = np.maximum(_rhat(z), _rhat(_z_scale(np.abs(xs - med))))
+        flat = np.ascontiguousarray(xs.reshape(len(xs), -1))
+        order = np.argsort(flat, axis=-1)
+        table2 = _table2(flat.shape[-1])
+        z = _z_rows(flat, order, table2).reshape(xs.shape)
+        fold, ford = _folded_rows(flat, order)  # the tail's ranks without a second sort
+        zt = _z_rows(fold, ford, table2).reshape(xs.shape)
+        rh[a : a + block] = np.maximum(_rhat(z), _rhat(zt))
         es[a : a + block] = _ess(z)
     return rh, es

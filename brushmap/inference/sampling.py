@@ -376,6 +376,8 @@ CHUNK_CELLS = 64
 #: the model again, ~40–60 s, which only pays off for many cells).
 MIN_CELLS_PER_WORKER = 128
 #: Batched NUTS: at most this many cells per chunk (4 chains: 4096 rows per call).
+#: Measured per core: 40 µs per cell and iteration at 1024 cells, 42–46 at 2048
+#: (cache), while a chunk's retries (a few cells, overhead-bound) cost ~5 s each.
 BATCH_CELLS = 1024
 #: Batched NUTS: with fewer cells than this per core, sample in this process (a
 #: worker compiles the density again, ~12 s, and a cell costs ~0.03–0.06 s).
