@@ -84,17 +84,56 @@ class ChainStreams:
         return cls(keys.reshape(-1))
 
     def uniform(self, rows: np.ndarray, phase: int, it: int, slot: int, n: int) -> np.ndarray:
-        """(len(rows), n) uniforms in (0, 1) at slots ``slot`` … ``slot + n − 1``."""
+        """(len(rows), n) uniforms in (0, 1) at slots ``slot`` … ``slot + n − 1``.
+
+        Number j of row r is ((mix(key_r ⊕ mix(w + j·φ)) >> 11) + ½)·2⁻⁵³ with the
+        counter word w = (phase, it, slot) and φ the golden-ratio constant
+        (:func:`_uniform_rows`, a numba loop equal to the NumPy expression).
+        """
         word = ((phase << 40) | (it << 12) | slot) & 0xFFFFFFFFFFFFFFFF
-        with np.errstate(over="ignore"):
-            ctr = _mix(np.uint64(word) + np.arange(n, dtype=np.uint64) * _GOLDEN)
-            v = _mix(self.keys[rows][:, None] ^ ctr[None, :])
-        return ((v >> np.uint64(11)).astype(np.float64) + 0.5) * 2.0**-53
+        return _uniform_rows(self.keys[rows], np.uint64(word), int(n))
 
     def normal(self, rows: np.ndarray, phase: int, it: int, slot: int, n: int) -> np.ndarray:
-        """(len(rows), n) standard normals (Box–Muller on 2n uniforms)."""
-        u = self.uniform(rows, phase, it, slot, 2 * n)
-        return np.sqrt(-2.0 * np.log(u[:, :n])) * np.cos(2.0 * np.pi * u[:, n:])
+        """(len(rows), n) standard normals (Box–Muller on the 2n uniforms of
+        :meth:`uniform`: √(−2 log u_j) cos(2π u_{n+j}))."""
+        word = ((phase << 40) | (it << 12) | slot) & 0xFFFFFFFFFFFFFFFF
+        return _normal_rows(self.keys[rows], np.uint64(word), int(n))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mix1(z):
+    z = z ^ (z >> np.uint64(30))
+    z = z * np.uint64(0xBF58476D1CE4E5B9)
+    z = z ^ (z >> np.uint64(27))
+    z = z * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _u(key, word, j):
+    g = np.uint64(0x9E3779B97F4A7C15)
+    v = _mix1(key ^ _mix1(word + np.uint64(j) * g))
+    return (np.float64(v >> np.uint64(11)) + 0.5) * 1.1102230246251565e-16
+
+
+@numba.njit(cache=True, nogil=True)
+def _uniform_rows(keys, word, n):
+    out = np.empty((keys.shape[0], n))
+    for r in range(keys.shape[0]):
+        for j in range(n):
+            out[r, j] = _u(keys[r], word, j)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_rows(keys, word, n):
+    out = np.empty((keys.shape[0], n))
+    for r in range(keys.shape[0]):
+        for j in range(n):
+            u1 = _u(keys[r], word, j)
+            u2 = _u(keys[r], word, n + j)
+            out[r, j] = np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+    return out
 
 
 @dataclass(frozen=True)

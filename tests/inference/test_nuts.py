@@ -103,6 +103,23 @@ def test_streams_are_uniform_and_normal():
     assert not np.array_equal(R.uniform(rows, 2, 6, 0, 1), R.uniform(rows, 2, 5, 0, 1))
 
 
+def test_stream_kernels_equal_the_numpy_expression():
+    """The numba kernels give the documented SplitMix64 expression bit for bit
+    (uniforms) and Box–Muller of those uniforms (normals, to rounding of log/cos)."""
+    from brushmap.inference.nuts import _GOLDEN, _mix
+
+    R = ChainStreams.from_seed(9, np.array([0, 7, 4095]), 3)
+    rows = np.array([8, 0, 3, 3])
+    word = (5 << 40) | (11 << 12) | 2
+    with np.errstate(over="ignore"):
+        ctr = _mix(np.uint64(word) + np.arange(40, dtype=np.uint64) * _GOLDEN)
+        v = _mix(R.keys[rows][:, None] ^ ctr[None, :])
+    ref = ((v >> np.uint64(11)).astype(np.float64) + 0.5) * 2.0**-53
+    np.testing.assert_array_equal(R.uniform(rows, 5, 11, 2, 40), ref)
+    z = np.sqrt(-2 * np.log(ref[:, :20])) * np.cos(2 * np.pi * ref[:, 20:])
+    np.testing.assert_allclose(R.normal(rows, 5, 11, 2, 20), z, rtol=1e-13, atol=1e-15)
+
+
 def test_divergences_are_reported_not_hidden():
     # a density that is −∞ beyond |x| > 3: leapfrog steps that leave it diverge
     def f(x, rows):
