@@ -11,7 +11,10 @@ Laplace approximation; plus simulation-based calibration of batched NUTS
 (min χ² p-value of the rank histograms over the 13 quantities). The 4096-cell
 map time is projected from the measured time per cell on one core, halved for
 2 worker processes, plus the one-off compile time (each worker compiles once,
-in parallel); the measured map run is in the README.
+in parallel); the measured map run is ``benchmarks/bench_infer_map.py``. The
+compiled-density cache is a fresh folder, so ``compile_seconds`` is a real
+compile; NUTS rows use the default single retry of cells that fail the
+diagnostics unless marked "no retry".
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ def _rows(method, setting, summary, cov, wall, n, compile_s):
         ("hdi90_coverage_mean_over_quantities", float(np.mean([cov[q] for q in QUANTITIES]))),
         ("fraction_cells_rhat_le_1.01", float((summary["r_hat_max"][ok] <= 1.01).mean())),
         ("fraction_cells_with_divergences", float((summary["divergences"][ok] > 0).mean())),
+        ("fraction_cells_sampled_twice", float((summary["attempts"][ok] > 1).mean())),
         ("seconds_per_cell", per_cell),
         ("compile_seconds", compile_s),
         # NUTS: 2 worker processes; Laplace is one vectorised process (no halving)
@@ -66,9 +70,13 @@ def _rows(method, setting, summary, cov, wall, n, compile_s):
 
 def run(out_dir: str | Path, quick: bool = False) -> pd.DataFrame:
     """Measure error, coverage and time; write ``bench_infer.csv`` into ``out_dir``."""
+    import os
+    import tempfile
     import warnings
 
     warnings.filterwarnings("ignore")
+    # compile times from scratch: an empty compiled-density cache for this run
+    os.environ["BRUSHMAP_CACHE_DIR"] = tempfile.mkdtemp(prefix="brushmap-bench-cache-")
     from brushmap.inference.calibration import calibrate
     from brushmap.scene import load_scene
 
@@ -76,16 +84,21 @@ def run(out_dir: str | Path, quick: bool = False) -> pd.DataFrame:
     n = 40 if quick else 200
     rows = []
     # the first NUTS setting pays the one-off compile (reported as compile_seconds)
-    nuts = [(500, 300)] if quick else [(200, 200), (500, 300), (1000, 200), (1000, 300)]
-    for draws, tune in nuts:
+    # (draws, tune, retries): the default retries cells that fail the diagnostics once
+    nuts = (
+        [(500, 300, 1)]
+        if quick
+        else [(200, 200, 1), (500, 300, 1), (1000, 200, 0), (1000, 200, 1), (1000, 300, 1)]
+    )
+    for draws, tune, retries in nuts:
         t0 = time.perf_counter()
         s, cov, wall = calibrate(
-            scene, "population", n, seed=7, draws=draws, tune=tune, chains=4, cores=1
-        )
+            scene, "population", n, seed=7, draws=draws, tune=tune, chains=4, cores=1,
+            retries=retries,
+        )  # fmt: skip
         comp = float(s.attrs.get("compile_s", 0.0))
-        rows += _rows(
-            "nuts-batched", f"4x{draws}+{tune}", s, cov, time.perf_counter() - t0, n, comp
-        )
+        label = f"4x{draws}+{tune}" + ("" if retries else ", no retry")
+        rows += _rows("nuts-batched", label, s, cov, time.perf_counter() - t0, n, comp)
     for draws, tune in [(500, 300)] if not quick else []:
         t0 = time.perf_counter()
         s, cov, wall = calibrate(
