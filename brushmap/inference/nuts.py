@@ -291,6 +291,63 @@ def _init_step_size(f, x, lp, g, eps, inv_mass, R: ChainStreams, call: int, n_ma
 
 
 @numba.njit(cache=True, nogil=True)
+def _subtree_start(act, fwd, eps, inv_mass, rq, rpm, rg, lq, lpm, lg):
+    """Start state of the new subtree of chains ``act``: the right end going
+    forward (ε > 0) or the left end going backward (ε < 0); copies."""
+    a = act.shape[0]
+    d = rq.shape[1]
+    q = np.empty((a, d))
+    pm = np.empty((a, d))
+    g = np.empty((a, d))
+    im = np.empty((a, d))
+    e = np.empty(a)
+    for c in range(a):
+        b = act[c]
+        e[c] = eps[b] if fwd[c] else -eps[b]
+        for i in range(d):
+            im[c, i] = inv_mass[b, i]
+            if fwd[c]:
+                q[c, i], pm[c, i], g[c, i] = rq[b, i], rpm[b, i], rg[b, i]
+            else:
+                q[c, i], pm[c, i], g[c, i] = lq[b, i], lpm[b, i], lg[b, i]
+    return q, pm, g, e, im
+
+
+@numba.njit(cache=True, nogil=True)
+def _half_kick_drift(q, pm, g, e, im) -> None:
+    """First half of a leapfrog step, in place: p ← p + ½εg, q ← q + εM⁻¹p."""
+    for r in range(q.shape[0]):
+        for i in range(q.shape[1]):
+            pm[r, i] += 0.5 * e[r] * g[r, i]
+            q[r, i] += e[r] * im[r, i] * pm[r, i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _kick_store(lp, g, q, pm, e, Q, P, G, LP, k):
+    """Second half of a leapfrog step and the store of state k of the subtree.
+
+    As :func:`_evaluate`: a non-finite log density, gradient or position becomes
+    log density −∞ with zero gradient (a divergent state). Then p ← p + ½εg and
+    (q, p, g, log p) go to column k of Q, P, G, LP. Returns the gradient.
+    """
+    B, d = q.shape
+    gout = np.empty((B, d))
+    for r in range(B):
+        ok = np.isfinite(lp[r])
+        for i in range(d):
+            ok = ok and np.isfinite(g[r, i]) and np.isfinite(q[r, i])
+        LP[r, k] = lp[r] if ok else -np.inf
+        for i in range(d):
+            gi = g[r, i] if ok else 0.0
+            gout[r, i] = gi
+            pm[r, i] += 0.5 * e[r] * gi
+            Q[r, k, i] = q[r, i]
+            P[r, k, i] = pm[r, i]
+            G[r, k, i] = gi
+    return gout
+
+
+@numba.njit(cache=True, nogil=True)
 def _crit(im, pa, pb, rho) -> bool:
     """No U-turn between momenta pa, pb (raw) with summed momentum rho: p♯·ρ > 0 at both."""
     sa = 0.0
@@ -463,23 +520,18 @@ def _transition(f: LogpGrad, x, lp, g, eps, inv_mass, R: ChainStreams, it: int, 
             break
         u = R.uniform(act, 2, it, 2 * d + 3 * j, 3)
         fwd = u[:, 0] < 0.5
-        im = inv_mass[act]
-        e = np.where(fwd, eps[act], -eps[act])[:, None]
-        q = np.where(fwd[:, None], rq[act], lq[act])
-        pm = np.where(fwd[:, None], rpm[act], lpm[act])
-        gg = np.where(fwd[:, None], rg[act], lg[act])
+        q, pm, gg, e1, im = _subtree_start(act, fwd, eps, inv_mass, rq, rpm, rg, lq, lpm, lg)
         n = 2**j
         Q = np.empty((act.size, n, d))
         P = np.empty((act.size, n, d))
         G = np.empty((act.size, n, d))
         LP = np.empty((act.size, n))
         for k in range(n):
-            with np.errstate(over="ignore", invalid="ignore"):  # a diverging step
-                pm = pm + 0.5 * e * gg
-                q = q + e * im * pm
-            lpk, gg = _evaluate(f, q, act)
-            pm = pm + 0.5 * e * gg
-            Q[:, k], P[:, k], G[:, k], LP[:, k] = q, pm, gg, lpk
+            _half_kick_drift(q, pm, gg, e1, im)  # in place: p += ½εg, q += εM⁻¹p
+            with np.errstate(all="ignore"):
+                lpk, gk = f(q, act)
+            lpk = np.asarray(lpk, dtype=np.float64)
+            gg = _kick_store(lpk, np.asarray(gk, dtype=np.float64), q, pm, e1, Q, P, G, LP, k)
         n_grad += n * act.size
         _merge_subtrees(
             Q, P, G, LP, act, fwd, u, inv_mass, H0, j, float(s.max_energy_error),
