@@ -55,13 +55,17 @@ def synthetic_cells(scene: Scene, prior_kind: str, n: int, seed: int) -> pd.Data
     return df
 
 
+def _truth(table: pd.DataFrame, q: str) -> np.ndarray:
+    """True values of quantity ``q`` (column ``true_<q>`` where carried, else ``q``)."""
+    return (table[f"true_{q}"] if f"true_{q}" in table else table[q]).to_numpy(dtype=np.float64)
+
+
 def coverage(summary: pd.DataFrame, truth: pd.DataFrame) -> dict[str, float]:
     """Fraction of (sampled) cells whose HDI holds the truth, per quantity."""
     ok = ~summary["skipped"].to_numpy(dtype=bool)
     out = {}
     for q in QUANTITIES:
-        t = truth[f"true_{q}"] if f"true_{q}" in truth else truth[q]
-        t = t.to_numpy(dtype=np.float64)[ok]
+        t = _truth(truth, q)[ok]
         lo = summary[f"{q}_hdi_low"].to_numpy(dtype=np.float64)[ok]
         hi = summary[f"{q}_hdi_high"].to_numpy(dtype=np.float64)[ok]
         out[q] = float(np.mean((t >= lo) & (t <= hi)))
@@ -123,7 +127,7 @@ def sbc_ranks(
     post = res.idata.posterior
     out = {}
     for q in QUANTITIES:
-        t = (df[f"true_{q}"] if f"true_{q}" in df else df[q]).to_numpy(dtype=np.float64)
+        t = _truth(df, q)
         d = post[q].transpose("cell", "chain", "draw").to_numpy().reshape(n, -1)
         pick = np.linspace(0, d.shape[1] - 1, n_ranks).round().astype(int)
         out[q] = (d[:, pick].astype(np.float64) < t[:, None]).sum(axis=1)

@@ -58,19 +58,6 @@ def _table2(S: int) -> np.ndarray:
     return ndtri((1.0 + 0.5 * np.arange(2 * S - 1) - 0.375) / (S + 0.25))
 
 
-def _z_scale(x: np.ndarray) -> np.ndarray:
-    """Rank-normalise all draws of each batch element (last two axes together).
-
-    z = Φ⁻¹((r − 3/8)/(S + 1/4)) with average ranks r for ties (as
-    ``scipy.stats.rankdata(method="average")``): one sort per row, and Φ⁻¹ from
-    a table at the 2S − 1 possible (half-)integer ranks.
-    """
-    shape = x.shape
-    flat = np.ascontiguousarray(x.reshape(-1, shape[-2] * shape[-1]), dtype=np.float64)
-    S = flat.shape[-1]
-    return _z_rows(flat, np.argsort(flat, axis=-1), _table2(S)).reshape(shape)
-
-
 @numba.njit(cache=True, nogil=True)
 def _folded_rows(flat: np.ndarray, orders: np.ndarray):
     """|x − median| of every row and its sort order, from the sort order of x.
@@ -107,15 +94,6 @@ def _rhat(z: np.ndarray) -> np.ndarray:
     between = n * np.var(z.mean(axis=-1), axis=-1, ddof=1)
     within = np.mean(np.var(z, axis=-1, ddof=1), axis=-1)
     return np.sqrt((between / within + n - 1) / n)
-
-
-def rhat_rank(x: np.ndarray) -> np.ndarray:
-    """Rank-normalised split R-hat (max of bulk and tail) of x (..., chains, draws)."""
-    xs = _split(np.asarray(x, dtype=np.float64))
-    bulk = _rhat(_z_scale(xs))
-    med = np.median(xs.reshape(*xs.shape[:-2], -1), axis=-1)[..., None, None]
-    tail = _rhat(_z_scale(np.abs(xs - med)))
-    return np.maximum(bulk, tail)
 
 
 def _autocov(z: np.ndarray) -> np.ndarray:
@@ -164,15 +142,32 @@ def _ess(z: np.ndarray) -> np.ndarray:
     return np.where(np.isnan(rho).any(axis=-1), np.nan, size / tau)
 
 
+def _batched(x: np.ndarray):
+    x = np.asarray(x, dtype=np.float64)
+    return x.shape[:-2], rhat_ess(x.reshape(-1, *x.shape[-2:]))
+
+
+def rhat_rank(x: np.ndarray) -> np.ndarray:
+    """Rank-normalised split R-hat (max of bulk and tail) of x (..., chains, draws)."""
+    lead, (r, _) = _batched(x)
+    return r.reshape(lead)
+
+
 def ess_bulk(x: np.ndarray) -> np.ndarray:
     """Bulk effective sample size of x (..., chains, draws)."""
-    x = np.asarray(x, dtype=np.float64)
-    return _ess(_z_scale(_split(x)))
+    lead, (_, e) = _batched(x)
+    return e.reshape(lead)
 
 
 def rhat_ess(x: np.ndarray, block: int = 64) -> tuple[np.ndarray, np.ndarray]:
     """(R-hat, bulk ESS) of x (batch, chains, draws), sharing the bulk ranks and
-    working in blocks of ``block`` batch rows (cache-sized arrays)."""
+    working in blocks of ``block`` batch rows (cache-sized arrays).
+
+    Rank normalisation: z = Φ⁻¹((r − 3/8)/(S + 1/4)) with average ranks r for ties
+    (as ``scipy.stats.rankdata(method="average")``), one sort per row and Φ⁻¹ from a
+    table at the 2S − 1 possible (half-)integer ranks; the tail's ranks come from
+    the same sort (:func:`_folded_rows`).
+    """
     x = np.asarray(x, dtype=np.float64)
     n = x.shape[0]
     rh = np.empty(n)

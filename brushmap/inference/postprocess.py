@@ -78,17 +78,20 @@ class StreamGenerator:
         return self._take(size, normal=True)
 
 
-def quantities_from_psi(psi: np.ndarray, scene: Scene, prior: Prior, rng) -> dict[str, np.ndarray]:
+def quantities_from_psi(
+    psi: np.ndarray, scene: Scene, prior: Prior, rng, z: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
     """Raw parameters and derived quantities from sampler coordinates ψ (last axis 4).
 
     Also returns ``z`` (model parameters) and ``class_index`` (class drawn per
-    draw). ``rng``: a NumPy Generator or a :class:`StreamGenerator`. Draws with a
-    non-finite ψ (skipped cells) give NaN.
+    draw). ``rng``: a NumPy Generator or a :class:`StreamGenerator`; ``z``: z(ψ) if
+    the caller has it. Draws with a non-finite ψ (skipped cells) give NaN.
     """
     psi = np.asarray(psi, dtype=np.float64)
     bad = ~np.isfinite(psi).all(axis=-1)
-    with np.errstate(all="ignore"):
-        z = z_from_psi(np.where(bad[..., None], 0.0, psi))[0]
+    if z is None:
+        with np.errstate(all="ignore"):
+            z = z_from_psi(np.where(bad[..., None], 0.0, psi))[0]
     raw = raw_from_z(z, prior, rng)
     cls = raw.pop("class_index")
     omega = 2 * np.pi * scene.protocol.dither_frequency_Hz[0]
@@ -180,8 +183,10 @@ def posterior_chunk(
     scene: Scene,
     prior: Prior,
     spec: PostSpec,
+    z: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
-    """Summary columns and thinned file arrays of m cells' draws ψ (m, chains, draws, 4).
+    """Summary columns and thinned file arrays of m cells' draws ψ (m, chains, draws, 4)
+    (``z``: z(ψ) of the same shape, if the caller has it).
 
     Returns a flat dict (what a run folder stores): ``sum__<column>`` (m,),
     ``q__<quantity>`` (m, chains, kept) float32, ``z`` and ``psi``
@@ -199,7 +204,7 @@ def posterior_chunk(
             break
         idx = np.asarray(cell_index[a:b])
         gen_q = StreamGenerator(ChainStreams.from_seed(spec.seed, idx, chains), PHASE_QUANTITIES)
-        q = quantities_from_psi(psi[a:b], scene, prior, gen_q)
+        q = quantities_from_psi(psi[a:b], scene, prior, gen_q, None if z is None else z[a:b])
         res = {f"sum__{k}": v for k, v in _summary_block(q, spec, prior).items()}
         for k in QUANTITIES:
             res[f"q__{k}"] = q[k][:, :, sl].astype(np.float32)

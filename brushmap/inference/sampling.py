@@ -200,9 +200,10 @@ def _task_model(task: dict):
     return scene, make_prior(scene, task["prior"]), tuple(task["channels"])
 
 
-def cell_diagnostics(psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def cell_diagnostics(psi: np.ndarray, z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(max R-hat, min bulk ESS) per cell over the sampler coordinates ψ and the
-    model parameters z = (log λE_b, log e₀, log e₁, log α); psi (m, chains, draws, 4).
+    model parameters z = (log λE_b, log e₀, log e₁, log α); psi (m, chains, draws, 4),
+    ``z`` the same shape if already computed (else from ψ).
 
     Decision: these 8 are the diagnosed quantities. Every other reported quantity
     is a deterministic function of them or, for C, k_b, l_b, an exact conditional
@@ -220,7 +221,7 @@ def cell_diagnostics(psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if ch < 2 or not ok.any():
         return rh, es
     p = psi[ok]
-    z = z_from_psi(p)[0]
+    z = z_from_psi(p)[0] if z is None else z[ok]
     x = np.concatenate([p, z], axis=-1)  # (k, chains, draws, 8)
     r, e = rhat_ess(np.moveaxis(x, -1, 1).reshape(-1, ch, dr))
     rh[ok] = r.reshape(-1, 8).max(axis=1)
@@ -297,9 +298,12 @@ def batched_chunk(task: dict, tick: Callable[[int], None] | None = None) -> dict
             tick=tk,
         )
 
+    from .priors import z_from_psi
+
     out = run(slice(None), int(task["seed"]), settings, tick)
     m = len(index)
-    rh, es = cell_diagnostics(out["psi"])
+    z = z_from_psi(out["psi"])[0]  # once: for the diagnostics and the quantities
+    rh, es = cell_diagnostics(out["psi"], z)
     n_div = out["diverging"].sum(axis=(1, 2))
     attempts = np.ones(m, dtype=np.int64)
     for attempt in range(1, int(task.get("retries", 0)) + 1):
@@ -308,7 +312,9 @@ def batched_chunk(task: dict, tick: Callable[[int], None] | None = None) -> dict
             break
         k = 2**attempt
         sub = run(bad, retry_seed(task["seed"], attempt), retry_settings(settings, attempt))
-        rh[bad], es[bad] = cell_diagnostics(sub["psi"])
+        z_sub = z_from_psi(sub["psi"])[0]
+        rh[bad], es[bad] = cell_diagnostics(sub["psi"], z_sub)
+        z[bad] = z_sub[:, :, ::k]
         n_div[bad] = sub["diverging"].sum(axis=(1, 2))
         attempts[bad] += 1
         for key in ("psi", "diverging", *(f"stat_{s}" for s in _STATS)):
@@ -330,7 +336,7 @@ def batched_chunk(task: dict, tick: Callable[[int], None] | None = None) -> dict
     from .postprocess import PostSpec, posterior_chunk
 
     spec = PostSpec.from_dict(task["post"])
-    post = posterior_chunk(res.pop("psi"), index, scene, prior, spec)
+    post = posterior_chunk(res.pop("psi"), index, scene, prior, spec, z=z)
     sl = slice(None, None, spec.thin)
     res["diverging"] = np.ascontiguousarray(res["diverging"][:, :, sl])
     for s_ in _STATS:
