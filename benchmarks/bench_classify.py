@@ -29,9 +29,9 @@ COLUMNS = ["study", "method", "setting", "metric", "value", "wall_time_s"]
 
 
 def _floors(channels, noise):
-    from brushmap.data.population import feature_noise_sd
+    from brushmap.data.noise import noise_floor
 
-    return [float(feature_noise_sd(c, np.zeros(1), noise)[0]) for c in channels]
+    return [noise_floor(c, noise) for c in channels]
 
 
 def _scaled_noise(scene, k: float):

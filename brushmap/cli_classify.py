@@ -11,8 +11,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 __all__ = ["register"]
 
 
@@ -23,9 +21,9 @@ def _cli():
 
 
 def _floors(channels, noise) -> list[float]:
-    from .data.population import feature_noise_sd
+    from .data.noise import noise_floor
 
-    return [float(feature_noise_sd(c, np.zeros(1), noise)[0]) for c in channels]
+    return [noise_floor(c, noise) for c in channels]
 
 
 def _channels_arg(value: str | None, available, src: str) -> tuple[str, ...]:

@@ -38,8 +38,9 @@ import numpy as np
 import pandas as pd
 
 from ..data.io import atomic_path
+from ..data.noise import add_feature_noise, noise_floor
 from ..data.params import cell_params_from_table
-from ..data.population import add_feature_noise, feature_noise_sd, make_population
+from ..data.population import make_population
 from ..forward.features import scene_features
 from ..scene import Scene, load_scene
 from .model import _base_estimator, truth_from_table
@@ -147,7 +148,7 @@ def importance_population(
         for k, v in f.items():
             df[k] = v
         chans += list(f)
-    floors = tuple(float(feature_noise_sd(c, np.zeros(1), scene.noise)[0]) for c in chans)
+    floors = tuple(noise_floor(c, scene.noise) for c in chans)
     return df, tuple(chans), floors
 
 

@@ -5,22 +5,9 @@ log-normal distribution (median and σ of the log; ``{mean, sd}`` entries are
 moment-matched). Parameters a class does not list take the scene's ``[cell]``
 defaults. Labels are drawn with the class priors.
 
-Noise model (Decision)
-----------------------
-Each feature gets independent Gaussian noise whose standard deviation adds a
-relative part and an absolute floor in quadrature,
-sd² = (relative·|x|)² + floor². The relative part applies to magnitudes
-(forces, amplitudes, rates); phases and frequencies get their absolute floor
-only (a 2 % "relative" error of an angle or of the 100 Hz peak interval has no
-physical meaning). Floors: 1e-14 N (force), 1.5e-12 m (amplitudes), 1e-3 rad
-(phase), 0.125 Hz (one frequency bin), ``rate_per_s`` for rates.
-
-Two channels are not on the real line, so the noisy value is mapped back
-(Decision): an amplitude (``*amplitude*_m``) is a magnitude, reported as
-|x + ε| (folded normal: what a detector returns for a peak buried in noise, as
-``lf_amplitude_m`` of the cervical cells, ≈ 1e-15 m under a 1.5e-12 m floor, is);
-a phase (``*_rad``) is wrapped into (−π, π]. Where x ≫ sd both maps are the
-identity, so ``feature_noise_sd`` is the noise sd.
+Noise model: :mod:`brushmap.data.noise` (MODEL.md §7 revised: an HF component is a
+complex amplitude with complex Gaussian noise, a gain error and a phase error, so the
+phase sd grows as σ_A/A).
 
 Two-stage brushes: the generic columns (``brush_stiffness_stage2_N_per_m``,
 ``critical_brush_strain``) and the double-brush columns (``short_brush_*``) are
@@ -44,14 +31,13 @@ from collections.abc import Callable, Iterable
 import numpy as np
 import pandas as pd
 
-from ..forward.features import scene_features, wrap_phase
-from ..scene import Noise, Scene, SceneError
+from ..forward.features import scene_features
+from ..scene import Scene, SceneError
+from .noise import add_feature_noise
 from .params import PARAM_COLUMNS, cell_params_from_table, derived_columns
 
 __all__ = [
     "CHUNK_SIZE",
-    "add_feature_noise",
-    "feature_noise_sd",
     "features_with_noise",
     "make_population",
     "sample_parameters",
@@ -59,45 +45,6 @@ __all__ = [
 
 #: Cells per call of the feature computation, per route (memory bound of each route).
 CHUNK_SIZE = {"steady": 100_000, "exact": 256, "reference": 1}
-
-
-def _floor_and_relative(name: str, noise: Noise) -> tuple[float, float]:
-    if name.endswith("_N"):
-        return noise.force_N, noise.relative
-    if name.endswith("_m"):
-        return noise.amplitude_m, noise.relative
-    if name.endswith("_rad"):
-        return noise.phase_rad, 0.0
-    if name.endswith("_Hz"):
-        return noise.frequency_Hz, 0.0
-    if name.endswith("_per_s"):
-        return noise.rate_per_s, noise.relative
-    raise KeyError(f"no noise model for feature {name!r}")
-
-
-def feature_noise_sd(name: str, values: np.ndarray, noise: Noise) -> np.ndarray:
-    """Standard deviation of the measurement noise of feature ``name`` at ``values``."""
-    floor, rel = _floor_and_relative(name, noise)
-    return np.sqrt((rel * np.abs(values)) ** 2 + floor**2)
-
-
-def add_feature_noise(
-    features: dict[str, np.ndarray], noise: Noise, rng: np.random.Generator
-) -> dict[str, np.ndarray]:
-    """Noisy copy of a feature dict (features in sorted order for a stable stream).
-
-    Amplitudes are folded (|x + ε|) and phases wrapped into (−π, π] (module docstring).
-    """
-    out = {}
-    for k in sorted(features):
-        v = np.asarray(features[k], dtype=np.float64)
-        y = v + feature_noise_sd(k, v, noise) * rng.standard_normal(v.shape)
-        if k.endswith("_rad"):
-            y = wrap_phase(y)
-        elif "amplitude" in k and k.endswith("_m"):
-            y = np.abs(y)
-        out[k] = y
-    return {k: out[k] for k in features}
 
 
 _PARAM_INDEX = {name: j for j, name in enumerate(PARAM_COLUMNS)}

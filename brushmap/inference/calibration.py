@@ -11,7 +11,7 @@ the HDI probability, averaged over the prior):
   the truth of ``brush_*``.
 * ``broad`` prior: parameters from the broad prior, features from
   :func:`brushmap.forward.features.scene_features` plus
-  :func:`brushmap.data.population.add_feature_noise`.
+  :func:`brushmap.data.noise.add_feature_noise`.
 """
 
 from __future__ import annotations
@@ -21,8 +21,9 @@ import time
 import numpy as np
 import pandas as pd
 
+from ..data.noise import add_feature_noise
 from ..data.params import cell_params_from_table
-from ..data.population import add_feature_noise, make_population
+from ..data.population import make_population
 from ..forward.features import scene_features
 from ..scene import Scene
 from .model import likelihood_features

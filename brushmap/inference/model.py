@@ -15,12 +15,14 @@ Generative model (per cell)
 * forward map: the steady-state route, stage 1, in the series moduli (a, g, αᵢ)
   (:func:`brushmap.inference.steady_pt.series_features`; real arithmetic for the
   complex terms).
-* likelihood: the scene's feature-noise model (MODEL.md §7,
-  :func:`brushmap.data.population.feature_noise_sd`),
-  obs ~ N(f(θ), sd(f(θ))²) with sd² = (rel·|f|)² + floor², the relative part on
-  magnitudes only; the phase residual is wrapped to (−π, π] first. (The data
-  fold amplitudes, |x + ε|; for the HF amplitude f ≫ sd and for the LF
-  amplitude f ≪ sd, where the folded and the plain normal differ by a constant.)
+* likelihood: the scene's feature-noise model (MODEL.md §7 revised,
+  :func:`brushmap.data.noise.feature_noise_sd`, the same function the populations
+  draw from), obs ~ N(f(θ), sd(f(θ))²): sd(A)² = σ_A² + (r A)² for amplitudes,
+  sd(φ)² = (σ_A/A)² + σ_φ0² for a phase (A: the model's amplitude of the same
+  component, capped at π/√3), (r f)² + floor² for forces. The phase residual is
+  wrapped to (−π, π] first. (The data are moduli of complex amplitudes, Rice
+  distributed; for the HF amplitude A ≫ σ_A, where the Rice and the normal agree,
+  and the LF amplitude A ≪ σ_A carries no information either way.)
   Only the channels the cell has enter; ``peak_interval_Hz`` never does (see
   :data:`brushmap.inference.steady_pt.LIKELIHOOD_FEATURES`).
 
@@ -36,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data.population import feature_noise_sd
+from ..data.noise import feature_noise_sd, noise_floor, with_partners
 from ..scene import Noise, Scene
 from .priors import Prior, prior_logp_parts, psi_from_z, z_parts_from_psi
 from .steady_pt import SteadyConstants, series_features, steady_constants, wrap_phase
@@ -52,12 +54,10 @@ __all__ = [
 ]
 
 
-def noise_parameters(name: str, noise: Noise) -> tuple[float, float]:
-    """(relative, floor) of feature ``name``, read off :func:`feature_noise_sd`."""
-    floor = float(feature_noise_sd(name, np.array([0.0]), noise)[0])
-    one = float(feature_noise_sd(name, np.array([1.0]), noise)[0])
-    rel = float(np.sqrt(max(one**2 - floor**2, 0.0)))
-    return rel, floor
+def noise_parameters(name: str, noise: Noise) -> float:
+    """Absolute noise floor of feature ``name``; raises ``KeyError`` for a channel
+    without a noise model (:func:`brushmap.data.noise.noise_floor`)."""
+    return noise_floor(name, noise)
 
 
 def likelihood_features(scene: Scene) -> tuple[str, ...]:
@@ -68,12 +68,14 @@ def likelihood_features(scene: Scene) -> tuple[str, ...]:
 
 
 def log_likelihood(feats, obs, channels, noise: Noise, xp=np, mask=None):
-    """Σ over channels of log N(obs | f, sd(f)²) (``mask[ch]`` 0/1 drops a channel)."""
+    """Σ over channels of log N(obs | f, sd(f)²) (``mask[ch]`` 0/1 drops a channel).
+
+    ``feats`` must hold the amplitude of every phase channel (its sd depends on it).
+    """
     total = 0.0
     for ch in channels:
         f = feats[ch]
-        rel, floor = noise_parameters(ch, noise)
-        sd = xp.sqrt((rel * f) ** 2 + floor**2)
+        sd = feature_noise_sd(ch, f, noise, feats, xp=xp)
         resid = obs[ch] - f
         if ch.endswith("_rad"):
             resid = wrap_phase(resid, xp)
@@ -91,7 +93,7 @@ def log_posterior_psi(
     zs, _, (a, g, ai) = z_parts_from_psi(*parts, xp=xp)
     lp = prior_logp_parts(zs, prior, xp)
     if channels:
-        feats = series_features(a, g, ai, c, names=list(channels), xp=xp)
+        feats = series_features(a, g, ai, c, names=with_partners(channels), xp=xp)
         lp = lp + log_likelihood(feats, obs, channels, noise, xp, mask)
     return lp
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data.population import add_feature_noise
+from ..data.noise import add_feature_noise, with_partners
 from ..scene import Scene
 from .nuts import ChainStreams
 from .posterior import QUANTITIES, derived_quantities, prior_spread, quantity_columns
@@ -116,9 +116,10 @@ def predict(q: dict[str, np.ndarray], scene: Scene, channels, rng) -> dict[str, 
         q["e1_Pa"],
         q["alpha_per_s"],
         c,
-        names=list(channels),
+        names=with_partners(channels),
     )
-    return add_feature_noise(f, scene.noise, rng)
+    noisy = add_feature_noise(f, scene.noise, rng)
+    return {k: noisy[k] for k in channels}
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Generative model of a scene (MODEL.md §7): class c with prior π_c → paramete
 θ ~ p(θ | c) (independent log-normals, ``[population.c]``) → noiseless features
 f(θ) on the steady route (:func:`brushmap.forward.features.scene_features`) →
 measured features x = f(θ) + ε, ε ~ N(0, diag sd(f(θ))²) with the scene's noise
-model (:func:`brushmap.data.population.feature_noise_sd`). The class likelihood
+model (:func:`brushmap.data.noise.feature_noise_sd`). The class likelihood
 
 .. math:: p(x \\mid c) = \\int N\\bigl(x;\\ f(θ),\\ \\mathrm{diag}\\,sd(f(θ))^2\\bigr)\\,
           p(θ \\mid c)\\, dθ
@@ -50,8 +50,9 @@ from scipy.special import expit
 
 from ..classify.metrics import classification_metrics, paired_auc_difference
 from ..classify.model import NEGATIVE_LABEL, POSITIVE_LABEL, ClassifierModel, truth_from_table
+from ..data.noise import feature_noise_sd
 from ..data.params import PARAM_COLUMNS, cell_params_from_table
-from ..data.population import feature_noise_sd, make_population
+from ..data.population import make_population
 from ..forward.features import scene_features
 from ..scene import Scene, SceneError
 
@@ -189,7 +190,7 @@ def _scene_features_of_z(scene: Scene, label: str, channels: Sequence[str], chun
                     f"{', '.join(missing)}"
                 )
             F[rows] = np.column_stack([f[c] for c in channels])
-            S[rows] = np.column_stack([feature_noise_sd(c, f[c], scene.noise) for c in channels])
+            S[rows] = np.column_stack([feature_noise_sd(c, f[c], scene.noise, f) for c in channels])
         return F, S
 
     return fn

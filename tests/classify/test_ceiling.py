@@ -18,8 +18,9 @@ import pytest
 from scipy.special import expit
 from scipy.stats import multivariate_normal, norm
 
+from brushmap.data.noise import feature_noise_sd
 from brushmap.data.params import PARAM_COLUMNS, cell_params_from_table
-from brushmap.data.population import feature_noise_sd, make_population, sample_parameters
+from brushmap.data.population import make_population, sample_parameters
 from brushmap.forward.features import scene_features
 from brushmap.scene import ParamDistribution
 from brushmap.studies.ceiling import (
@@ -105,7 +106,7 @@ def test_point_mass_classes_give_the_analytic_posterior(scene):
         f = scene_features(fixed, cell_params_from_table(row, fixed.cell), "steady")
         lp = 0.0
         for c in ch:
-            sd = feature_noise_sd(c, f[c], fixed.noise)
+            sd = feature_noise_sd(c, f[c], fixed.noise, f)
             lp = lp + norm(f[c][0], sd[0]).logpdf(cells[c].to_numpy())
         logp[p.label] = lp + np.log(p.prior)
     exact = expit(logp["cancer"] - logp["normal"])

@@ -138,11 +138,17 @@ def test_noise_residuals_follow_the_noise_model(pop: pd.DataFrame, clean: pd.Dat
     for col, floor in (("qs_force_N", 1e-14), ("hf_amplitude_m", 1.5e-12)):
         x = clean[col].to_numpy()
         sd = np.sqrt((0.02 * x) ** 2 + floor**2)
-        z = (pop[col].to_numpy() - x) / sd
+        # an amplitude is the modulus of a complex measurement (MODEL.md §7): Rice
+        # distributed, mean A + σ_A²/2A + O(σ_A⁴/A³) (A/σ_A > 14 for these cells)
+        mean = x + floor**2 / (2 * x) if "amplitude" in col else x
+        z = (pop[col].to_numpy() - mean) / sd
         assert abs(z.mean()) < 4 / math.sqrt(N)
         assert abs(z.std() - 1) < 4 / math.sqrt(2 * N)
-    for col, floor in (("hf_phase_rad", 1e-3), ("peak_interval_Hz", 0.125)):
-        z = (pop[col].to_numpy() - clean[col].to_numpy()) / floor
+    # MODEL.md §7 revised: the phase sd grows as σ_A / A of its HF component
+    a = clean["hf_amplitude_m"].to_numpy()
+    sd_phase = np.sqrt((1.5e-12 / a) ** 2 + 1e-3**2)
+    for col, sd in (("hf_phase_rad", sd_phase), ("peak_interval_Hz", 0.125)):
+        z = (pop[col].to_numpy() - clean[col].to_numpy()) / sd
         assert abs(z.std() - 1) < 4 / math.sqrt(2 * N)
 
 

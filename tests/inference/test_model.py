@@ -54,8 +54,10 @@ def test_laplace_mode_and_coverage(cells):
     cover = (np.abs(truth - fit.mode) / sd < 1.645).mean(axis=0)
     # informed axes: Gaussian enough that the 90 % interval covers ~90 %
     assert np.all((cover[:2] > 0.84) & (cover[:2] < 0.96)), cover
-    # log g is pinned to ~0.5 %, the prior-only axes keep prior-like widths
-    assert np.median(sd[:, 0]) < 0.01 and np.median(sd[:, 3]) > 0.3
+    # ψ₀ (the glassy series modulus) is set by the HF channels: with the revised noise
+    # model (MODEL.md §7: 2 % gain on A, sd(φ) ≈ 0.025 rad) to about 3 %;
+    # the prior-only axes keep prior-like widths
+    assert np.median(sd[:, 0]) < 0.05 and np.median(sd[:, 3]) > 0.3
     # a missing channel is dropped, not an error
     obs = {c: df[c].to_numpy().copy() for c in CH}
     obs["hf_phase_rad"][:5] = np.nan
