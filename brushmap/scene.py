@@ -20,6 +20,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from .fields import FIELDS, parameter_names, sweep_feature_names
+
 __all__ = [
     "BUILTIN_SCENES",
     "Cantilever",
@@ -31,6 +33,7 @@ __all__ = [
     "Scene",
     "SceneError",
     "Solver",
+    "sweep_feature_names",
     "load_scene",
     "scene_to_toml",
 ]
@@ -59,6 +62,65 @@ class Cantilever:
     contact_area_m2: float = math.pi * (300e-9) ** 2
     quality_factor: float = 20.0
     damping_N_s_per_m2: float | None = None
+    spring_constant_N_per_m: float | None = None
+
+    def __post_init__(self) -> None:
+        # A measured spring constant (Decision, MODEL.md §9): the beam keeps its length,
+        # thickness and material and takes the width that gives k_c = 3EI/l³ = k, so its
+        # mass per length scales with EI and its natural frequencies stay those of the
+        # geometry (the files hold no resonance frequency).
+        k = self.spring_constant_N_per_m
+        if k is not None:
+            width = 4.0 * k * self.length_m**3 / (self.youngs_modulus_Pa * self.thickness_m**3)
+            object.__setattr__(self, "width_m", width)
+
+
+#: Segment types of a ``segmented`` protocol (measured AFM protocols, MODEL.md §9).
+SEGMENT_TYPES = ("approach", "pause", "modulation")
+#: Pause modes: the piezo height held (relaxation) or the force held by feedback (creep).
+PAUSE_MODES = ("constant-height", "constant-force")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One segment of a measured AFM protocol (``[[protocol.segment]]``, MODEL.md §9).
+
+    ``approach``
+        the piezo moves toward the sample at ``velocity_m_per_s`` (> 0) from the contact
+        point until the force reaches ``setpoint_N`` (the instrument's trigger) or for
+        ``duration_s``.
+    ``pause``
+        ``duration_s`` at constant height (``mode = "constant-height"``: stress
+        relaxation) or at constant force (``"constant-force"``, feedback on: creep; the
+        force is held at the approach's setpoint).
+    ``modulation``
+        the piezo height (the cantilever's fixed end) oscillates as A sin 2πft about its
+        height at the segment start, ``amplitude_m`` A (the *measured* excitation),
+        ``frequency_Hz`` f, for ``periods`` whole periods.
+
+    ``sample_rate_Hz`` is the segment's own sampling rate.
+    """
+
+    type: str
+    sample_rate_Hz: float
+    duration_s: float | None = None
+    velocity_m_per_s: float | None = None
+    setpoint_N: float | None = None
+    mode: str | None = None
+    frequency_Hz: float | None = None
+    amplitude_m: float | None = None
+    periods: int | None = None
+
+    @property
+    def record_s(self) -> float:
+        """Duration of the segment [s] (a modulation: its whole periods)."""
+        if self.type == "modulation":
+            return self.periods / self.frequency_Hz
+        return float(self.duration_s) if self.duration_s is not None else math.nan
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.record_s * self.sample_rate_Hz))
 
 
 @dataclass(frozen=True)
@@ -67,7 +129,9 @@ class Protocol:
 
     ``kind`` is ``relaxation`` (step ``step_m`` at t = 0, no dithering, closed
     form), ``force-clamp`` (ramp z₀ + v t and dithering A sin 2πft of the fixed
-    end) or ``sweep`` (force-clamp repeated at each of ``dither_frequency_Hz``).
+    end), ``sweep`` (force-clamp repeated at each of ``dither_frequency_Hz``) or
+    ``segmented`` (a measured AFM protocol: the ``segments`` in order, MODEL.md §9;
+    the other keys are unused).
     """
 
     kind: str = "force-clamp"
@@ -78,6 +142,7 @@ class Protocol:
     record_s: float = 8.0
     sample_rate_Hz: float = 2000.0
     band_Hz: float = 200.0
+    segments: tuple[Segment, ...] = ()
 
     @property
     def n_samples(self) -> int:
@@ -85,7 +150,14 @@ class Protocol:
 
     @property
     def dynamic(self) -> bool:
-        return self.kind in ("force-clamp", "sweep")
+        return self.kind in ("force-clamp", "sweep") or any(
+            s.type == "modulation" for s in self.segments
+        )
+
+    @property
+    def modulations(self) -> tuple[Segment, ...]:
+        """The modulation segments of a segmented protocol, in order."""
+        return tuple(s for s in self.segments if s.type == "modulation")
 
 
 @dataclass(frozen=True)
@@ -194,12 +266,6 @@ class Scene:
         return replace(self, cantilever=replace(self.cantilever, **kw))
 
 
-def sweep_feature_names(freq_Hz: float) -> tuple[str, str]:
-    """Names of the amplitude and phase channels of one sweep frequency."""
-    tag = f"{freq_Hz:g}".replace(".", "p")
-    return f"hf_amplitude_{tag}Hz_m", f"hf_phase_{tag}Hz_rad"
-
-
 def protocol_features(p: Protocol) -> tuple[str, ...]:
     """All features a protocol can give (MODEL.md §6)."""
     if p.kind == "relaxation":
@@ -213,6 +279,13 @@ def protocol_features(p: Protocol) -> tuple[str, ...]:
             "peak_interval_Hz",
         )
     out: list[str] = ["qs_force_N"]
+    if p.kind == "segmented":
+        segs = p.segments
+        if len(segs) > 1 and segs[1].type == "pause" and segs[1].mode == "constant-height":
+            out = ["relax_force_initial_N", "relax_force_final_N", "relax_rate_per_s", *out]
+        for m in p.modulations:
+            out.extend(sweep_feature_names(m.frequency_Hz))
+        return tuple(out)
     for f in p.dither_frequency_Hz:
         out.extend(sweep_feature_names(f))
     return tuple(out)
@@ -251,6 +324,8 @@ def _number(
 def _section(src: str, name: str, cls: type, data: Any, ranges: dict[str, dict]) -> Any:
     if not isinstance(data, dict):
         raise _err(src, name, f"must be a table, got {type(data).__name__}")
+    if cls is Protocol and "segments" in data:
+        raise _err(src, "protocol.segments", "write segments as [[protocol.segment]] tables")
     known = {f.name: f for f in fields(cls)}
     unknown = sorted(set(data) - set(known))
     if unknown:
@@ -296,9 +371,10 @@ _CANT_RANGES = {
     "contact_area_m2": _POS,
     "quality_factor": {"lo": 0.0, "lo_open": True, "hi": 1e9},
     "damping_N_s_per_m2": {"lo": 0.0},
+    "spring_constant_N_per_m": {"lo": 0.0, "lo_open": True, "hi": 1e3},
 }
 _PROT_RANGES = {
-    "kind": {"choices": ("relaxation", "force-clamp", "sweep")},
+    "kind": {"choices": ("relaxation", "force-clamp", "sweep", "segmented")},
     "step_m": {"lo": -1e-5, "hi": 1e-5},
     "velocity_m_per_s": {"lo": -1e-4, "hi": 1e-4},
     "dither_amplitude_m": {"lo": 0.0, "hi": 1e-6},
@@ -314,26 +390,28 @@ _SOLVER_RANGES = {
     "atol_m": {"lo": 0.0, "lo_open": True},
     "max_steps": {"lo": 1},
 }
-_CELL_RANGES = {
-    "brush_density_per_m2": {"lo": 0.0, "hi": 1e20},
-    "brush_stiffness_N_per_m": _POS,
-    "brush_length_m": {"lo": 0.0, "hi": 1e-4},
-    "brush_stiffness_stage2_N_per_m": _POS,
-    "critical_brush_strain": {"lo": 0.0, "lo_open": True, "allow_inf": True},
-    "short_brush_density_per_m2": {"lo": 0.0, "hi": 1e20},
-    "short_brush_length_m": {"lo": 0.0, "hi": 1e-4},
-    "area_ratio": _POS,
-    "cell_length_m": _POS,
-    "e0_Pa": _POS,
-    "e1_Pa": {"lo": 0.0},
-    "alpha_per_s": _POS,
-}
+
+
+def _registry_range(name: str) -> dict:
+    """``_number`` keywords of a cell parameter's range, read from the field registry."""
+    f = FIELDS[name]
+    return {
+        "lo": None if math.isinf(f.lo) else f.lo,
+        "hi": None if math.isinf(f.hi) else f.hi,
+        "lo_open": f.lo_open,
+        "allow_inf": f.posinf_ok,
+    }
+
+
+#: ``[cell]`` ranges: the registry's (brushmap.fields), the one place they are written.
+_CELL_RANGES = {name: _registry_range(name) for name in parameter_names()}
 _NOISE_RANGES = {
     k: {"lo": 0.0}
     for k in ("relative", "force_N", "amplitude_m", "phase_rad", "frequency_Hz", "rate_per_s")
 }
 
 _TOP_KEYS = {
+    "base",
     "name",
     "description",
     "stages",
@@ -350,8 +428,111 @@ _TOP_KEYS = {
 _STAGES = ("forward", "inference", "classify")
 
 
+_SEGMENT_RANGES = {
+    "sample_rate_Hz": {"lo": 0.0, "lo_open": True, "hi": 1e8},
+    "duration_s": {"lo": 0.0, "lo_open": True, "hi": 1e5},
+    "velocity_m_per_s": {"lo": 0.0, "lo_open": True, "hi": 1e-3},
+    "setpoint_N": {"lo": 0.0, "lo_open": True, "hi": 1e-3},
+    "frequency_Hz": {"lo": 0.0, "lo_open": True, "hi": 1e7},
+    "amplitude_m": {"lo": 0.0, "lo_open": True, "hi": 1e-5},
+    "periods": {"lo": 1, "hi": 1e7},
+}
+_SEGMENT_NEEDS = {
+    "approach": ("velocity_m_per_s",),
+    "pause": ("duration_s", "mode"),
+    "modulation": ("frequency_Hz", "amplitude_m", "periods"),
+}
+
+
+def _segments(src: str, data: Any) -> tuple[Segment, ...]:
+    """Parse ``[[protocol.segment]]`` tables (each key checked, messages name the index)."""
+    if not isinstance(data, list) or not data:
+        raise _err(src, "protocol.segment", "must be a non-empty array of tables")
+    out = []
+    known = {f.name for f in fields(Segment)}
+    for i, body in enumerate(data):
+        key = f"protocol.segment[{i}]"
+        if not isinstance(body, dict):
+            raise _err(src, key, "must be a table")
+        unknown = sorted(set(body) - known)
+        if unknown:
+            raise _err(
+                src, f"{key}.{unknown[0]}", f"unknown key; known: {', '.join(sorted(known))}"
+            )
+        kind = body.get("type")
+        if kind not in SEGMENT_TYPES:
+            raise _err(
+                src, f"{key}.type", f"= {kind!r}; expected one of {', '.join(SEGMENT_TYPES)}"
+            )
+        if "sample_rate_Hz" not in body:
+            raise _err(src, f"{key}.sample_rate_Hz", "is required")
+        vals: dict[str, Any] = {"type": kind}
+        for k, v in body.items():
+            if k == "type":
+                continue
+            if k == "mode":
+                if v not in PAUSE_MODES:
+                    raise _err(
+                        src, f"{key}.mode", f"= {v!r}; expected one of {', '.join(PAUSE_MODES)}"
+                    )
+                vals[k] = v
+            elif k == "periods":
+                if isinstance(v, bool) or not isinstance(v, int):
+                    raise _err(src, f"{key}.periods", f"must be an integer, got {v!r}")
+                vals[k] = int(_number(src, f"{key}.periods", v, **_SEGMENT_RANGES["periods"]))
+            else:
+                vals[k] = _number(src, f"{key}.{k}", v, **_SEGMENT_RANGES[k])
+        for need in _SEGMENT_NEEDS[kind]:
+            if need not in vals:
+                raise _err(src, f"{key}.{need}", f"is required for a {kind} segment")
+        if kind == "approach" and ("setpoint_N" in vals) == ("duration_s" in vals):
+            raise _err(
+                src,
+                f"{key}.setpoint_N",
+                "an approach ends at setpoint_N or after duration_s (exactly one)",
+            )
+        seg = Segment(**vals)
+        if kind == "modulation":
+            fs, f = seg.sample_rate_Hz, seg.frequency_Hz
+            if f >= fs / 2:
+                raise _err(
+                    src, f"{key}.frequency_Hz", f"= {f:g} Hz is at or above Nyquist ({fs / 2:g} Hz)"
+                )
+            n = seg.record_s * fs
+            if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 8:
+                raise _err(
+                    src,
+                    f"{key}.periods",
+                    f"{seg.periods} periods of {f:g} Hz at {fs:g} Hz are {n:g} samples; "
+                    "need a whole number ≥ 8",
+                )
+        out.append(seg)
+    if out[0].type != "approach":
+        raise _err(src, "protocol.segment[0].type", "a measured protocol starts with an approach")
+    if any(s.type == "approach" for s in out[1:]):
+        raise _err(src, "protocol.segment", "only the first segment may be an approach")
+    held = [i for i, s in enumerate(out) if s.type == "pause" and s.mode == "constant-force"]
+    if held and out[0].setpoint_N is None:
+        raise _err(
+            src,
+            f"protocol.segment[{held[0]}].mode",
+            "a constant-force pause holds the approach's setpoint_N, which segment 0 lacks",
+        )
+    return tuple(out)
+
+
 def check_protocol(p: Protocol, src: str = "<scene>") -> None:
     """Cross-field checks of a protocol (Nyquist, whole periods, record length)."""
+    if p.kind == "segmented":
+        if not p.segments:
+            raise _err(
+                src, "protocol.segment", "a segmented protocol needs [[protocol.segment]] tables"
+            )
+        return
+    if p.segments:
+        raise _err(
+            src, "protocol.segment", f"segments belong to kind = 'segmented', not {p.kind!r}"
+        )
     fs, T = p.sample_rate_Hz, p.record_s
     n = T * fs
     if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 8:
@@ -419,20 +600,8 @@ def _distribution(src: str, key: str, v: Any) -> ParamDistribution:
     raise _err(src, key, f"keys {sorted(ks)}; expected {{median, sigma_log}} or {{mean, sd}}")
 
 
-POPULATION_PARAMS = (
-    "brush_density_per_m2",
-    "brush_stiffness_N_per_m",
-    "brush_length_m",
-    "short_brush_density_per_m2",
-    "short_brush_length_m",
-    "brush_stiffness_stage2_N_per_m",
-    "critical_brush_strain",
-    "area_ratio",
-    "cell_length_m",
-    "e0_Pa",
-    "e1_Pa",
-    "alpha_per_s",
-)
+#: Parameters a ``[population.<class>]`` table may give: the registry's parameters.
+POPULATION_PARAMS = parameter_names()
 
 
 def _populations(src: str, data: Any) -> tuple[Population, ...]:
@@ -473,7 +642,13 @@ def scene_from_dict(data: dict[str, Any], src: str = "<scene>") -> Scene:
     if not isinstance(stages, list) or not all(s in _STAGES for s in stages):
         raise _err(src, "stages", f"= {stages!r}; expected a list drawn from {', '.join(_STAGES)}")
     cant = _section(src, "cantilever", Cantilever, data.get("cantilever", {}), _CANT_RANGES)
-    prot = _section(src, "protocol", Protocol, data.get("protocol", {}), _PROT_RANGES)
+    prot_data = data.get("protocol", {})
+    segs: tuple[Segment, ...] = ()
+    if isinstance(prot_data, dict) and "segment" in prot_data:
+        prot_data = dict(prot_data)
+        segs = _segments(src, prot_data.pop("segment"))
+    prot = _section(src, "protocol", Protocol, prot_data, _PROT_RANGES)
+    prot = replace(prot, segments=segs)
     check_protocol(prot, src)
     solver = _section(src, "solver", Solver, data.get("solver", {}), _SOLVER_RANGES)
     cell = _section(src, "cell", CellDefaults, data.get("cell", {}), _CELL_RANGES)
@@ -491,6 +666,13 @@ def scene_from_dict(data: dict[str, Any], src: str = "<scene>") -> Scene:
         raise _err(src, "map", "keys: cancer_fraction, correlation_px")
     frac = _number(src, "map.cancer_fraction", mp.get("cancer_fraction", 0.3), lo=0.0, hi=1.0)
     corr = _number(src, "map.correlation_px", mp.get("correlation_px", 6.0), lo=0.0)
+    if prot.kind == "segmented" and measured.qs_indentation_m is None:
+        raise _err(
+            src,
+            "measured.qs_indentation_m",
+            "is required by a segmented (measured) protocol: qs_force_N is read at a stated "
+            "indentation, never at the trigger setpoint (MODEL.md §9)",
+        )
     all_f = protocol_features(prot)
     channels = data.get("channels", [])
     if not isinstance(channels, list) or any(c not in all_f for c in channels):
@@ -514,20 +696,16 @@ def scene_from_dict(data: dict[str, Any], src: str = "<scene>") -> Scene:
     )
 
 
-def load_scene(name_or_path: str | Path) -> Scene:
-    """Load a built-in scene by name or a user's TOML file.
-
-    Raises
-    ------
-    SceneError
-        Unknown scene, unreadable file, invalid TOML, unknown key or value out of range.
-    """
+def _read_scene_dict(name_or_path: str | Path, base_dir: Path | None = None) -> tuple[dict, str]:
+    """Parsed TOML of a built-in scene or a file, and its source name (no inheritance)."""
     s = str(name_or_path)
     if s in BUILTIN_SCENES:
         text = resources.files("brushmap").joinpath(f"scenes/{s}.toml").read_text()
         src = f"<built-in scene {s}>"
     else:
         p = Path(s)
+        if base_dir is not None and not p.is_absolute():
+            p = base_dir / p
         if p.suffix.lower() != ".toml" and not p.exists():
             raise SceneError(
                 f"unknown scene {s!r}: built-in scenes are "
@@ -541,9 +719,55 @@ def load_scene(name_or_path: str | Path) -> Scene:
             raise SceneError(f"{p}: cannot read scene file ({e.strerror or e})") from None
         src = str(p)
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text), src
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise SceneError(f"{src}: not valid TOML ({e})") from None
+
+
+def merge_scene_dicts(base: dict, over: dict) -> dict:
+    """``over`` on top of ``base``: tables merge key by key (recursively), everything
+    else — numbers, strings, arrays, arrays of tables — is replaced."""
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge_scene_dicts(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _resolve_base(data: dict, src: str, seen: tuple[str, ...]) -> dict:
+    """Apply ``base = "NAME_OR_TOML"`` (recursively): the base's keys, then this file's."""
+    if "base" not in data:
+        return data
+    base = data["base"]
+    if not isinstance(base, str) or not base:
+        raise _err(src, "base", f"must be a built-in scene name or a .toml path, got {base!r}")
+    here = Path(src).parent if not src.startswith("<") else None
+    bdata, bsrc = _read_scene_dict(base, here)
+    if bsrc in seen:
+        raise _err(src, "base", f"= {base!r} makes a cycle ({' -> '.join((*seen, bsrc))})")
+    bdata = _resolve_base(bdata, bsrc, (*seen, bsrc))
+    child = {k: v for k, v in data.items() if k != "base"}
+    merged = merge_scene_dicts({k: v for k, v in bdata.items() if k not in ("name",)}, child)
+    merged.setdefault("name", Path(src).stem)
+    return merged
+
+
+def load_scene(name_or_path: str | Path) -> Scene:
+    """Load a built-in scene by name or a user's TOML file.
+
+    A file may say ``base = "cervical"`` (a built-in name, or a path relative to the
+    file) and override single keys: tables merge key by key, other values replace the
+    base's (:func:`merge_scene_dicts`). Bases may chain; a cycle is an error.
+
+    Raises
+    ------
+    SceneError
+        Unknown scene, unreadable file, invalid TOML, unknown key or value out of range.
+    """
+    data, src = _read_scene_dict(name_or_path)
+    data = _resolve_base(data, src, (src,))
     return scene_from_dict(data, src)
 
 
@@ -566,6 +790,9 @@ def scene_to_toml(scene: Scene) -> str:
     }
     for sec in ("cantilever", "protocol", "solver", "cell", "noise", "measured"):
         out[sec] = clean(asdict(getattr(scene, sec)))
+    segs = out["protocol"].pop("segments", [])
+    if segs:
+        out["protocol"]["segment"] = [clean(sg) for sg in segs]
     if scene.populations:
         out["population"] = {
             p.label: {

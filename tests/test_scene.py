@@ -73,3 +73,103 @@ def test_unknown_scene_and_bad_toml(tmp_path):
     p.write_text("[[[")
     with pytest.raises(SceneError, match="not valid TOML"):
         load_scene(p)
+
+
+# --------------------------------------------------------------------------- base and segments
+def _write(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_base_scene_overrides_single_keys(tmp_path):
+    from brushmap.scene import load_scene
+
+    p = _write(
+        tmp_path,
+        "mine.toml",
+        'base = "cervical"\n[cell]\ncell_length_m = 6e-6\n'
+        "[population.normal]\nbrush_length_m = { median = 2.0e-6, sigma_log = 0.1 }\n",
+    )
+    s, base = load_scene(p), load_scene("cervical")
+    assert s.name == "mine"
+    assert s.cell.cell_length_m == 6e-6 and s.protocol == base.protocol
+    normal = {q.label: q for q in s.populations}["normal"]
+    assert normal.params["brush_length_m"].median == 2.0e-6
+    # the class's other parameters are the base's (tables merge key by key)
+    assert normal.params["e0_Pa"] == {q.label: q for q in base.populations}["normal"].params["e0_Pa"]
+    # chained bases resolve relative to the file; a cycle is an error naming the key
+    q = _write(tmp_path, "child.toml", 'base = "mine.toml"\n[noise]\nrelative = 0.05\n')
+    c = load_scene(q)
+    assert c.noise.relative == 0.05 and c.cell.cell_length_m == 6e-6
+    _write(tmp_path, "a.toml", 'base = "b.toml"\n')
+    _write(tmp_path, "b.toml", 'base = "a.toml"\n')
+    with pytest.raises(SceneError, match=r"\[base\].*cycle"):
+        load_scene(tmp_path / "a.toml")
+    with pytest.raises(SceneError, match="unknown scene"):
+        load_scene(_write(tmp_path, "d.toml", 'base = "nope"\n'))
+
+
+SEGMENTED = """
+base = "cervical"
+[cantilever]
+spring_constant_N_per_m = 0.00973
+[measured]
+qs_indentation_m = 500e-9
+[protocol]
+kind = "segmented"
+[[protocol.segment]]
+type = "approach"
+velocity_m_per_s = 5e-6
+setpoint_N = 1.3e-8
+sample_rate_Hz = 2000
+[[protocol.segment]]
+type = "pause"
+mode = "constant-force"
+duration_s = 0.5
+sample_rate_Hz = 2048
+[[protocol.segment]]
+type = "modulation"
+frequency_Hz = 300.0
+amplitude_m = 1.1e-8
+periods = 20
+sample_rate_Hz = 30000
+"""
+
+
+def test_segmented_protocol_parses_and_round_trips(tmp_path):
+    import tomllib
+
+    from brushmap.scene import load_scene, scene_from_dict, scene_to_toml
+
+    s = load_scene(_write(tmp_path, "seg.toml", SEGMENTED))
+    assert s.features == ("qs_force_N", "hf_amplitude_300Hz_m", "hf_phase_300Hz_rad")
+    (m,) = s.protocol.modulations
+    assert m.record_s == pytest.approx(20 / 300) and m.n_samples == 2000
+    # k_c = 3EI/l³ of the beam equals the measured spring constant
+    c = s.cantilever
+    EI = c.youngs_modulus_Pa * c.width_m * c.thickness_m**3 / 12
+    assert 3 * EI / c.length_m**3 == pytest.approx(0.00973, rel=1e-12)
+    back = scene_from_dict(tomllib.loads(scene_to_toml(s)), "back")
+    assert back.protocol == s.protocol and back.cantilever == s.cantilever
+
+
+@pytest.mark.parametrize(
+    ("edit", "key"),
+    [
+        (("qs_indentation_m = 500e-9\n", ""), r"measured\.qs_indentation_m"),
+        (('type = "approach"', 'type = "wiggle"'), r"protocol\.segment\[0\]\.type"),
+        (("periods = 20", "periods = 20.5"), r"protocol\.segment\[2\]\.periods"),
+        (("frequency_Hz = 300.0", "frequency_Hz = 20000.0"), r"segment\[2\]\.frequency_Hz"),
+        (('mode = "constant-force"', 'mode = "sideways"'), r"segment\[1\]\.mode"),
+        (("setpoint_N = 1.3e-8\n", ""), r"segment\[0\]\.setpoint_N"),
+        (("sample_rate_Hz = 2048\n", "sample_rate_Hz = 2048\nspeed = 1\n"), r"segment\[1\]\.speed"),
+    ],
+)
+def test_bad_segments_name_the_key(tmp_path, edit, key):
+    from brushmap.scene import load_scene
+
+    text = SEGMENTED.replace(*edit, 1)
+    assert text != SEGMENTED
+    with pytest.raises(SceneError, match=key):
+        load_scene(_write(tmp_path, "bad.toml", text))

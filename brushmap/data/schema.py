@@ -1,49 +1,32 @@
-"""One schema for parameter tables, feature tables, populations and maps.
+"""Validation of parameter tables, feature tables, populations and maps.
 
-Every column of a table and every variable of a map has one entry in
-:data:`FIELDS`: its unit, dtype, valid range and *kind*:
-
-``parameter``
-    a cell parameter (MODEL.md §1); never NaN.
-``derived``
-    computed from the parameters (``brush_modulus_Pa``, ``effective_brush_modulus_Pa``).
-``feature``
-    a measured or simulated channel (MODEL.md §6); NaN means "not available"
-    (a channel the instrument did not record, or a curve that failed QC).
-``truth``
-    ground truth kept beside the features: ``label``, ``is_cancer`` and, in maps,
-    ``true_<name>`` for every parameter and derived quantity. The prefix keeps a
-    classifier from mistaking the truth for a feature.
-``diagnostic``
-    quality numbers of a measurement that are not channels (fit R²).
-``meta``
-    identifiers, positions, QC flags, instrument settings.
-
-Sweep channels (``hf_amplitude_<f>Hz_m``, ``hf_phase_<f>Hz_rad``, see
-:func:`brushmap.scene.sweep_feature_names`) and ``true_<name>`` are recognised by
-pattern (:func:`lookup`).
+The fields themselves — unit, dtype, valid range and kind of every column and map
+variable — are the registry :mod:`brushmap.fields` (re-exported here:
+:data:`FIELDS`, :class:`Field`, :func:`lookup`, …).
 
 Validation (:func:`validate_table`, :func:`validate_map`) raises
 :class:`SchemaError` whose message names the file, the column (variable) and the
 first bad row (pixel), with the number of bad rows. Rows count from 0 (the first
 data row of a CSV file is row 0).
-
-Ranges are wide, "sensible" bounds that catch unit mistakes and corrupt values
-(a force of 1 N or an amplitude of 1 mm from an AFM cantilever is not a
-measurement), not physiological limits. :mod:`brushmap.data.params` reads its
-parameter ranges from here.
 """
 
 from __future__ import annotations
 
-import math
-import re
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass, replace
-from typing import Any
+from collections.abc import Callable
 
 import numpy as np
 import pandas as pd
+
+from ..fields import (  # noqa: F401  (re-exported: the registry's names)
+    CANCER_LABEL,
+    FIELDS,
+    KINDS,
+    TRUTH_PREFIX,
+    Field,
+    feature_names,
+    lookup,
+    parameter_names,
+)
 
 __all__ = [
     "FIELDS",
@@ -57,233 +40,12 @@ __all__ = [
     "validate_table",
 ]
 
-KINDS = ("parameter", "derived", "feature", "truth", "diagnostic", "meta")
-TABLE_KINDS = ("params", "features", "population")
-MAP_KINDS = ("simulated", "measured")
-_INF = math.inf
-
-
 class SchemaError(ValueError):
     """A table or map breaks the schema; the message names the file, column and row."""
 
 
-@dataclass(frozen=True)
-class Field:
-    """One column / map variable: unit, dtype, valid range, kind.
-
-    Parameters
-    ----------
-    name : str
-        MODEL.md §1 name (unit in the name).
-    kind : str
-        One of :data:`KINDS`.
-    unit : str
-        Unit string stored in a map variable's ``units`` attribute (udunits
-        spelling: ``"1"`` for dimensionless numbers, ``""`` for strings).
-    dtype : str
-        ``"float"``, ``"int"`` or ``"str"``.
-    lo, hi : float
-        Valid range ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``).
-    lo_open : bool
-        Exclude ``lo``.
-    nan_ok : bool
-        NaN allowed (missing value).
-    posinf_ok : bool
-        ``+inf`` allowed (e.g. ``critical_brush_strain`` of a single-stage brush).
-    empty_ok : bool
-        Empty string allowed (string fields; e.g. the file of a grid cell without curve).
-    description : str
-        What it is.
-    """
-
-    name: str
-    kind: str
-    unit: str
-    dtype: str = "float"
-    lo: float = -_INF
-    hi: float = _INF
-    lo_open: bool = False
-    nan_ok: bool = False
-    posinf_ok: bool = False
-    empty_ok: bool = False
-    description: str = ""
-
-    def range_text(self) -> str:
-        """The valid values in words, e.g. ``a finite number in (0, 1e+06]``."""
-        if self.dtype == "str":
-            return "a string" if self.empty_ok else "a non-empty string"
-        what = "an integer" if self.dtype == "int" else "a finite number"
-        if self.posinf_ok:
-            what = "a number (or inf)"
-        lo = "-inf" if self.lo == -_INF else f"{self.lo:g}"
-        hi = "inf" if self.hi == _INF else f"{self.hi:g}"
-        extra = " or NaN" if self.nan_ok else ""
-        return f"{what} in {'(' if self.lo_open else '['}{lo}, {hi}]{extra}"
-
-    def bad_mask(self, values: np.ndarray) -> np.ndarray:
-        """Boolean mask of values that break this field's range (numeric fields)."""
-        v = np.asarray(values, dtype=np.float64)
-        nan = np.isnan(v)
-        bad = ~np.isfinite(v) & ~nan
-        if self.posinf_ok:
-            bad &= v != _INF
-        bad |= nan & (not self.nan_ok)
-        with np.errstate(invalid="ignore"):
-            bad |= (v < self.lo) | (v > self.hi) | ((v == self.lo) & self.lo_open)
-            if self.dtype == "int":
-                bad |= np.isfinite(v) & (v != np.round(v))
-        return bad
-
-
-def _p(name: str, unit: str, lo: float, hi: float, lo_open: bool = False, **kw: Any) -> Field:
-    return Field(name, "parameter", unit, "float", lo, hi, lo_open, **kw)
-
-
-def _f(name: str, unit: str, lo: float, hi: float, description: str) -> Field:
-    return Field(name, "feature", unit, "float", lo, hi, nan_ok=True, description=description)
-
-
-_FIELD_LIST: tuple[Field, ...] = (
-    # parameters (MODEL.md §1, §3); order is the order of PARAM_COLUMNS in params.py
-    _p("brush_density_per_m2", "1/m2", 0.0, 1e20, description="brush density C (long brush)"),
-    _p("brush_stiffness_N_per_m", "N/m", 0.0, 1e6, True, description="segmental stiffness k_b"),
-    _p("brush_length_m", "m", 0.0, 1e-4, description="brush length l_b (long brush)"),
-    _p(
-        "brush_stiffness_stage2_N_per_m",
-        "N/m",
-        0.0,
-        1e6,
-        True,
-        description="stage-2 tangent stiffness k_b2 (generic two-stage brush)",
-    ),
-    _p(
-        "critical_brush_strain",
-        "1",
-        0.0,
-        _INF,
-        True,
-        posinf_ok=True,
-        description="critical brush strain eps_c (inf: single stage)",
-    ),
-    _p("short_brush_density_per_m2", "1/m2", 0.0, 1e20, description="short brush density"),
-    _p("short_brush_length_m", "m", 0.0, 1e-4, description="short brush length"),
-    _p("area_ratio", "1", 0.0, 1e6, True, description="area ratio lambda (Eq. 4)"),
-    _p("cell_length_m", "m", 0.0, 1e-2, True, description="intracellular length l_v"),
-    _p("e0_Pa", "Pa", 0.0, 1e12, True, description="SLS relaxed modulus e0 (Eq. 3)"),
-    _p("e1_Pa", "Pa", 0.0, 1e12, description="SLS relaxing modulus e1 (Eq. 3)"),
-    _p("alpha_per_s", "1/s", 0.0, 1e12, True, description="SLS relaxation rate alpha (Eq. 3)"),
-    # derived
-    Field(
-        "brush_modulus_Pa",
-        "derived",
-        "Pa",
-        lo=0.0,
-        description="brush modulus E_b = C k_b l_b, stage 1 (Eq. 1); 0 without brush",
-    ),
-    Field(
-        "effective_brush_modulus_Pa",
-        "derived",
-        "Pa",
-        lo=0.0,
-        posinf_ok=True,
-        description="lambda E_b, stage 1 (Eq. 4); inf without brush (SLS limit)",
-    ),
-    # features (MODEL.md §6)
-    _f("qs_force_N", "N", -1e-3, 1e-3, "quasi-static interaction force at t = T"),
-    _f("relax_force_initial_N", "N", -1e-3, 1e-3, "relaxation force F(0+) (Eq. 17)"),
-    _f("relax_force_final_N", "N", -1e-3, 1e-3, "relaxation force F(inf) (Eq. 17)"),
-    _f("relax_rate_per_s", "1/s", 0.0, 1e9, "relaxation rate beta (Eq. 18)"),
-    _f("hf_amplitude_m", "m", 0.0, 1e-3, "HF spectral peak amplitude of the difference signal"),
-    _f("hf_phase_rad", "rad", -math.pi, math.pi, "phase of the HF peak, a sin(2 pi f t + phi)"),
-    _f("lf_amplitude_m", "m", 0.0, 1e-3, "LF spectral peak amplitude of the difference signal"),
-    _f("peak_interval_Hz", "Hz", -1e6, 1e6, "HF peak frequency minus LF peak frequency"),
-    # truth
-    Field("label", "truth", "", "str", description="class label of the cell"),
-    Field("is_cancer", "truth", "1", "int", 0, 1, description="1 for a cancerous cell, else 0"),
-    # diagnostics of measured curves
-    Field("relax_fit_r2", "diagnostic", "1", hi=1.0, nan_ok=True, description="R2 of Eq. 17 fit"),
-    Field("relax_sls_fit_r2", "diagnostic", "1", hi=1.0, nan_ok=True, description="R2, SLS fit"),
-    # meta
-    Field("cell_id", "meta", "1", "int", 0, 2**63 - 1, description="cell identifier"),
-    Field("x", "meta", "1", "int", -(2**31), 2**31, description="pixel / grid index along x"),
-    Field("y", "meta", "1", "int", -(2**31), 2**31, description="pixel / grid index along y"),
-    Field("x_m", "meta", "m", lo=-1.0, hi=1.0, nan_ok=True, description="stage position x"),
-    Field("y_m", "meta", "m", lo=-1.0, hi=1.0, nan_ok=True, description="stage position y"),
-    Field("qc_flag", "meta", "", "str", description="'ok' or ';'-joined QC reasons"),
-    Field("source_file", "meta", "", "str", empty_ok=True, description="AFM file of the curve"),
-    Field("curve_index", "meta", "1", "int", -1, 2**31, description="curve number in its file"),
-    Field(
-        "spring_constant_N_per_m",
-        "meta",
-        "N/m",
-        lo=0.0,
-        hi=1e3,
-        lo_open=True,
-        nan_ok=True,
-        description="recorded cantilever spring constant",
-    ),
-    Field(
-        "qs_indentation_m",
-        "meta",
-        "m",
-        lo=-1e-2,
-        hi=1e-2,
-        nan_ok=True,
-        description="indentation at which qs_force_N was taken",
-    ),
-    Field(
-        "contact_height_m",
-        "meta",
-        "m",
-        lo=-1.0,
-        hi=1.0,
-        nan_ok=True,
-        description="piezo height at the contact point",
-    ),
-)
-
-#: Every named column / variable of the schema.
-FIELDS: dict[str, Field] = {f.name: f for f in _FIELD_LIST}
-
-#: Truth prefix of parameter / derived variables in maps.
-TRUTH_PREFIX = "true_"
-_SWEEP = re.compile(r"^hf_(amplitude|phase)_([0-9]+(?:p[0-9]+)?(?:e[-+]?[0-9]+)?)Hz_(m|rad)$")
-#: Strings (``label``) that count as the cancerous class.
-CANCER_LABEL = "cancer"
-
-
-def lookup(name: str) -> Field | None:
-    """The schema entry of ``name`` (with sweep and ``true_`` patterns), or None."""
-    f = FIELDS.get(name)
-    if f is not None:
-        return f
-    m = _SWEEP.match(name)
-    if m:
-        kind, _, unit = m.groups()
-        base = FIELDS["hf_amplitude_m" if kind == "amplitude" else "hf_phase_rad"]
-        if (kind == "amplitude") == (unit == "m"):
-            return replace(base, name=name)
-        return None
-    if name.startswith(TRUTH_PREFIX):
-        base = FIELDS.get(name[len(TRUTH_PREFIX) :])
-        if base is not None and base.kind in ("parameter", "derived"):
-            return replace(base, name=name, kind="truth", description="true " + base.description)
-    return None
-
-
-def parameter_names() -> tuple[str, ...]:
-    """The parameter columns, in schema order."""
-    return tuple(f.name for f in _FIELD_LIST if f.kind == "parameter")
-
-
-def feature_names(names: Iterable[str]) -> list[str]:
-    """The names among ``names`` that are features (channels), in the given order."""
-    out = []
-    for n in names:
-        f = lookup(str(n))
-        if f is not None and f.kind == "feature":
-            out.append(str(n))
-    return out
+TABLE_KINDS = ("params", "features", "population")
+MAP_KINDS = ("simulated", "measured")
 
 
 # --------------------------------------------------------------------------- checks
