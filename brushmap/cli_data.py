@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 from .cli import CLIError, add_common, add_scheduler, progress, scheduler_runner
@@ -113,16 +114,6 @@ def cmd_simulate_map(args: argparse.Namespace) -> int:
     return 0
 
 
-def _scene_qs_indentation_m(scene) -> float | None:
-    """The scene's indentation for ``qs_force_N`` of measured curves, if it sets one.
-
-    Read from the scene's ``[measured] qs_indentation_m`` (None: end of approach).
-    """
-    measured = getattr(scene, "measured", None)
-    value = getattr(measured, "qs_indentation_m", None)
-    return None if value is None else float(value)
-
-
 def cmd_read(args: argparse.Namespace) -> int:
     """``brushmap read``: featurise real AFM files into a measured map (NetCDF)."""
     from .data.io import write_netcdf
@@ -130,23 +121,36 @@ def cmd_read(args: argparse.Namespace) -> int:
     from .data.schema import validate_map
 
     _check_out(args.out, (".nc",))
-    qs_m = None
     scene = None
     if args.scene is not None:
         from .scene import load_scene
 
         scene = load_scene(args.scene)
-        qs_m = _scene_qs_indentation_m(scene)
+    qs_m = None
     if args.qs_indentation_nm is not None:
         v = args.qs_indentation_nm
         if not (math.isfinite(v) and v > 0):
             raise CLIError(f"--qs-indentation-nm {v}: expected a positive, finite indentation")
         qs_m = v * 1e-9
-    ds = read_measured_map([Path(f) for f in args.files], qs_indentation_m=qs_m)
+    ds = read_measured_map([Path(f) for f in args.files], qs_indentation_m=qs_m, scene=scene)
     if scene is not None:
         from .scene import scene_to_toml
 
         ds.attrs["scene"] = scene_to_toml(scene)
+    if not args.quiet:
+        for note in filter(None, ds.attrs.get("undefined_channels", "").split("; ")):
+            print(f"note: not defined: {note}", file=sys.stderr)
+        flags = ds["qc_flag"].values.ravel()
+        bad = [str(f) for f in flags if str(f) != "ok"]
+        if bad:
+            from collections import Counter
+
+            counts = Counter(r for f in bad for r in f.split(";"))
+            print(
+                f"note: {len(bad)} of {flags.size} curves flagged: "
+                + ", ".join(f"{k} ({n})" for k, n in counts.most_common()),
+                file=sys.stderr,
+            )
     validate_map(ds, args.out)
     write_netcdf(ds, args.out)
     _log(args, scene, list(args.files))
@@ -198,21 +202,25 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="measured map from real AFM files (NetCDF)",
         description="Read AFM files with afmformats (JPK force maps, single curves, QI "
         "data, stress relaxation, creep compliance) and featurise every curve: "
-        "qs_force_N, and for relaxation holds relax_force_initial_N, relax_force_final_N, "
-        "relax_rate_per_s (Eq. 17 fit, with R² against a plain SLS fit). A curve that "
-        "cannot be processed gets NaN features and a qc_flag saying why.",
+        "qs_force_N at the scene's indentation (never at the trigger setpoint), and for "
+        "relaxation holds relax_force_initial_N, relax_force_final_N, relax_rate_per_s "
+        "(Eq. 17 fit). Channels that cannot be defined are named with the reason. A curve "
+        "that cannot be processed gets NaN features and a qc_flag saying why; a curve "
+        "with its contact at the start of the approach is flagged contact_at_start.",
     )
     p.add_argument("files", nargs="+", metavar="FILE", help="AFM file(s)")
     p.add_argument("--out", required=True, help="output NetCDF (.nc)")
     p.add_argument(
         "--qs-indentation-nm",
         type=float,
-        help="take qs_force_N at this indentation in nm (default: end of approach)",
+        help="take qs_force_N at this indentation in nm (default: the scene's [measured] "
+        "qs_indentation_m; never the end of the approach, which is the trigger setpoint)",
     )
     p.add_argument(
         "--scene",
-        help="scene stored with the map (its indentation setting, once the scene schema "
-        "has one, is used unless --qs-indentation-nm is given)",
+        help="the scene of this measurement (brushmap scene FILE --out SCENE.toml): its "
+        "[measured] qs_indentation_m is used unless --qs-indentation-nm is given, and the "
+        "files are checked against it (spring constant, kind of pause)",
     )
     add_common(p)
     p.set_defaults(func=cmd_read)

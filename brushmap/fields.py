@@ -230,6 +230,25 @@ _FIELD_LIST: tuple[Field, ...] = (
         description="indentation at which qs_force_N was taken",
     ),
     Field(
+        "max_indentation_m",
+        "meta",
+        "m",
+        lo=-1e-2,
+        hi=1e-2,
+        nan_ok=True,
+        description="largest deflection-corrected indentation of the approach",
+    ),
+    Field(
+        "approach_end_force_N",
+        "diagnostic",
+        "N",
+        lo=-1e-3,
+        hi=1e-3,
+        nan_ok=True,
+        description="force at the end of the approach: the trigger setpoint of a triggered "
+        "curve, the same for every curve by construction (not a channel, MODEL.md §9)",
+    ),
+    Field(
         "contact_height_m",
         "meta",
         "m",

@@ -97,7 +97,8 @@ def test_base_scene_overrides_single_keys(tmp_path):
     normal = {q.label: q for q in s.populations}["normal"]
     assert normal.params["brush_length_m"].median == 2.0e-6
     # the class's other parameters are the base's (tables merge key by key)
-    assert normal.params["e0_Pa"] == {q.label: q for q in base.populations}["normal"].params["e0_Pa"]
+    base_normal = {q.label: q for q in base.populations}["normal"]
+    assert normal.params["e0_Pa"] == base_normal.params["e0_Pa"]
     # chained bases resolve relative to the file; a cycle is an error naming the key
     q = _write(tmp_path, "child.toml", 'base = "mine.toml"\n[noise]\nrelative = 0.05\n')
     c = load_scene(q)

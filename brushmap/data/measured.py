@@ -22,10 +22,20 @@ Layout (decision)
 
 Channels
 --------
-* ``qs_force_N``: baseline-corrected force at the end of the approach (the largest
-  indentation; the quasi-static force "at t = T" of MODEL.md section 6), or, with
-  ``qs_indentation_m``, where the deflection-corrected indentation first reaches
-  that value.
+* ``qs_force_N``: baseline-corrected force where the deflection-corrected indentation
+  first reaches the scene's ``[measured] qs_indentation_m`` (or ``qs_indentation_m``).
+  **Never at the end of the approach** (Decision, MODEL.md §9): a triggered approach
+  ends at the instrument's setpoint, the same force for every curve by construction,
+  which carries no information about the cell. Without an indentation the channel is
+  not defined: the map lists it in the attribute ``undefined_channels`` with the
+  reason, and keeps the end-of-approach force as the diagnostic
+  ``approach_end_force_N`` (and the largest indentation as ``max_indentation_m``)
+  so the user can choose one. A curve that does not reach the indentation is flagged
+  ``indentation_not_reached``.
+* A curve whose contact point lies at the very start of the approach (no free
+  baseline before contact, e.g. ``fmt-jpk-sr_cell1-0008``) keeps its channels, flagged
+  ``contact_at_start``: its baseline, contact point and indentation are not measured
+  but extrapolated.
 * Stress-relaxation curves (constant-height hold): ``relax_force_initial_N``
   (``F(0+)`` of the hold), ``relax_force_final_N`` (``F(inf)``), ``relax_rate_per_s``
   (``beta``), from the Eq. 17-18 closed form; plus the diagnostics ``relax_fit_r2``
@@ -45,8 +55,10 @@ detection failure.
 
 A curve that cannot be featurised keeps NaN features and says why in ``qc_flag``
 (``"ok"`` or ``;``-joined reasons: ``no_contact``, ``too_few_points``,
-``no_hold_segment``, ``fit_failed``, ``indentation_not_reached``, ``missing``). A file
-that cannot be read raises :class:`MeasuredFileError` naming the file.
+``no_hold_segment``, ``fit_failed``, ``indentation_not_reached``, ``contact_at_start``,
+``missing``). A file that cannot be read, a curve without a usable spring constant, or a
+file that contradicts the scene it is read with raises :class:`MeasuredFileError`
+naming the file, the curve and the key.
 """
 
 from __future__ import annotations
@@ -83,7 +95,12 @@ _DIAGNOSTICS = {"relax_fit_r2": "1", "relax_sls_fit_r2": "1"}
 _PIXEL_META = {
     "qs_indentation_m": "m",
     "contact_height_m": "m",
+    "max_indentation_m": "m",
+    "approach_end_force_N": "N",
 }
+#: Contact within this share of the approach (from its far end) counts as "at the start":
+#: less than that of free baseline was recorded before contact.
+CONTACT_AT_START_FRACTION = 0.05
 
 
 class MeasuredFileError(ValueError):
@@ -140,11 +157,17 @@ def _read_curve(path: Path, data) -> Curve:
         )
     meta = data.metadata
     gx, gy = _meta(meta, "grid index x"), _meta(meta, "grid index y")
+    k = float(_meta(meta, "spring constant", np.nan))
+    if not (np.isfinite(k) and k > 0):
+        raise MeasuredFileError(
+            f"{path}: curve {data.enum}: key 'spring constant' = {k!r}; expected a positive "
+            "spring constant in N/m (deflection cannot be converted to force without it)"
+        )
     return Curve(
         path=path,
         index=int(data.enum),
         modality=str(data.modality),
-        spring_constant=float(_meta(meta, "spring constant", np.nan)),
+        spring_constant=k,
         position=(
             float(_meta(meta, "position x", np.nan)),
             float(_meta(meta, "position y", np.nan)),
@@ -219,7 +242,8 @@ def featurise_curve(curve: Curve, qs_indentation_m: float | None = None) -> Curv
     curve : Curve
         As returned by :func:`load_curves`.
     qs_indentation_m : float, optional
-        Indentation [m] at which ``qs_force_N`` is taken; default: end of approach.
+        Indentation [m] at which ``qs_force_N`` is taken; ``None``: the channel is not
+        defined (never the end-of-approach force, see the module docstring).
 
     Returns
     -------
@@ -248,12 +272,15 @@ def featurise_curve(curve: Curve, qs_indentation_m: float | None = None) -> Curv
     if appr.sum() - ic < 3:
         out.flags.append("too_few_points")
         return out
+    if ic <= max(i_fit, int(CONTACT_AT_START_FRACTION * h.size)):
+        # contact inside the baseline window or in the first few % of the approach:
+        # no free part of the approach was recorded before contact
+        out.flags.append("contact_at_start")
     delta = ac.indentation(h, fc, ic, curve.spring_constant)
     out.values["contact_height_m"] = float(h[ic])
-    if qs_indentation_m is None:
-        out.values["qs_force_N"] = float(fc[-1])
-        out.values["qs_indentation_m"] = float(delta[-1])
-    else:
+    out.values["max_indentation_m"] = float(np.max(delta[ic:]))
+    out.values["approach_end_force_N"] = float(fc[-1])
+    if qs_indentation_m is not None:
         out.values["qs_force_N"] = ac.force_at_indentation(delta[ic:], fc[ic:], qs_indentation_m)
         out.values["qs_indentation_m"] = float(qs_indentation_m)
         if not np.isfinite(out.values["qs_force_N"]):
@@ -313,8 +340,45 @@ def _version() -> str:
     return str(getattr(importlib.import_module("brushmap"), "__version__", "0.1.0"))
 
 
+def check_scene_matches(curves: list[Curve], scene) -> None:
+    """Refuse a scene that contradicts the file it is read with (MODEL.md §9).
+
+    Checked where both say something: the spring constant (``[cantilever]
+    spring_constant_N_per_m``, 1 %), and for a segmented scene the kind of pause
+    (a constant-height pause needs stress-relaxation curves, a constant-force pause
+    creep curves, no pause force-distance curves).
+
+    Raises
+    ------
+    MeasuredFileError
+        Naming the file, the curve and the scene key.
+    """
+    k_scene = scene.cantilever.spring_constant_N_per_m
+    pauses = [sg for sg in scene.protocol.segments if sg.type == "pause"]
+    want = (
+        None
+        if scene.protocol.kind != "segmented"
+        else {
+            (): "force-distance",
+            ("constant-height",): "stress-relaxation",
+            ("constant-force",): "creep-compliance",
+        }.get(tuple(sg.mode for sg in pauses[:1]))
+    )
+    for c in curves:
+        if k_scene is not None and abs(c.spring_constant / k_scene - 1) > 0.01:
+            raise MeasuredFileError(
+                f"{c.path}: curve {c.index}: spring constant {c.spring_constant:.6g} N/m "
+                f"contradicts the scene's [cantilever.spring_constant_N_per_m] = {k_scene:.6g}"
+            )
+        if want is not None and c.modality != want:
+            raise MeasuredFileError(
+                f"{c.path}: curve {c.index}: a {c.modality} curve contradicts the scene's "
+                f"[protocol.segment] (its pause makes it a {want} protocol)"
+            )
+
+
 def read_measured_map(
-    paths: Sequence[Path], *, qs_indentation_m: float | None = None
+    paths: Sequence[Path], *, qs_indentation_m: float | None = None, scene=None
 ) -> xr.Dataset:
     """Read AFM files and featurise every curve into a measured map.
 
@@ -324,8 +388,12 @@ def read_measured_map(
         One force map / QI file, or one or more single-curve files (see the module
         docstring for the layout).
     qs_indentation_m : float, optional
-        Indentation [m] (> 0) at which ``qs_force_N`` is taken; default: the end of
-        the approach.
+        Indentation [m] (> 0) at which ``qs_force_N`` is taken; default: the scene's
+        ``[measured] qs_indentation_m``. Without either, ``qs_force_N`` is not defined
+        (listed in the attribute ``undefined_channels`` with the reason).
+    scene : Scene, optional
+        The scene of this measurement (``brushmap scene``); checked against the files
+        (:func:`check_scene_matches`).
 
     Returns
     -------
@@ -353,6 +421,10 @@ def read_measured_map(
             f"qs_indentation_m must be a positive finite length in m, got {qs_indentation_m!r}"
         )
     curves = [c for p in paths for c in load_curves(p)]
+    if scene is not None:
+        check_scene_matches(curves, scene)
+        if qs_indentation_m is None:
+            qs_indentation_m = scene.measured.qs_indentation_m
     feats = [featurise_curve(c, qs_indentation_m) for c in curves]
     has_hold = any(f.has_hold for f in feats)
     for f in feats:
@@ -367,7 +439,22 @@ def read_measured_map(
         arr[iy, ix] = values
         return arr
 
-    features = ["qs_force_N", *(_RELAX if has_hold else ())]
+    features = [
+        *(["qs_force_N"] if qs_indentation_m is not None else []),
+        *(_RELAX if has_hold else ()),
+    ]
+    undefined = {}
+    if qs_indentation_m is None:
+        ends = [f.values.get("approach_end_force_N", np.nan) for f in feats]
+        undefined["qs_force_N"] = (
+            "no indentation to read it at (give --scene with [measured] qs_indentation_m, or "
+            "--qs-indentation-nm); the end-of-approach force is the trigger setpoint "
+            f"({np.nanmedian(ends) if np.isfinite(ends).any() else float('nan'):.3g} N here), "
+            "the same for every curve by construction, kept as approach_end_force_N"
+        )
+    if not has_hold:
+        undefined["relax_*"] = "no constant-height hold in these curves"
+    undefined["hf_*"] = "no modulation segments in these curves"
     float_vars = {**{n: _FEATURE_UNITS[n] for n in features}, **(_DIAGNOSTICS if has_hold else {})}
     float_vars.update(_PIXEL_META)
     data_vars: dict[str, xr.Variable] = {}
@@ -400,9 +487,7 @@ def read_measured_map(
             {"units": "m"},
         ),
     }
-    qs_ref = (
-        "end of approach" if qs_indentation_m is None else f"indentation {qs_indentation_m!r} m"
-    )
+    qs_ref = "undefined" if qs_indentation_m is None else f"indentation {qs_indentation_m!r} m"
     attrs = {
         "kind": "measured",
         "channels": ",".join(features),
@@ -410,5 +495,6 @@ def read_measured_map(
         "brushmap_version": _version(),
         "qs_force_reference": qs_ref,
         "contact_point_method": "Hertz (exponent 1.5) fit with free contact height",
+        "undefined_channels": "; ".join(f"{k}: {v}" for k, v in undefined.items()),
     }
     return xr.Dataset(data_vars, coords=coords, attrs=attrs)

@@ -123,7 +123,7 @@ def test_simulate_map_bad_outputs(tmp_path: Path, capsys) -> None:
 def test_read_force_map(tmp_path: Path) -> None:
     _need(MAP)
     out = tmp_path / "measured.nc"
-    assert main(["read", str(MAP), "--out", str(out)]) == 0
+    assert main(["read", str(MAP), "--out", str(out), "--qs-indentation-nm", "100"]) == 0
     ds = read_netcdf(out)
     assert ds.sizes == {"y": 2, "x": 2}
     f = ds["qs_force_N"].values
@@ -143,7 +143,8 @@ def test_read_with_indentation_and_scene(tmp_path: Path) -> None:
     assert main(argv) == 0
     a, e = read_netcdf(at), read_netcdf(end)
     assert np.allclose(a["qs_indentation_m"].values, 100e-9)
-    assert (a["qs_force_N"].values < e["qs_force_N"].values).all()  # less indented, less force
+    assert "qs_force_N" not in e  # no indentation: not defined (never the trigger setpoint)
+    assert (a["qs_force_N"].values < e["approach_end_force_N"].values).all()
     assert 'name = "cervical"' in a.attrs["scene"]
 
 
@@ -154,7 +155,7 @@ def test_read_relaxation_and_bad_curve_together(tmp_path: Path) -> None:
     ds = read_netcdf(out)
     assert ds.sizes == {"y": 1, "x": 2}
     assert np.isfinite(ds["relax_rate_per_s"].values[0, 0])
-    assert ds["qc_flag"].values[0, 0] == "ok"
+    assert ds["qc_flag"].values[0, 0] == "contact_at_start"
     bad_flag = ds["qc_flag"].values[0, 1]
     assert bad_flag != "ok" and np.isnan(ds["relax_rate_per_s"].values[0, 1])
 

@@ -8,6 +8,7 @@ relaxation data from a time-stepped spring-dashpot network (not from the closed 
 
 from __future__ import annotations
 
+import re
 import zipfile
 from pathlib import Path
 
@@ -35,13 +36,13 @@ def _need(*paths: Path) -> None:
 @pytest.fixture(scope="module")
 def map_ds() -> xr.Dataset:
     _need(MAP)
-    return read_measured_map([MAP])
+    return read_measured_map([MAP], qs_indentation_m=100e-9)
 
 
 @pytest.fixture(scope="module")
 def sr_ds() -> xr.Dataset:
     _need(SR)
-    return read_measured_map([SR])
+    return read_measured_map([SR], qs_indentation_m=1e-6)
 
 
 def _properties(text: str) -> dict[str, str]:
@@ -100,6 +101,10 @@ def test_map_gives_four_finite_forces_in_plausible_range(map_ds: xr.Dataset) -> 
     assert map_ds["qs_force_N"].dtype == np.float64 and map_ds["qs_force_N"].attrs["units"] == "N"
     assert np.isfinite(f).all()
     assert ((f > 10e-12) & (f < 100e-9)).all(), f
+    # read at 100 nm, below the 2 nN trigger setpoint where every approach ends
+    end = map_ds["approach_end_force_N"].values
+    assert (f < 0.5 * end).all() and np.ptp(end) / np.median(end) < 0.05
+    assert np.allclose(map_ds["qs_indentation_m"].values, 100e-9)
     assert (map_ds["qc_flag"].values == "ok").all()
     # The extracted map keeps the instrument's grid indices 0 and 9.
     assert list(map_ds["x"].values) == [0, 9] and list(map_ds["y"].values) == [0, 9]
@@ -124,10 +129,12 @@ def test_map_force_equals_spring_constant_times_raw_deflection(map_ds: xr.Datase
         k = float(map_ds["spring_constant_N_per_m"].values[pix][0])
         assert k == pytest.approx(r["spring_constant"], rel=1e-12)
         d = r["deflection_m"]
-        # Independent estimate: end deflection above the median of the far half.
-        qs_indep = k * (d[-1] - np.median(d[: d.size // 2]))
-        qs = float(map_ds["qs_force_N"].values[pix][0])
-        assert qs == pytest.approx(qs_indep, rel=0.02, abs=30e-12)
+        # Independent estimate: end deflection above the median of the far half: the
+        # end-of-approach force is k·deflection at the trigger (a diagnostic, not a channel)
+        end_indep = k * (d[-1] - np.median(d[: d.size // 2]))
+        end = float(map_ds["approach_end_force_N"].values[pix][0])
+        assert end == pytest.approx(end_indep, rel=0.02, abs=30e-12)
+        assert end == pytest.approx(2e-9, rel=0.05)  # the header's setpoint
 
 
 def test_relaxation_file_gives_finite_decay(sr_ds: xr.Dataset) -> None:
@@ -135,6 +142,8 @@ def test_relaxation_file_gives_finite_decay(sr_ds: xr.Dataset) -> None:
 
     assert sr_ds.sizes == {"y": 1, "x": 1}
     channels = sr_ds.attrs["channels"].split(",")
+    # all six oocyte curves touch the cell from the first samples of the approach
+    assert str(sr_ds["qc_flag"].values[0, 0]) == "contact_at_start"
     assert channels == [
         "qs_force_N",
         "relax_force_initial_N",
@@ -144,7 +153,6 @@ def test_relaxation_file_gives_finite_decay(sr_ds: xr.Dataset) -> None:
     px = sr_ds.isel(y=0, x=0)
     f0, finf = float(px["relax_force_initial_N"]), float(px["relax_force_final_N"])
     rate, r2 = float(px["relax_rate_per_s"]), float(px["relax_fit_r2"])
-    assert str(px["qc_flag"].values) == "ok"
     assert np.isfinite([f0, finf, rate, r2]).all()
     assert rate > 0 and f0 > finf > 0
     assert 0.9 < r2 <= 1.0
@@ -155,14 +163,16 @@ def test_relaxation_file_gives_finite_decay(sr_ds: xr.Dataset) -> None:
     seg, force = np.asarray(d["segment"]), np.asarray(d["force"])
     base = force[seg == 0].mean()
     hold = force[seg == 2] - base
-    assert float(px["qs_force_N"]) == pytest.approx(force[seg == 1][-1] - base, rel=1e-9)
+    end = float(px["approach_end_force_N"])
+    assert end == pytest.approx(force[seg == 1][-1] - base, rel=1e-9)
+    assert 0 < float(px["qs_force_N"]) < end
     assert finf == pytest.approx(hold[-hold.size // 10 :].mean(), rel=0.1)
     assert hold[-1] < f0 <= hold[0]
 
 
 def test_bad_curve_is_flagged_not_crashing() -> None:
     _need(BAD)
-    ds = read_measured_map([BAD])
+    ds = read_measured_map([BAD], qs_indentation_m=100e-9)
     flag = str(ds["qc_flag"].values[0, 0])
     assert flag == "no_contact"
     assert np.isnan(ds["qs_force_N"].values[0, 0])
@@ -171,17 +181,21 @@ def test_bad_curve_is_flagged_not_crashing() -> None:
 
 def test_several_files_make_one_row_and_flag_missing_hold() -> None:
     _need(SR, SPOT, BAD)
-    ds = read_measured_map([SPOT, SR, BAD])
+    ds = read_measured_map([SPOT, SR, BAD], qs_indentation_m=100e-9)
     assert ds.sizes == {"y": 1, "x": 3}
     assert list(ds["source_file"].values[0]) == [str(SPOT), str(SR), str(BAD)]
-    assert list(ds["qc_flag"].values[0]) == ["no_hold_segment", "ok", "no_contact;no_hold_segment"]
+    assert list(ds["qc_flag"].values[0]) == [
+        "no_hold_segment",
+        "contact_at_start",
+        "no_contact;no_hold_segment",
+    ]
     assert np.isfinite(ds["qs_force_N"].values[0, :2]).all()
     assert np.isnan(ds["relax_rate_per_s"].values[0, [0, 2]]).all()
 
 
 def test_force_at_set_indentation_is_monotone_and_below_end_force() -> None:
     _need(SPOT)
-    f_end = float(read_measured_map([SPOT])["qs_force_N"].values[0, 0])
+    f_end = float(read_measured_map([SPOT])["approach_end_force_N"].values[0, 0])
     f_50 = float(read_measured_map([SPOT], qs_indentation_m=50e-9)["qs_force_N"].values[0, 0])
     f_100 = float(read_measured_map([SPOT], qs_indentation_m=100e-9)["qs_force_N"].values[0, 0])
     assert 0 < f_50 < f_100 < f_end
@@ -332,3 +346,47 @@ def test_contact_point_of_a_synthetic_hertz_curve() -> None:
     noisy = f + np.random.default_rng(5).normal(0, 5e-12, h.size)
     i = ac.contact_point_index(h, noisy, k, i_start=1000)
     assert abs(h[i] - h_c) < 10e-9
+
+
+def test_without_an_indentation_qs_force_is_not_defined_and_says_why() -> None:
+    """Issue 13 §2: never the trigger setpoint; the map names what it could not define."""
+    _need(MAP)
+    ds = read_measured_map([MAP])
+    assert "qs_force_N" not in ds and ds.attrs["channels"] == ""
+    why = ds.attrs["undefined_channels"]
+    assert "qs_force_N" in why and "trigger setpoint" in why
+    assert re.search(r"\(1\.9\de-09 N here\)", why), why
+    assert np.isfinite(ds["approach_end_force_N"].values).all()
+
+
+def test_scene_that_contradicts_its_file_is_refused(tmp_path: Path) -> None:
+    from brushmap.scene import load_scene
+
+    _need(MAP)
+    p = tmp_path / "wrong.toml"
+    p.write_text('base = "cervical"\n[cantilever]\nspring_constant_N_per_m = 0.03\n')
+    with pytest.raises(MeasuredFileError, match=r"curve 0.*spring_constant_N_per_m"):
+        read_measured_map([MAP], scene=load_scene(p))
+
+
+def test_zero_spring_constant_is_refused_naming_file_curve_and_key(tmp_path: Path) -> None:
+    """A curve without a spring constant cannot give a force (issue 13 'bad input')."""
+    import zipfile
+
+    _need(SPOT)
+    bad = tmp_path / "k0.jpk-force"
+    with zipfile.ZipFile(SPOT) as zin, zipfile.ZipFile(bad, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename.endswith("header.properties"):
+                text = data.decode("latin-1")
+                lines = [
+                    (ln.split("=")[0] + "=0.0")
+                    if ln.split("=")[0].endswith("conversion.force.scaling.multiplier")
+                    else ln
+                    for ln in text.splitlines()
+                ]
+                data = "\n".join(lines).encode("latin-1")
+            zout.writestr(item, data)
+    with pytest.raises(MeasuredFileError, match=r"k0\.jpk-force.*curve 0.*spring constant"):
+        read_measured_map([bad])
