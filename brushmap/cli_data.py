@@ -157,6 +157,36 @@ def cmd_read(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_scene(args: argparse.Namespace) -> int:
+    """``brushmap scene``: a scene whose instrument and protocol come from AFM files."""
+    from .data.io import write_text
+    from .data.measured_scene import derive_scene
+
+    _check_out(args.out, (".toml",))
+    if args.tip_radius_m is not None and args.contact_area_m2 is not None:
+        raise CLIError("--tip-radius-m and --contact-area-m2: give one of them, not both")
+    derived = derive_scene(
+        [Path(f) for f in args.files],
+        base=args.base,
+        tip_radius_m=args.tip_radius_m,
+        contact_area_m2=args.contact_area_m2,
+        cell_length_m=args.cell_length_m,
+        qs_indentation_m=args.qs_indentation_m,
+        name=args.name,
+        base_dir=Path(args.out).resolve().parent,
+    )
+    write_text(derived.toml, args.out)
+    if not args.quiet:
+        sc = derived.scene
+        print(
+            f"wrote {args.out}: {sc.protocol.kind} protocol of {len(sc.protocol.segments)} "
+            f"segment(s), channels {', '.join(sc.features)}, qs_force_N at "
+            f"{sc.measured.qs_indentation_m:g} m",
+            file=sys.stderr,
+        )
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the data commands to the ``brushmap`` parser."""
     routes = ("steady", "exact", "reference")
@@ -224,3 +254,36 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_common(p)
     p.set_defaults(func=cmd_read)
+
+    register_scene(sub)
+
+
+def register_scene(sub: argparse._SubParsersAction) -> None:
+    """Add ``brushmap scene``."""
+    p = sub.add_parser(
+        "scene",
+        help="a scene from AFM files (instrument and protocol of the measurement)",
+        description="Write a scene TOML whose instrument and protocol come from the AFM "
+        "file(s): spring constant, approach speed and sample rate, trigger setpoint, hold "
+        "(duration; constant height or constant force), and the indentation at which "
+        "qs_force_N is read. What the files do not hold (tip geometry -> contact area, "
+        "lambda, l_v, populations, priors, noise) comes from the options or from the base "
+        "scene; every value's origin is written beside it as a comment. Use it with "
+        "`brushmap read FILE --scene SCENE.toml` and `brushmap features --scene SCENE.toml`.",
+    )
+    p.add_argument("files", nargs="+", metavar="FILE", help="AFM file(s) of one measurement")
+    p.add_argument("--out", required=True, help="output scene (.toml)")
+    p.add_argument("--base", default="cervical", help="base scene (built-in name or TOML)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--tip-radius-m", type=float, help="spherical tip radius R [m]: S = pi R delta*")
+    g.add_argument("--contact-area-m2", type=float, help="tip-cell contact area S [m^2]")
+    p.add_argument("--cell-length-m", type=float, help="intracellular length l_v [m]")
+    p.add_argument(
+        "--qs-indentation-m",
+        type=float,
+        help="indentation delta* [m] at which qs_force_N is read (default: half the "
+        "smallest largest indentation of the curves)",
+    )
+    p.add_argument("--name", help="scene name (default: the first file's name)")
+    add_common(p)
+    p.set_defaults(func=cmd_scene)

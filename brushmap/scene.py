@@ -35,6 +35,7 @@ __all__ = [
     "Solver",
     "sweep_feature_names",
     "load_scene",
+    "loads_scene",
     "scene_to_toml",
 ]
 
@@ -749,9 +750,26 @@ def _resolve_base(data: dict, src: str, seen: tuple[str, ...]) -> dict:
         raise _err(src, "base", f"= {base!r} makes a cycle ({' -> '.join((*seen, bsrc))})")
     bdata = _resolve_base(bdata, bsrc, (*seen, bsrc))
     child = {k: v for k, v in data.items() if k != "base"}
-    merged = merge_scene_dicts({k: v for k, v in bdata.items() if k not in ("name",)}, child)
+    inherited = {k: v for k, v in bdata.items() if k not in ("name",)}
+    kind = (
+        child.get("protocol", {}).get("kind") if isinstance(child.get("protocol"), dict) else None
+    )
+    if kind is not None and kind != inherited.get("protocol", {}).get("kind", "force-clamp"):
+        # a protocol of another kind replaces the base's (its keys would not apply)
+        inherited.pop("protocol", None)
+        inherited.pop("channels", None)
+    merged = merge_scene_dicts(inherited, child)
     merged.setdefault("name", Path(src).stem)
     return merged
+
+
+def loads_scene(text: str, src: str) -> Scene:
+    """A scene from TOML text that will live at ``src`` (its ``base`` resolves from there)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(f"{src}: not valid TOML ({e})") from None
+    return scene_from_dict(_resolve_base(data, src, (src,)), src)
 
 
 def load_scene(name_or_path: str | Path) -> Scene:

@@ -1,0 +1,331 @@
+"""A scene from a measurement: the instrument and protocol of AFM files (MODEL.md §9).
+
+:func:`derive_scene` reads one or more AFM files and writes a scene whose instrument
+and protocol come from the files, so that the forward model simulates *that*
+measurement, and whose remaining parts (tip geometry → contact area S, λ, l_v,
+populations, priors, noise) come from the command-line options or from a base scene.
+The TOML it writes says in a comment, for every value, where it came from.
+
+What comes from the file (decisions)
+------------------------------------
+* ``[cantilever] spring_constant_N_per_m``: the curves' recorded spring constant (all
+  curves of one scene must share it within 1 %: one cantilever). The beam keeps the
+  base scene's length, thickness and material and takes the width that gives this
+  k_c (:class:`brushmap.scene.Cantilever`): the files hold no resonance frequency.
+* ``[[protocol.segment]]`` ``approach``: ``velocity_m_per_s`` from the slope of the
+  recorded (measured, not piezo) height over the approach, ``sample_rate_Hz`` from the
+  recorded time stamps (afmformats' ``rate approach`` metadata disagrees between curves
+  of one recording); it ends at ``setpoint_N`` (the recorded
+  trigger setpoint) when the file has one, else after ``duration_s`` = the median time
+  from the contact point to the end of the approach.
+* A hold after the approach: a stress-relaxation curve holds the height
+  (``mode = "constant-height"``), a creep-compliance curve the force
+  (``"constant-force"``); ``duration_s`` and ``sample_rate_Hz`` are those of the
+  recorded hold.
+* ``[measured] qs_indentation_m``: half the smallest largest-indentation among the
+  curves that have a contact point (rounded to two significant digits), so that every
+  curve reaches it well before its end; ``--qs-indentation-m`` overrides it. The
+  quasi-static force is read there, never at the trigger setpoint (MODEL.md §9).
+
+What comes from the options or the base
+---------------------------------------
+* ``--contact-area-m2 S`` sets S; ``--tip-radius-m R`` sets S = π R δ*, the contact
+  area of a sphere of radius R at the read indentation δ* (Hertz: contact radius
+  a = √(R δ)). Without either, the base scene's S (the paper's π (300 nm)²) — the file
+  holds no tip geometry, and the comment says so.
+* ``--cell-length-m`` sets l_v (``[cell] cell_length_m``); λ, the populations, the
+  noise model and the solver come from ``--base`` (default ``cervical``) through the
+  scene's ``base`` key, so the derived file overrides only what the measurement says.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..scene import BUILTIN_SCENES, Scene, SceneError, load_scene, loads_scene
+from .measured import Curve, MeasuredFileError, featurise_curve, load_curves
+
+__all__ = ["DerivedScene", "derive_scene"]
+
+
+@dataclass(frozen=True)
+class DerivedScene:
+    """The scene derived from files: its TOML text (with provenance comments) and the
+    validated :class:`~brushmap.scene.Scene`."""
+
+    toml: str
+    scene: Scene
+
+
+def _sig2(x: float) -> float:
+    """``x`` rounded to two significant digits."""
+    if x == 0 or not math.isfinite(x):
+        return x
+    return float(f"{x:.2g}")
+
+
+def _fmt(v) -> str:
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    return repr(float(f"{float(v):.10g}"))  # 10 digits: no float noise of the recording
+
+
+def _line(key: str, value, why: str) -> str:
+    return f"{key} = {_fmt(value)}  # {why}"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _metadata(path: Path) -> list[dict]:
+    """afmformats metadata of every curve of one file (same order as load_curves)."""
+    import afmformats
+
+    return [dict(d.metadata) for d in afmformats.load_data(path)]
+
+
+def _common(values: list[float], what: str, key: str, paths: Sequence[Path], tol=0.01) -> float:
+    arr = np.asarray(values, dtype=float)
+    med = float(np.median(arr))
+    if not np.all(np.isfinite(arr)) or np.any(np.abs(arr / med - 1) > tol):
+        i = int(np.argmax(~np.isfinite(arr) | (np.abs(arr / med - 1) > tol)))
+        raise MeasuredFileError(
+            f"{paths[min(i, len(paths) - 1)]}: curve {i}: {key} = {arr[i]!r} differs from the "
+            f"other curves' {med!r} by more than {tol:.0%}: one scene describes one {what}"
+        )
+    return med
+
+
+def derive_scene(
+    paths: Sequence[str | Path],
+    *,
+    base: str = "cervical",
+    tip_radius_m: float | None = None,
+    contact_area_m2: float | None = None,
+    cell_length_m: float | None = None,
+    qs_indentation_m: float | None = None,
+    name: str | None = None,
+    base_dir: Path | None = None,
+) -> DerivedScene:
+    """Derive a scene from AFM files (module docstring: what comes from where).
+
+    Parameters
+    ----------
+    paths : sequence of path
+        AFM files read with afmformats (force maps, single curves, relaxation, creep).
+    base : str
+        Built-in scene name or TOML path for everything the files do not hold.
+    tip_radius_m, contact_area_m2 : float, optional
+        Tip geometry (at most one): S = π R δ* or S directly.
+    cell_length_m : float, optional
+        Intracellular length l_v.
+    qs_indentation_m : float, optional
+        Indentation δ* at which ``qs_force_N`` is read (default: from the curves).
+    name : str, optional
+        Scene name (default: the first file's stem).
+    base_dir : Path, optional
+        Folder the written scene will live in: a base given as a path is written
+        relative to it (so the scene file keeps working where it is put).
+
+    Returns
+    -------
+    DerivedScene
+        TOML text and the validated scene.
+
+    Raises
+    ------
+    MeasuredFileError
+        A file cannot be read, its curves disagree on the cantilever or protocol, or
+        no curve has a contact point.
+    SceneError
+        An option is out of range or the base scene is invalid.
+    ValueError
+        Both ``tip_radius_m`` and ``contact_area_m2`` are given.
+    """
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ValueError("paths: at least one AFM file is required")
+    if tip_radius_m is not None and contact_area_m2 is not None:
+        raise ValueError("give --tip-radius-m or --contact-area-m2, not both")
+    for key, v in (
+        ("--tip-radius-m", tip_radius_m),
+        ("--contact-area-m2", contact_area_m2),
+        ("--cell-length-m", cell_length_m),
+        ("--qs-indentation-m", qs_indentation_m),
+    ):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise SceneError(f"{key} = {v!r}: expected a positive, finite number (SI units)")
+    base_scene = load_scene(base)  # fails early, naming the base
+    curves: list[Curve] = []
+    metas: list[dict] = []
+    owner: list[Path] = []
+    for p in paths:
+        cs = load_curves(p)
+        curves += cs
+        metas += _metadata(p)
+        owner += [p] * len(cs)
+    modalities = sorted({c.modality for c in curves})
+    if len(modalities) > 1:
+        raise MeasuredFileError(
+            f"{paths[0]}: the files mix {', '.join(modalities)} curves; one scene describes "
+            "one protocol"
+        )
+    modality = modalities[0]
+    k = _common([c.spring_constant for c in curves], "cantilever", "spring constant", owner)
+    # speed and rate from the recorded height and time of the approach (afmformats'
+    # 'rate approach' metadata differs between curves of one recording: 2005, 271 and
+    # 690 Hz in the shared 2x2 map, all sampled at 2005 Hz)
+    speeds, rates = [], []
+    for c in curves:
+        appr = c.segment == (1 if c.modality == "stress-relaxation" else 0)
+        t, h = c.time[appr], c.height[appr]
+        speeds.append(-float(np.polyfit(t - t[0], h, 1)[0]))
+        rates.append(1.0 / float(np.median(np.diff(t))))
+    speed = _common(speeds, "protocol", "approach speed (recorded height)", owner, tol=0.05)
+    rate = _common(rates, "protocol", "approach sample rate (recorded time)", owner)
+    setpoints = [m.get("setpoint") for m in metas]
+    has_setpoint = all(s is not None and float(s) > 0 for s in setpoints)
+
+    feats = [featurise_curve(c, None) for c in curves]
+    max_ind = np.array([f.values.get("max_indentation_m", np.nan) for f in feats])
+    good = np.isfinite(max_ind) & (max_ind > 0)
+    if not good.any():
+        raise MeasuredFileError(
+            f"{paths[0]}: no curve has a contact point ({', '.join(f.qc_flag for f in feats)}); "
+            "a scene cannot be derived from it"
+        )
+    at_start = sum("contact_at_start" in f.flags for f in feats)
+    if qs_indentation_m is None:
+        delta = _sig2(0.5 * float(max_ind[good].min()))
+        delta_why = (
+            f"file: half the smallest largest indentation of {int(good.sum())} curves with a "
+            f"contact point ({max_ind[good].min():.3g} m); set --qs-indentation-m to change"
+        )
+    else:
+        delta, delta_why = float(qs_indentation_m), "option --qs-indentation-m"
+
+    lines = [
+        "# Scene derived from a measurement by `brushmap scene` "
+        f"({_dt.date.today().isoformat()}). MODEL.md §9: the instrument and protocol come",
+        "# from the file(s); everything not set here comes from the base scene (`base`).",
+    ]
+    for p in paths:
+        lines.append(f"#   {p} (sha256 {_sha256(p)[:16]})")
+    scene_name = name or paths[0].name.split(".")[0]
+    base_ref = base
+    if base not in BUILTIN_SCENES and base_dir is not None:
+        try:
+            base_ref = str(Path(base).resolve().relative_to(base_dir.resolve()))
+        except ValueError:
+            base_ref = str(Path(base).resolve())
+    lines += [
+        _line("name", scene_name, "option --name or the first file's name"),
+        _line("base", base_ref, "option --base"),
+        _line(
+            "description",
+            f"{modality} measurement of {len(curves)} curve(s) from {paths[0].name}",
+            "brushmap scene",
+        ),
+        "",
+        "[cantilever]",
+        _line(
+            "spring_constant_N_per_m",
+            k,
+            f"file: 'spring constant' (median of {len(curves)} curves, all within 1 %); "
+            "the beam's width follows from it",
+        ),
+    ]
+    if contact_area_m2 is not None:
+        lines.append(_line("contact_area_m2", contact_area_m2, "option --contact-area-m2"))
+    elif tip_radius_m is not None:
+        s_area = math.pi * tip_radius_m * delta
+        lines.append(
+            _line(
+                "contact_area_m2",
+                s_area,
+                f"option --tip-radius-m {tip_radius_m:g}: pi R delta* (Hertz contact area "
+                "at the read indentation)",
+            )
+        )
+    else:
+        lines.append(
+            f"# contact_area_m2 = {base_scene.cantilever.contact_area_m2!r} from the base scene: "
+            "the file holds no tip geometry (--tip-radius-m or --contact-area-m2 set it)"
+        )
+    if cell_length_m is not None:
+        lines += ["", "[cell]", _line("cell_length_m", cell_length_m, "option --cell-length-m")]
+    else:
+        lines += [
+            "",
+            f"# [cell] cell_length_m = {base_scene.cell.cell_length_m!r} and area_ratio = "
+            f"{base_scene.cell.area_ratio!r} from the base scene (--cell-length-m sets l_v)",
+        ]
+    lines += ["", "[measured]", _line("qs_indentation_m", delta, delta_why)]
+    if at_start:
+        lines.append(
+            f"# note: {at_start} of {len(curves)} curves touch the sample from the start of the "
+            "approach (qc_flag contact_at_start): their contact point and indentation are "
+            "extrapolated"
+        )
+    lines += ["", "[protocol]", _line("kind", "segmented", "a measured AFM protocol")]
+    lines += [
+        "",
+        "[[protocol.segment]]",
+        _line("type", "approach", f"file: the approach segment of the {modality} curves"),
+        _line("velocity_m_per_s", speed, "file: slope of the recorded approach height"),
+        _line("sample_rate_Hz", rate, "file: recorded approach sample rate"),
+    ]
+    if has_setpoint:
+        sp = _common([float(s) for s in setpoints], "protocol", "setpoint", owner)
+        lines.append(_line("setpoint_N", sp, "file: 'setpoint' (the trigger force)"))
+    else:
+        t_left = []
+        for c in curves:
+            appr = c.segment == (1 if c.modality == "stress-relaxation" else 0)
+            t = c.time[appr]
+            t_left.append(float(t[-1] - t[0]))
+        dur = float(np.median(t_left))
+        lines.append(
+            _line(
+                "duration_s",
+                dur,
+                "file: the approach's duration (no trigger setpoint recorded; contact is "
+                "taken at its start)",
+            )
+        )
+    if modality in ("stress-relaxation", "creep-compliance"):
+        i_hold = 2 if modality == "stress-relaxation" else 1
+        holds = [c.time[c.segment == i_hold] for c in curves]
+        holds = [t for t in holds if t.size > 1]
+        if not holds:
+            raise MeasuredFileError(f"{paths[0]}: the {modality} curves hold no pause segment")
+        dur = float(np.median([t[-1] - t[0] + np.median(np.diff(t)) for t in holds]))
+        fs = float(np.median([1.0 / np.median(np.diff(t)) for t in holds]))
+        mode = "constant-height" if modality == "stress-relaxation" else "constant-force"
+        lines += [
+            "",
+            "[[protocol.segment]]",
+            _line("type", "pause", f"file: the hold segment of the {modality} curves"),
+            _line("mode", mode, f"file: a {modality} hold"),
+            _line("duration_s", dur, "file: recorded hold duration"),
+            _line("sample_rate_Hz", fs, "file: recorded hold sample rate"),
+        ]
+    text = "\n".join(lines) + "\n"
+    scene = loads_scene(text, str((base_dir or Path.cwd()) / f"{scene_name}.toml"))
+    return DerivedScene(text, scene)

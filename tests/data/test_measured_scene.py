@@ -1,0 +1,105 @@
+"""`brushmap scene`: a scene from AFM files (issue 13 §1, MODEL.md §9)."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from brushmap.cli import main
+from brushmap.data.measured import MeasuredFileError, read_measured_map
+from brushmap.data.measured_scene import derive_scene
+from brushmap.scene import SceneError, load_scene
+
+AFM = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"
+MAP = AFM / "fmt-jpk-fd_map2x2_extracted.jpk-force-map"
+SR = AFM / "sr_oocyte_cell1-0001.jpk-force"
+CC = AFM / "fmt-jpk-cc_pr14-polymergel-2021.06.30.jpk-force"
+
+pytestmark = pytest.mark.skipif(not AFM.is_dir(), reason=f"{AFM} not present")
+
+
+def _afm_meta(path: Path) -> list[dict]:
+    import afmformats
+
+    return [dict(d.metadata) for d in afmformats.load_data(path)]
+
+
+def test_force_map_scene_takes_instrument_and_protocol_from_the_file(tmp_path):
+    d = derive_scene([MAP], tip_radius_m=5e-6, base_dir=tmp_path)
+    meta = _afm_meta(MAP)
+    sc = d.scene
+    assert sc.cantilever.spring_constant_N_per_m == pytest.approx(
+        np.median([m["spring constant"] for m in meta]), rel=1e-9
+    )
+    (appr,) = sc.protocol.segments
+    assert appr.type == "approach"
+    assert appr.velocity_m_per_s == pytest.approx(meta[0]["speed approach"], rel=0.01)
+    assert appr.setpoint_N == pytest.approx(meta[0]["setpoint"], rel=1e-9)
+    assert appr.sample_rate_Hz == pytest.approx(2005.0, rel=1e-6)
+    # read at half the smallest largest indentation of the four curves
+    ds = read_measured_map([MAP])
+    assert sc.measured.qs_indentation_m == pytest.approx(
+        0.5 * np.nanmin(ds["max_indentation_m"].values), rel=0.05
+    )
+    assert sc.cantilever.contact_area_m2 == pytest.approx(
+        math.pi * 5e-6 * sc.measured.qs_indentation_m
+    )
+    # everything else is the base scene's, through `base`
+    base = load_scene("cervical")
+    assert sc.populations == base.populations and sc.noise == base.noise
+    assert sc.features == ("qs_force_N",)
+    # every value says where it came from
+    for line in d.toml.splitlines():
+        if "=" in line and not line.startswith(("#", "[")):
+            assert "  # " in line, line
+    # the file written is a valid scene that `read --scene` accepts
+    p = tmp_path / "fd.toml"
+    p.write_text(d.toml)
+    m = read_measured_map([MAP], scene=load_scene(p))
+    assert m.attrs["channels"] == "qs_force_N" and np.isfinite(m["qs_force_N"].values).all()
+
+
+def test_relaxation_and_creep_scenes_have_their_hold():
+    sr = derive_scene([SR]).scene
+    appr, hold = sr.protocol.segments
+    assert appr.setpoint_N is None and appr.duration_s == pytest.approx(1.0, abs=0.01)
+    assert (hold.mode, hold.sample_rate_Hz) == ("constant-height", 256.0)
+    assert hold.duration_s == pytest.approx(30.0, rel=1e-6)
+    assert "relax_rate_per_s" in sr.features
+    cc = derive_scene([CC]).scene
+    assert cc.protocol.segments[1].mode == "constant-force"
+    assert cc.protocol.segments[0].setpoint_N == pytest.approx(1e-8)
+    assert "relax_rate_per_s" not in cc.features
+
+
+def test_options_and_their_errors():
+    d = derive_scene([MAP], contact_area_m2=1e-12, cell_length_m=5e-6, qs_indentation_m=5e-8)
+    assert d.scene.cantilever.contact_area_m2 == 1e-12
+    assert d.scene.cell.cell_length_m == 5e-6 and d.scene.measured.qs_indentation_m == 5e-8
+    with pytest.raises(ValueError, match="not both"):
+        derive_scene([MAP], contact_area_m2=1e-12, tip_radius_m=1e-6)
+    with pytest.raises(SceneError, match="--cell-length-m"):
+        derive_scene([MAP], cell_length_m=-1.0)
+    with pytest.raises(MeasuredFileError, match="mix"):
+        derive_scene([MAP, SR])
+
+
+def test_cli_writes_the_scene_and_refuses_bad_input(tmp_path, capsys):
+    out = tmp_path / "s.toml"
+    assert main(["scene", str(MAP), "--out", str(out), "--tip-radius-m", "5e-6"]) == 0
+    data = tomllib.loads(out.read_text())
+    assert data["base"] == "cervical" and data["protocol"]["kind"] == "segmented"
+    for argv in (
+        ["scene", str(MAP), "--out", str(tmp_path / "s.txt")],
+        ["scene", str(tmp_path / "none.jpk-force"), "--out", str(tmp_path / "n.toml")],
+        ["scene", str(MAP), "--out", str(tmp_path / "n.toml"), "--base", "nope"],
+        ["scene", str(MAP), "--out", str(tmp_path / "n.toml"), "--qs-indentation-m", "0"],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "Traceback" not in err[0], err
+    assert not (tmp_path / "n.toml").exists()
