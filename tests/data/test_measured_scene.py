@@ -91,6 +91,7 @@ def test_options_and_their_errors():
 def test_cli_writes_the_scene_and_refuses_bad_input(tmp_path, capsys):
     out = tmp_path / "s.toml"
     assert main(["scene", str(MAP), "--out", str(out), "--tip-radius-m", "5e-6"]) == 0
+    capsys.readouterr()
     data = tomllib.loads(out.read_text())
     assert data["base"] == "cervical" and data["protocol"]["kind"] == "segmented"
     for argv in (
