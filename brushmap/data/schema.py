@@ -20,8 +20,10 @@ Every column of a table and every variable of a map has one entry in
     identifiers, positions, QC flags, instrument settings.
 
 Sweep channels (``hf_amplitude_<f>Hz_m``, ``hf_phase_<f>Hz_rad``, see
-:func:`brushmap.scene.sweep_feature_names`) and ``true_<name>`` are recognised by
-pattern (:func:`lookup`).
+:func:`brushmap.scene.sweep_feature_names`), the per-frequency metadata of measured
+sweeps (``excitation_amplitude_<f>Hz_m``; diagnostics ``hf_amplitude_<f>Hz_se_m``,
+``hf_phase_<f>Hz_se_rad``; :mod:`brushmap.data.microrheology`) and ``true_<name>`` are
+recognised by pattern (:func:`lookup`).
 
 Validation (:func:`validate_table`, :func:`validate_map`) raises
 :class:`SchemaError` whose message names the file, the column (variable) and the
@@ -232,6 +234,24 @@ _FIELD_LIST: tuple[Field, ...] = (
         description="indentation at which qs_force_N was taken",
     ),
     Field(
+        "pause_force_mean_N",
+        "meta",
+        "N",
+        lo=-1e-3,
+        hi=1e-3,
+        nan_ok=True,
+        description="baseline-corrected mean force over the pause (microrheology)",
+    ),
+    Field(
+        "pause_height_change_m",
+        "meta",
+        "m",
+        lo=-1e-2,
+        hi=1e-2,
+        nan_ok=True,
+        description="change of the measured height over the pause (creep at constant force)",
+    ),
+    Field(
         "contact_height_m",
         "meta",
         "m",
@@ -247,7 +267,38 @@ FIELDS: dict[str, Field] = {f.name: f for f in _FIELD_LIST}
 
 #: Truth prefix of parameter / derived variables in maps.
 TRUTH_PREFIX = "true_"
-_SWEEP = re.compile(r"^hf_(amplitude|phase)_([0-9]+(?:p[0-9]+)?(?:e[-+]?[0-9]+)?)Hz_(m|rad)$")
+_FREQ = r"([0-9]+(?:p[0-9]+)?(?:e[-+]?[0-9]+)?)Hz"
+_SWEEP = re.compile(rf"^hf_(amplitude|phase)_{_FREQ}_(m|rad)$")
+#: Per-frequency metadata of measured sweeps (brushmap.data.microrheology).
+_SWEEP_META = {
+    re.compile(rf"^excitation_amplitude_{_FREQ}_m$"): Field(
+        "excitation_amplitude_<f>Hz_m",
+        "meta",
+        "m",
+        lo=0.0,
+        hi=1e-3,
+        nan_ok=True,
+        description="measured excitation (base height) amplitude at f",
+    ),
+    re.compile(rf"^hf_amplitude_{_FREQ}_se_m$"): Field(
+        "hf_amplitude_<f>Hz_se_m",
+        "diagnostic",
+        "m",
+        lo=0.0,
+        hi=1e-3,
+        nan_ok=True,
+        description="standard error of hf_amplitude_<f>Hz_m",
+    ),
+    re.compile(rf"^hf_phase_{_FREQ}_se_rad$"): Field(
+        "hf_phase_<f>Hz_se_rad",
+        "diagnostic",
+        "rad",
+        lo=0.0,
+        posinf_ok=True,
+        nan_ok=True,
+        description="standard error of hf_phase_<f>Hz_rad (inf for a zero amplitude)",
+    ),
+}
 #: Strings (``label``) that count as the cancerous class.
 CANCER_LABEL = "cancer"
 
@@ -264,6 +315,9 @@ def lookup(name: str) -> Field | None:
         if (kind == "amplitude") == (unit == "m"):
             return replace(base, name=name)
         return None
+    for pattern, base in _SWEEP_META.items():
+        if pattern.match(name):
+            return replace(base, name=name)
     if name.startswith(TRUTH_PREFIX):
         base = FIELDS.get(name[len(TRUTH_PREFIX) :])
         if base is not None and base.kind in ("parameter", "derived"):
