@@ -1,0 +1,919 @@
+"""Microrheology maps: amplitude and phase of the deflection at each modulation frequency.
+
+A JPK microrheology recording (read by :mod:`brushmap.data.jpk_archive`; afmformats
+rejects it, see there) holds per pixel an approach (``extend``), a pause, several
+``modulation`` segments in which the piezo height oscillates sinusoidally at one frequency
+each, and a retract. :func:`read_microrheology_map` turns it into a measured map with
+the sweep channels of MODEL.md section 6 (``hf_amplitude_<f>Hz_m``,
+``hf_phase_<f>Hz_rad``) and the pause's quasi-static force ``qs_force_N``;
+:func:`demodulate` is the featurisation on plain arrays, so the same code runs on
+simulated signals.
+
+Demodulation (decision)
+-----------------------
+Per modulation segment, the excitation (height) and the deflection are each fitted by
+linear least squares with ``s sin(2 pi f t) + c cos(2 pi f t) + P(t)``, ``P`` a Legendre
+polynomial of degree :data:`DRIFT_ORDER` in the segment time, over the whole segment
+(whole periods; a record with a fractional last period is cut to whole periods). The
+component is ``a sin(2 pi f t + phi)`` with ``a e^{i phi} = s + i c``. The deflection phase
+is taken against the excitation, ``phi = arg(Z_deflection / Z_height)`` wrapped to
+``(-pi, pi]``: the deflection component is ``a sin(2 pi f t + phi)`` when the excitation is
+``A sin(2 pi f t)`` (MODEL.md section 6). The polynomial plays the part of the
+quasi-static signal that MODEL.md subtracts (the difference signal): the cell creeps and
+the piezo drifts during a segment.
+
+*Drift order 3 (measured).* On the shared map (16 pixels), the deflection amplitude with
+drift orders 0..6 moves, relative to order 6 and in units of its white-noise standard
+error, by (median over pixels) 3.8 / 2.0 / 2.1 / 1.0 / 1.3 / 0.3 (1 Hz, 5 periods),
+3.2 / 0.7 / 1.0 / 0.95 / 0.9 / 0.1 (3 Hz) and <= 0.8 at 10-300 Hz for every order >= 1.
+Orders 0-2 leave a 2-4 standard-error bias in the long low-frequency segments (the cell
+relaxes over seconds after the pause); from order 3 on the changes stay within about one
+white-noise standard error (about 0.2-0.5 of the standard error actually reported,
+below), while higher orders start to fit the low-frequency noise next to ``f`` (5 periods
+at 1 Hz leave few degrees of freedom between the drift and the sine).
+
+*Excitation = the measured height (``measuredHeight``), not the piezo ``height``.* With
+the closed loop off, JPK's ``height`` channel is the commanded piezo drive converted
+with a nominal calibration: on the shared map it is a perfect sine (residual < 0.04 nm)
+of 11.887 nm = 15 nm (header set amplitude) x 0.7925 (the head's nominal calibration
+factor) at every frequency. ``measuredHeight`` is the capacitive height sensor: 10.1-10.7 nm,
+lagging the command by a constant delay of ~131 us at 100-300 Hz (0.25 rad at 300 Hz),
+with piezo creep visible after the pause; it is the actual base motion. Fitting the
+drag model below with the command's phase instead fits worse (chi^2/dof 2.4 against 1.3
+with a uniform 2 % + 0.003 error on the ratio).
+
+*Signs.* JPK heights grow away from the sample (``measuredHeight`` falls by ~3.6 um during
+the approach and rises in the retract), as MODEL.md's base dithering ``w(0, t)`` (positive
+away from the cell); ``vDeflection`` is positive for a repulsive force (it rises by ~0.5 nN
+as the tip indents the cell), as MODEL.md's bending deflection ``u``. So no sign changes:
+``phi`` is the model's phase. On the cell the measured ``phi`` lies between -3.08 and
+-2.04 rad: near -pi (lifting the base relieves the repulsion), advanced by the loss angle,
+and pulled towards -pi/2 at 100-300 Hz by the hydrodynamic drag (a deflection
+``-(c/k) dh/dt``, i.e. phase -pi/2 against the height).
+
+*Standard errors (the noise floor).* ``hf_amplitude_<f>Hz_se_m`` is the rms of the
+residual's sine and cosine coefficients at the :data:`SIDE_BINS` whole-period frequencies
+on each side of ``f`` (``f (m +- j) / m``, ``m`` periods; harmonics of ``f`` and bins at or
+above Nyquist excluded): the noise actually present next to ``f``, including slow drift
+and the non-stationarity of the response. On the shared map it is 2-6x the white-noise
+least-squares error (the 300 Hz response grows by ~6 % from the first to the second half
+of its segment). ``hf_phase_<f>Hz_se_rad`` combines the deflection's and the
+excitation's relative errors. A noise-free (simulated) signal gives ~0.
+
+Pause (decision)
+----------------
+``qs_force_N`` is the baseline-corrected force at the end of the pause (mean of its
+last :data:`PAUSE_END_FRACTION`), ``pause_force_mean_N`` the mean over the pause, and
+``pause_height_change_m`` the change of the measured height over the pause. **On the
+shared map the pause is a constant-force pause (feedback on) at the approach's trigger
+setpoint** (0.5 nN above the instrument's baseline), so ``qs_force_N`` is that setpoint
+by construction, up to the baseline definition, and says little about the cell; the
+cell's creep at constant force shows in ``pause_height_change_m`` (-98 to -180 nm).
+
+*Baseline: constant, from the far part of the approach* (the mean of its first
+:data:`brushmap.data.measured.BASELINE_FRACTION`, via
+:func:`brushmap.data.afm_curves.baseline_from_pause`), not the straight line in height
+that :mod:`brushmap.data.measured` fits there. On the shared map the force before contact
+is not flat in 14 of 16 pixels: it rises by 50-190 pN over the ~2 um before the Hertz
+contact point (slopes of -20 to -180 pN/um in every third of the free approach; a
+start-up transient or a long-range repulsion), while the two flat pixels show slopes
+<= 7 pN/um (the optical "virtual deflection", < 20 pN over the approach). Extrapolating
+the line over the 2-3 um to the pause gives 86-532 pN; the constant far baseline gives
+408-518 pN, consistent with the feedback holding 500 pN above the instrument's own
+baseline (taken at the start of the approach); a constant baseline just before contact
+(last third of the free approach) gives 275-525 pN. That spread is the systematic
+uncertainty of ``qs_force_N`` on this file.
+
+Hydrodynamic drag
+-----------------
+:func:`fit_drag_coefficient` estimates the drag coefficient ``c`` of the cantilever
+from the complex ratio ``X(f) = Z_deflection / Z_height`` of all pixels with the model
+``X = -(K(f) + i w c) / (k + K(f))``: tip force balance ``k d = -K (h + d) - c dh/dt``
+with the cell's contact stiffness ``K(f) = K0 (i f / 1 Hz)^beta + i w mu`` (power-law
+structural damping plus a Newtonian term, per pixel) and ``c`` shared by all pixels
+(drag on the lever, as in the correction of Alcaraz et al., Langmuir 18, 716 (2002)).
+The drag enters differently from the cell's viscosity (it bypasses the contact), which
+separates ``c`` from ``mu``.
+
+Layout and errors follow :func:`brushmap.data.measured.read_measured_map`; bad input raises
+:class:`brushmap.data.measured.MeasuredFileError` naming the file, curve and key.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from scipy.linalg import solve_triangular
+from scipy.optimize import least_squares
+from threadpoolctl import threadpool_limits
+
+from brushmap.data import afm_curves as ac
+from brushmap.data.jpk_archive import ArchiveCurve, Segment, read_archive
+from brushmap.data.measured import BASELINE_FRACTION, MeasuredFileError, _layout, _version
+from brushmap.scene import sweep_feature_names
+
+__all__ = [
+    "DRIFT_ORDER",
+    "PAUSE_END_FRACTION",
+    "SIDE_BINS",
+    "Demodulation",
+    "DragFit",
+    "MicrorheologyProtocol",
+    "ModulationSegment",
+    "demodulate",
+    "drag_model_ratio",
+    "excitation_name",
+    "fit_drag_coefficient",
+    "read_microrheology",
+    "read_microrheology_map",
+    "ratio_from_map",
+    "se_names",
+]
+
+#: Degree of the Legendre drift polynomial fitted with the sine (measured, see above).
+DRIFT_ORDER = 3
+#: Whole-period frequency bins on each side of ``f`` that estimate the noise at ``f``.
+SIDE_BINS = 4
+#: Share of the pause (from its end) averaged for ``qs_force_N``.
+PAUSE_END_FRACTION = 0.05
+#: Height-sensor channels, in order of preference (afmformats' "height (measured)").
+EXCITATION_CHANNELS = ("measuredHeight", "capacitiveSensorHeight", "strainGaugeHeight")
+#: The piezo command channel (optional; gives the command amplitude and the sensor lag).
+COMMAND_CHANNEL = "height"
+
+
+def excitation_name(freq_Hz: float) -> str:
+    """Name of the measured excitation amplitude: ``excitation_amplitude_<f>Hz_m``."""
+    tag = sweep_feature_names(freq_Hz)[0][len("hf_amplitude_") : -len("Hz_m")]
+    return f"excitation_amplitude_{tag}Hz_m"
+
+
+def se_names(freq_Hz: float) -> tuple[str, str]:
+    """Names of the standard errors of the sweep channels (``hf_amplitude_<f>Hz_se_m``, ...)."""
+    amp, ph = sweep_feature_names(freq_Hz)
+    return amp[: -len("_m")] + "_se_m", ph[: -len("_rad")] + "_se_rad"
+
+
+# --------------------------------------------------------------------------- demodulation
+@dataclass(frozen=True)
+class Demodulation:
+    """Amplitude and phase at one frequency (arrays over the leading axes of the input).
+
+    Attributes
+    ----------
+    frequency_Hz : float
+        Demodulation frequency.
+    n_periods : int
+        Whole periods used.
+    n_samples : int
+        Samples used.
+    excitation_amplitude_m, excitation_se_m : ndarray
+        Amplitude of the height at ``f`` and its standard error.
+    amplitude_m, amplitude_se_m : ndarray
+        Amplitude of the deflection at ``f`` and its standard error.
+    phase_rad, phase_se_rad : ndarray
+        Deflection phase against the excitation, in ``(-pi, pi]``, and its standard error.
+    excitation_phase_rad : ndarray
+        Phase of the height against ``sin(2 pi f (t - t[0]))``.
+    residual_rms_m : ndarray
+        Rms of the deflection residual (the per-sample noise).
+    amplitude_se_white_m : ndarray
+        Least-squares standard error of the deflection amplitude for white noise.
+    """
+
+    frequency_Hz: float
+    n_periods: int
+    n_samples: int
+    excitation_amplitude_m: np.ndarray
+    excitation_se_m: np.ndarray
+    excitation_phase_rad: np.ndarray
+    amplitude_m: np.ndarray
+    amplitude_se_m: np.ndarray
+    phase_rad: np.ndarray
+    phase_se_rad: np.ndarray
+    residual_rms_m: np.ndarray
+    amplitude_se_white_m: np.ndarray
+
+    @property
+    def ratio(self) -> np.ndarray:
+        """Complex ratio ``Z_deflection / Z_height``."""
+        return self.amplitude_m / self.excitation_amplitude_m * np.exp(1j * self.phase_rad)
+
+
+def _lsq(design: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares coefficients of ``y ~ design @ coef`` (all columns of ``y``) and R.
+
+    Householder QR (the designs are well conditioned: sines over whole periods and
+    Legendre polynomials on [-1, 1]); much cheaper than an SVD for many right-hand sides.
+    """
+    q, r = np.linalg.qr(design)
+    return solve_triangular(r, q.T @ y), r
+
+
+def _wrap(phi: np.ndarray) -> np.ndarray:
+    """Angles wrapped to ``(-pi, pi]``."""
+    out = np.angle(np.exp(1j * np.asarray(phi, dtype=float)))
+    return np.where(out <= -np.pi, np.pi, out)
+
+
+def demodulate(
+    time_s: np.ndarray,
+    height_m: np.ndarray,
+    deflection_m: np.ndarray,
+    frequency_Hz: float,
+    *,
+    drift_order: int = DRIFT_ORDER,
+    side_bins: int = SIDE_BINS,
+) -> Demodulation:
+    """Amplitude and phase of the deflection at ``f`` against the height (MODEL.md §6).
+
+    Linear least squares of ``s sin + c cos`` at ``f`` plus a Legendre drift polynomial,
+    over whole periods (see the module docstring for the decisions).
+
+    Parameters
+    ----------
+    time_s : ndarray, shape (n,)
+        Sample times, increasing, equally spaced.
+    height_m, deflection_m : ndarray, shape (..., n)
+        Excitation (base height, positive away from the sample) and bending deflection
+        (positive for a repulsive force); leading axes are independent records (cells,
+        pixels) sharing ``time_s``.
+    frequency_Hz : float
+        Modulation frequency (> 0).
+    drift_order : int
+        Degree of the drift polynomial (>= 0).
+    side_bins : int
+        Frequency bins on each side of ``f`` for the noise estimate (>= 1).
+
+    Returns
+    -------
+    Demodulation
+
+    Raises
+    ------
+    ValueError
+        Non-finite or badly shaped input, a record shorter than one period or with too
+        few samples for the fit, a frequency at or above Nyquist, or an excitation whose
+        amplitude at ``f`` is below 10x its standard error (no phase reference).
+    """
+    t = np.asarray(time_s, dtype=float)
+    h = np.asarray(height_m, dtype=float)
+    d = np.asarray(deflection_m, dtype=float)
+    f = float(frequency_Hz)
+    if t.ndim != 1 or t.size < 2:
+        raise ValueError(f"time_s must be 1-D with >= 2 samples, got shape {t.shape}")
+    if h.shape != d.shape or h.shape[-1:] != t.shape:
+        raise ValueError(
+            f"height {h.shape} and deflection {d.shape} must share the shape (..., {t.size})"
+        )
+    if not (np.isfinite(f) and f > 0):
+        raise ValueError(f"frequency_Hz must be a positive finite number, got {frequency_Hz!r}")
+    if drift_order < 0 or side_bins < 1:
+        raise ValueError(
+            f"drift_order >= 0 and side_bins >= 1 required, got {drift_order}, {side_bins}"
+        )
+    for name, arr in (("time_s", t), ("height_m", h), ("deflection_m", d)):
+        if not np.isfinite(arr).all():
+            raise ValueError(f"{name} holds non-finite values")
+    dt = np.diff(t)
+    step = float(np.median(dt))
+    if not (step > 0 and np.allclose(dt, step, rtol=1e-6, atol=0)):
+        raise ValueError("time_s must be increasing and equally spaced")
+    periods = f * t.size * step
+    m = int(np.floor(periods + 1e-6))
+    if m < 1:
+        raise ValueError(f"the record ({t.size * step:g} s) is shorter than one period at {f:g} Hz")
+    if 2 * f * step >= 1 - 1e-9:
+        raise ValueError(f"{f:g} Hz is at or above the Nyquist frequency {0.5 / step:g} Hz")
+    n = t.size if periods - m < 1e-6 else int(np.floor(m / (f * step) + 1e-6))
+    t, h, d = t[:n] - t[0], h[..., :n], d[..., :n]
+    n_par = 2 + drift_order + 1
+    if n < n_par + 2:
+        raise ValueError(f"{n} samples cannot fit {n_par} parameters")
+    tau = 2 * t / (n * step) - 1  # [-1, 1) over the whole periods
+    w = 2 * np.pi * f
+    design = np.column_stack(
+        [np.sin(w * t), np.cos(w * t), np.polynomial.legendre.legvander(tau, drift_order)]
+    )
+    lead = h.shape[:-1]
+    y = np.concatenate([h.reshape(-1, n), d.reshape(-1, n)]).T  # (n, 2B)
+    coef, r_fac = _lsq(design, y)
+    resid = y - design @ coef
+    z = coef[0] + 1j * coef[1]
+    s_white = np.sqrt(np.sum(resid**2, axis=0) / (n - n_par))
+    # noise next to f: projections of the residual on whole-period side bins
+    bins = [
+        (m + j) * f / m
+        for j in (*range(-side_bins, 0), *range(1, side_bins + 1))
+        if m + j > 0 and (m + j) % m != 0 and (m + j) * f / m < 0.5 / step
+    ]
+    if bins:
+        side = np.column_stack([g(2 * np.pi * fb * t) for fb in bins for g in (np.sin, np.cos)])
+        side_coef, _ = _lsq(side, resid)
+        s_q = np.sqrt(np.mean(side_coef**2, axis=0))
+    else:  # one period: every neighbouring bin is a harmonic; white-noise error instead
+        s_q = s_white * np.sqrt(2.0 / n)
+    r_inv = solve_triangular(r_fac, np.eye(n_par))
+    cov = r_inv @ r_inv.T  # (X^T X)^-1
+    b = y.shape[1] // 2
+    zh, zd = z[:b], z[b:]
+    amp_h, amp_d = np.abs(zh), np.abs(zd)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # white-noise SE of |z| along z's direction
+        u = np.stack([coef[0], coef[1]]) / np.abs(z)
+        var_dir = np.einsum("ik,ij,jk->k", u, cov[:2, :2], u)
+        se_white = s_white * np.sqrt(var_dir)
+        phase_se = np.hypot(s_q[b:] / amp_d, s_q[:b] / amp_h)
+    weak = ~(amp_h > 0) | (amp_h < 10 * s_q[:b])
+    if weak.any():
+        raise ValueError(
+            f"the height has no component at {f:g} Hz above 10x its noise in "
+            f"{int(weak.sum())} of {b} record(s) (zero excitation: no phase reference)"
+        )
+
+    def shaped(a: np.ndarray) -> np.ndarray:
+        return np.asarray(a, dtype=float).reshape(lead)
+
+    return Demodulation(
+        frequency_Hz=f,
+        n_periods=m,
+        n_samples=n,
+        excitation_amplitude_m=shaped(amp_h),
+        excitation_se_m=shaped(s_q[:b]),
+        excitation_phase_rad=shaped(np.angle(zh)),
+        amplitude_m=shaped(amp_d),
+        amplitude_se_m=shaped(s_q[b:]),
+        phase_rad=shaped(_wrap(np.angle(zd) - np.angle(zh))),
+        phase_se_rad=shaped(np.where(amp_d > 0, phase_se, np.inf)),
+        residual_rms_m=shaped(s_white[b:]),
+        amplitude_se_white_m=shaped(se_white[b:]),
+    )
+
+
+# --------------------------------------------------------------------------- protocol
+@dataclass(frozen=True)
+class ModulationSegment:
+    """One modulation segment of the protocol (same for every pixel).
+
+    ``command_amplitude_m`` is the piezo ``height`` channel (the commanded drive),
+    ``excitation_amplitude_m`` the measured height (median over pixels), and
+    ``excitation_lag_rad`` the phase of the measured height against the command (median).
+    """
+
+    segment: int
+    frequency_Hz: float
+    duration_s: float
+    n_periods: int
+    num_points: int
+    sample_rate_Hz: float
+    set_amplitude_m: float
+    command_amplitude_m: float
+    excitation_amplitude_m: float
+    excitation_lag_rad: float
+
+
+@dataclass(frozen=True)
+class MicrorheologyProtocol:
+    """What a scene needs from a microrheology file (instrument and protocol).
+
+    Speeds are magnitudes; ``*_nominal_*`` come from the header's segment settings, the
+    measured ones from ``measuredHeight`` (median over pixels; approach: the baseline part).
+    ``pause_setpoint_N`` is the feedback setpoint of a constant-force pause (NaN at
+    constant height); ``trigger_force_N`` the approach's trigger setpoint (both relative
+    to the baseline). ``pause_height_change_m`` is the median creep of the measured
+    height over the pause (negative: towards the sample).
+    """
+
+    source_file: str
+    n_curves: int
+    spring_constant_N_per_m: float
+    sensitivity_m_per_V: float
+    approach_segment: int
+    approach_speed_nominal_m_per_s: float
+    approach_speed_measured_m_per_s: float
+    trigger_force_N: float
+    pause_segment: int | None
+    pause_duration_s: float
+    pause_mode: str
+    pause_setpoint_N: float
+    pause_height_change_m: float
+    modulation: tuple[ModulationSegment, ...]
+    retract_speed_nominal_m_per_s: float
+
+    @property
+    def frequencies_Hz(self) -> tuple[float, ...]:
+        """Modulation frequencies in recording order."""
+        return tuple(m.frequency_Hz for m in self.modulation)
+
+    def to_dict(self) -> dict:
+        """Plain ``dict`` (lists for the modulation segments), e.g. for TOML or JSON."""
+        return asdict(self)
+
+
+_PAUSE_MODES = {
+    "constant-force-pause": "constant-force",
+    "constant-height-pause": "constant-height",
+}
+
+
+def _pause_mode(seg: Segment) -> str:
+    mode = _PAUSE_MODES.get(seg.kind)
+    option = seg.settings.get("pause-option.type", "")
+    if mode is None:
+        mode = {"feedback-on": "constant-force", "constant-height": "constant-height"}.get(
+            option, seg.kind or option or "unknown"
+        )
+    return mode
+
+
+def _nominal_speed(seg: Segment) -> float:
+    """``|z-start - z-end| / programmed duration`` of an extend or retract segment."""
+    dur = seg.setting("duration") if "duration" in seg.settings else seg.duration_s
+    return abs(seg.setting("z-start") - seg.setting("z-end")) / dur
+
+
+def _structure(curves: list[ArchiveCurve]) -> tuple[int, int | None, list[int], int | None]:
+    """Segment numbers of approach, pause, modulation segments and retract (shared by all)."""
+    first = curves[0]
+    for c in curves[1:]:
+        if c.styles != first.styles:
+            raise MeasuredFileError(
+                f"{c.path}: curve {c.index}: segment styles {c.styles} differ from curve "
+                f"{first.index}'s {first.styles} (key 'force-segment-header.settings.style')"
+            )
+    styles = first.styles
+    mods = [k for k, s in enumerate(styles) if s == "modulation"]
+    if not mods:
+        raise MeasuredFileError(
+            f"{first.path}: curve {first.index}: no segment of style 'modulation' "
+            f"(styles {styles}); not a microrheology recording"
+        )
+    extends = [k for k in range(mods[0]) if styles[k] == "extend"]
+    if not extends:
+        raise MeasuredFileError(
+            f"{first.path}: curve {first.index}: no approach ('extend' segment) before the "
+            "first modulation segment"
+        )
+    appr = extends[0]
+    pauses = [k for k in range(appr + 1, mods[0]) if styles[k] == "pause"]
+    retracts = [k for k in range(mods[-1], len(styles)) if styles[k] == "retract"]
+    return appr, (pauses[0] if pauses else None), mods, (retracts[0] if retracts else None)
+
+
+def _frequencies(curves: list[ArchiveCurve], mods: list[int]) -> list[float]:
+    freqs = []
+    for k in mods:
+        seg0 = curves[0].segments[k]
+        f = seg0.setting("frequency")
+        if not (np.isfinite(f) and f > 0):
+            raise MeasuredFileError(
+                f"{seg0.where()}: key 'force-segment-header.settings.segment-settings."
+                f"frequency' = {f!r}; expected a positive frequency in Hz"
+            )
+        for c in curves[1:]:
+            if c.segments[k].setting("frequency") != f:
+                raise MeasuredFileError(
+                    f"{c.segments[k].where()}: modulation frequency "
+                    f"{c.segments[k].setting('frequency')!r} Hz differs from curve "
+                    f"{curves[0].index}'s {f!r} Hz (key "
+                    "'force-segment-header.settings.segment-settings.frequency')"
+                )
+        freqs.append(f)
+    names = [sweep_feature_names(f)[0] for f in freqs]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise MeasuredFileError(
+            f"{curves[0].path}: several modulation segments share the channel {dup[0]!r}"
+        )
+    return freqs
+
+
+def _excitation_channel(curves: list[ArchiveCurve], used: list[int]) -> str:
+    """The first height-sensor channel present in every used segment of every curve."""
+    for name in EXCITATION_CHANNELS:
+        if all(name in c.segments[k].channels for c in curves for k in used):
+            return name
+    for c in curves:
+        for k in used:
+            seg = c.segments[k]
+            if not any(n in seg.channels for n in EXCITATION_CHANNELS):
+                raise MeasuredFileError(
+                    f"{seg.where()}: no height-sensor channel ({', '.join(EXCITATION_CHANNELS)}) "
+                    f"in key 'channels.list' = {' '.join(seg.channels)!r}; the excitation is "
+                    "taken from the measured height"
+                )
+    raise MeasuredFileError(
+        f"{curves[0].path}: the curves do not share one height-sensor channel "
+        f"({', '.join(EXCITATION_CHANNELS)})"
+    )
+
+
+def _demodulate_segment(curves: list[ArchiveCurve], k: int, f: float, channel: str) -> list[dict]:
+    """Demodulate segment ``k`` of every curve (batched over curves of equal length)."""
+    out: list[dict] = [{} for _ in curves]
+    groups: dict[tuple[int, float], list[int]] = {}
+    for i, c in enumerate(curves):
+        s = c.segments[k]
+        groups.setdefault((s.num_points, s.duration_s), []).append(i)
+    for idx in groups.values():
+        segs = [curves[i].segments[k] for i in idx]
+        t = segs[0].time_s
+        h = np.stack([s.channels[channel] for s in segs])
+        has_cmd = all(COMMAND_CHANNEL in s.channels for s in segs)
+        cmd = np.stack([s.channels[COMMAND_CHANNEL] if has_cmd else h[0] * 0 for s in segs])
+        d = np.stack([s.values("vDeflection", "distance") for s in segs])
+        try:
+            dm = demodulate(t, np.concatenate([h, h]), np.concatenate([d, cmd]), f)
+        except ValueError as exc:
+            raise MeasuredFileError(
+                f"{segs[0].where()}: cannot demodulate at {f:g} Hz: {exc}"
+            ) from None
+        n = len(idx)
+        for j, i in enumerate(idx):
+            out[i] = {
+                "amplitude": dm.amplitude_m[j],
+                "phase": dm.phase_rad[j],
+                "amplitude_se": dm.amplitude_se_m[j],
+                "phase_se": dm.phase_se_rad[j],
+                "excitation": dm.excitation_amplitude_m[j],
+                # the command (height) relative to the measured height, and its amplitude
+                "command_amplitude": dm.amplitude_m[n + j] if has_cmd else np.nan,
+                "lag": dm.phase_rad[n + j] if has_cmd else np.nan,
+                "n_periods": dm.n_periods,
+            }
+    return out
+
+
+def _pause_features(
+    curve: ArchiveCurve, appr: int, pause: int | None, channel: str
+) -> tuple[dict, list[str]]:
+    """Baseline-corrected pause force (end, mean), height creep, approach speed."""
+    seg = curve.segments[appr]
+    h, force = seg.channels[channel], seg.channels["vDeflection"]
+    vals = dict.fromkeys(("qs", "mean", "dh", "speed"), np.nan)
+    flags: list[str] = []
+    if h.size < ac.MIN_POINTS:
+        return vals, ["too_few_points"]
+    n_base = max(int(round(BASELINE_FRACTION * h.size)), ac.MIN_POINTS)
+    # constant far-field baseline (see the module docstring for why not a line in height)
+    base = ac.baseline_from_pause(force[:n_base])
+    vals["speed"] = abs(float(np.polyfit(seg.time_s[:n_base], h[:n_base], 1)[0]))
+    if not ac.in_contact(force - base(h), base.sigma):
+        flags.append("no_contact")
+    if pause is None:
+        return vals, [*flags, "no_pause_segment"]
+    p = curve.segments[pause]
+    hp = p.channels[channel]
+    fp = p.channels["vDeflection"] - base(hp)
+    n_end = max(int(round(PAUSE_END_FRACTION * fp.size)), 1)
+    vals.update(
+        qs=float(np.mean(fp[-n_end:])),
+        mean=float(np.mean(fp)),
+        dh=float(np.mean(hp[-n_end:]) - np.mean(hp[:n_end])),
+    )
+    return vals, flags
+
+
+def read_microrheology(path: Path | str) -> tuple[xr.Dataset, MicrorheologyProtocol]:
+    """Read a JPK microrheology file into a measured map and its protocol facts.
+
+    Parameters
+    ----------
+    path : Path or str
+        JPK archive with ``modulation`` segments (e.g. the shared 4x4 map).
+
+    Returns
+    -------
+    ds : xarray.Dataset
+        Dims ``(y, x)`` (grid indices), as :func:`brushmap.data.measured.read_measured_map`:
+        channels ``qs_force_N`` and per frequency ``hf_amplitude_<f>Hz_m``,
+        ``hf_phase_<f>Hz_rad``; per frequency ``excitation_amplitude_<f>Hz_m``,
+        ``hf_amplitude_<f>Hz_se_m``, ``hf_phase_<f>Hz_se_rad``; ``pause_force_mean_N``,
+        ``pause_height_change_m``, ``qc_flag``, ``spring_constant_N_per_m``,
+        ``source_file``, ``curve_index``; coords ``x``, ``y``, ``x_m``, ``y_m``. Attrs
+        ``kind = "measured"``, ``channels``, ``modulation_frequencies_Hz`` (ascending),
+        ``excitation_channel``, ``drift_order``, and the references of the channels.
+    protocol : MicrorheologyProtocol
+
+    Raises
+    ------
+    MeasuredFileError
+        Naming the file, curve and key (see :mod:`brushmap.data.jpk_archive`), or if the
+        curves do not share one modulation protocol.
+    """
+    path = Path(path)
+    curves = read_archive(path)
+    appr, pause, mods, retract = _structure(curves)
+    freqs = _frequencies(curves, mods)
+    channel = _excitation_channel(curves, [appr, *([pause] if pause is not None else []), *mods])
+    # single-threaded BLAS: the matrices are small; OpenBLAS threads made the demodulation
+    # ~3x slower on a loaded 2-core machine (as brushmap.batch found for expm)
+    with threadpool_limits(limits=1, user_api="blas"):
+        demod = {
+            f: _demodulate_segment(curves, k, f, channel) for k, f in zip(mods, freqs, strict=True)
+        }
+    pause_feats = [_pause_features(c, appr, pause, channel) for c in curves]
+    pix, index_coords = _layout(curves, single_file=True)
+    shape = (index_coords["y"].size, index_coords["x"].size)
+    iy, ix = (np.asarray(v) for v in zip(*pix, strict=True))
+
+    def grid(values, fill=np.nan, dtype=np.float64) -> np.ndarray:
+        arr = np.full(shape, fill, dtype=dtype)
+        arr[iy, ix] = values
+        return arr
+
+    def fvar(values, units: str, **attrs) -> xr.Variable:
+        return xr.Variable(("y", "x"), grid(values), {"units": units, **attrs})
+
+    data_vars: dict[str, xr.Variable] = {
+        "qs_force_N": fvar(
+            [v["qs"] for v, _ in pause_feats],
+            "N",
+            description="baseline-corrected force at the end of the pause",
+        )
+    }
+    channels = ["qs_force_N"]
+    for f in sorted(freqs):
+        amp, ph = sweep_feature_names(f)
+        amp_se, ph_se = se_names(f)
+        rows = demod[f]
+        data_vars[amp] = fvar([r["amplitude"] for r in rows], "m")
+        data_vars[ph] = fvar([r["phase"] for r in rows], "rad")
+        channels += [amp, ph]
+    for f in sorted(freqs):
+        amp_se, ph_se = se_names(f)
+        rows = demod[f]
+        data_vars[excitation_name(f)] = fvar([r["excitation"] for r in rows], "m")
+        data_vars[amp_se] = fvar([r["amplitude_se"] for r in rows], "m")
+        data_vars[ph_se] = fvar([r["phase_se"] for r in rows], "rad")
+    data_vars["pause_force_mean_N"] = fvar([v["mean"] for v, _ in pause_feats], "N")
+    data_vars["pause_height_change_m"] = fvar([v["dh"] for v, _ in pause_feats], "m")
+    flags = []
+    for i, (_, fl) in enumerate(pause_feats):
+        bad = [
+            f
+            for f in freqs
+            if not np.isfinite([demod[f][i]["amplitude"], demod[f][i]["phase"]]).all()
+        ]
+        flags.append(";".join(dict.fromkeys([*fl, *(["fit_failed"] if bad else [])])) or "ok")
+    data_vars["qc_flag"] = xr.Variable(("y", "x"), grid(flags, "missing", object))
+    data_vars["spring_constant_N_per_m"] = fvar([c.spring_constant_N_per_m for c in curves], "N/m")
+    data_vars["source_file"] = xr.Variable(("y", "x"), grid([str(path)] * len(curves), "", object))
+    data_vars["curve_index"] = xr.Variable(
+        ("y", "x"), grid([c.index for c in curves], -1, np.int64)
+    )
+    coords = {
+        "y": ("y", index_coords["y"]),
+        "x": ("x", index_coords["x"]),
+        "x_m": (("y", "x"), grid([c.position_m[0] for c in curves]), {"units": "m"}),
+        "y_m": (("y", "x"), grid([c.position_m[1] for c in curves]), {"units": "m"}),
+    }
+    protocol = _protocol(path, curves, appr, pause, mods, retract, freqs, demod, pause_feats)
+    pause_ref = (
+        f"end of the {protocol.pause_mode} pause (segment {pause}, last "
+        f"{PAUSE_END_FRACTION:g} of it), baseline from the approach"
+    )
+    if protocol.pause_mode == "constant-force":
+        pause_ref += "; equals the feedback setpoint by construction"
+    attrs = {
+        "kind": "measured",
+        "channels": ",".join(channels),
+        "source_files": str(path),
+        "brushmap_version": _version(),
+        "modulation_frequencies_Hz": np.asarray(sorted(freqs), dtype=np.float64),
+        "excitation_channel": f"{channel} (height sensor; the piezo command "
+        f"{COMMAND_CHANNEL!r} is not the realised motion)",
+        "phase_convention": "deflection a sin(2 pi f t + phi) for excitation A sin(2 pi f t), "
+        "phi in (-pi, pi]",
+        "drift_order": DRIFT_ORDER,
+        "qs_force_reference": pause_ref,
+        "pause_mode": protocol.pause_mode,
+    }
+    return xr.Dataset(data_vars, coords=coords, attrs=attrs), protocol
+
+
+def read_microrheology_map(path: Path | str) -> xr.Dataset:
+    """The measured map of :func:`read_microrheology` (without the protocol facts)."""
+    return read_microrheology(path)[0]
+
+
+def _protocol(path, curves, appr, pause, mods, retract, freqs, demod, pause_feats):
+    c0 = curves[0]
+    ks = np.array([c.spring_constant_N_per_m for c in curves])
+    sens = np.array([c.sensitivity_m_per_V for c in curves])
+    if np.ptp(ks) > 1e-12 * ks.max() or np.ptp(sens) > 1e-12 * sens.max():
+        raise MeasuredFileError(
+            f"{path}: the curves record different spring constants or sensitivities "
+            f"({ks.min():g}..{ks.max():g} N/m); a map needs one cantilever calibration"
+        )
+    k, s = float(ks[0]), float(sens[0])
+    a = c0.segments[appr]
+    trigger = a.setting("setpoint") * s * k if "setpoint" in a.settings else np.nan
+    if pause is not None:
+        p = c0.segments[pause]
+        mode = _pause_mode(p)
+        setpoint = p.setting("setpoint") * s * k if mode == "constant-force" else np.nan
+        pause_dur = p.duration_s
+    else:
+        mode, setpoint, pause_dur = "none", np.nan, 0.0
+    modulation = []
+    for kseg, f in zip(mods, freqs, strict=True):
+        seg = c0.segments[kseg]
+        rows = demod[f]
+        modulation.append(
+            ModulationSegment(
+                segment=kseg,
+                frequency_Hz=f,
+                duration_s=seg.duration_s,
+                n_periods=int(rows[0]["n_periods"]),
+                num_points=seg.num_points,
+                sample_rate_Hz=seg.sample_rate_Hz,
+                set_amplitude_m=seg.setting("amplitude"),
+                command_amplitude_m=float(np.median([r["command_amplitude"] for r in rows])),
+                excitation_amplitude_m=float(np.median([r["excitation"] for r in rows])),
+                excitation_lag_rad=float(np.median([r["lag"] for r in rows])),
+            )
+        )
+    return MicrorheologyProtocol(
+        source_file=str(path),
+        n_curves=len(curves),
+        spring_constant_N_per_m=k,
+        sensitivity_m_per_V=s,
+        approach_segment=appr,
+        approach_speed_nominal_m_per_s=_nominal_speed(a),
+        approach_speed_measured_m_per_s=float(np.nanmedian([v["speed"] for v, _ in pause_feats])),
+        trigger_force_N=float(trigger),
+        pause_segment=pause,
+        pause_duration_s=float(pause_dur),
+        pause_mode=mode,
+        pause_setpoint_N=float(setpoint),
+        pause_height_change_m=float(np.nanmedian([v["dh"] for v, _ in pause_feats])),
+        modulation=tuple(modulation),
+        retract_speed_nominal_m_per_s=(
+            _nominal_speed(c0.segments[retract]) if retract is not None else np.nan
+        ),
+    )
+
+
+# --------------------------------------------------------------------------- drag
+@dataclass(frozen=True)
+class DragFit:
+    """Hydrodynamic drag coefficient from a microrheology map (see the module docstring).
+
+    Attributes
+    ----------
+    drag_coefficient_N_s_per_m : float
+        ``c``, shared by all pixels.
+    drag_coefficient_se_N_s_per_m : float
+        Its standard error (Gauss-Newton, scaled by ``sqrt(chi2_per_dof)`` when > 1).
+    chi2_per_dof : float
+        Reduced chi-square of the fit with the given standard errors.
+    frequencies_Hz : tuple of float
+        Frequencies used.
+    contact_stiffness_N_per_m, power_law_exponent, contact_viscosity_N_s_per_m : ndarray
+        Per pixel ``K0`` (at 1 Hz), ``beta`` and ``mu`` of ``K(f)``.
+    spring_constant_N_per_m : float
+        ``k`` used.
+    """
+
+    drag_coefficient_N_s_per_m: float
+    drag_coefficient_se_N_s_per_m: float
+    chi2_per_dof: float
+    frequencies_Hz: tuple[float, ...]
+    contact_stiffness_N_per_m: np.ndarray
+    power_law_exponent: np.ndarray
+    contact_viscosity_N_s_per_m: np.ndarray
+    spring_constant_N_per_m: float
+
+    def free_lever_ratio(self, frequency_Hz: float | np.ndarray) -> np.ndarray:
+        """Drag deflection per excitation amplitude of the free lever, ``c w / k``."""
+        w = 2 * np.pi * np.asarray(frequency_Hz, dtype=float)
+        return self.drag_coefficient_N_s_per_m * w / self.spring_constant_N_per_m
+
+
+def drag_model_ratio(
+    frequency_Hz: np.ndarray,
+    spring_constant_N_per_m: float,
+    contact_stiffness_N_per_m: np.ndarray,
+    power_law_exponent: np.ndarray,
+    contact_viscosity_N_s_per_m: np.ndarray,
+    drag_coefficient_N_s_per_m: float,
+) -> np.ndarray:
+    """Model ratio ``X = Z_deflection / Z_height = -(K + i w c) / (k + K)``.
+
+    ``K(f) = K0 (i f / 1 Hz)^beta + i w mu``; parameters broadcast against
+    ``frequency_Hz`` (pixels on a leading axis, frequencies last).
+    """
+    f = np.asarray(frequency_Hz, dtype=float)
+    w = 2 * np.pi * f
+    k0 = np.asarray(contact_stiffness_N_per_m, dtype=float)[..., None]
+    beta = np.asarray(power_law_exponent, dtype=float)[..., None]
+    mu = np.asarray(contact_viscosity_N_s_per_m, dtype=float)[..., None]
+    kc = k0 * (1j * f) ** beta + 1j * w * mu
+    return -(kc + 1j * w * drag_coefficient_N_s_per_m) / (spring_constant_N_per_m + kc)
+
+
+def fit_drag_coefficient(
+    frequency_Hz: Sequence[float],
+    ratio: np.ndarray,
+    ratio_se: np.ndarray,
+    spring_constant_N_per_m: float,
+) -> DragFit:
+    """Fit the drag coefficient shared by all pixels (and ``K0, beta, mu`` per pixel).
+
+    Parameters
+    ----------
+    frequency_Hz : sequence of float, length F
+        Modulation frequencies.
+    ratio : complex ndarray, shape (P, F)
+        ``Z_deflection / Z_height`` per pixel and frequency
+        (``hf_amplitude / excitation_amplitude * exp(i hf_phase)``).
+    ratio_se : ndarray, shape (P, F)
+        Standard error of each quadrature of ``ratio`` (``hf_amplitude_se /
+        excitation_amplitude``).
+    spring_constant_N_per_m : float
+        Cantilever spring constant.
+
+    Returns
+    -------
+    DragFit
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, non-finite input, or fewer than 4 frequencies (each pixel has three
+        parameters of its own).
+    """
+    f = np.asarray(frequency_Hz, dtype=float)
+    x = np.atleast_2d(np.asarray(ratio, dtype=complex))
+    se = np.atleast_2d(np.asarray(ratio_se, dtype=float))
+    k = float(spring_constant_N_per_m)
+    if x.shape != se.shape or x.shape[-1] != f.size:
+        raise ValueError(f"ratio {x.shape} and ratio_se {se.shape} must be (pixels, {f.size})")
+    if f.size < 4:
+        raise ValueError(f"at least 4 frequencies are needed, got {f.size}")
+    if not (np.isfinite(x).all() and np.isfinite(se).all() and (se > 0).all() and k > 0):
+        raise ValueError("ratio, ratio_se (> 0) and the spring constant (> 0) must be finite")
+    n_pix = x.shape[0]
+    c_scale, mu_scale = 1e-6, 1e-6
+    # start: apparent stiffness -kX/(1+X) at the lowest frequency
+    k_app = np.abs(-k * x[:, np.argmin(f)] / (1 + x[:, np.argmin(f)]))
+    p0 = np.concatenate(
+        [[1.0], np.column_stack([np.log(k_app), np.full(n_pix, 0.2), np.full(n_pix, 0.1)]).ravel()]
+    )
+    lo = np.concatenate([[0.0], np.tile([-np.inf, 0.0, 0.0], n_pix)])
+    hi = np.concatenate([[np.inf], np.tile([np.inf, 1.0, np.inf], n_pix)])
+
+    def unpack(p):
+        q = p[1:].reshape(n_pix, 3)
+        return p[0] * c_scale, np.exp(q[:, 0]), q[:, 1], q[:, 2] * mu_scale
+
+    def resid(p):
+        c, k0, beta, mu = unpack(p)
+        r = (drag_model_ratio(f, k, k0, beta, mu, c) - x) / se
+        return np.concatenate([r.real.ravel(), r.imag.ravel()])
+
+    fit = least_squares(resid, p0, bounds=(lo, hi), x_scale="jac", xtol=1e-12, ftol=1e-12)
+    dof = fit.fun.size - fit.x.size
+    chi2 = float(fit.fun @ fit.fun) / dof if dof > 0 else np.nan
+    jac = fit.jac
+    try:
+        cov = np.linalg.pinv(jac.T @ jac)
+        se_c = float(np.sqrt(cov[0, 0]) * c_scale * np.sqrt(max(chi2, 1.0)))
+    except np.linalg.LinAlgError:
+        se_c = np.nan
+    c, k0, beta, mu = unpack(fit.x)
+    return DragFit(
+        drag_coefficient_N_s_per_m=float(c),
+        drag_coefficient_se_N_s_per_m=se_c,
+        chi2_per_dof=chi2,
+        frequencies_Hz=tuple(float(v) for v in f),
+        contact_stiffness_N_per_m=k0,
+        power_law_exponent=beta,
+        contact_viscosity_N_s_per_m=mu,
+        spring_constant_N_per_m=k,
+    )
+
+
+def ratio_from_map(
+    ds: xr.Dataset, frequencies_Hz: Sequence[float] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """``(frequencies, ratio, ratio_se, k)`` of the ``ok`` pixels of a microrheology map."""
+    freqs = np.asarray(
+        ds.attrs["modulation_frequencies_Hz"] if frequencies_Hz is None else frequencies_Hz,
+        dtype=float,
+    ).ravel()
+    ok = (ds["qc_flag"].values == "ok").ravel()
+    cols, ses = [], []
+    for f in freqs:
+        amp, ph = sweep_feature_names(f)
+        amp_se, _ = se_names(f)
+        exc = ds[excitation_name(f)].values.ravel()[ok]
+        cols.append(ds[amp].values.ravel()[ok] / exc * np.exp(1j * ds[ph].values.ravel()[ok]))
+        ses.append(ds[amp_se].values.ravel()[ok] / exc)
+    k = float(np.nanmedian(ds["spring_constant_N_per_m"].values))
+    return freqs, np.column_stack(cols), np.column_stack(ses), k
