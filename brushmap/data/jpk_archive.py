@@ -43,6 +43,14 @@ is sampled at ``duration / num-points``. The grid index is afmformats' nearest g
 ``tests/data/test_jpk_archive.py`` checks force, both heights, time and spring constant
 against afmformats on every shared file afmformats reads (<= 1e-9 relative).
 
+Speed
+-----
+The property files are parsed with ``jprops`` (the parser afmformats itself uses, so no
+extra dependency); that parse is most of the time: 0.24 s for the 16-curve, 144-segment
+microrheology map, and 0.45x afmformats' time to load the 2x2 force map with its forces
+(``benchmarks/bench_microrheology.py``). Shared-header blocks are cut out once per
+archive and reused by every segment that refers to them.
+
 Errors
 ------
 Anything the reader cannot decode raises

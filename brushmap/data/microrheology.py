@@ -22,25 +22,29 @@ is taken against the excitation, ``phi = arg(Z_deflection / Z_height)`` wrapped 
 quasi-static signal that MODEL.md subtracts (the difference signal): the cell creeps and
 the piezo drifts during a segment.
 
-*Drift order 3 (measured).* On the shared map (16 pixels), the deflection amplitude with
-drift orders 0..6 moves, relative to order 6 and in units of its white-noise standard
-error, by (median over pixels) 3.8 / 2.0 / 2.1 / 1.0 / 1.3 / 0.3 (1 Hz, 5 periods),
-3.2 / 0.7 / 1.0 / 0.95 / 0.9 / 0.1 (3 Hz) and <= 0.8 at 10-300 Hz for every order >= 1.
-Orders 0-2 leave a 2-4 standard-error bias in the long low-frequency segments (the cell
-relaxes over seconds after the pause); from order 3 on the changes stay within about one
-white-noise standard error (about 0.2-0.5 of the standard error actually reported,
-below), while higher orders start to fit the low-frequency noise next to ``f`` (5 periods
-at 1 Hz leave few degrees of freedom between the drift and the sine).
+*Drift order 3 (measured, ``benchmarks/bench_microrheology.py``).* On the shared map
+(16 pixels), the deflection amplitude with drift orders 0..5 differs from that with
+order 6, in units of the white-noise standard error (median over pixels), by
+7.8 / 2.9 / 2.9 / 1.1 / 1.4 / 0.3 at 1 Hz (5 periods in 5 s), 13.6 / 1.1 / 1.1 / 1.0 /
+0.9 / 0.1 at 3 Hz and <= 0.84 at 10-300 Hz. Orders 0-2 leave a 3-14 standard-error bias
+in the long low-frequency segments (the cell relaxes over seconds after the pause);
+from order 3 on the changes stay near one white-noise standard error, i.e. 0.2-0.5 of
+the standard error actually reported (below), and higher orders only start to trade
+the drift against the noise next to ``f`` (5 periods at 1 Hz leave few degrees of
+freedom between them).
 
 *Excitation = the measured height (``measuredHeight``), not the piezo ``height``.* With
 the closed loop off, JPK's ``height`` channel is the commanded piezo drive converted
 with a nominal calibration: on the shared map it is a perfect sine (residual < 0.04 nm)
 of 11.887 nm = 15 nm (header set amplitude) x 0.7925 (the head's nominal calibration
-factor) at every frequency. ``measuredHeight`` is the capacitive height sensor: 10.1-10.7 nm,
-lagging the command by a constant delay of ~131 us at 100-300 Hz (0.25 rad at 300 Hz),
-with piezo creep visible after the pause; it is the actual base motion. Fitting the
-drag model below with the command's phase instead fits worse (chi^2/dof 2.4 against 1.3
-with a uniform 2 % + 0.003 error on the ratio).
+factor) at every frequency. ``measuredHeight`` is the capacitive height sensor:
+10.1-10.7 nm, lagging the command by a near-constant delay of 131-144 us at 100-300 Hz
+(0.25 rad at 300 Hz), with piezo creep visible after the pause; it is the actual base
+motion. (If part of that delay were the sensor's own filtering, the 300 Hz phase would be
+off by up to 0.25 rad; but fitting the drag model below with the command's phase fits
+worse: chi^2/dof 2.3 against 1.3 with a uniform 2 % + 0.003 error on the ratio.) Other
+instruments call the sensor ``capacitiveSensorHeight`` or ``strainGaugeHeight``; the first
+of :data:`EXCITATION_CHANNELS` present is used.
 
 *Signs.* JPK heights grow away from the sample (``measuredHeight`` falls by ~3.6 um during
 the approach and rises in the retract), as MODEL.md's base dithering ``w(0, t)`` (positive
@@ -55,9 +59,12 @@ and pulled towards -pi/2 at 100-300 Hz by the hydrodynamic drag (a deflection
 residual's sine and cosine coefficients at the :data:`SIDE_BINS` whole-period frequencies
 on each side of ``f`` (``f (m +- j) / m``, ``m`` periods; harmonics of ``f`` and bins at or
 above Nyquist excluded): the noise actually present next to ``f``, including slow drift
-and the non-stationarity of the response. On the shared map it is 2-6x the white-noise
-least-squares error (the 300 Hz response grows by ~6 % from the first to the second half
-of its segment). ``hf_phase_<f>Hz_se_rad`` combines the deflection's and the
+and the non-stationarity of the response. On the shared map (median over pixels) it is
+113, 46, 30, 37, 54 and 101 pm at 1, 3, 10, 30, 100 and 300 Hz, 2.2-5.3x the
+white-noise least-squares error (13-30 pm; per-sample deflection noise 0.45-0.95 nm,
+about the thermal noise sqrt(kT/k) = 0.65 nm of this lever); the 300 Hz response grows
+by 6 % (3.6-11 %) from the first to the second half of its segment. The phase error
+``hf_phase_<f>Hz_se_rad`` (0.013-0.096 rad) combines the deflection's and the
 excitation's relative errors. A noise-free (simulated) signal gives ~0.
 
 Pause (decision)
@@ -92,8 +99,15 @@ from the complex ratio ``X(f) = Z_deflection / Z_height`` of all pixels with the
 with the cell's contact stiffness ``K(f) = K0 (i f / 1 Hz)^beta + i w mu`` (power-law
 structural damping plus a Newtonian term, per pixel) and ``c`` shared by all pixels
 (drag on the lever, as in the correction of Alcaraz et al., Langmuir 18, 716 (2002)).
-The drag enters differently from the cell's viscosity (it bypasses the contact), which
-separates ``c`` from ``mu``.
+The drag enters differently from the cell's viscosity (it bypasses the contact, and
+makes the apparent storage stiffness ``-k X / (1 + X)`` negative at 300 Hz), which
+separates ``c`` from ``mu``. On the shared map: ``c = 3.04e-6 +- 0.04e-6 N s/m``
+(chi^2/dof 3.0 with the reported standard errors, beta = 0.14, K0 = 1.1 mN/m,
+mu = 1.8e-6 N s/m, medians); from 1-100 Hz alone ``c = 2.6e-6 +- 0.17e-6 N s/m``, which
+predicts the 300 Hz ratio within 3 % in modulus and 0.05 rad in phase. The free lever's
+drag deflection ``c w / k`` is then 0.59, 0.20, 0.06 and 0.02 of the excitation at 300,
+100, 30 and 10 Hz: 59, 37, 16 and 7 standard errors of the deflection amplitude (1.3 at
+3 Hz).
 
 Layout and errors follow :func:`brushmap.data.measured.read_measured_map`; bad input raises
 :class:`brushmap.data.measured.MeasuredFileError` naming the file, curve and key.
