@@ -46,14 +46,16 @@ worse: chi^2/dof 2.3 against 1.3 with a uniform 2 % + 0.003 error on the ratio.)
 instruments call the sensor ``capacitiveSensorHeight`` or ``strainGaugeHeight``; the first
 of :data:`EXCITATION_CHANNELS` present is used.
 
-*Signs.* JPK heights grow away from the sample (``measuredHeight`` falls by ~3.6 um during
-the approach and rises in the retract), as MODEL.md's base dithering ``w(0, t)`` (positive
-away from the cell); ``vDeflection`` is positive for a repulsive force (it rises by ~0.5 nN
-as the tip indents the cell), as MODEL.md's bending deflection ``u``. So no sign changes:
-``phi`` is the model's phase. On the cell the measured ``phi`` lies between -3.08 and
--2.04 rad: near -pi (lifting the base relieves the repulsion), advanced by the loss angle,
-and pulled towards -pi/2 at 100-300 Hz by the hydrodynamic drag (a deflection
-``-(c/k) dh/dt``, i.e. phase -pi/2 against the height).
+*Signs.* JPK heights grow away from the sample (``measuredHeight`` falls by 2.1-3.6 um
+during the approach and rises by 2.7 um in the retract), as MODEL.md's base dithering
+``w(0, t)`` (positive away from the cell); ``vDeflection`` is positive for a repulsive
+force (it rises by 0.39-0.49 nN as the tip indents the cell), as MODEL.md's bending
+deflection ``u``. So no sign changes: ``phi`` is the model's phase. On the cell the
+measured ``phi`` lies between -3.08 and -2.04 rad: near -pi (lifting the base relieves the
+repulsion), advanced by the loss angle, and pulled towards -pi/2 at 100-300 Hz by the
+hydrodynamic drag (a deflection ``-(c/k) dh/dt``, i.e. phase -pi/2 against the height).
+At 1 Hz some pixels sit within 0.06 rad of the wrap at -pi (phase error up to 0.16 rad),
+so a likelihood should compare phases circularly (or the complex ratio).
 
 *Standard errors (the noise floor).* ``hf_amplitude_<f>Hz_se_m`` is the rms of the
 residual's sine and cosine coefficients at the :data:`SIDE_BINS` whole-period frequencies
@@ -81,10 +83,10 @@ cell's creep at constant force shows in ``pause_height_change_m`` (-98 to -180 n
 :data:`brushmap.data.measured.BASELINE_FRACTION`, via
 :func:`brushmap.data.afm_curves.baseline_from_pause`), not the straight line in height
 that :mod:`brushmap.data.measured` fits there. On the shared map the force before contact
-is not flat in 14 of 16 pixels: it rises by 50-190 pN over the ~2 um before the Hertz
-contact point (slopes of -20 to -180 pN/um in every third of the free approach; a
-start-up transient or a long-range repulsion), while the two flat pixels show slopes
-<= 7 pN/um (the optical "virtual deflection", < 20 pN over the approach). Extrapolating
+is not flat in 14 of 16 pixels: its mean rises by 25-140 pN from the first to the last
+third of the ~2 um of free approach before the Hertz contact point (slopes of -6 to
+-180 pN/um; a start-up transient or a long-range repulsion), while the two flat pixels
+show slopes <= 7 pN/um (the optical "virtual deflection", ~20 pN over the approach). Extrapolating
 the line over the 2-3 um to the pause gives 86-532 pN; the constant far baseline gives
 408-518 pN, consistent with the feedback holding 500 pN above the instrument's own
 baseline (taken at the start of the approach); a constant baseline just before contact
