@@ -306,13 +306,32 @@ class _Archive:
             raise MeasuredFileError(
                 f"{path}: not a readable JPK zip archive (truncated or corrupt: {exc})"
             ) from exc
-        if "header.properties" not in self.names:
-            raise MeasuredFileError(f"{path}: not a JPK archive (no 'header.properties')")
-        self.general = _props(self.read("header.properties"))
-        shared = "shared-data/header.properties"
-        self.shared = _props(self.read(shared)) if shared in self.names else {}
+        try:
+            if "header.properties" not in self.names:
+                raise MeasuredFileError(f"{path}: not a JPK archive (no 'header.properties')")
+            self.general = _props(self.read("header.properties"))
+            shared = "shared-data/header.properties"
+            self.shared = _props(self.read(shared)) if shared in self.names else {}
+        except BaseException:
+            self.zip.close()
+            raise
         self.indexed = any(n.startswith("index/") for n in self.names)
         self._blocks: dict[str, dict[str, str]] = {}
+        #: curve number -> sorted segment numbers with a segment header
+        self.segment_numbers: dict[int, list[int]] = {}
+        pattern = re.compile(r"^(?:index/(\d+)/)?segments/(\d+)/segment-header\.properties$")
+        for name in self.names:
+            m = pattern.match(name)
+            if m and (m.group(1) is not None) == self.indexed:
+                self.segment_numbers.setdefault(int(m.group(1) or 0), []).append(int(m.group(2)))
+        for ks in self.segment_numbers.values():
+            ks.sort()
+
+    def __enter__(self) -> _Archive:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.zip.close()
 
     def read(self, name: str, where: str = "") -> bytes:
         try:
@@ -588,22 +607,17 @@ def read_archive(path: Path | str, *, channels: Iterable[str] | None = None) -> 
     MeasuredFileError
         Naming the file, curve, segment and header key (see the module docstring).
     """
-    arc = _Archive(Path(path))
-    wanted = None if channels is None else list(dict.fromkeys(channels))
+    with _Archive(Path(path)) as arc:
+        return _read_curves(arc, None if channels is None else list(dict.fromkeys(channels)))
+
+
+def _read_curves(arc: _Archive, wanted: list[str] | None) -> list[ArchiveCurve]:
     curves = []
     for n in arc.curve_numbers():
         where_c = f"{arc.path}: curve {n}"
         head = f"{arc.curve_dir(n)}header.properties"
         curve_props = _props(arc.read(head, where_c)) if arc.indexed else arc.general
-        ks = sorted(
-            int(m.group(1))
-            for name in arc.names
-            if (
-                m := re.match(
-                    rf"^{arc.curve_dir(n)}segments/(\d+)/segment-header\.properties$", name
-                )
-            )
-        )
+        ks = arc.segment_numbers.get(n, [])
         # The header's ``force-segments.count`` may exceed the recorded segments (segments
         # without data are not written, e.g. in fmt-jpk-fd_spot3-0192), so it is not checked.
         if not ks or ks != list(range(len(ks))):
@@ -665,10 +679,10 @@ def has_modulation_segments(path: Path | str) -> bool:
     The dispatch test for :mod:`brushmap.data.microrheology`: such files are not read
     by afmformats (see the module docstring).
     """
-    arc = _Archive(Path(path))
     pattern = re.compile(r"^(index/\d+/)?segments/\d+/segment-header\.properties$")
-    for name in sorted(n for n in arc.names if pattern.match(n)):
-        props = arc.expand(_props(arc.read(name)), f"{arc.path}: {name}")
-        if props.get(_SEG + "settings.style") == "modulation":
-            return True
+    with _Archive(Path(path)) as arc:
+        for name in sorted(n for n in arc.names if pattern.match(n)):
+            props = arc.expand(_props(arc.read(name)), f"{arc.path}: {name}")
+            if props.get(_SEG + "settings.style") == "modulation":
+                return True
     return False

@@ -334,3 +334,10 @@ def test_unknown_data_encoder(tmp_path: Path) -> None:
         SPOT, tmp_path / SPOT.name, _edit_line("segments/0/segment-header.properties", key, "bcd")
     )
     _raises(dst, "curve 0, segment 0", f"'{key}'", "'bcd'")
+
+
+def test_missing_segment_header(tmp_path: Path) -> None:
+    _need(MR)
+    member = "index/3/segments/2/segment-header.properties"
+    dst = _rewrite(MR, tmp_path / MR.name, lambda n, d: None if n == member else d)
+    _raises(dst, "curve 3", "segment headers [0, 1, 3, 4, 5, 6, 7, 8]", "not 0..K-1")
