@@ -138,7 +138,7 @@ def cmd_read(args: argparse.Namespace) -> int:
 
         ds.attrs["scene"] = scene_to_toml(scene)
     if not args.quiet:
-        for note in filter(None, ds.attrs.get("undefined_channels", "").split("; ")):
+        for note in filter(None, ds.attrs.get("undefined_channels", "").split(" | ")):
             print(f"note: not defined: {note}", file=sys.stderr)
         flags = ds["qc_flag"].values.ravel()
         bad = [str(f) for f in flags if str(f) != "ok"]

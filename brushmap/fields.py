@@ -230,6 +230,34 @@ _FIELD_LIST: tuple[Field, ...] = (
         description="indentation at which qs_force_N was taken",
     ),
     Field(
+        "pause_force_mean_N",
+        "meta",
+        "N",
+        lo=-1e-3,
+        hi=1e-3,
+        nan_ok=True,
+        description="baseline-corrected mean force over the pause (microrheology)",
+    ),
+    Field(
+        "pause_force_end_N",
+        "diagnostic",
+        "N",
+        lo=-1e-3,
+        hi=1e-3,
+        nan_ok=True,
+        description="baseline-corrected force at the end of the pause (a constant-force "
+        "pause: the feedback setpoint by construction; not a channel)",
+    ),
+    Field(
+        "pause_height_change_m",
+        "meta",
+        "m",
+        lo=-1e-2,
+        hi=1e-2,
+        nan_ok=True,
+        description="change of the measured height over the pause (creep at constant force)",
+    ),
+    Field(
         "max_indentation_m",
         "meta",
         "m",
@@ -275,6 +303,43 @@ _TAG = r"[0-9]+(?:p[0-9]+)?(?:e[-+]?[0-9]+)?Hz"
 FREQUENCY_FAMILIES: tuple[tuple[re.Pattern, Field], ...] = (
     (re.compile(rf"^hf_amplitude_{_TAG}_m$"), FIELDS["hf_amplitude_m"]),
     (re.compile(rf"^hf_phase_{_TAG}_rad$"), FIELDS["hf_phase_rad"]),
+    # per-frequency metadata of measured sweeps (brushmap.data.microrheology)
+    (
+        re.compile(rf"^excitation_amplitude_{_TAG}_m$"),
+        Field(
+            "excitation_amplitude_<f>Hz_m",
+            "meta",
+            "m",
+            lo=0.0,
+            hi=1e-3,
+            nan_ok=True,
+            description="measured excitation (base height) amplitude at f",
+        ),
+    ),
+    (
+        re.compile(rf"^hf_amplitude_{_TAG}_se_m$"),
+        Field(
+            "hf_amplitude_<f>Hz_se_m",
+            "diagnostic",
+            "m",
+            lo=0.0,
+            hi=1e-3,
+            nan_ok=True,
+            description="standard error of hf_amplitude_<f>Hz_m",
+        ),
+    ),
+    (
+        re.compile(rf"^hf_phase_{_TAG}_se_rad$"),
+        Field(
+            "hf_phase_<f>Hz_se_rad",
+            "diagnostic",
+            "rad",
+            lo=0.0,
+            posinf_ok=True,
+            nan_ok=True,
+            description="standard error of hf_phase_<f>Hz_rad (inf for a zero amplitude)",
+        ),
+    ),
 )
 
 

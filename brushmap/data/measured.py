@@ -81,6 +81,8 @@ _SEGMENTS: dict[str, tuple[int | None, int, int | None]] = {
     "stress-relaxation": (0, 1, 2),
     "creep-compliance": (None, 0, 1),
 }
+#: Files read as JPK archives (brushmap.data.jpk_archive) when they hold modulation segments.
+JPK_SUFFIXES = (".jpk-force", ".jpk-force-map", ".jpk-qi-data")
 #: Share of the approach (from its far end) used for the baseline without a pause segment.
 BASELINE_FRACTION = 0.3
 _HEIGHT_COLUMNS = ("height (measured)", "height (piezo)")
@@ -377,6 +379,26 @@ def check_scene_matches(curves: list[Curve], scene) -> None:
             )
 
 
+def check_microrheology_scene(path: Path, protocol, scene) -> None:
+    """Refuse a scene whose modulation segments or spring constant contradict the file."""
+    k_scene = scene.cantilever.spring_constant_N_per_m
+    k = protocol.spring_constant_N_per_m
+    if k_scene is not None and abs(k / k_scene - 1) > 0.01:
+        raise MeasuredFileError(
+            f"{path}: curve 0: spring constant {k:.6g} N/m contradicts the scene's "
+            f"[cantilever.spring_constant_N_per_m] = {k_scene:.6g}"
+        )
+    if scene.protocol.kind != "segmented":
+        return
+    want = [m.frequency_Hz for m in scene.protocol.modulations]
+    have = list(protocol.frequencies_Hz)
+    if [round(f, 9) for f in want] != [round(f, 9) for f in have]:
+        raise MeasuredFileError(
+            f"{path}: curve 0: modulation frequencies {have} Hz contradict the scene's "
+            f"[protocol.segment] frequency_Hz {want}"
+        )
+
+
 def read_measured_map(
     paths: Sequence[Path], *, qs_indentation_m: float | None = None, scene=None
 ) -> xr.Dataset:
@@ -420,6 +442,27 @@ def read_measured_map(
         raise ValueError(
             f"qs_indentation_m must be a positive finite length in m, got {qs_indentation_m!r}"
         )
+    from .jpk_archive import has_modulation_segments
+
+    modulated = [
+        p
+        for p in paths
+        if p.suffix.lower() in JPK_SUFFIXES and p.is_file() and has_modulation_segments(p)
+    ]
+    if modulated:
+        if len(paths) > 1:
+            raise MeasuredFileError(
+                f"{modulated[0]}: a microrheology file (modulation segments) is read alone, "
+                "not together with other files"
+            )
+        from .microrheology import read_microrheology
+
+        if scene is not None and qs_indentation_m is None:
+            qs_indentation_m = scene.measured.qs_indentation_m
+        ds, protocol = read_microrheology(paths[0], qs_indentation_m=qs_indentation_m)
+        if scene is not None:
+            check_microrheology_scene(paths[0], protocol, scene)
+        return ds
     curves = [c for p in paths for c in load_curves(p)]
     if scene is not None:
         check_scene_matches(curves, scene)
@@ -495,6 +538,6 @@ def read_measured_map(
         "brushmap_version": _version(),
         "qs_force_reference": qs_ref,
         "contact_point_method": "Hertz (exponent 1.5) fit with free contact height",
-        "undefined_channels": "; ".join(f"{k}: {v}" for k, v in undefined.items()),
+        "undefined_channels": " | ".join(f"{k}: {v}" for k, v in undefined.items()),
     }
     return xr.Dataset(data_vars, coords=coords, attrs=attrs)
