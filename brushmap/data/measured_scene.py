@@ -172,6 +172,26 @@ def derive_scene(
         if v is not None and not (math.isfinite(v) and v > 0):
             raise SceneError(f"{key} = {v!r}: expected a positive, finite number (SI units)")
     base_scene = load_scene(base)  # fails early, naming the base
+    from .jpk_archive import has_modulation_segments
+    from .measured import JPK_SUFFIXES
+
+    if any(
+        p.suffix.lower() in JPK_SUFFIXES and p.is_file() and has_modulation_segments(p)
+        for p in paths
+    ):
+        if len(paths) > 1:
+            raise MeasuredFileError(f"{paths[0]}: derive the scene of a microrheology file alone")
+        return _derive_microrheology(
+            paths[0],
+            base,
+            base_scene,
+            tip_radius_m=tip_radius_m,
+            contact_area_m2=contact_area_m2,
+            cell_length_m=cell_length_m,
+            qs_indentation_m=qs_indentation_m,
+            name=name,
+            base_dir=base_dir,
+        )
     curves: list[Curve] = []
     metas: list[dict] = []
     owner: list[Path] = []
@@ -329,3 +349,184 @@ def derive_scene(
     text = "\n".join(lines) + "\n"
     scene = loads_scene(text, str((base_dir or Path.cwd()) / f"{scene_name}.toml"))
     return DerivedScene(text, scene)
+
+
+def _geometry_lines(
+    base_scene: Scene,
+    delta: float,
+    tip_radius_m: float | None,
+    contact_area_m2: float | None,
+    cell_length_m: float | None,
+) -> tuple[list[str], list[str]]:
+    """``[cantilever]`` contact-area line(s) and the ``[cell]`` block (module docstring)."""
+    if contact_area_m2 is not None:
+        cant = [_line("contact_area_m2", contact_area_m2, "option --contact-area-m2")]
+    elif tip_radius_m is not None:
+        cant = [
+            _line(
+                "contact_area_m2",
+                math.pi * tip_radius_m * delta,
+                f"option --tip-radius-m {tip_radius_m:g}: pi R delta* (Hertz contact area "
+                "at the read indentation)",
+            )
+        ]
+    else:
+        cant = [
+            f"# contact_area_m2 = {base_scene.cantilever.contact_area_m2!r} from the base scene: "
+            "the file holds no tip geometry (--tip-radius-m or --contact-area-m2 set it)"
+        ]
+    if cell_length_m is not None:
+        cell = ["", "[cell]", _line("cell_length_m", cell_length_m, "option --cell-length-m")]
+    else:
+        cell = [
+            "",
+            f"# [cell] cell_length_m = {base_scene.cell.cell_length_m!r} and area_ratio = "
+            f"{base_scene.cell.area_ratio!r} from the base scene (--cell-length-m sets l_v)",
+        ]
+    return cant, cell
+
+
+def _derive_microrheology(
+    path: Path,
+    base: str,
+    base_scene: Scene,
+    *,
+    tip_radius_m,
+    contact_area_m2,
+    cell_length_m,
+    qs_indentation_m,
+    name,
+    base_dir,
+) -> DerivedScene:
+    """The scene of a microrheology file (approach, pause, modulation segments).
+
+    Beyond what :func:`derive_scene` takes from force–distance files: every modulation
+    segment (frequency, whole periods, sample rate and the *measured* excitation
+    amplitude, the median over pixels of the height sensor's amplitude — not the
+    header's set amplitude); the hydrodynamic drag on the lever, fitted over the map
+    (:func:`brushmap.data.microrheology.fit_drag_coefficient`) and modelled as the beam's
+    distributed damping on its absolute velocity, γ = 8c/(3l), which reproduces the free
+    lever's drag deflection c ω/k to 0.1 % below 30 Hz; and the amplitude noise floor,
+    the largest per-frequency median of the demodulation's standard errors (the file's
+    own noise, tens of pm, not the 1.5 pm of the paper's 8 s records).
+    """
+    from .microrheology import fit_drag_coefficient, ratio_from_map, read_microrheology
+
+    ds, prot = read_microrheology(path)
+    max_ind = ds["max_indentation_m"].values.ravel()
+    good = np.isfinite(max_ind) & (max_ind > 0)
+    if not good.any():
+        raise MeasuredFileError(f"{path}: no curve has a contact point; no scene can be derived")
+    if qs_indentation_m is None:
+        delta = _sig2(0.5 * float(max_ind[good].min()))
+        delta_why = (
+            f"file: half the smallest largest indentation of {int(good.sum())} curves "
+            f"({max_ind[good].min():.3g} m); set --qs-indentation-m to change"
+        )
+    else:
+        delta, delta_why = float(qs_indentation_m), "option --qs-indentation-m"
+    freqs, ratio, ratio_se, k = ratio_from_map(ds)
+    drag = fit_drag_coefficient(freqs, ratio, ratio_se, k)
+    c = drag.drag_coefficient_N_s_per_m
+    gamma = 8.0 * c / (3.0 * base_scene.cantilever.length_m)
+    se = [float(np.nanmedian(ds[f"hf_amplitude_{_tag(f)}_se_m"].values)) for f in freqs]
+    floor = max(se)
+    cant, cell = _geometry_lines(base_scene, delta, tip_radius_m, contact_area_m2, cell_length_m)
+    lines = [
+        "# Scene derived from a microrheology measurement by `brushmap scene` "
+        f"({_dt.date.today().isoformat()}); MODEL.md §9.",
+        f"#   {path} (sha256 {_sha256(path)[:16]})",
+        _line("name", name or path.name.split(".")[0], "option --name or the file's name"),
+        _line("base", base, "option --base"),
+        _line(
+            "description",
+            f"microrheology map of {prot.n_curves} curves, {len(freqs)} frequencies",
+            "brushmap scene",
+        ),
+        "",
+        "[cantilever]",
+        _line(
+            "spring_constant_N_per_m",
+            prot.spring_constant_N_per_m,
+            "file: vDeflection force conversion",
+        ),
+        _line(
+            "damping_N_s_per_m2",
+            gamma,
+            f"file: hydrodynamic drag c = {c:.3g} ± {drag.drag_coefficient_se_N_s_per_m:.2g} N s/m "
+            f"fitted over the map (chi2/dof {drag.chi2_per_dof:.2g}), gamma = 8c/(3l)",
+        ),
+        *cant,
+        *cell,
+        "",
+        "[noise]",
+        _line(
+            "amplitude_m",
+            floor,
+            "file: largest per-frequency median standard error of the demodulated "
+            "deflection ("
+            + ", ".join(f"{f:g} Hz {v:.2g} m" for f, v in zip(freqs, se, strict=True))
+            + ")",
+        ),
+        "",
+        "[measured]",
+        _line("qs_indentation_m", delta, delta_why),
+        "",
+        "[protocol]",
+        _line("kind", "segmented", "a measured AFM protocol"),
+        "",
+        "[[protocol.segment]]",
+        _line("type", "approach", "file: segment 0"),
+        _line(
+            "velocity_m_per_s",
+            prot.approach_speed_measured_m_per_s,
+            f"file: measured height (nominal {prot.approach_speed_nominal_m_per_s:g} m/s)",
+        ),
+        _line("setpoint_N", prot.trigger_force_N, "file: trigger setpoint x sensitivity x k"),
+        _line("sample_rate_Hz", _approach_rate(path), "file: recorded approach sample rate"),
+    ]
+    if prot.pause_segment is not None:
+        lines += [
+            "",
+            "[[protocol.segment]]",
+            _line("type", "pause", f"file: segment {prot.pause_segment}"),
+            _line("mode", prot.pause_mode, "file: the pause's feedback setting"),
+            _line("duration_s", prot.pause_duration_s, "file: recorded pause duration"),
+            _line("sample_rate_Hz", _pause_rate(path, prot.pause_segment), "file"),
+        ]
+    for m in prot.modulation:
+        lines += [
+            "",
+            "[[protocol.segment]]",
+            _line("type", "modulation", f"file: segment {m.segment}"),
+            _line("frequency_Hz", m.frequency_Hz, "file"),
+            _line(
+                "amplitude_m",
+                m.excitation_amplitude_m,
+                "file: measured height amplitude, median over pixels "
+                f"(set {m.set_amplitude_m:.3g} m)",
+            ),
+            _line("periods", int(m.n_periods), "file"),
+            _line("sample_rate_Hz", m.sample_rate_Hz, "file"),
+        ]
+    text = "\n".join(lines) + "\n"
+    scene = loads_scene(text, str((base_dir or Path.cwd()) / "microrheology.toml"))
+    return DerivedScene(text, scene)
+
+
+def _tag(f: float) -> str:
+    from ..fields import frequency_tag
+
+    return frequency_tag(f)
+
+
+def _approach_rate(path: Path) -> float:
+    from .jpk_archive import read_archive
+
+    return float(read_archive(path)[0].segments[0].sample_rate_Hz)
+
+
+def _pause_rate(path: Path, k: int) -> float:
+    from .jpk_archive import read_archive
+
+    return float(read_archive(path)[0].segments[k].sample_rate_Hz)

@@ -18,6 +18,7 @@ AFM = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"
 MAP = AFM / "fmt-jpk-fd_map2x2_extracted.jpk-force-map"
 SR = AFM / "sr_oocyte_cell1-0001.jpk-force"
 CC = AFM / "fmt-jpk-cc_pr14-polymergel-2021.06.30.jpk-force"
+MR = AFM / "microrheology_map4x4_2021-11-05.jpk-force-map"
 
 pytestmark = pytest.mark.skipif(not AFM.is_dir(), reason=f"{AFM} not present")
 
@@ -104,3 +105,42 @@ def test_cli_writes_the_scene_and_refuses_bad_input(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "Traceback" not in err[0], err
     assert not (tmp_path / "n.toml").exists()
+
+
+def test_microrheology_scene_has_the_measured_modulations_drag_and_noise(tmp_path):
+    from brushmap.data.microrheology import read_microrheology
+    from brushmap.forward.dynamic import beam_coefficients
+
+    d = derive_scene([MR], tip_radius_m=5e-6, base_dir=tmp_path)
+    sc = d.scene
+    segs = sc.protocol.segments
+    assert [s.type for s in segs] == ["approach", "pause"] + ["modulation"] * 6
+    assert segs[1].mode == "constant-force" and segs[1].duration_s == pytest.approx(0.5)
+    assert segs[0].setpoint_N == pytest.approx(5e-10, rel=1e-6)
+    mods = sc.protocol.modulations
+    assert [m.frequency_Hz for m in mods] == [300, 3, 100, 30, 1, 10]
+    assert [m.periods for m in mods] == [20, 10, 20, 20, 5, 20]
+    # the measured excitation (10-11 nm), not the 15 nm set in the header
+    assert all(10e-9 < m.amplitude_m < 11e-9 for m in mods)
+    ds, prot = read_microrheology(MR)
+    np.testing.assert_allclose(
+        [m.amplitude_m for m in mods], [m.excitation_amplitude_m for m in prot.modulation]
+    )
+    # the drag as beam damping reproduces the free lever's drag deflection c w / k
+    c = 3 * sc.cantilever.damping_N_s_per_m2 * sc.cantilever.length_m / 8
+    assert 2e-6 < c < 4e-6
+    w = 2 * np.pi * np.array([1.0, 10.0])
+    free = beam_coefficients(sc.cantilever, w, 9).H_A - 1
+    np.testing.assert_allclose(
+        np.abs(free), c * w / sc.cantilever.spring_constant_N_per_m, rtol=2e-3
+    )
+    assert 2e-11 < sc.noise.amplitude_m < 2e-10  # the file's own noise floor
+    # read --scene accepts it; a scene with other frequencies is refused
+    p = tmp_path / "mr.toml"
+    p.write_text(d.toml)
+    m = read_measured_map([MR], scene=load_scene(p))
+    assert np.isfinite(m["qs_force_N"].values).all()
+    q = tmp_path / "wrong.toml"
+    q.write_text(d.toml.replace("frequency_Hz = 3.0", "frequency_Hz = 4.0"))
+    with pytest.raises(MeasuredFileError, match="modulation frequencies"):
+        read_measured_map([MR], scene=load_scene(q))
