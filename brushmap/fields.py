@@ -186,6 +186,24 @@ _FIELD_LIST: tuple[Field, ...] = (
         posinf_ok=True,
         description="lambda E_b, stage 1 (Eq. 4); inf without brush (SLS limit)",
     ),
+    # derived quantities of a posterior (brushmap.inference.posterior; Eqs. 10, 12b)
+    Field("e0i_Pa", "derived", "Pa", lo=0.0, description="cell relaxed modulus e0i (Eq. 10)"),
+    Field("e1i_Pa", "derived", "Pa", lo=0.0, description="cell relaxing modulus e1i (Eq. 10)"),
+    Field(
+        "alphai_per_s", "derived", "1/s", lo=0.0, description="cell relaxation rate alphai (Eq. 10)"
+    ),
+    Field(
+        "storage_modulus_Pa",
+        "derived",
+        "Pa",
+        description="storage modulus E' at the (first) dithering frequency (Eq. 12b)",
+    ),
+    Field(
+        "loss_modulus_Pa",
+        "derived",
+        "Pa",
+        description="loss modulus E'' at the (first) dithering frequency (Eq. 12b)",
+    ),
     # features (MODEL.md §6)
     _f("qs_force_N", "N", -1e-3, 1e-3, "quasi-static interaction force at t = T"),
     _f("relax_force_initial_N", "N", -1e-3, 1e-3, "relaxation force F(0+) (Eq. 17)"),
@@ -201,6 +219,25 @@ _FIELD_LIST: tuple[Field, ...] = (
     # diagnostics of measured curves
     Field("relax_fit_r2", "diagnostic", "1", hi=1.0, nan_ok=True, description="R2 of Eq. 17 fit"),
     Field("relax_sls_fit_r2", "diagnostic", "1", hi=1.0, nan_ok=True, description="R2, SLS fit"),
+    Field(
+        "in_domain",
+        "diagnostic",
+        "1",
+        "int",
+        0,
+        1,
+        description="1 if the row's channels lie inside the model's domain (inference: its "
+        "prior predictive; classify: its training data), else 0",
+    ),
+    Field(
+        "domain_tail_prob",
+        "diagnostic",
+        "1",
+        lo=0.0,
+        hi=1.0,
+        nan_ok=True,
+        description="prior-predictive tail probability of the observed channels (inference)",
+    ),
     # meta
     Field("cell_id", "meta", "1", "int", 0, 2**63 - 1, description="cell identifier"),
     Field("x", "meta", "1", "int", -(2**31), 2**31, description="pixel / grid index along x"),
