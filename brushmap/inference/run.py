@@ -24,6 +24,7 @@ import pandas as pd
 import xarray as xr
 
 from .. import __version__
+from ..data.schema import lookup
 from ..scene import Scene, scene_to_toml
 from .model import likelihood_features
 from .posterior import QUANTITIES, diagnostic_columns
@@ -267,14 +268,11 @@ def _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng)
             "e1i*alphai (see *_contraction in the summary)"
         ),
     }
-    units = {k: k.rsplit("_", 1)[-1] for k in QUANTITIES}
     ds_post = xr.Dataset(
         post,
         coords={**base, "sampled": list(SAMPLED), "model_coord": list(MODEL_COORDS), **extra},
         attrs=attrs,
     )
-    for k in QUANTITIES:
-        ds_post[k].attrs["units"] = units[k]
     ss = {
         "diverging": (
             ("chain", "draw", "cell"),
@@ -306,11 +304,45 @@ def _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng)
         {c: (("chain", "draw"), ppr[c][None].astype(np.float32, order="C")) for c in chans},
         coords=pcoords,
     )
-    return az.InferenceData(
-        posterior=ds_post,
-        sample_stats=ds_ss,
-        observed_data=ds_obs,
-        posterior_predictive=ds_pp,
-        prior=ds_prior,
-        prior_predictive=ds_ppr,
-    )
+    groups = {
+        "posterior": ds_post,
+        "sample_stats": ds_ss,
+        "observed_data": ds_obs,
+        "posterior_predictive": ds_pp,
+        "prior": ds_prior,
+        "prior_predictive": ds_ppr,
+    }
+    for ds in groups.values():
+        set_units(ds)
+    return az.InferenceData(**groups)
+
+
+#: Variables of a posterior file that are not in the field registry, with their units:
+#: log-scale sampler/model coordinates and the sampler's statistics (dimensionless).
+UNREGISTERED_UNITS = {
+    "psi": "1",
+    "z": "1",
+    "diverging": "1",
+    "n_steps": "1",
+    "step_size": "1",
+    "depth": "1",
+    "energy": "1",
+}
+
+
+def variable_units(name: str) -> str:
+    """Units of a posterior-file variable: the field registry's
+    (:func:`brushmap.data.schema.lookup`), else :data:`UNREGISTERED_UNITS`.
+
+    Raises KeyError for a name in neither (a variable must not go out without units).
+    """
+    f = lookup(name)
+    if f is not None:
+        return f.unit
+    return UNREGISTERED_UNITS[name]
+
+
+def set_units(ds: xr.Dataset) -> None:
+    """Set the ``units`` attribute of every data variable and non-index coordinate."""
+    for name in [*ds.data_vars, *(c for c in ds.coords if c not in ds.dims)]:
+        ds[name].attrs["units"] = variable_units(str(name))

@@ -180,3 +180,44 @@ def test_infer_resumes_from_its_run_folder(tmp_path):
     assert [c.stat().st_mtime_ns for c in chunks] == stamps
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
     assert (tmp_path / "a.nc.log.json").is_file()
+
+
+#: Units by name suffix (MODEL.md §1 naming), longest first: an independent reading of the
+#: names, checked against what the posterior file states (taken from the field registry).
+_SUFFIX_UNITS = (
+    ("_N_per_m", "N/m"),
+    ("_per_m2", "1/m2"),
+    ("_per_s", "1/s"),
+    ("_Pa", "Pa"),
+    ("_rad", "rad"),
+    ("_N", "N"),
+    ("_m", "m"),
+)
+
+
+def test_every_posterior_variable_has_its_units(pop_csv):
+    """Every variable and non-index coordinate of every group carries ``units``: the
+    physical ones as their name's suffix says (not the suffix itself: ``N_per_m`` is
+    N/m), sampler coordinates and statistics dimensionless."""
+    import arviz as az
+
+    d, p, _ = pop_csv
+    out = d / "units.nc"
+    rc = main(
+        ["infer", str(p), "--scene", "cervical", "--out", str(out), "--summary",
+         str(d / "units.csv"), "--method", "laplace", "--draws", "20", "--chains", "2",
+         "--quiet"]
+    )  # fmt: skip
+    assert rc == 0
+    idata = az.from_netcdf(out)
+    seen = 0
+    for g in idata.groups():
+        ds = idata[g]
+        for name in [*ds.data_vars, *(c for c in ds.coords if c not in ds.dims)]:
+            want = next((u for suf, u in _SUFFIX_UNITS if str(name).endswith(suf)), "1")
+            assert ds[name].attrs.get("units") == want, (g, name, ds[name].attrs.get("units"))
+            seen += 1
+    assert idata.posterior["brush_stiffness_N_per_m"].attrs["units"] == "N/m"
+    assert idata.posterior["alpha_per_s"].attrs["units"] == "1/s"
+    assert idata.posterior["brush_density_per_m2"].attrs["units"] == "1/m2"
+    assert seen > 40
