@@ -25,6 +25,7 @@ the final output has been written (unless kept).
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import logging
@@ -38,6 +39,7 @@ import time
 import uuid
 import warnings
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +50,7 @@ from .data.io import atomic_path
 
 __all__ = [
     "BatchError",
+    "Runner",
     "check_scheduler",
     "deferred_interrupts",
     "file_checksum",
@@ -332,6 +335,7 @@ def map_chunks(
     progress: Callable | None = None,
     desc: str = "chunks",
     n_workers: int | None = None,
+    report: Callable[[int, float], None] | None = None,
 ) -> list[Any]:
     """Apply ``fn`` to every chunk and return the results in chunk order.
 
@@ -353,6 +357,13 @@ def map_chunks(
     n_workers
         Workers of the embedded LocalCluster (default: one per core, at most one
         per chunk to do).
+    report
+        Progress inside the chunks: ``fn`` is then called as ``fn(chunk, progress)``
+        and every ``progress(fraction)`` it makes (0 … 1 of that chunk's work) arrives
+        here as ``report(chunk_index, fraction)``, on every scheduler: directly in
+        this process (``sync``), as Dask events on a topic of this run from the
+        workers (``local``, ``tcp://``; handled on the client's thread). A finished
+        chunk (computed or loaded from the run folder) reports 1.0.
 
     Raises
     ------
@@ -376,6 +387,9 @@ def map_chunks(
         resuming = _check_run_dir(run_dir, full_manifest)
         if resuming:
             todo = _load_finished(run_dir, n, results)
+            if report is not None:
+                for i in sorted(set(range(n)) - set(todo)):
+                    report(i, 1.0)
         if not todo:
             return results
 
@@ -396,14 +410,19 @@ def map_chunks(
                 if run_dir is not None:
                     with deferred_interrupts():
                         _save(r, _chunk_stem(run_dir, i))
+                if report is not None:
+                    report(i, 1.0)
 
             bar = progress if progress is not None else (lambda it, **kw: it)
             if client is None:
                 with _blas_threads():
                     for i in bar(todo, total=len(todo), desc=desc):
-                        done(i, fn(chunks[i]))
+                        if report is None:
+                            done(i, fn(chunks[i]))
+                        else:
+                            done(i, fn(chunks[i], functools.partial(report, i)))
             else:
-                _run_on_client(client, fn, chunks, todo, done, bar, desc, scheduler)
+                _run_on_client(client, fn, chunks, todo, done, bar, desc, scheduler, report)
         except BaseException:
             # a failure or interrupt before any chunk finished leaves nothing behind;
             # after some chunks the folder keeps them for the rerun
@@ -441,14 +460,44 @@ def saved_count(run_dir: Path | None) -> int:
     return sum(1 for p in Path(run_dir).glob("chunk-*") if p.suffix in (".parquet", ".nc", ".npz"))
 
 
-def _run_on_client(client, fn, chunks, todo, done, bar, desc, scheduler) -> None:
+class _EventProgress:
+    """``progress(fraction)`` of chunk ``i`` on a Dask worker: a Dask event on ``topic``
+    (picklable; events are msgpack lists ``[i, fraction]``)."""
+
+    def __init__(self, topic: str, i: int) -> None:
+        self.topic, self.i = topic, int(i)
+
+    def __call__(self, fraction: float) -> None:
+        from dask.distributed import get_worker
+
+        try:
+            worker = get_worker()
+        except ValueError:  # not on a worker (cannot happen for submitted tasks)
+            return
+        worker.log_event(self.topic, [self.i, float(fraction)])
+
+
+def _call_with_progress(fn: Callable, chunk: Any, topic: str, i: int) -> Any:
+    """Run ``fn(chunk, progress)`` on a worker with events as progress."""
+    return fn(chunk, _EventProgress(topic, i))
+
+
+def _run_on_client(client, fn, chunks, todo, done, bar, desc, scheduler, report=None) -> None:
     from dask.distributed import as_completed
 
     tag = uuid.uuid4().hex[:12]
     name = "".join(c if c.isalnum() else "-" for c in desc).strip("-") or "chunk"
-    futs = {
-        client.submit(fn, chunks[i], key=f"brushmap-{name}-{tag}-{i}", pure=False): i for i in todo
-    }
+    topic = f"brushmap-progress-{tag}"
+    if report is not None:
+        client.subscribe_topic(topic, lambda event: report(int(event[1][0]), float(event[1][1])))
+
+    def submit(i: int):
+        key = f"brushmap-{name}-{tag}-{i}"
+        if report is None:
+            return client.submit(fn, chunks[i], key=key, pure=False)
+        return client.submit(_call_with_progress, fn, chunks[i], topic, i, key=key, pure=False)
+
+    futs = {submit(i): i for i in todo}
     # with_results: results are gathered on the client's loop thread, so the main
     # thread only waits on a queue and Ctrl-C interrupts it cleanly
     pairs = as_completed(futs, with_results=True, raise_errors=True)
@@ -460,6 +509,10 @@ def _run_on_client(client, fn, chunks, todo, done, bar, desc, scheduler) -> None
             f"--scheduler {scheduler}: the workers cannot import the task "
             f"({e}); install brushmap in the workers' environment"
         ) from None
+    finally:
+        if report is not None:
+            with contextlib.suppress(Exception):
+                client.unsubscribe_topic(topic)
 
 
 def _close(client, cluster) -> None:
@@ -475,6 +528,58 @@ def _close(client, cluster) -> None:
             raise
         except Exception:  # pragma: no cover - best effort on shutdown
             log.debug("closing %r failed", obj, exc_info=True)
+
+
+@dataclass(frozen=True)
+class Runner:
+    """The one way the library reaches Dask: ``runner(fn, tasks) -> results`` (in task
+    order, identical to a sync run) on ``scheduler`` (:func:`map_chunks`).
+
+    The library takes a runner and never imports this module (``data``, ``classify``
+    call ``runner(fn, tasks)``; ``inference`` also passes ``run_dir``, ``manifest``,
+    ``report`` and ``parallel``); the CLI builds it from ``--scheduler``/``--cores``.
+    ``workers`` is how many chunks run at once (the LocalCluster's processes; the
+    expected workers of a remote scheduler), ``remote`` says the workers are not
+    this machine's; ``progress`` wraps the chunk iterable (a bar), ``desc`` names it.
+    """
+
+    scheduler: str = "local"
+    workers: int = 2
+    progress: Callable | None = None
+    desc: str = "chunks"
+
+    def __post_init__(self) -> None:
+        check_scheduler(self.scheduler)
+        if int(self.workers) != self.workers or self.workers < 1:
+            raise BatchError(f"--cores = {self.workers!r}: must be an integer ≥ 1")
+
+    @property
+    def remote(self) -> bool:
+        return self.scheduler not in ("local", "sync")
+
+    def __call__(
+        self,
+        fn: Callable[..., Any],
+        tasks: Sequence[Any],
+        *,
+        run_dir: Path | None = None,
+        manifest: dict | None = None,
+        report: Callable[[int, float], None] | None = None,
+        parallel: bool = True,
+    ) -> list[Any]:
+        """Run ``fn`` over ``tasks``; ``parallel=False`` runs them in this process (small
+        work that a worker start would not pay for), with the same run folder."""
+        return map_chunks(
+            fn,
+            tasks,
+            scheduler=self.scheduler if parallel else "sync",
+            run_dir=run_dir,
+            manifest=manifest,
+            progress=self.progress,
+            desc=self.desc,
+            n_workers=int(self.workers) if self.scheduler == "local" else None,
+            report=report,
+        )
 
 
 def finish_run_dir(run_dir: Path | None, keep: bool = False) -> None:

@@ -23,6 +23,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
     from .inference.model import likelihood_features
     from .inference.priors import make_prior
     from .inference.run import infer_cells
+    from .inference.sampling import SamplerSettings
     from .scene import load_scene
 
     scene = load_scene(args.scene)
@@ -39,13 +40,24 @@ def cmd_infer(args: argparse.Namespace) -> int:
         channels = want
     inp = read_input(args.input, channels)
     feats = inp.features[[c for c in channels if inp.features[c].notna().any()]]
-    bar = progress(range(len(feats)), total=len(feats), desc="infer", args=args)
-    it = iter(bar)
+    settings = SamplerSettings.make(
+        method=args.method,
+        draws=args.draws,
+        tune=args.tune,
+        chains=args.chains,
+        seed=args.seed,
+        target_accept=args.target_accept,
+        retries=args.retries,
+    )
+    bar = progress(None, total=len(feats), desc="infer", args=args)
+    done = [0.0]
 
-    def tick() -> None:
-        next(it, None)
+    def advance(cells: float) -> None:
+        """Cells finished (fractions while a batch iterates); the bar shows whole cells."""
+        done[0] += cells
+        bar.update(int(done[0] + 1e-9) - bar.n)
 
-    from .batch import file_checksum, finish_run_dir, run_dir_for, write_run_log
+    from .batch import Runner, file_checksum, finish_run_dir, run_dir_for, write_run_log
     from .cli import check_output
     from .scene import scene_to_toml
 
@@ -66,20 +78,13 @@ def cmd_infer(args: argparse.Namespace) -> int:
         prior,
         feats,
         inp.cell,
+        settings,
         carried=inp.carried,
         map_shape=inp.shape,
-        method=args.method,
-        draws=args.draws,
-        tune=args.tune,
-        chains=args.chains,
-        seed=args.seed,
-        cores=args.cores,
         hdi_prob=args.hdi_prob,
         thin=args.thin,
-        target_accept=args.target_accept,
-        retries=args.retries,
-        tick=tick,
-        scheduler=args.scheduler,
+        runner=Runner(args.scheduler, workers=args.cores, desc="infer"),
+        progress=advance,
         run_dir=run_dir if args.method in ("nuts", "nutpie") else None,
         manifest=manifest,
     )

@@ -17,6 +17,7 @@ the HDI probability, averaged over the prior):
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -30,6 +31,7 @@ from .model import likelihood_features
 from .posterior import QUANTITIES, derived_quantities
 from .priors import make_prior
 from .run import infer_cells
+from .sampling import SamplerSettings
 
 __all__ = ["calibrate", "coverage", "rank_uniformity_pvalues", "sbc_ranks", "synthetic_cells"]
 
@@ -78,18 +80,26 @@ def calibrate(
     prior_kind: str = "population",
     n: int = 100,
     seed: int = 0,
+    settings: SamplerSettings | None = None,
     *,
     hdi_prob: float = 0.9,
-    **sampler,
+    runner=None,
 ) -> tuple[pd.DataFrame, dict[str, float], float]:
-    """Infer ``n`` synthetic cells; returns (summary, coverage per quantity, wall time)."""
+    """Infer ``n`` synthetic cells; returns (summary, coverage per quantity, wall time).
+
+    ``settings`` (:class:`~brushmap.inference.sampling.SamplerSettings`, default
+    batched NUTS 4 × 1000 + 200) run with ``seed`` as their seed; ``runner`` as in
+    :func:`~brushmap.inference.run.infer_cells` (None: this process).
+    """
     _, res, wall = _infer_synthetic(
-        scene, prior_kind, n, seed, carry=True, hdi_prob=hdi_prob, **sampler
+        scene, prior_kind, n, seed, settings, carry=True, hdi_prob=hdi_prob, runner=runner
     )
     return res.summary, coverage(res.summary, res.summary), wall
 
 
-def _infer_synthetic(scene: Scene, prior_kind: str, n: int, seed: int, *, carry=False, **kw):
+def _infer_synthetic(
+    scene: Scene, prior_kind: str, n: int, seed: int, settings, *, carry=False, **kw
+):
     """(truth table, :func:`infer_cells` result, wall seconds) for ``n`` cells drawn
     from the model's prior (the truth columns are carried into the summary if ``carry``)."""
     df = synthetic_cells(scene, prior_kind, n, seed)
@@ -100,8 +110,8 @@ def _infer_synthetic(scene: Scene, prior_kind: str, n: int, seed: int, *, carry=
         make_prior(scene, prior_kind),
         df[ch],
         df["cell_id"].to_numpy(),
+        replace(settings or SamplerSettings(), seed=seed),
         carried=df if carry else None,
-        seed=seed,
         **kw,
     )
     return df, res, time.perf_counter() - t0
@@ -112,9 +122,10 @@ def sbc_ranks(
     prior_kind: str = "population",
     n: int = 300,
     seed: int = 0,
+    settings: SamplerSettings | None = None,
     *,
     n_ranks: int = 99,
-    **sampler,
+    runner=None,
 ) -> tuple[pd.DataFrame, float]:
     """Simulation-based calibration (Talts et al. 2018, arXiv:1804.06788).
 
@@ -122,9 +133,9 @@ def sbc_ranks(
     quantity among ``n_ranks`` posterior draws (evenly spaced over the pooled
     chains, which thins away most autocorrelation) is uniform on 0 … n_ranks
     when the sampler is correct. Returns (ranks: one column per quantity, one
-    row per cell; wall seconds).
+    row per cell; wall seconds). ``settings`` as in :func:`calibrate`.
     """
-    df, res, wall = _infer_synthetic(scene, prior_kind, n, seed, **sampler)
+    df, res, wall = _infer_synthetic(scene, prior_kind, n, seed, settings, runner=runner)
     post = res.idata.posterior
     out = {}
     for q in QUANTITIES:

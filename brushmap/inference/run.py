@@ -30,7 +30,7 @@ from .model import likelihood_features
 from .posterior import QUANTITIES, diagnostic_columns
 from .postprocess import PostSpec, posterior_chunk, predict, quantities_from_psi
 from .priors import MODEL_COORDS, RAW, SAMPLED, Prior, psi_from_z
-from .sampling import RETRIES, Fit, fit_cells
+from .sampling import Fit, SamplerSettings, fit_cells
 from .steady_pt import StageTwoError, steady_constants
 
 __all__ = ["InferenceResult", "infer_cells", "quantities_from_psi"]
@@ -129,22 +129,15 @@ def infer_cells(
     prior: Prior,
     features: pd.DataFrame,
     cell_coord: np.ndarray,
+    settings: SamplerSettings | None = None,
     *,
     carried: pd.DataFrame | None = None,
     map_shape: tuple[int, int] | None = None,
-    method: str = "nuts",
-    draws: int = 1000,
-    tune: int = 200,
-    chains: int = 4,
-    seed: int = 0,
-    cores: int = 2,
     hdi_prob: float = 0.94,
     thin: int = 1,
     n_prior: int = 2000,
-    target_accept: float = 0.8,
-    retries: int = RETRIES,
-    tick: Callable[[], None] | None = None,
-    scheduler: str = "local",
+    runner=None,
+    progress: Callable[[float], None] | None = None,
     run_dir=None,
     manifest: dict | None = None,
 ) -> InferenceResult:
@@ -158,28 +151,28 @@ def infer_cells(
         Observed features (columns: likelihood channels; NaN = missing).
     cell_coord
         Coordinate of the ``cell`` dimension (``cell_id`` or pixel index).
+    settings
+        :class:`brushmap.inference.sampling.SamplerSettings` (method, draws, warm-up,
+        chains, seed, target acceptance, retries; default: batched NUTS 4 × 1000 + 200,
+        one retry). The summary's ``attempts`` counts the runs of each cell.
     carried
         Columns copied to the front of the summary (one row per cell).
     map_shape
         (ny, nx) for a map input (adds ``y``, ``x`` coordinates on ``cell``).
-    method, draws, tune, chains, seed, cores, target_accept
-        Sampler settings (:func:`brushmap.inference.sampling.fit_cells`; ``cores``
-        cells are sampled in parallel).
     hdi_prob
         Probability of the reported HDIs.
     thin
         Keep every ``thin``-th draw in the posterior file (summary uses all).
     n_prior
         Prior draws for the prior groups and the contraction.
-    retries
-        Batched NUTS: cells failing the diagnostics are sampled again up to this
-        many times (:func:`brushmap.inference.sampling.batched_chunk`); the
-        summary's ``attempts`` counts the runs of each cell.
+    runner, progress, run_dir, manifest
+        Where chunks run and how far they are
+        (:func:`brushmap.inference.sampling.fit_cells`).
     """
+    settings = SamplerSettings() if settings is None else settings
     if int(thin) != thin or thin < 1:
         raise ValueError(f"--thin = {thin!r}: must be an integer ≥ 1")
-    if int(retries) != retries or retries < 0:
-        raise ValueError(f"--retries = {retries!r}: must be an integer ≥ 0")
+    seed = settings.seed
     channels = [c for c in likelihood_features(scene) if c in features.columns]
     _stage_check(features, np.asarray(cell_coord), scene)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
@@ -190,19 +183,12 @@ def infer_cells(
         prior,
         features,
         channels,
-        method=method,
-        draws=draws,
-        tune=tune,
-        chains=chains,
-        seed=seed,
-        cores=cores,
-        target_accept=target_accept,
-        tick=tick,
-        scheduler=scheduler,
+        settings,
+        runner=runner,
+        progress=progress,
         run_dir=run_dir,
         manifest=manifest,
         post=spec,
-        retries=retries,
     )
     n = len(features)
     if fit.post is None:

@@ -1,4 +1,4 @@
-"""Posterior sampling per cell: nutpie NUTS compiled once, re-run per cell; Laplace; ADVI.
+"""Posterior sampling per cell: batched NUTS, nutpie per cell, Laplace.
 
 Decision (sampler)
 ------------------
@@ -9,8 +9,8 @@ cell has its own step size, metric and tree, and each leapfrog step evaluates
 all active chains in one call. Chains draw from counter-based streams keyed by
 (seed, cell index, chain), so a cell's draws do not depend on the chunking, the
 batch or the scheduler. Large inputs go in chunks of up to
-:data:`BATCH_CELLS` cells to ``cores`` worker processes (each compiles once, or
-loads the compiled density from the disk cache). Each chunk also
+:data:`BATCH_CELLS` cells to the workers of the injected runner (each compiles
+once, or loads the compiled density from the disk cache). Each chunk also
 post-processes its own draws (quantities, summary columns, thinned arrays,
 posterior predictive: :mod:`brushmap.inference.postprocess`) and returns only
 those, so no full draws cross processes and no post-processing waits in the
@@ -36,9 +36,8 @@ channels), then re-run per cell with ``compiled.with_data(...)`` — the cell's
 observed values and its whitening ψ = m + Lξ from the vectorised Laplace fit
 (:mod:`brushmap.inference.laplace`). Each cell gets its own step-size and
 mass-matrix adaptation (a batched model shares one step size); each cell's
-chains run on one thread. With ``cores`` > 1 and enough cells (a map), chunks
-of cells go to ``cores`` worker processes through
-:func:`brushmap.batch.map_chunks` (a Dask LocalCluster); each worker compiles
+chains run on one thread. With a runner of more than one worker and enough cells
+(a map), chunks of cells go to its workers; each worker compiles
 once and reuses the model (threads do not help: two threads sampling
 different cells in one process measured no speed-up).
 Cells are grouped by the set of channels they have; a cell with none is
@@ -46,6 +45,19 @@ skipped (reported, not sampled).
 
 ``laplace``: ψ ~ N(mode, Σ) of the Laplace fit, vectorised over cells — a fast
 approximation for the error-versus-time report, not a replacement for NUTS.
+
+Decision (settings, tasks, Dask): the sampler's settings are one frozen
+:class:`SamplerSettings` (method, :class:`~brushmap.inference.nuts.NutsSettings`,
+chains, seed, retries) from the CLI down to the chunk; a chunk is a typed
+:class:`ChunkTask` that carries the :class:`~brushmap.scene.Scene` and the prior as
+objects. This module never imports Dask or :mod:`brushmap.batch`: it takes the
+runner the CLI builds (:class:`brushmap.batch.Runner`, the same that ``data`` and
+``classify`` take), ``runner(fn, tasks, run_dir=, manifest=, report=, parallel=)``.
+Progress: the batched NUTS reports the fraction of its iterations done (at most
+every :data:`PROGRESS_INTERVAL_S`) through the ``progress`` argument the runner
+gives a chunk; the runner forwards it from wherever the chunk runs (directly on
+``sync``, as Dask events on ``local`` and ``tcp://``), and :func:`fit_cells` turns
+it into finished cells (fractions) for the caller's bar.
 """
 
 from __future__ import annotations
@@ -54,7 +66,7 @@ import hashlib
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -62,9 +74,20 @@ import pandas as pd
 from ..scene import Scene, scene_to_toml
 from .laplace import LaplaceFit, fit_laplace, sample_laplace
 from .model import build_model, whitening_data
+from .nuts import NutsSettings
+from .postprocess import PostSpec
 from .priors import Prior, prior_key
 
-__all__ = ["Fit", "channel_sets", "compiled_model", "fit_cells"]
+__all__ = [
+    "ChunkTask",
+    "Fit",
+    "SamplerSettings",
+    "batched_chunk",
+    "channel_sets",
+    "compiled_model",
+    "fit_cells",
+    "nuts_chunk",
+]
 
 METHODS = ("nuts", "nutpie", "laplace")
 _STATS = ("n_steps", "step_size", "depth", "energy")
@@ -171,8 +194,10 @@ def _col(batch, name: str) -> np.ndarray:
         return np.asarray(col.to_pylist(), dtype=np.float64).reshape(len(col), -1)[:, 0]
 
 
-def _sample_cells(compiled, spec, cs, obs_rows, modes, chols, seeds, draws, tune, chains, ta):
+def _sample_cells(compiled, spec, cs, obs_rows, modes, chols, seeds, settings, progress=None):
     m = len(seeds)
+    draws, tune, chains = settings.draws, settings.tune, settings.chains
+    ta = settings.target_accept
     psi = np.full((m, chains, draws, 4), np.nan)
     div = np.zeros((m, chains, draws), dtype=bool)
     stats = {k: np.full((m, chains, draws), np.nan) for k in _STATS}
@@ -187,17 +212,9 @@ def _sample_cells(compiled, spec, cs, obs_rows, modes, chols, seeds, draws, tune
         for k in _STATS:
             stats[k][j] = st[k]
         t_cell[j] = time.perf_counter() - ts
+        if progress is not None:
+            progress((j + 1) / m)
     return psi, div, stats, t_cell
-
-
-def _task_model(task: dict):
-    import tomllib
-
-    from ..scene import scene_from_dict
-    from .priors import make_prior
-
-    scene = scene_from_dict(tomllib.loads(task["scene_toml"]), "<worker>")
-    return scene, make_prior(scene, task["prior"]), tuple(task["channels"])
 
 
 def cell_diagnostics(psi: np.ndarray, z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -259,59 +276,162 @@ def retry_seed(seed: int, attempt: int) -> int:
     return int(seed) + 0x5DEECE66D * int(attempt) & 0x7FFFFFFFFFFFFFFF
 
 
-def batched_chunk(task: dict, tick: Callable[[int], None] | None = None) -> dict:
+@dataclass(frozen=True)
+class SamplerSettings:
+    """How every cell is sampled: one object from the CLI down to the chunks.
+
+    ``method`` (:data:`METHODS`), ``nuts`` (draws, warm-up, target acceptance and
+    the tree/adaptation settings of :class:`brushmap.inference.nuts.NutsSettings`;
+    ``nutpie`` uses its draws, tune and target_accept, ``laplace`` its draws),
+    ``chains`` per cell, ``seed`` (names every random stream), ``retries`` (batched
+    NUTS: cells failing the diagnostics are sampled again up to this many times,
+    :func:`batched_chunk`). Build it with :meth:`make` from the CLI's flat values.
+    """
+
+    method: str = "nuts"
+    nuts: NutsSettings = field(default_factory=lambda: NutsSettings(draws=1000, tune=200))
+    chains: int = 4
+    seed: int = 0
+    retries: int = RETRIES
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method = {self.method!r}; expected one of {', '.join(METHODS)}")
+        for name, v, lo in (("draws", self.draws, 10), ("chains", self.chains, 1)):
+            if int(v) != v or v < lo:
+                raise ValueError(f"--{name} = {v!r}: must be an integer ≥ {lo}")
+        if self.method in ("nuts", "nutpie") and self.chains < 2:
+            raise ValueError("--chains must be ≥ 2 for R-hat")
+        if int(self.retries) != self.retries or self.retries < 0:
+            raise ValueError(f"--retries = {self.retries!r}: must be an integer ≥ 0")
+
+    @classmethod
+    def make(
+        cls,
+        method: str = "nuts",
+        draws: int = 1000,
+        tune: int = 200,
+        chains: int = 4,
+        seed: int = 0,
+        target_accept: float = 0.8,
+        retries: int = RETRIES,
+    ) -> SamplerSettings:
+        """Settings from flat values (the CLI's options), validated with the CLI's names."""
+        for name, v, lo in (("draws", draws, 10), ("tune", tune, 0)):
+            if int(v) != v or v < lo:
+                raise ValueError(f"--{name} = {v!r}: must be an integer ≥ {lo}")
+        if not 0.0 < target_accept < 1.0:
+            raise ValueError(f"--target-accept = {target_accept!r}: must be in (0, 1)")
+        nuts = NutsSettings(draws=int(draws), tune=int(tune), target_accept=float(target_accept))
+        return cls(method, nuts, int(chains), int(seed), int(retries))
+
+    @property
+    def draws(self) -> int:
+        return self.nuts.draws
+
+    @property
+    def tune(self) -> int:
+        return self.nuts.tune
+
+    @property
+    def target_accept(self) -> float:
+        return self.nuts.target_accept
+
+    def as_dict(self) -> dict:
+        """Plain values (a run folder's manifest)."""
+        return asdict(self)
+
+
+@dataclass(frozen=True, eq=False)
+class ChunkTask:
+    """One chunk of cells with the same channel set, as a worker receives it.
+
+    ``index`` (m,) rows of the input; ``obs`` channel → (m,) observed values;
+    ``mode`` (m, 4), ``chol`` (m, 4, 4) the Laplace whitening; ``seeds`` (m,) the
+    per-cell nutpie seeds; ``post`` what the chunk post-processes (batched NUTS).
+    The scene and prior travel as objects (pickled once per task), not as TOML.
+    """
+
+    scene: Scene
+    prior: Prior
+    channels: tuple[str, ...]
+    index: np.ndarray
+    obs: dict[str, np.ndarray]
+    mode: np.ndarray
+    chol: np.ndarray
+    seeds: np.ndarray
+    settings: SamplerSettings
+    post: PostSpec | None = None
+
+
+#: a chunk reports its progress at most this often (seconds)
+PROGRESS_INTERVAL_S = 0.5
+
+
+def _iteration_progress(n_iter: int, progress: Callable[[float], None] | None):
+    """``tick(it)`` for :func:`brushmap.inference.nuts.sample_nuts` that reports the
+    fraction (it + 1) / n_iter to ``progress``, at most every :data:`PROGRESS_INTERVAL_S`."""
+    if progress is None:
+        return None
+    last = [-np.inf]
+
+    def tick(it: int) -> None:
+        now = time.monotonic()
+        if now - last[0] >= PROGRESS_INTERVAL_S or it + 1 >= n_iter:
+            last[0] = now
+            progress(min(1.0, (it + 1) / n_iter))
+
+    return tick
+
+
+def batched_chunk(task: ChunkTask, progress: Callable[[float], None] | None = None) -> dict:
     """Batched NUTS for one chunk of cells (module level, picklable; see
     :func:`brushmap.inference.batched.sample_cells`).
 
     Cells that fail the diagnostics (:func:`flagged`) are sampled again, up to
-    ``task["retries"]`` times, with :func:`retry_settings` and fresh streams; a
+    ``settings.retries`` times, with :func:`retry_settings` and fresh streams; a
     retry's draws replace the first ones (thinned to the same length; its R-hat,
     ESS and divergences are those of the full retry chains) and ``attempts``
-    counts the runs. With ``task["post"]`` (a :class:`PostSpec` as a dict) the
-    chunk also does the post-processing
+    counts the runs. With ``task.post`` the chunk also does the post-processing
     (:func:`brushmap.inference.postprocess.posterior_chunk`) and returns thinned
-    draws only.
+    draws only. ``progress(fraction)`` follows the iterations of the first run.
     """
     from .batched import sample_cells
-    from .nuts import NutsSettings
+    from .priors import z_from_psi
 
-    scene, prior, cs = _task_model(task)
-    settings = NutsSettings(
-        draws=int(task["draws"]), tune=int(task["tune"]), target_accept=task["target_accept"]
-    )
-    index = np.asarray(task["index"])
-    chains = int(task["chains"])
+    scene, prior, cs, st = task.scene, task.prior, task.channels, task.settings
+    settings = st.nuts
+    index = np.asarray(task.index)
     t0 = time.perf_counter()
 
-    def run(sel, seed, st, tk=None):
+    def run(sel, seed, nuts, tk=None):
         return sample_cells(
             scene,
             prior,
             cs,
-            {c: np.asarray(v)[sel] for c, v in task["obs"].items()},
-            task["mode"][sel],
-            task["chol"][sel],
+            {c: np.asarray(v)[sel] for c, v in task.obs.items()},
+            task.mode[sel],
+            task.chol[sel],
             index[sel],
             seed=seed,
-            settings=st,
-            chains=chains,
+            settings=nuts,
+            chains=st.chains,
             tick=tk,
         )
 
-    from .priors import z_from_psi
-
-    out = run(slice(None), int(task["seed"]), settings, tick)
+    tick = _iteration_progress(settings.tune + settings.draws, progress)
+    out = run(slice(None), int(st.seed), settings, tick)
     m = len(index)
     z = z_from_psi(out["psi"])[0]  # once: for the diagnostics and the quantities
     rh, es = cell_diagnostics(out["psi"], z)
     n_div = out["diverging"].sum(axis=(1, 2))
     attempts = np.ones(m, dtype=np.int64)
-    for attempt in range(1, int(task.get("retries", 0)) + 1):
+    for attempt in range(1, int(st.retries) + 1):
         bad = np.nonzero(flagged(rh, es, n_div))[0]
         if bad.size == 0:
             break
         k = 2**attempt
-        sub = run(bad, retry_seed(task["seed"], attempt), retry_settings(settings, attempt))
+        sub = run(bad, retry_seed(st.seed, attempt), retry_settings(settings, attempt))
         z_sub = z_from_psi(sub["psi"])[0]
         rh[bad], es[bad] = cell_diagnostics(sub["psi"], z_sub)
         z[bad] = z_sub[:, :, ::k]
@@ -331,11 +451,11 @@ def batched_chunk(task: dict, tick: Callable[[int], None] | None = None) -> dict
         **out,
     }
     res.pop("tune_divergences", None)
-    if task.get("post") is None:
+    if task.post is None:
         return res
-    from .postprocess import PostSpec, posterior_chunk
+    from .postprocess import posterior_chunk
 
-    spec = PostSpec.from_dict(task["post"])
+    spec = task.post
     post = posterior_chunk(res.pop("psi"), index, scene, prior, spec, z=z)
     sl = slice(None, None, spec.thin)
     res["diverging"] = np.ascontiguousarray(res["diverging"][:, :, sl])
@@ -345,29 +465,27 @@ def batched_chunk(task: dict, tick: Callable[[int], None] | None = None) -> dict
     return res
 
 
-def nuts_chunk(task: dict) -> dict:
+def nuts_chunk(task: ChunkTask, progress: Callable[[float], None] | None = None) -> dict:
     """Sample one chunk of cells with nutpie in a worker process (module level, picklable).
 
     The compiled model is cached per worker (:func:`compiled_model`), so a worker
     compiles once per (scene, prior, channel set) and reuses it for every chunk.
+    ``progress(fraction)`` after every cell.
     """
-    scene, prior, cs = _task_model(task)
-    spec, compiled, tc = compiled_model(scene, prior, cs)
+    spec, compiled, tc = compiled_model(task.scene, task.prior, task.channels)
     psi, div, st, t_cell = _sample_cells(
         compiled,
         spec,
-        cs,
-        task["obs"],
-        task["mode"],
-        task["chol"],
-        task["seeds"],
-        task["draws"],
-        task["tune"],
-        task["chains"],
-        task["target_accept"],
+        task.channels,
+        task.obs,
+        task.mode,
+        task.chol,
+        task.seeds,
+        task.settings,
+        progress,
     )
     return {
-        "index": task["index"],
+        "index": task.index,
         "psi": psi,
         "diverging": div,
         "t_cell": t_cell,
@@ -407,65 +525,100 @@ def _assemble(n: int, results: list[dict]) -> dict[str, np.ndarray]:
     return out
 
 
+class _ChunkProgress:
+    """Turns ``report(chunk, fraction)`` of chunks of known sizes into cell increments
+    ``progress(cells)`` (fractions of cells; a late or repeated report adds nothing)."""
+
+    def __init__(self, sizes: Sequence[int], progress: Callable[[float], None] | None) -> None:
+        self.sizes = np.asarray(sizes, dtype=np.float64)
+        self.done = np.zeros(len(sizes))
+        self.progress = progress
+        self.lock = threading.Lock()
+
+    def __call__(self, i: int, fraction: float) -> None:
+        if self.progress is None:
+            return
+        with self.lock:
+            f = min(max(float(fraction), 0.0), 1.0)
+            step = (f - self.done[i]) * self.sizes[i]
+            if step <= 0:
+                return
+            self.done[i] = f
+        self.progress(float(step))
+
+    def one(self, i: int) -> Callable[[float], None]:
+        return lambda fraction: self(i, fraction)
+
+
+def _n_chunks(n_cells: int, batched: bool, parallel: bool, workers: int) -> int:
+    if not batched:
+        return max(1, -(-n_cells // CHUNK_CELLS))
+    n_chunks = -(-n_cells // BATCH_CELLS)
+    if parallel:
+        n_chunks = max(n_chunks, min(workers, n_cells))
+        n_chunks = -(-n_chunks // workers) * workers
+    return n_chunks
+
+
 def _nuts(
-    scene,
-    prior,
-    obs,
-    sets,
-    lap,
+    scene: Scene,
+    prior: Prior,
+    obs: pd.DataFrame,
+    sets: list[tuple[str, ...]],
+    lap: dict,
+    settings: SamplerSettings,
     *,
-    method="nutpie",
-    draws,
-    tune,
-    chains,
-    seed,
-    cores,
-    target_accept,
-    tick,
-    scheduler="local",
-    run_dir=None,
-    manifest=None,
-    post=None,
-    retries=0,
+    runner,
+    progress: Callable[[float], None] | None,
+    run_dir,
+    manifest: dict | None,
+    post: PostSpec | None,
 ) -> Fit:
     n = len(obs)
     skipped = np.array([len(s) == 0 for s in sets])
     t_compile = 0.0
     t0 = time.perf_counter()
-    seeds = int(seed) * 1_000_003 + np.arange(n)
-    batched = method == "nuts"
+    seeds = int(settings.seed) * 1_000_003 + np.arange(n)
+    batched = settings.method == "nuts"
+    chains = settings.chains
+    workers = int(getattr(runner, "workers", 1)) if runner is not None else 1
+    remote = bool(getattr(runner, "remote", False)) if runner is not None else False
     results: list[dict] = []
     for cs in sorted({s for s in sets if s}):
         idx = np.array([i for i, s in enumerate(sets) if s == cs])
         lf = lap[cs]
         rows = {c: obs[c].to_numpy(np.float64) for c in cs}
-        remote = scheduler not in ("local", "sync")
         min_cells = MIN_BATCH_CELLS_PER_WORKER if batched else MIN_CELLS_PER_WORKER
-        parallel = remote or (scheduler == "local" and cores > 1 and len(idx) >= min_cells * cores)
-        if batched:
-            n_chunks = -(-len(idx) // BATCH_CELLS)
-            if parallel:
-                n_chunks = max(n_chunks, min(int(cores), len(idx)))
-                n_chunks = -(-n_chunks // int(cores)) * int(cores)
-        else:
-            n_chunks = max(1, -(-len(idx) // CHUNK_CELLS))
+        parallel = runner is not None and (
+            remote or (workers > 1 and len(idx) >= min_cells * workers)
+        )
 
-        def task_of(part, cs=cs, rows=rows, lf=lf):
-            t = _chunk_task(scene, prior, cs, part, rows, lf, seeds, seed, draws, tune)
-            t.update(chains=chains, target_accept=target_accept)
-            if batched:
-                t.update(retries=int(retries), post=None if post is None else post.as_dict())
-            return t
+        def task_of(part, cs=cs, rows=rows, lf=lf) -> ChunkTask:
+            return ChunkTask(
+                scene,
+                prior,
+                cs,
+                part,
+                {c: rows[c][part] for c in cs},
+                lf.mode[part],
+                lf.chol[part],
+                seeds[part],
+                settings,
+                post if batched else None,
+            )
 
         if batched and not parallel and run_dir is None:
-            r = batched_chunk(task_of(idx), tick=_iteration_ticks(len(idx), tune + draws, tick))
+            track = _ChunkProgress([len(idx)], progress)
+            r = batched_chunk(task_of(idx), progress=track.one(0))
             t_compile += float(r["compile_s"])
             results.append(r)
             continue
         if parallel or run_dir is not None:
-            from ..batch import map_chunks
-
-            tasks = [task_of(part) for part in np.array_split(idx, n_chunks)]
+            if runner is None:
+                raise ValueError("a run folder needs a runner (brushmap.batch.Runner)")
+            n_chunks = _n_chunks(len(idx), batched, parallel, workers)
+            parts = np.array_split(idx, n_chunks)
+            tasks = [task_of(part) for part in parts]
             sub = None if run_dir is None else run_dir / ("set-" + "+".join(cs))
             man = None
             if manifest is not None:
@@ -473,30 +626,20 @@ def _nuts(
                     **manifest,
                     "channels": list(cs),
                     "n_cells": int(len(idx)),
-                    "draws": draws,
-                    "tune": tune,
-                    "chains": chains,
-                    "seed": int(seed),
-                    "target_accept": target_accept,
-                    "sampler": method,
+                    "settings": settings.as_dict(),
                     "chunks": int(n_chunks),
-                    "retries": int(retries) if batched else 0,
                     "post": None if post is None or not batched else post.as_dict(),
                 }
-            got = map_chunks(
+            got = runner(
                 batched_chunk if batched else nuts_chunk,
                 tasks,
-                scheduler=scheduler if parallel else "sync",
-                n_workers=int(cores),
-                desc="infer",
                 run_dir=sub,
                 manifest=man,
+                report=_ChunkProgress([len(p) for p in parts], progress),
+                parallel=parallel,
             )
             t_compile += max(float(r["compile_s"]) for r in got)
             results.extend(got)
-            if tick:
-                for _ in idx:
-                    tick()
             continue
         spec, compiled, tc = compiled_model(scene, prior, cs)
         t_compile += tc
@@ -509,24 +652,20 @@ def _nuts(
                 lf.mode[[i]],
                 lf.chol[[i]],
                 seeds[[i]],
-                draws,
-                tune,
-                chains,
-                target_accept,
+                settings,
             )
             results.append(
                 {"index": [i], "psi": p, "diverging": d, "t_cell": dt}
                 | {f"stat_{k}": v for k, v in st.items()}
             )
-            if tick:
-                tick()
-    for _i in np.nonzero(skipped)[0]:
-        if tick:
-            tick()
+            if progress:
+                progress(1.0)
+    if progress and skipped.any():
+        progress(float(skipped.sum()))
     A = _assemble(n, results)
     if "psi" not in A:  # every cell skipped
-        A["psi"] = np.full((n, chains, draws, 4), np.nan)
-        A["diverging"] = np.zeros((n, chains, draws), dtype=bool)
+        A["psi"] = np.full((n, chains, settings.draws, 4), np.nan)
+        A["diverging"] = np.zeros((n, chains, settings.draws), dtype=bool)
     if "r_hat" not in A:  # nutpie chunks return draws only
         A["r_hat"], A["ess"] = np.full(n, np.nan), np.full(n, np.nan)
         ok = ~skipped
@@ -537,7 +676,7 @@ def _nuts(
     stats = {k: A.get(f"stat_{k}", np.full(A["diverging"].shape, np.nan)) for k in _STATS}
     wall = time.perf_counter() - t0
     fit = Fit(
-        A["psi"], A["diverging"], stats, skipped, sets, method, wall, t_compile,
+        A["psi"], A["diverging"], stats, skipped, sets, settings.method, wall, t_compile,
         A.get("t_cell", np.zeros(n)),
     )  # fmt: skip
     fit.r_hat, fit.ess_bulk = A["r_hat"], A["ess"]
@@ -548,36 +687,6 @@ def _nuts(
         }
         fit.post_spec = post
     return fit
-
-
-def _iteration_ticks(n_cells: int, n_iter: int, tick):
-    """Turn iteration callbacks of one batch into ``n_cells`` evenly spread cell ticks."""
-    shown = [0]
-
-    def step(it: int) -> None:
-        due = (n_cells * (it + 1)) // n_iter
-        while tick is not None and shown[0] < due:
-            shown[0] += 1
-            tick()
-
-    return step
-
-
-def _chunk_task(scene, prior, cs, part, rows, lf, seeds, seed, draws, tune) -> dict:
-    """The picklable description of one chunk of cells (indices ``part``)."""
-    return {
-        "scene_toml": scene_to_toml(scene),
-        "prior": prior.kind,
-        "channels": list(cs),
-        "index": part,
-        "obs": {c: rows[c][part] for c in cs},
-        "mode": lf.mode[part],
-        "chol": lf.chol[part],
-        "seeds": seeds[part],
-        "seed": int(seed),
-        "draws": draws,
-        "tune": tune,
-    }
 
 
 def _laplace_by_set(scene, prior, obs, sets):
@@ -593,20 +702,13 @@ def fit_cells(
     prior: Prior,
     obs: pd.DataFrame,
     channels: Sequence[str],
+    settings: SamplerSettings | None = None,
     *,
-    method: str = "nuts",
-    draws: int = 1000,
-    tune: int = 200,
-    chains: int = 4,
-    seed: int = 0,
-    cores: int = 2,
-    target_accept: float = 0.8,
-    tick: Callable[[], None] | None = None,
-    scheduler: str = "local",
+    runner=None,
+    progress: Callable[[float], None] | None = None,
     run_dir=None,
     manifest: dict | None = None,
-    post=None,
-    retries: int = 0,
+    post: PostSpec | None = None,
 ) -> Fit:
     """Sample the posterior of every row of ``obs`` (columns = channels; NaN = missing).
 
@@ -618,65 +720,53 @@ def fit_cells(
         Observed features, one row per cell.
     channels
         Likelihood channels to use where a cell has them.
-    method
-        ``nuts`` (batched NUTS, vectorised over cells), ``nutpie`` (nutpie, per
-        cell) or ``laplace`` (vectorised Laplace approximation).
-    draws, tune, chains, seed, cores, target_accept
-        Sampler settings; ``cores`` worker processes sample cells in parallel
-        for large inputs (one chain thread per cell).
-    tick
-        Called once per finished cell (progress bars).
+    settings
+        :class:`SamplerSettings` (default: batched NUTS, 4 × 1000 + 200, one retry).
+    runner
+        ``runner(fn, tasks, *, run_dir, manifest, report, parallel) -> results`` with
+        attributes ``workers`` and ``remote`` (:class:`brushmap.batch.Runner`, built by
+        the CLI): chunks of a large input go to its workers; None samples everything
+        in this process.
+    progress
+        Called with the number of cells (a float: fractions as the iterations of a
+        batch advance) finished since the last call; the sum reaches ``len(obs)``.
+    run_dir, manifest
+        Resumable run folder of the runner and the run's fingerprint (NUTS methods).
     post
         A :class:`brushmap.inference.postprocess.PostSpec`: batched NUTS chunks then
         post-process their draws where they ran and return thinned draws
         (``Fit.post``); other methods ignore it (their caller post-processes).
-    retries
-        Batched NUTS: sample cells that fail the diagnostics again up to this
-        many times (:func:`batched_chunk`).
     """
-    if method not in METHODS:
-        raise ValueError(f"method = {method!r}; expected one of {', '.join(METHODS)}")
-    for name, v, lo in (("draws", draws, 10), ("tune", tune, 0), ("chains", chains, 1)):
-        if int(v) != v or v < lo:
-            raise ValueError(f"--{name} = {v!r}: must be an integer ≥ {lo}")
-    if method in ("nuts", "nutpie") and chains < 2:
-        raise ValueError("--chains must be ≥ 2 for R-hat")
+    settings = SamplerSettings() if settings is None else settings
     sets = channel_sets(obs, channels)
     t0 = time.perf_counter()
     lap = _laplace_by_set(scene, prior, obs, sets)
-    if method in ("nuts", "nutpie"):
+    if settings.method in ("nuts", "nutpie"):
         fit = _nuts(
             scene,
             prior,
             obs,
             sets,
             lap,
-            method=method,
-            draws=draws,
-            tune=tune,
-            chains=chains,
-            seed=seed,
-            cores=cores,
-            target_accept=target_accept,
-            tick=tick,
-            scheduler=scheduler,
+            settings,
+            runner=runner,
+            progress=progress,
             run_dir=run_dir,
             manifest=manifest,
             post=post,
-            retries=retries,
         )
         fit.wall_time_s = time.perf_counter() - t0
         return fit
     n = len(obs)
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 2]))
+    chains, draws = settings.chains, settings.draws
+    rng = np.random.default_rng(np.random.SeedSequence([settings.seed, 2]))
     psi = np.full((n, chains, draws, 4), np.nan)
     for cs, lf in lap.items():
         idx = np.array([i for i, s in enumerate(sets) if s == cs])
         sub = LaplaceFit(lf.mode[idx], lf.cov[idx], lf.chol[idx], lf.logp[idx], lf.converged[idx])
         psi[idx] = sample_laplace(sub, chains, draws, rng)
-    if tick:
-        for _ in range(n):
-            tick()
+    if progress:
+        progress(float(n))
     skipped = np.array([len(s) == 0 for s in sets])
     wall = time.perf_counter() - t0
     fit = Fit(

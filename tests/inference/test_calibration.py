@@ -21,7 +21,7 @@ from brushmap.scene import load_scene
 
 @pytest.fixture(scope="module")
 def small():
-    return calibrate(load_scene("cervical"), "population", 30, seed=5, cores=1)
+    return calibrate(load_scene("cervical"), "population", 30, seed=5)
 
 
 def test_diagnostics_default_scene(small):
@@ -34,7 +34,7 @@ def test_diagnostics_default_scene(small):
 
 @pytest.fixture(scope="module")
 def calibration():
-    return calibrate(load_scene("cervical"), "population", 200, seed=3, cores=1)
+    return calibrate(load_scene("cervical"), "population", 200, seed=3)
 
 
 @pytest.mark.slow
@@ -54,7 +54,7 @@ def test_diagnostics_200_cells(calibration):
 
 @pytest.mark.slow
 def test_sbc_ranks_are_uniform():
-    ranks, _ = sbc_ranks(load_scene("cervical"), "population", 400, seed=11, cores=1)
+    ranks, _ = sbc_ranks(load_scene("cervical"), "population", 400, seed=11)
     p = rank_uniformity_pvalues(ranks)
     # 13 quantities, χ² on 10 bins: a correct sampler fails p < 1e-3 somewhere with ~1 %
     assert min(p.values()) > 1e-3, p
@@ -69,14 +69,15 @@ def test_batched_nuts_agrees_with_nutpie():
     from brushmap.inference.diagnostics import ess_bulk
     from brushmap.inference.model import likelihood_features
     from brushmap.inference.priors import make_prior
-    from brushmap.inference.sampling import fit_cells
+    from brushmap.inference.sampling import SamplerSettings, fit_cells
 
     scene = load_scene("cervical")
     prior = make_prior(scene, "population")
     ch = list(likelihood_features(scene))
     df = synthetic_cells(scene, "population", 6, seed=2)[ch]
-    a = fit_cells(scene, prior, df, ch, method="nuts", draws=1000, seed=1, cores=1)
-    b = fit_cells(scene, prior, df, ch, method="nutpie", draws=1000, seed=1, cores=1)
+    kw = {"draws": 1000, "seed": 1, "retries": 0}
+    a = fit_cells(scene, prior, df, ch, SamplerSettings.make(method="nuts", **kw))
+    b = fit_cells(scene, prior, df, ch, SamplerSettings.make(method="nutpie", **kw))
     for fa, fb in ((a, b),):
         for j in range(4):
             xa, xb = fa.psi[..., j], fb.psi[..., j]

@@ -166,12 +166,15 @@ def test_map_chunks_do_not_change_the_draws(tmp_path, monkeypatch):
     ch = list(likelihood_features(scene))
     df = synthetic_cells(scene, "population", 6, seed=1)[ch]
     df.loc[4, "hf_phase_rad"] = np.nan  # a second channel set
-    kw = dict(draws=40, tune=40, chains=2, seed=3, cores=1)
-    one = S.fit_cells(scene, prior, df, ch, **kw)
+    from brushmap.batch import Runner
+
+    st = S.SamplerSettings.make(draws=40, tune=40, chains=2, seed=3, retries=0)
+    one = S.fit_cells(scene, prior, df, ch, st)
     monkeypatch.setattr(S, "BATCH_CELLS", 2)
-    chunked = S.fit_cells(scene, prior, df, ch, run_dir=tmp_path / "run", scheduler="sync", **kw)
+    sync = Runner("sync", workers=1)
+    chunked = S.fit_cells(scene, prior, df, ch, st, run_dir=tmp_path / "run", runner=sync)
     np.testing.assert_array_equal(one.psi, chunked.psi)
     np.testing.assert_array_equal(one.r_hat, chunked.r_hat)
     monkeypatch.setattr(S, "MIN_BATCH_CELLS_PER_WORKER", 1)
-    par = S.fit_cells(scene, prior, df, ch, **{**kw, "cores": 2})
+    par = S.fit_cells(scene, prior, df, ch, st, runner=Runner("local", workers=2))
     np.testing.assert_array_equal(one.psi, par.psi)

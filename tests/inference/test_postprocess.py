@@ -69,11 +69,20 @@ def test_posterior_chunk_matches_direct_computation(cervical):
     assert np.isfinite(out["pp__hf_phase_rad"]).all()
 
 
-def _infer(scene, prior, df, **kw):
+def _infer(scene, prior, df, cores=1, scheduler="local", **kw):
+    """infer_cells with flat sampler values (draws 40, tune 40, 2 chains, seed 3) and
+    the runner of ``cores`` on ``scheduler`` (cores 1 without a run folder: in process)."""
+    from brushmap.batch import Runner
     from brushmap.inference.run import infer_cells
+    from brushmap.inference.sampling import SamplerSettings
 
-    kw = {"draws": 40, "tune": 40, "chains": 2, "seed": 3, **kw}
-    return infer_cells(scene, prior, df, np.arange(len(df)), **kw)
+    flat = {"draws": 40, "tune": 40, "chains": 2, "seed": 3}
+    for k in ("draws", "tune", "chains", "seed", "retries"):
+        if k in kw:
+            flat[k] = kw.pop(k)
+    runner = Runner(scheduler, workers=cores) if cores > 1 or "run_dir" in kw else None
+    st = SamplerSettings.make(**flat)
+    return infer_cells(scene, prior, df, np.arange(len(df)), st, runner=runner, **kw)
 
 
 def test_chunks_and_workers_give_the_same_summary_and_file(cervical, tmp_path, monkeypatch):
