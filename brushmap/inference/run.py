@@ -24,7 +24,7 @@ import pandas as pd
 import xarray as xr
 
 from .. import __version__
-from ..data.schema import lookup
+from ..fields import lookup
 from ..scene import Scene, scene_to_toml
 from .model import likelihood_features
 from .posterior import QUANTITIES, diagnostic_columns
@@ -318,7 +318,7 @@ UNREGISTERED_UNITS = {
 
 def variable_units(name: str) -> str:
     """Units of a posterior-file variable: the field registry's
-    (:func:`brushmap.data.schema.lookup`), else :data:`UNREGISTERED_UNITS`.
+    (:func:`brushmap.fields.lookup`), else :data:`UNREGISTERED_UNITS`.
 
     Raises KeyError for a name in neither (a variable must not go out without units).
     """

@@ -53,8 +53,8 @@ chains, seed, retries) from the CLI down to the chunk; a chunk is a typed
 objects. This module never imports Dask or :mod:`brushmap.batch`: it takes the
 runner the CLI builds (:class:`brushmap.batch.Runner`, the same that ``data`` and
 ``classify`` take), ``runner(fn, tasks, run_dir=, manifest=, report=, parallel=)``.
-Progress: the batched NUTS reports the fraction of its iterations done (at most
-every :data:`PROGRESS_INTERVAL_S`) through the ``progress`` argument the runner
+Progress: the batched NUTS reports the fraction of its iterations done
+(:data:`PROGRESS_STEPS` times per chunk) through the ``progress`` argument the runner
 gives a chunk; the runner forwards it from wherever the chunk runs (directly on
 ``sync``, as Dask events on ``local`` and ``tcp://``), and :func:`fit_cells` turns
 it into finished cells (fractions) for the caller's bar.
@@ -364,21 +364,20 @@ class ChunkTask:
     post: PostSpec | None = None
 
 
-#: a chunk reports its progress at most this often (seconds)
-PROGRESS_INTERVAL_S = 0.5
+#: a batched chunk reports its progress this many times over its iterations (first run)
+PROGRESS_STEPS = 50
 
 
 def _iteration_progress(n_iter: int, progress: Callable[[float], None] | None):
     """``tick(it)`` for :func:`brushmap.inference.nuts.sample_nuts` that reports the
-    fraction (it + 1) / n_iter to ``progress``, at most every :data:`PROGRESS_INTERVAL_S`."""
+    fraction (it + 1) / n_iter to ``progress`` every n_iter / :data:`PROGRESS_STEPS`
+    iterations (and at the last one)."""
     if progress is None:
         return None
-    last = [-np.inf]
+    every = max(1, -(-n_iter // PROGRESS_STEPS))
 
     def tick(it: int) -> None:
-        now = time.monotonic()
-        if now - last[0] >= PROGRESS_INTERVAL_S or it + 1 >= n_iter:
-            last[0] = now
+        if (it + 1) % every == 0 or it + 1 >= n_iter:
             progress(min(1.0, (it + 1) / n_iter))
 
     return tick

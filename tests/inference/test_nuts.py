@@ -178,3 +178,37 @@ def test_map_chunks_do_not_change_the_draws(tmp_path, monkeypatch):
     monkeypatch.setattr(S, "MIN_BATCH_CELLS_PER_WORKER", 1)
     par = S.fit_cells(scene, prior, df, ch, st, runner=Runner("local", workers=2))
     np.testing.assert_array_equal(one.psi, par.psi)
+
+
+@pytest.mark.parametrize("scheduler", ["sync", "local"])
+def test_progress_follows_the_iterations_on_every_scheduler(tmp_path, monkeypatch, scheduler):
+    """``fit_cells`` reports finished cells in fractions as the batched NUTS iterates,
+    in chunks run by the runner on ``sync`` (in process, run folder) and ``local``
+    (two worker processes, Dask events): the increments are positive, arrive many
+    times per chunk, and add up to the number of cells; the draws equal the
+    in-process run's."""
+    import brushmap.inference.sampling as S
+    from brushmap.batch import Runner
+    from brushmap.inference.calibration import synthetic_cells
+    from brushmap.inference.model import likelihood_features
+    from brushmap.inference.priors import make_prior
+    from brushmap.scene import load_scene
+
+    scene = load_scene("cervical")
+    prior = make_prior(scene, "population")
+    ch = list(likelihood_features(scene))
+    df = synthetic_cells(scene, "population", 4, seed=1)[ch]
+    st = S.SamplerSettings.make(draws=40, tune=40, chains=2, seed=3, retries=0)
+    ref = S.fit_cells(scene, prior, df, ch, st)
+    monkeypatch.setattr(S, "BATCH_CELLS", 2)
+    monkeypatch.setattr(S, "MIN_BATCH_CELLS_PER_WORKER", 1)
+    steps: list[float] = []
+    runner = Runner(scheduler, workers=2 if scheduler == "local" else 1)
+    fit = S.fit_cells(
+        scene, prior, df, ch, st, runner=runner, run_dir=tmp_path / "run", progress=steps.append
+    )
+    np.testing.assert_array_equal(ref.psi, fit.psi)
+    assert min(steps) > 0
+    assert abs(sum(steps) - len(df)) < 1e-9
+    # 2 chunks × PROGRESS_STEPS reports of 80 iterations each (every 2nd iteration)
+    assert len(steps) >= 2 * 20, len(steps)
