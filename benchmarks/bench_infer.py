@@ -78,6 +78,7 @@ def run(out_dir: str | Path, quick: bool = False) -> pd.DataFrame:
     # compile times from scratch: an empty compiled-density cache for this run
     os.environ["BRUSHMAP_CACHE_DIR"] = tempfile.mkdtemp(prefix="brushmap-bench-cache-")
     from brushmap.inference.calibration import calibrate
+    from brushmap.inference.sampling import SamplerSettings as S
     from brushmap.scene import load_scene
 
     scene = load_scene("cervical")
@@ -92,38 +93,35 @@ def run(out_dir: str | Path, quick: bool = False) -> pd.DataFrame:
     )
     for draws, tune, retries in nuts:
         t0 = time.perf_counter()
-        s, cov, wall = calibrate(
-            scene, "population", n, seed=7, draws=draws, tune=tune, chains=4, cores=1,
-            retries=retries,
-        )  # fmt: skip
+        st = S.make(draws=draws, tune=tune, chains=4, retries=retries)
+        s, cov, wall = calibrate(scene, "population", n, seed=7, settings=st)
         comp = float(s.attrs.get("compile_s", 0.0))
         label = f"4x{draws}+{tune}" + ("" if retries else ", no retry")
         rows += _rows("nuts-batched", label, s, cov, time.perf_counter() - t0, n, comp)
     for draws, tune in [(500, 300)] if not quick else []:
         t0 = time.perf_counter()
-        s, cov, wall = calibrate(
-            scene, "population", n, seed=7, draws=draws, tune=tune, chains=4, cores=1,
-            method="nutpie",
-        )  # fmt: skip
+        st = S.make(method="nutpie", draws=draws, tune=tune, chains=4)
+        s, cov, wall = calibrate(scene, "population", n, seed=7, settings=st)
         comp = float(s.attrs.get("compile_s", 0.0))
         rows += _rows("nuts-nutpie", f"4x{draws}+{tune}", s, cov, time.perf_counter() - t0, n, comp)
     from brushmap.inference.calibration import rank_uniformity_pvalues, sbc_ranks
 
     n_sbc = 100 if quick else 400
-    ranks, wall = sbc_ranks(scene, "population", n_sbc, seed=11, cores=1)
+    ranks, wall = sbc_ranks(scene, "population", n_sbc, seed=11)
     p = rank_uniformity_pvalues(ranks)
     rows.append(
         {
             "study": "infer",
             "method": "nuts-batched",
-            "setting": f"SBC {n_sbc} cells, 4x500+300, 99 ranks, 10 bins",
+            "setting": f"SBC {n_sbc} cells, 4x1000+200, 99 ranks, 10 bins",
             "metric": "sbc_min_chi2_pvalue_over_quantities",
             "value": min(p.values()),
             "wall_time_s": wall,
         }
     )
     t0 = time.perf_counter()
-    s, cov, wall = calibrate(scene, "population", n, seed=7, method="laplace", draws=500)
+    st = S.make(method="laplace", draws=500)
+    s, cov, wall = calibrate(scene, "population", n, seed=7, settings=st)
     rows += _rows(
         "laplace-vectorised", "4x500 Gaussian draws", s, cov, time.perf_counter() - t0, n, 0.0
     )

@@ -38,7 +38,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "docs"))
     ap.add_argument("--shape", default="64x64")
-    ap.add_argument("--thin", type=int, default=4)
+    ap.add_argument(
+        "--thin", type=int, default=None, help="--thin of infer (default: infer's own, ≈ 100 MB)"
+    )
     a = ap.parse_args(argv)
     exe = [sys.executable, "-m", "brushmap"]
     rows = []
@@ -51,7 +53,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         for label in ("cold", "warm"):
             out, summ = t / f"p_{label}.nc", t / f"s_{label}.csv"
             cmd = [*exe, "infer", str(m), "--scene", "cervical", "--out", str(out)]
-            cmd += ["--summary", str(summ), "--thin", str(a.thin), "--quiet"]
+            cmd += ["--summary", str(summ), "--quiet"]
+            cmd += [] if a.thin is None else ["--thin", str(a.thin)]
             wall = _run(cmd, env)
             log = json.loads(Path(f"{out}.log.json").read_text())
             s = pd.read_csv(summ)

@@ -20,6 +20,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         seed=args.seed,
         progress=lambda it, **kw: progress(it, args=args, **kw),
         quiet=True,
+        full_draws=args.full_draws,
     )
     print(f"report: {idx}", file=sys.stderr)
     return 0
@@ -48,6 +49,12 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("demo"), help="output folder (default demo)")
     p.add_argument("--quick", action="store_true", help="small budgets (used by the tests)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--full-draws",
+        action="store_true",
+        help="keep every posterior draw in work/posterior_*.nc (≈ 400 MB; default: 100 draws "
+        "per pixel of the map, the folder stays under 50 MB)",
+    )
     add_common(p)
     p.set_defaults(func=cmd_demo)
 

@@ -41,11 +41,19 @@ class StepError(ValueError):
 
 
 class DemoSettings:
-    """Budgets of the demo (full or quick)."""
+    """Budgets of the demo (full or quick).
 
-    def __init__(self, quick: bool = False, seed: int = 0) -> None:
+    Decision (size): the map's posterior file keeps :attr:`map_draws_out` draws per
+    pixel (the summary and the posterior maps use every draw), so the demo folder
+    stays ≤ 50 MB (a 32×32 Laplace posterior with every draw is ≈ 400 MB);
+    ``full_draws`` keeps every draw of both posterior files.
+    """
+
+    def __init__(self, quick: bool = False, seed: int = 0, full_draws: bool = False) -> None:
         self.quick = quick
         self.seed = seed
+        self.full_draws = full_draws
+        self.map_draws_out = 100
         self.shape = "16x16" if quick else "32x32"
         self.n_train = 2000 if quick else 10000
         self.train_extra = ["--candidates", "logistic-quadratic", "--folds", "3"] if quick else []
@@ -56,6 +64,12 @@ class DemoSettings:
         self.tune = 150 if quick else 500
         self.chains = 2 if quick else 4
         self.fast_method = "laplace"
+
+    def keep_draws(self, draws_out: int | None) -> list[str]:
+        """``infer`` options for the draws kept in a posterior file."""
+        if self.full_draws:
+            return ["--thin", "1"]
+        return [] if draws_out is None else ["--draws-out", str(draws_out)]
 
 
 def _plot_feature_maps(ds, names: Sequence[str], path: Path, title: str) -> None:
@@ -125,9 +139,11 @@ def run_demo(
     seed: int = 0,
     progress: Callable | None = None,
     quiet: bool = True,
+    full_draws: bool = False,
 ) -> Path:
-    """Run the demo into ``out_dir`` and return the path of ``index.html``."""
-    s = DemoSettings(quick, seed)
+    """Run the demo into ``out_dir`` and return the path of ``index.html``
+    (``full_draws``: keep every posterior draw, see :class:`DemoSettings`)."""
+    s = DemoSettings(quick, seed, full_draws)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     work = out / "work"
@@ -336,6 +352,7 @@ def _infer_step(cli_main, work: Path, out: Path, s: DemoSettings, q: list[str]) 
             str(s.seed),
             "--report",
             str(work / "posterior_sample"),
+            *s.keep_draws(None),
             *q,
         ],
     )
@@ -354,6 +371,7 @@ def _infer_step(cli_main, work: Path, out: Path, s: DemoSettings, q: list[str]) 
             s.fast_method,
             "--seed",
             str(s.seed),
+            *s.keep_draws(s.map_draws_out),
             *q,
         ],
     )
