@@ -17,12 +17,16 @@ __all__ = ["register"]
 
 
 def cmd_infer(args: argparse.Namespace) -> int:
+    import numpy as np
+    import pandas as pd
+
     from .cli import progress
     from .data.io import write_netcdf, write_table
+    from .inference.domain import OutOfDomainError
     from .inference.inputs import read_input
     from .inference.model import likelihood_features
     from .inference.priors import make_prior
-    from .inference.run import infer_cells
+    from .inference.run import NothingToInferError, infer_cells, posterior_nbytes
     from .inference.sampling import SamplerSettings
     from .scene import load_scene
 
@@ -73,23 +77,36 @@ def cmd_infer(args: argparse.Namespace) -> int:
         "prior": args.prior,
         "method": args.method,
     }
-    res = infer_cells(
-        scene,
-        prior,
-        feats,
-        inp.cell,
-        settings,
-        carried=inp.carried,
-        map_shape=inp.shape,
-        hdi_prob=args.hdi_prob,
-        thin=args.thin,
-        runner=Runner(args.scheduler, workers=args.cores, desc="infer"),
-        progress=advance,
-        run_dir=run_dir if args.method in ("nuts", "nutpie") else None,
-        manifest=manifest,
-    )
+    try:
+        res = infer_cells(
+            scene,
+            prior,
+            feats,
+            inp.cell,
+            settings,
+            carried=inp.carried,
+            map_shape=inp.shape,
+            hdi_prob=args.hdi_prob,
+            thin=args.thin,
+            draws_out=args.draws_out,
+            runner=Runner(args.scheduler, workers=args.cores, desc="infer"),
+            progress=advance,
+            run_dir=run_dir if args.method in ("nuts", "nutpie") else None,
+            manifest=manifest,
+        )
+    except (OutOfDomainError, NothingToInferError) as e:
+        raise type(e)(f"{args.input}: {e}") from None
     bar.close()
     t_post = time.time()
+    post = res.idata.posterior
+    n_draws = post.sizes["chain"] * post.sizes["draw"]
+    mb = posterior_nbytes(res.idata) / 1e6
+    how = " before compression" if args.compress else ""
+    print(
+        f"brushmap infer: writing {n_draws} draws × {post.sizes['cell']} cells ≈ {mb:.3g} MB"
+        f"{how} to {args.out} (thin {post.attrs['thin']}; --thin/--draws-out change it)",
+        file=sys.stderr,
+    )
     write_netcdf(res.idata, args.out, compress=args.compress)
     write_table(res.summary, args.summary)
     timings = {
@@ -114,6 +131,16 @@ def cmd_infer(args: argparse.Namespace) -> int:
         print(
             f"brushmap infer: {res.skipped.size} cell(s) without any usable channel were "
             f"skipped: {ids}{more}",
+            file=sys.stderr,
+        )
+    dom = res.domain
+    if dom is not None and dom.n_out:
+        n_ch = int(np.isfinite(dom.tail_prob).sum())
+        worst = pd.Series(dom.worst[~dom.in_domain & np.isfinite(dom.tail_prob)])
+        print(
+            f"brushmap infer: {dom.n_out} of {n_ch} cells lie outside the prior predictive of "
+            f"scene {scene.name!r} (tail probability < 1e-3; mostly {worst.mode().iloc[0]}); "
+            "they are sampled and flagged in_domain = False: do not trust their posteriors",
             file=sys.stderr,
         )
     flagged = int((~res.summary["diagnostics_ok"] & ~res.summary["skipped"]).sum())
@@ -175,7 +202,22 @@ def register(sub) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--hdi-prob", type=float, default=0.94, help="HDI probability (default 0.94)")
-    p.add_argument("--thin", type=int, default=1, help="keep every k-th draw in --out")
+    keep = p.add_mutually_exclusive_group()
+    keep.add_argument(
+        "--thin",
+        type=int,
+        default=None,
+        help="keep every k-th draw in --out (default: thin so that at most 1000 draws per "
+        "cell and about 100 MB in all are kept; the summary always uses every draw)",
+    )
+    keep.add_argument(
+        "--draws-out",
+        type=int,
+        default=None,
+        metavar="N",
+        help="keep at most N draws per cell (all chains) in --out, e.g. 100 for a small "
+        "file; --thin 1 keeps every draw",
+    )
     p.add_argument(
         "--prior",
         choices=("broad", "population"),

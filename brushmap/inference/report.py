@@ -131,6 +131,26 @@ def _map_figures(summary, shape, out: Path) -> list[str]:
     return names
 
 
+def _domain_note(s, scene) -> str:
+    """The domain check's verdict, for the top of the page (:mod:`brushmap.inference.domain`)."""
+    if "in_domain" not in s:
+        return ""
+    has = s["domain_tail_prob"].notna().to_numpy()
+    out = int((~s["in_domain"].to_numpy(bool) & has).sum())
+    if out == 0:
+        return (
+            f"<p>Domain check: all {int(has.sum())} cells with channels lie inside the prior "
+            "predictive of the scene (tail probability ≥ 1e-3).</p>"
+        )
+    return (
+        f'<p style="color:#a00"><b>Domain check: {out} of {int(has.sum())} cells lie outside '
+        f"the prior predictive of scene {html.escape(scene.name)}</b> (tail probability "
+        "&lt; 1e-3 on the log scale of a channel or jointly): the model cannot have produced "
+        "their channels, so their posteriors describe the model, not the cells. They are "
+        "marked OUT OF DOMAIN below and have <code>in_domain = False</code> in the summary.</p>"
+    )
+
+
 def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.94) -> Path:
     """Write the report into ``out_dir`` (created if needed); returns the index path.
 
@@ -159,6 +179,8 @@ def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.
             links = " ".join(f'<a href="{f}">{f.split("_", 2)[2][:-4]}</a>' for f in figs)
             done += 1
         ok = "ok" if bool(s["diagnostics_ok"].iloc[i]) else "<b>FLAGGED</b>"
+        if "in_domain" in s and not bool(s["in_domain"].iloc[i]):
+            ok += " <b>OUT OF DOMAIN</b>"
         rows.append(
             f"<tr><td>{html.escape(str(cid))}</td><td>{s['channels'].iloc[i]}</td>"
             f"<td>{s['r_hat_max'].iloc[i]:.4f}</td><td>{int(s['divergences'].iloc[i])}</td>"
@@ -174,6 +196,7 @@ def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.
     page = f"""<!doctype html><html><head><meta charset="utf-8">
 <title>brushmap posterior report: {html.escape(scene.name)}</title></head><body>
 <h1>Posterior report — scene {html.escape(scene.name)}</h1>
+{_domain_note(s, scene)}
 <p>{len(cells)} cells, {int(s["skipped"].sum())} skipped, method
 {html.escape(str(idata.posterior.attrs.get("method")))}, prior
 {html.escape(str(idata.posterior.attrs.get("prior")))}, HDI {hdi_prob:g}.

@@ -12,6 +12,16 @@ once, without a ``cell`` dimension. The summary is kept separately.
 The per-cell work after sampling (quantities of every draw, summary columns,
 thinning, posterior predictive) runs where the cell was sampled
 (:mod:`brushmap.inference.postprocess`); this module assembles the results.
+
+Decisions: every variable of the file carries ``units`` from the field registry
+(:func:`brushmap.fields.lookup`; sampler coordinates and statistics are "1",
+:data:`UNREGISTERED_UNITS`), never from the name's suffix. By default the file
+keeps at most :data:`DRAWS_OUT_MAX` draws per cell and ≈ :data:`FILE_BUDGET_BYTES`
+in all (:func:`file_thin`; ``thin``/``draws_out`` override it). Before sampling,
+every cell's channels are checked against the scene's prior predictive
+(:mod:`brushmap.inference.domain`): ``in_domain`` and ``domain_tail_prob`` go into
+the summary and onto the file's ``cell`` coordinate; out-of-domain cells are
+sampled and flagged, and an input with no cell in domain is refused.
 """
 
 from __future__ import annotations
@@ -26,6 +36,14 @@ import xarray as xr
 from .. import __version__
 from ..fields import lookup
 from ..scene import Scene, scene_to_toml
+from .domain import (
+    DOMAIN_ALPHA,
+    DomainCheck,
+    OutOfDomainError,
+    check_domain,
+    prior_predictive_reference,
+    range_text,
+)
 from .model import likelihood_features
 from .posterior import QUANTITIES, diagnostic_columns
 from .postprocess import PostSpec, posterior_chunk, predict, quantities_from_psi
@@ -36,14 +54,20 @@ from .steady_pt import StageTwoError, steady_constants
 __all__ = ["InferenceResult", "infer_cells", "quantities_from_psi"]
 
 
+class NothingToInferError(ValueError):
+    """No cell has a finite value of any likelihood channel."""
+
+
 @dataclass
 class InferenceResult:
-    """``idata`` (ArviZ InferenceData), ``summary`` (DataFrame), ``fit`` and ``skipped`` ids."""
+    """``idata`` (ArviZ InferenceData), ``summary`` (DataFrame), ``fit``, ``skipped`` ids
+    and the ``domain`` check (:mod:`brushmap.inference.domain`)."""
 
     idata: object
     summary: pd.DataFrame
     fit: Fit
     skipped: np.ndarray
+    domain: DomainCheck | None = None
 
 
 def _post_in_process(fit: Fit, scene: Scene, prior: Prior, spec: PostSpec) -> None:
@@ -118,10 +142,66 @@ def _stage_check(features: pd.DataFrame, cell_coord: np.ndarray, scene: Scene) -
     if over.any():
         i = int(np.argmax(over))
         raise StageTwoError(
-            f"cell {cell_coord[i]!r}: observed stress qs_force_N/S = {sig[i]:.3g} Pa reaches "
+            f"cell {cell_coord[i]}: observed stress qs_force_N/S = {sig[i]:.3g} Pa reaches "
             f"the critical stress of scene {scene.name!r} (0.1 % quantile {floor:.3g} Pa); the "
             "inference model covers stage 1 of the brush law only"
         )
+
+
+#: Default posterior file: at most this many draws per cell (all chains together) ...
+DRAWS_OUT_MAX = 1000
+#: ... and about at most this many bytes in all (thinned further for large maps)
+FILE_BUDGET_BYTES = 100e6
+
+
+def bytes_per_draw(method: str, n_channels: int) -> int:
+    """Bytes one draw of one cell takes in a posterior file: float32 quantities, ψ, z
+    and posterior predictive channels, plus the sample statistics (NUTS methods: four
+    float32 and the divergence flag; Laplace: the flag)."""
+    floats = len(QUANTITIES) + 2 * len(SAMPLED) + n_channels
+    stats = 4 * 4 + 1 if method in ("nuts", "nutpie") else 1
+    return 4 * floats + stats
+
+
+def file_thin(
+    settings: SamplerSettings,
+    n_cells: int,
+    n_channels: int,
+    thin: int | None = None,
+    draws_out: int | None = None,
+) -> int:
+    """The thinning of the posterior file.
+
+    Decision (default): keep at most :data:`DRAWS_OUT_MAX` draws per cell (all
+    chains together; plenty for histograms and predictive checks, while the summary
+    uses every draw) and at most ≈ :data:`FILE_BUDGET_BYTES` in all, but at least one
+    draw per chain — a file a laptop keeps: a 64×64 map at 4 × 1000 draws is thinned
+    by 20 (200 draws per cell, ≈ 97 MB; ``--thin 4`` gave 480 MB). ``thin`` keeps
+    every k-th draw; ``draws_out`` thins to at most that many draws per cell.
+    """
+    total = settings.chains * settings.draws
+    if thin is not None and draws_out is not None:
+        raise ValueError("--thin and --draws-out: give one of them")
+    if thin is not None:
+        if int(thin) != thin or thin < 1:
+            raise ValueError(f"--thin = {thin!r}: must be an integer ≥ 1")
+        return int(thin)
+    if draws_out is not None:
+        if int(draws_out) != draws_out or draws_out < settings.chains:
+            raise ValueError(
+                f"--draws-out = {draws_out!r}: must be an integer ≥ the number of chains "
+                f"({settings.chains}: one draw per chain)"
+            )
+        target = int(draws_out)
+    else:
+        per_cell = bytes_per_draw(settings.method, n_channels) * max(int(n_cells), 1)
+        target = min(DRAWS_OUT_MAX, max(settings.chains, int(FILE_BUDGET_BYTES // per_cell)))
+    return max(1, min(settings.draws, -(-total // target)))
+
+
+def posterior_nbytes(idata) -> int:
+    """Bytes of the arrays of an InferenceData (≈ its uncompressed NetCDF file)."""
+    return int(sum(idata[g].nbytes for g in idata.groups()))
 
 
 def infer_cells(
@@ -134,7 +214,8 @@ def infer_cells(
     carried: pd.DataFrame | None = None,
     map_shape: tuple[int, int] | None = None,
     hdi_prob: float = 0.94,
-    thin: int = 1,
+    thin: int | None = None,
+    draws_out: int | None = None,
     n_prior: int = 2000,
     runner=None,
     progress: Callable[[float], None] | None = None,
@@ -161,8 +242,10 @@ def infer_cells(
         (ny, nx) for a map input (adds ``y``, ``x`` coordinates on ``cell``).
     hdi_prob
         Probability of the reported HDIs.
-    thin
-        Keep every ``thin``-th draw in the posterior file (summary uses all).
+    thin, draws_out
+        Keep every ``thin``-th draw in the posterior file, or thin so that at most
+        ``draws_out`` draws per cell (all chains) are kept; neither: the default of
+        :func:`file_thin`. The summary always uses every draw.
     n_prior
         Prior draws for the prior groups and the contraction.
     runner, progress, run_dir, manifest
@@ -170,11 +253,19 @@ def infer_cells(
         (:func:`brushmap.inference.sampling.fit_cells`).
     """
     settings = SamplerSettings() if settings is None else settings
-    if int(thin) != thin or thin < 1:
-        raise ValueError(f"--thin = {thin!r}: must be an integer ≥ 1")
+    thin = file_thin(settings, len(features), len(features.columns), thin, draws_out)
     seed = settings.seed
     channels = [c for c in likelihood_features(scene) if c in features.columns]
-    _stage_check(features, np.asarray(cell_coord), scene)
+    coord = np.asarray(cell_coord)
+    if not channels or not np.isfinite(features[channels].to_numpy(np.float64)).any():
+        raise NothingToInferError(
+            "no cell has a value of any likelihood channel "
+            f"({', '.join(likelihood_features(scene))}); nothing to infer"
+        )
+    reference = prior_predictive_reference(scene, prior, channels, seed=seed)
+    dom = check_domain(features[channels], reference)
+    _refuse_out_of_domain(dom, features, coord, reference, scene)
+    _stage_check(features[dom.in_domain], coord[dom.in_domain], scene)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     qp = quantities_from_psi(psi_from_z(prior.sample_z(n_prior, rng)), scene, prior, rng)
     spec = PostSpec.make(thin, hdi_prob, qp, list(features.columns), seed)
@@ -208,19 +299,42 @@ def infer_cells(
         summ[k] = v
     summ.insert(0, "channels", ["+".join(s) for s in fit.channels])
     summ.insert(1, "skipped", fit.skipped)
-    num = [c for c in summ.columns[2:] if summ[c].dtype.kind == "f"]
+    summ.insert(2, "in_domain", dom.in_domain)
+    summ.insert(3, "domain_tail_prob", dom.tail_prob)
+    num = [c for c in summ.columns[4:] if summ[c].dtype.kind == "f"]
     summ.loc[fit.skipped, num] = np.nan
     summ.loc[fit.skipped, "diagnostics_ok"] = False
     if carried is not None:
         summ = pd.concat([carried.reset_index(drop=True), summ], axis=1)
     summ.attrs["compile_s"] = fit.compile_time_s
     summ.attrs["wall_time_s"] = fit.wall_time_s
-    idata = _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng)
+    idata = _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng, dom)
     idata.posterior.attrs["hdi_prob"] = hdi_prob
-    return InferenceResult(idata, summ, fit, np.asarray(cell_coord)[fit.skipped])
+    return InferenceResult(idata, summ, fit, np.asarray(cell_coord)[fit.skipped], dom)
 
 
-def _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng):
+def _refuse_out_of_domain(dom, features, coord, reference, scene) -> None:
+    """Refuse (OutOfDomainError) when cells have channels but none is in domain."""
+    has = np.isfinite(dom.tail_prob)
+    if not has.any() or dom.in_domain.any():
+        return
+    i = int(np.nanargmin(dom.tail_prob))
+    c = str(dom.worst[i])
+    if c == "joint":
+        what = "its channels together lie outside the prior predictive (Mahalanobis tail)"
+    else:
+        what = (
+            f"{c} = {features[c].iloc[i]:.3g} {lookup(c).unit if lookup(c) else ''} against "
+            f"the prior-predictive {1 - DOMAIN_ALPHA:.1%} range {range_text(reference, c)}"
+        )
+    raise OutOfDomainError(
+        f"all {int(has.sum())} cells lie outside the domain of scene {scene.name!r} "
+        f"(prior-predictive tail probability < {DOMAIN_ALPHA:g}; e.g. cell {coord[i]}: "
+        f"{what}); the scene does not describe these data, nothing was sampled"
+    )
+
+
+def _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng, dom):
     import arviz as az
 
     n = len(features)
@@ -239,6 +353,8 @@ def _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng)
     if map_shape is not None:
         yy, xx = np.unravel_index(np.arange(n), map_shape)
         extra = {"y": ("cell", yy), "x": ("cell", xx)}
+    extra["in_domain"] = ("cell", dom.in_domain.astype(np.int8))
+    extra["domain_tail_prob"] = ("cell", dom.tail_prob)
     attrs = {
         "scene": scene_to_toml(scene),
         "prior": prior.kind,

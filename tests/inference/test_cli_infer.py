@@ -221,3 +221,48 @@ def test_every_posterior_variable_has_its_units(pop_csv):
     assert idata.posterior["alpha_per_s"].attrs["units"] == "1/s"
     assert idata.posterior["brush_density_per_m2"].attrs["units"] == "1/m2"
     assert seen > 40
+
+
+def test_posterior_file_is_thinned_to_its_budget_and_says_its_size(tmp_path, capsys, monkeypatch):
+    """Without --thin/--draws-out the file keeps at most the budget (here 2 MB) and
+    at most 1000 draws per cell; the size printed before writing matches the file;
+    --draws-out N keeps at most N draws per cell; the summary uses every draw."""
+    import re
+
+    import brushmap.inference.run as R
+
+    df = make_population(load_scene("cervical"), 50, 3)
+    src = tmp_path / "pop.csv"
+    write_table(df, src)
+    monkeypatch.setattr(R, "FILE_BUDGET_BYTES", 2e6)
+
+    def infer(tag, *extra):
+        out = tmp_path / f"{tag}.nc"
+        rc = main(
+            ["infer", str(src), "--scene", "cervical", "--out", str(out), "--summary",
+             str(tmp_path / f"{tag}.csv"), "--method", "laplace", "--draws", "500",
+             "--chains", "2", "--quiet", *extra]
+        )  # fmt: skip
+        assert rc == 0
+        err = capsys.readouterr().err
+        m = re.search(r"writing (\d+) draws × (\d+) cells ≈ ([0-9.e+]+) MB", err)
+        assert m, err
+        return out, int(m[1]), int(m[2]), float(m[3])
+
+    out, n_draws, n_cells, mb = infer("auto")
+    # 2 MB / (50 cells × 101 bytes) = 396 draws per cell at most → thin 3 → 2 × 167
+    assert n_cells == 50 and n_draws == 2 * 167
+    assert abs(out.stat().st_size / 1e6 - mb) <= 0.5 + 0.05 * mb
+    import arviz as az
+
+    idata = az.from_netcdf(out)
+    assert idata.posterior.sizes["draw"] == 167 and idata.posterior.attrs["thin"] == 3
+    s = pd.read_csv(tmp_path / "auto.csv")
+    full = pd.read_csv(tmp_path / infer("all", "--thin", "1")[0].with_suffix(".csv").name)
+    pd.testing.assert_series_equal(s["e0_Pa_mean"], full["e0_Pa_mean"])  # every draw
+    _, n_draws, _, _ = infer("few", "--draws-out", "100")
+    assert n_draws == 2 * 50  # thin 10
+    rc = main(["infer", str(src), "--scene", "cervical", "--out", str(tmp_path / "x.nc"),
+               "--summary", str(tmp_path / "x.csv"), "--method", "laplace",
+               "--draws-out", "1", "--quiet"])  # fmt: skip
+    assert rc == 2 and "--draws-out" in capsys.readouterr().err
