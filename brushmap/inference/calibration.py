@@ -135,7 +135,8 @@ def sbc_ranks(
     when the sampler is correct. Returns (ranks: one column per quantity, one
     row per cell; wall seconds). ``settings`` as in :func:`calibrate`.
     """
-    df, res, wall = _infer_synthetic(scene, prior_kind, n, seed, settings, runner=runner)
+    # every draw kept: the ranks are taken among evenly spaced draws of the full chains
+    df, res, wall = _infer_synthetic(scene, prior_kind, n, seed, settings, runner=runner, thin=1)
     post = res.idata.posterior
     out = {}
     for q in QUANTITIES:
