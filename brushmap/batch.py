@@ -537,24 +537,33 @@ class Runner:
 
     The library takes a runner and never imports this module (``data``, ``classify``
     call ``runner(fn, tasks)``; ``inference`` also passes ``run_dir``, ``manifest``,
-    ``report`` and ``parallel``); the CLI builds it from ``--scheduler``/``--cores``.
-    ``workers`` is how many chunks run at once (the LocalCluster's processes; the
-    expected workers of a remote scheduler), ``remote`` says the workers are not
-    this machine's; ``progress`` wraps the chunk iterable (a bar), ``desc`` names it.
+    ``report`` and ``parallel``); the CLI builds it from ``--scheduler`` (and
+    ``--cores``). ``n_workers`` is the LocalCluster's processes (None: one per core,
+    at most one per chunk) or the expected workers of a remote scheduler;
+    ``progress`` wraps the chunk iterable (a bar), ``desc`` names it.
     """
 
     scheduler: str = "local"
-    workers: int = 2
+    n_workers: int | None = None
     progress: Callable | None = None
     desc: str = "chunks"
 
     def __post_init__(self) -> None:
         check_scheduler(self.scheduler)
-        if int(self.workers) != self.workers or self.workers < 1:
-            raise BatchError(f"--cores = {self.workers!r}: must be an integer ≥ 1")
+        w = self.n_workers
+        if w is not None and (isinstance(w, bool) or int(w) != w or w < 1):
+            raise BatchError(f"--cores = {w!r}: must be an integer ≥ 1")
+
+    @property
+    def workers(self) -> int:
+        """How many chunks run at once (1 on ``sync``)."""
+        if self.scheduler == "sync":
+            return 1
+        return int(self.n_workers or os.cpu_count() or 1)
 
     @property
     def remote(self) -> bool:
+        """The workers are not this machine's (a ``tcp://`` scheduler)."""
         return self.scheduler not in ("local", "sync")
 
     def __call__(
@@ -577,7 +586,7 @@ class Runner:
             manifest=manifest,
             progress=self.progress,
             desc=self.desc,
-            n_workers=int(self.workers) if self.scheduler == "local" else None,
+            n_workers=self.n_workers if self.scheduler == "local" else None,
             report=report,
         )
 

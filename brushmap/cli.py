@@ -59,18 +59,11 @@ def _chunks(n: int, size: int) -> list[np.ndarray]:
 def scheduler_runner(args: argparse.Namespace, desc: str):
     """``runner(fn, tasks)`` running chunk tasks on ``--scheduler`` (see brushmap.batch);
     the results are in task order and identical to a sync run."""
-    from .batch import map_chunks
+    from .batch import Runner  # the one way the library reaches Dask
 
-    def run(fn, tasks):
-        return map_chunks(
-            fn,
-            tasks,
-            scheduler=args.scheduler,
-            desc=desc,
-            progress=lambda it, **kw: progress(it, args=args, **kw),
-        )
-
-    return run
+    return Runner(
+        args.scheduler, progress=lambda it, **kw: progress(it, args=args, **kw), desc=desc
+    )
 
 
 def add_scheduler(p) -> None:

@@ -89,7 +89,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
             hdi_prob=args.hdi_prob,
             thin=args.thin,
             draws_out=args.draws_out,
-            runner=Runner(args.scheduler, workers=args.cores, desc="infer"),
+            runner=Runner(args.scheduler, n_workers=args.cores, desc="infer"),
             progress=advance,
             run_dir=run_dir if args.method in ("nuts", "nutpie") else None,
             manifest=manifest,

@@ -171,12 +171,12 @@ def test_map_chunks_do_not_change_the_draws(tmp_path, monkeypatch):
     st = S.SamplerSettings.make(draws=40, tune=40, chains=2, seed=3, retries=0)
     one = S.fit_cells(scene, prior, df, ch, st)
     monkeypatch.setattr(S, "BATCH_CELLS", 2)
-    sync = Runner("sync", workers=1)
+    sync = Runner("sync", n_workers=1)
     chunked = S.fit_cells(scene, prior, df, ch, st, run_dir=tmp_path / "run", runner=sync)
     np.testing.assert_array_equal(one.psi, chunked.psi)
     np.testing.assert_array_equal(one.r_hat, chunked.r_hat)
     monkeypatch.setattr(S, "MIN_BATCH_CELLS_PER_WORKER", 1)
-    par = S.fit_cells(scene, prior, df, ch, st, runner=Runner("local", workers=2))
+    par = S.fit_cells(scene, prior, df, ch, st, runner=Runner("local", n_workers=2))
     np.testing.assert_array_equal(one.psi, par.psi)
 
 
@@ -203,7 +203,7 @@ def test_progress_follows_the_iterations_on_every_scheduler(tmp_path, monkeypatc
     monkeypatch.setattr(S, "BATCH_CELLS", 2)
     monkeypatch.setattr(S, "MIN_BATCH_CELLS_PER_WORKER", 1)
     steps: list[float] = []
-    runner = Runner(scheduler, workers=2 if scheduler == "local" else 1)
+    runner = Runner(scheduler, n_workers=2 if scheduler == "local" else 1)
     fit = S.fit_cells(
         scene, prior, df, ch, st, runner=runner, run_dir=tmp_path / "run", progress=steps.append
     )

@@ -80,7 +80,7 @@ def _infer(scene, prior, df, cores=1, scheduler="local", **kw):
     for k in ("draws", "tune", "chains", "seed", "retries"):
         if k in kw:
             flat[k] = kw.pop(k)
-    runner = Runner(scheduler, workers=cores) if cores > 1 or "run_dir" in kw else None
+    runner = Runner(scheduler, n_workers=cores) if cores > 1 or "run_dir" in kw else None
     st = SamplerSettings.make(**flat)
     return infer_cells(scene, prior, df, np.arange(len(df)), st, runner=runner, **kw)
 
