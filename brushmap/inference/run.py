@@ -305,7 +305,9 @@ def infer_cells(
     summ.loc[fit.skipped, num] = np.nan
     summ.loc[fit.skipped, "diagnostics_ok"] = False
     if carried is not None:
-        summ = pd.concat([carried.reset_index(drop=True), summ], axis=1)
+        # a carried column of the same name (e.g. classify's in_domain) gives way to ours
+        keep = [c for c in carried.columns if c not in summ.columns]
+        summ = pd.concat([carried[keep].reset_index(drop=True), summ], axis=1)
     summ.attrs["compile_s"] = fit.compile_time_s
     summ.attrs["wall_time_s"] = fit.wall_time_s
     idata = _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng, dom)
