@@ -15,7 +15,8 @@ Every column of a table and every variable of a map has one entry in
     ``true_<name>`` for every parameter and derived quantity. The prefix keeps a
     classifier from mistaking the truth for a feature.
 ``diagnostic``
-    quality numbers of a measurement that are not channels (fit R²).
+    quality numbers of a measurement that are not channels (relaxation-model
+    comparison, curve rating); ``relax_best_model`` is a string, like ``qc_flag``.
 ``meta``
     identifiers, positions, QC flags, instrument settings.
 
@@ -201,8 +202,33 @@ _FIELD_LIST: tuple[Field, ...] = (
     Field("label", "truth", "", "str", description="class label of the cell"),
     Field("is_cancer", "truth", "1", "int", 0, 1, description="1 for a cancerous cell, else 0"),
     # diagnostics of measured curves
-    Field("relax_fit_r2", "diagnostic", "1", hi=1.0, nan_ok=True, description="R2 of Eq. 17 fit"),
-    Field("relax_sls_fit_r2", "diagnostic", "1", hi=1.0, nan_ok=True, description="R2, SLS fit"),
+    Field(
+        "relax_best_model",
+        "diagnostic",
+        "",
+        "str",
+        empty_ok=True,
+        description="relaxation model of lowest thinned-curve BIC ('' if not compared)",
+    ),
+    *(
+        Field(
+            f"relax_bic_{name}",
+            "diagnostic",
+            "1",
+            nan_ok=True,
+            description=f"BIC of the {name} relaxation model (thinned curve; within a curve)",
+        )
+        for name in ("sls", "two_stage_brush", "two_relaxation_times")
+    ),
+    Field(
+        "curve_rating",
+        "diagnostic",
+        "1",
+        lo=0.0,
+        hi=10.0,
+        nan_ok=True,
+        description="nanite curve rating (0 worst .. 10 best, zef18 training set)",
+    ),
     # meta
     Field("cell_id", "meta", "1", "int", 0, 2**63 - 1, description="cell identifier"),
     Field("x", "meta", "1", "int", -(2**31), 2**31, description="pixel / grid index along x"),
