@@ -1,0 +1,1175 @@
+"""Relaxation models fitted to a measured loading history, compared per curve (issue 13 §5).
+
+A stress-relaxation curve (approach, then a hold at constant height) is described by
+three models, each fitted to the **same measured loading history** with the
+cantilever compliance included, and compared by the BIC of the curve thinned to its
+independent samples (decisions below; ELPD-LOO with ArviZ is the check):
+
+``sls``
+    standard linear solid, relaxation function ``G(t) = k_inf + k_1 exp(-alpha t)``
+    (Eq. 3 in contact-stiffness units, ``k_0 = k_inf + k_1``); 3 parameters.
+``two_stage_brush``
+    the paper's piecewise-linear brush (Eq. 1; MODEL.md §3, Decisions "two stages",
+    continuity shift, symmetric tensile/compressive law) in series with an SLS (Eqs.
+    2-3); per stage the cell is an SLS with the stage's operators (Eqs. 7-8, 10); 6
+    parameters, but only when its second stage engages (see below).
+``two_relaxation_times``
+    generalised Maxwell solid with two arms,
+    ``G(t) = k_inf + k_1 exp(-alpha_1 t) + k_2 exp(-alpha_2 t)``; 5 parameters.
+
+Each model is a declarative :class:`RelaxationModel` entry of :data:`MODELS` (RHEOS
+style: name, parameters with units, relaxation function, forward response, docstring).
+
+Contact mechanics (paper's linear contact)
+------------------------------------------
+As in the paper (Eq. 14, "the contact area is assumed no change with time"), the
+force is the contact area times the stress and the strain is the indentation over a
+fixed length, so force and indentation obey the constitutive law with moduli scaled
+to stiffnesses [N/m]: ``F = G (x) delta`` (Boltzmann operator of Eq. 3). The
+indentation is the height travel past the history's first sample minus the extra
+cantilever deflection, ``delta = u - F / k`` with ``u = h_0 - h`` and ``k`` the spring
+constant: the force enters its own input. Per model this closes into a linear (per
+stage) ODE system driven by ``du/dt``:
+
+* Maxwell arms (forces ``x_i``, ``F = k_inf delta + sum x_i``,
+  ``dx_i/dt = k_i d delta/dt - alpha_i x_i``) with ``delta = u - F/k`` give
+  ``dx/dt = A x + B du/dt``, ``A = -(I - kvec 1^T / (k + k_inf + K)) diag(alpha)``,
+  ``B = kvec k / (k + k_inf + K)``, ``K = sum k_i``, and
+  ``F = k (k_inf u + sum x_i) / (k + k_inf)`` (for one arm this is Eq. 18's rate,
+  ``beta = alpha (k + k_inf) / (k + k_0)``).
+* The two-stage brush is a piecewise-linear spring in series with the cantilever:
+  in stage ``i`` the chain cantilever + brush is a spring
+  ``c_i = 1 / (1/k + 1/K_i)`` with the stage-2 continuity shift
+  ``s = sign(F) F_c (1/K_1 - 1/K_2)`` of the brush deformation, in series with the
+  intracellular SLS.
+
+The input ``u`` is taken piecewise linear between samples (first-order hold), and
+the recursion is solved **exactly** per sample: a modal (eigenvector) decomposition
+for the linear models (one first-order recursion per mode, run with
+:func:`scipy.signal.lfilter` over runs of equal sample spacing), and a numba loop for
+the two-stage brush that locates each stage switch inside its sample interval (by
+bisection to machine precision on the closed-form force of the interval) and
+restarts the exact step from there.
+
+Decisions
+---------
+*History and preload.* The history starts at the contact sample and the force is the
+baseline-corrected force; the model predicts the force *change* from that sample
+with the cell at rest (the Maxwell arms relaxed). For a curve with a baseline this
+is the contact at zero force. For a curve already in contact at the start of the
+approach (:func:`brushmap.data.afm_curves.contact_at_start`; all six shared
+relaxation curves), the baseline is the pre-approach pause, i.e. the cell under an
+unknown, relaxed preload: the linear models are exact for the increments
+(superposition), and the brush's critical force ``F_c`` is then counted from that
+preload (equivalent to the absolute law as long as the curve stays compressive and
+starts in stage 1, which the fitted values must be read with).
+
+*Two-stage brush honesty.* The model differs from an SLS only where both stages
+occur: if fewer than :data:`MIN_STAGE_SAMPLES` samples of the likelihood grid lie in
+either stage at the fitted parameters (``F_c`` at or above the largest force
+reached, or so low that stage 1 is never seen), the fit **is** an SLS; it is then
+reported with the SLS fit, its score and 3 parameters (``engaged = False``) and can
+never win against ``sls``. Its stage-2 brush is the paper's "hard spring":
+``K_2 > K_1``.
+
+*Likelihood grid.* The record is block-averaged to a uniform spacing of at least
+``duration / MAX_GRID_POINTS`` (about 64 Hz for the shared 31 s curves: 4 hold
+samples and 32 approach samples per block); the model is computed at the full
+sample rate and block-averaged the same way. By default every block is scored
+(approach and hold); ``loading_history(..., scored=...)`` can restrict the
+likelihood (e.g. to the hold) while the model stays driven by the whole history.
+
+*Noise model (samples are autocorrelated, the misfit is systematic).* Parameters are
+the least-squares (white Gaussian noise, sd estimated) optimum, so the fitted curve
+follows the data. The residuals of the shared curves are smooth: lag-1 correlation
+0.996-0.998 on the grid, integrated autocorrelation time ``tau`` = 50-170 grid
+points. Counting every grid point as independent evidence would make every extra
+parameter "significant" by hundreds of nats, so the score **thins** the likelihood:
+each point counts ``1 / tau`` (the expectation over the ``tau`` offsets of keeping
+every ``tau``-th point), ``tau = n / ESS`` of the residuals of the best-fitting model
+of the curve (:func:`autocorrelation_time`, ArviZ ESS), the same ``tau`` for every
+model of a curve; ``n_effective = n / tau``. Rejected, with the measured reason: an
+AR(1) residual estimated jointly with the model (generalised least squares) drives
+``phi`` to the bound (0.9993) and then fits the curve's increments instead of its
+level (R^2 of the SLS on ``fmt-jpk-sr_cell1-0008`` fell from 0.975 to 0.75).
+
+*Criterion: BIC of the thinned curve*,
+``BIC = -2 sum_i l_i / tau + (p + 1) log(n / tau)`` (``p`` model parameters that
+count, plus ``sigma``). Why BIC suffices here, and what ELPD-LOO gave:
+:func:`psis_loo` computes ELPD-LOO with ArviZ's PSIS from a Laplace proposal
+corrected by importance weights. On the shared curves it is unreliable: for the SLS
+4-5 % of the points (the approach) have Pareto k > 0.7 (up to 9), and for the two
+larger models the Laplace proposal itself fails (importance-weight k-hat 0.7-1.7) -
+the thinned curve holds only ~12-40 independent points for 3-6 parameters, each
+approach point is highly influential, and exact leave-one-out would need a refit per
+point. With that few effective points and well-separated fits (BIC differences of
+tens against a penalty of ``log(n_eff)`` ~ 3 per parameter), BIC's Laplace
+approximation of the evidence decides the same way; on synthetic curves with white
+noise, where PSIS is reliable (all k < 0.7), BIC and ELPD-LOO pick the same model
+(tests). The winner (:func:`best_model`) has the lowest BIC, except that a model
+with more parameters must beat every simpler candidate by more than
+:data:`BIC_MARGIN` = 2 (a Bayes factor above e; Kass & Raftery 1995).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+
+import numba
+import numpy as np
+from scipy.optimize import least_squares, nnls
+from scipy.signal import lfilter
+
+__all__ = [
+    "MODELS",
+    "MAX_GRID_POINTS",
+    "MIN_STAGE_SAMPLES",
+    "Comparison",
+    "LoadingHistory",
+    "ModelFit",
+    "Parameter",
+    "RelaxationModel",
+    "autocorrelation_time",
+    "BIC_MARGIN",
+    "LooResult",
+    "best_model",
+    "compare_models",
+    "fit_model",
+    "loading_history",
+    "psis_loo",
+    "simulate",
+]
+
+#: Largest number of points of the uniform likelihood grid (blocks of samples).
+MAX_GRID_POINTS = 2048
+#: Samples of the likelihood grid each brush stage needs for the two-stage model to count.
+MIN_STAGE_SAMPLES = 10
+#: Prior sd of the unconstrained coordinates (natural log of value / data scale), psis_loo.
+PRIOR_SD = 5.0
+#: Proposal draws per model for :func:`psis_loo`.
+N_DRAWS = 400
+#: BIC margin a model with more parameters must beat every simpler one by.
+BIC_MARGIN = 2.0
+
+
+# --------------------------------------------------------------------------- history
+@dataclass(frozen=True)
+class LoadingHistory:
+    """A measured (or simulated) loading history: approach from contact, then hold.
+
+    Attributes
+    ----------
+    time_s : ndarray
+        Time since the first sample [s] (increasing).
+    travel_m : ndarray
+        Height travel past the first sample, ``u = h_0 - h`` [m].
+    force_N : ndarray
+        Baseline-corrected force [N] (NaN-free).
+    spring_constant_N_per_m : float
+        Cantilever spring constant ``k`` [N/m]; ``inf`` for a rigid cantilever.
+    block : ndarray of int
+        Likelihood-grid block of every sample (non-decreasing, from 0).
+    scored : ndarray of bool
+        Which blocks enter the likelihood (all of them unless restricted, e.g. to the
+        hold; the model is always driven by the whole history).
+    """
+
+    time_s: np.ndarray
+    travel_m: np.ndarray
+    force_N: np.ndarray
+    spring_constant_N_per_m: float
+    block: np.ndarray
+    scored: np.ndarray
+
+    @property
+    def n_blocks(self) -> int:
+        return int(self.block[-1]) + 1
+
+    def block_mean(self, values: np.ndarray) -> np.ndarray:
+        """Mean of ``values`` (last axis = samples) over each likelihood block."""
+        counts = np.bincount(self.block, minlength=self.n_blocks).astype(float)
+        values = np.asarray(values, dtype=float)
+        if values.ndim == 1:
+            return np.bincount(self.block, weights=values, minlength=self.n_blocks) / counts
+        starts = np.r_[0, np.flatnonzero(np.diff(self.block)) + 1]
+        return np.add.reduceat(values, starts, axis=-1) / counts
+
+    def grid(self, values: np.ndarray) -> np.ndarray:
+        """Block means of ``values`` on the scored blocks (the likelihood grid)."""
+        return self.block_mean(values)[..., self.scored]
+
+    @property
+    def observed(self) -> np.ndarray:
+        """Block-averaged measured force on the likelihood grid [N] (the data)."""
+        return self.grid(self.force_N)
+
+
+def loading_history(
+    time_s: np.ndarray,
+    travel_m: np.ndarray,
+    force_N: np.ndarray,
+    spring_constant_N_per_m: float,
+    max_points: int = MAX_GRID_POINTS,
+    scored: np.ndarray | None = None,
+) -> LoadingHistory:
+    """Build a :class:`LoadingHistory` with its uniform likelihood grid.
+
+    Samples are grouped into consecutive blocks of (about) equal duration
+    ``dt_grid = max(median spacing, duration / max_points)``: within each run of equal
+    sample spacing ``dt`` a block holds ``round(dt_grid / dt)`` samples (at least 1).
+
+    Parameters
+    ----------
+    time_s, travel_m, force_N : ndarray
+        Samples from the contact point on (approach then hold) [s], [m], [N].
+    spring_constant_N_per_m : float
+        Cantilever spring constant [N/m] (> 0; ``inf`` for rigid).
+    max_points : int
+        Upper bound of the grid size.
+    scored : ndarray of bool, optional
+        Samples whose blocks enter the likelihood (a block is scored when its first
+        sample is); default all.
+
+    Returns
+    -------
+    LoadingHistory
+
+    Raises
+    ------
+    ValueError
+        If the arrays differ in length, hold fewer than 10 samples, are not finite,
+        the time does not increase or the spring constant is not positive.
+    """
+    t = np.asarray(time_s, dtype=float)
+    u = np.asarray(travel_m, dtype=float)
+    f = np.asarray(force_N, dtype=float)
+    if not (t.shape == u.shape == f.shape) or t.ndim != 1:
+        raise ValueError("time_s, travel_m and force_N must be 1-D arrays of equal length")
+    if t.size < 10:
+        raise ValueError(f"a loading history needs at least 10 samples, got {t.size}")
+    if not (np.isfinite(t).all() and np.isfinite(u).all() and np.isfinite(f).all()):
+        raise ValueError("the loading history holds non-finite samples")
+    dt = np.diff(t)
+    if not (dt > 0).all():
+        raise ValueError("time_s must increase strictly")
+    k = float(spring_constant_N_per_m)
+    if not k > 0:
+        raise ValueError(f"spring_constant_N_per_m must be > 0, got {k!r}")
+    dt_grid = max(float(np.median(dt)), float(t[-1] - t[0]) / max_points)
+    dt_all = np.r_[dt[0], dt]
+    per_block = np.maximum(np.rint(dt_grid / dt_all), 1.0)
+    # a new block starts every per_block samples within each run of equal spacing
+    run_start = np.r_[True, ~np.isclose(dt_all[1:], dt_all[:-1], rtol=1e-6, atol=0.0)]
+    run_id = np.cumsum(run_start) - 1
+    pos = np.arange(t.size) - np.flatnonzero(run_start)[run_id]
+    new_block = (pos % per_block.astype(np.int64)) == 0
+    block = np.cumsum(new_block) - 1
+    first = np.flatnonzero(new_block)
+    if scored is None:
+        keep = np.ones(first.size, dtype=bool)
+    else:
+        scored = np.asarray(scored, dtype=bool)
+        if scored.shape != t.shape:
+            raise ValueError("scored must have one entry per sample")
+        keep = scored[first]
+    if keep.sum() < 10:
+        raise ValueError(f"the likelihood grid needs at least 10 points, got {int(keep.sum())}")
+    return LoadingHistory(t - t[0], u, f, k, block.astype(np.int64), keep)
+
+
+# --------------------------------------------------------------------------- exact forward
+def _runs(t: np.ndarray) -> list[tuple[int, int, float]]:
+    """``(start, stop, dt)`` of the runs of equal spacing of the intervals ``t[j-1] -> t[j]``."""
+    dt = np.diff(t)
+    breaks = np.flatnonzero(~np.isclose(dt[1:], dt[:-1], rtol=1e-9, atol=0.0)) + 1
+    starts, stops = np.r_[0, breaks], np.r_[breaks, dt.size]
+    return [(int(a) + 1, int(b) + 1, float(dt[a])) for a, b in zip(starts, stops, strict=True)]
+
+
+def _first_order_hold_recursion(
+    t: np.ndarray, du: np.ndarray, lam: float, gain: float
+) -> np.ndarray:
+    """Exact response ``z`` of ``dz/dt = lam z + gain du/dt`` (``z(0) = 0``), ``du/dt``
+    constant in each sample interval: ``z_j = e^(lam dt) z_(j-1) + gain du_j (e^(lam dt) - 1)
+    / (lam dt)``, run with ``lfilter`` over runs of equal spacing."""
+    z = np.zeros(t.size)
+    prev = 0.0
+    for start, stop, dt in _runs(t):
+        x = lam * dt
+        a = np.exp(x)
+        w = np.expm1(x) / x if x != 0.0 else 1.0
+        seg, _ = lfilter([gain * w], [1.0, -a], du[start:stop], zi=np.array([a * prev]))
+        z[start:stop] = seg
+        prev = float(seg[-1])
+    return z
+
+
+def maxwell_force(
+    t: np.ndarray,
+    u: np.ndarray,
+    k: float,
+    k_inf: float,
+    k_arms: np.ndarray,
+    alpha_arms: np.ndarray,
+) -> np.ndarray:
+    """Force of a generalised Maxwell solid behind a cantilever, exact per sample.
+
+    ``F = G (x) delta`` with ``G = k_inf + sum k_i exp(-alpha_i t)`` and
+    ``delta = u - F / k`` (module docstring); at rest at ``t[0]`` with ``u[0]`` as the
+    reference (only increments of ``u`` drive).
+
+    Parameters
+    ----------
+    t, u : ndarray
+        Sample times [s] and height travel [m].
+    k : float
+        Cantilever spring constant [N/m] (``inf``: rigid).
+    k_inf : float
+        Relaxed stiffness [N/m].
+    k_arms, alpha_arms : ndarray
+        Arm stiffnesses [N/m] and rates [1/s].
+
+    Returns
+    -------
+    ndarray
+        Force [N] at the samples.
+    """
+    ka = np.asarray(k_arms, dtype=float)
+    al = np.asarray(alpha_arms, dtype=float)
+    big_k = float(ka.sum())
+    inv = 0.0 if np.isinf(k) else 1.0 / (k + k_inf + big_k)
+    w = 1.0 if np.isinf(k) else k * inv
+    a_mat = -(np.eye(ka.size) - np.outer(ka, np.ones(ka.size)) * inv) * al[None, :]
+    b_vec = ka * w
+    lam, vecs = np.linalg.eig(a_mat)
+    du = np.diff(u - u[0], prepend=0.0)
+    if np.iscomplexobj(lam) and np.abs(lam.imag).max() > 1e-9 * np.abs(lam.real).max():
+        raise ArithmeticError("Maxwell system with complex modes (non-physical parameters)")
+    lam, vecs = lam.real, vecs.real
+    gains = np.linalg.solve(vecs, b_vec)
+    x_sum = np.zeros(t.size)
+    col = vecs.sum(axis=0)
+    for j in range(ka.size):
+        if col[j] * gains[j] != 0.0:
+            x_sum += col[j] * _first_order_hold_recursion(t, du, float(lam[j]), float(gains[j]))
+    ue = u - u[0]
+    if np.isinf(k):
+        return k_inf * ue + x_sum
+    return k * (k_inf * ue + x_sum) / (k + k_inf)
+
+
+@numba.njit(cache=True, nogil=True)
+def _stage_force(x, u, stage, c1, c2, g_inf, shift):  # pragma: no cover - numba
+    if stage == 0:
+        return c1 * (g_inf * u + x) / (c1 + g_inf)
+    return c2 * (g_inf * (u - stage * shift) + x) / (c2 + g_inf)
+
+
+@numba.njit(cache=True, nogil=True)
+def _consistent(x, u, c1, c2, g_inf, shift, f_c):  # pragma: no cover - numba
+    f1 = _stage_force(x, u, 0, c1, c2, g_inf, shift)
+    if abs(f1) <= f_c:
+        return f1, 0
+    s = 1 if f1 > 0 else -1
+    return _stage_force(x, u, s, c1, c2, g_inf, shift), s
+
+
+@numba.njit(cache=True, nogil=True)
+def _propagate(x, tau, beta, gain, v):  # pragma: no cover - numba
+    """Exact arm force after ``tau`` of ``dx/dt = -beta x + gain v``."""
+    e = np.exp(-beta * tau)
+    return x * e + gain * v / beta * (1.0 - e)
+
+
+@numba.njit(cache=True, nogil=True)
+def _two_stage_kernel(t, u, k, k1, k2, f_c, g_inf, g1, alpha, out):  # pragma: no cover
+    """Exact stepping of cantilever + two-stage brush + SLS (module docstring).
+
+    The sign of dF/dt is ``sign(du/dt - alpha x / g_0)`` in both stages, so a switch
+    is a real crossing (no sliding); each crossing inside an interval is located by
+    Illinois regula falsi on the closed-form force of the current stage.
+    """
+    inv_k = 0.0 if k == np.inf else 1.0 / k
+    c1 = 1.0 / (inv_k + 1.0 / k1)
+    c2 = 1.0 / (inv_k + 1.0 / k2)
+    g0 = g_inf + g1
+    shift = f_c * (1.0 / k1 - 1.0 / k2)
+    beta = np.empty(2)
+    gain = np.empty(2)
+    for i, c in enumerate((c1, c2)):
+        beta[i] = alpha * (c + g_inf) / (c + g0)
+        gain[i] = g1 * c / (c + g0)
+    x = 0.0
+    u0 = u[0]
+    f, stage = _consistent(x, 0.0, c1, c2, g_inf, shift, f_c)
+    out[0] = f
+    for j in range(1, t.size):
+        dt = t[j] - t[j - 1]
+        v = (u[j] - u[j - 1]) / dt
+        ua = u[j - 1] - u0
+        remaining = dt
+        for _ in range(8):  # crossings per interval (a force extremum allows two)
+            ib = 0 if stage == 0 else 1
+            x_end = _propagate(x, remaining, beta[ib], gain[ib], v)
+            u_end = ua + v * remaining
+            f_end, s_end = _consistent(x_end, u_end, c1, c2, g_inf, shift, f_c)
+            if s_end == stage:
+                break
+            target = f_c * (stage if stage != 0 else s_end)
+            a, b = 0.0, remaining
+            fa = _stage_force(x, ua, stage, c1, c2, g_inf, shift) - target
+            fb = _stage_force(x_end, u_end, stage, c1, c2, g_inf, shift) - target
+            if fa == 0.0 or (fa > 0) == (fb > 0):  # touches the boundary at the start
+                tau = 0.0
+            else:
+                side = 0
+                tau = b
+                for _ in range(100):
+                    tau = (a * fb - b * fa) / (fb - fa)
+                    xm = _propagate(x, tau, beta[ib], gain[ib], v)
+                    fm = _stage_force(xm, ua + v * tau, stage, c1, c2, g_inf, shift) - target
+                    if (fm > 0) == (fb > 0):
+                        b, fb = tau, fm
+                        if side == -1:
+                            fa *= 0.5
+                        side = -1
+                    else:
+                        a, fa = tau, fm
+                        if side == 1:
+                            fb *= 0.5
+                        side = 1
+                    if b - a <= 1e-14 * dt or fm == 0.0:
+                        break
+            x = _propagate(x, tau, beta[ib], gain[ib], v)
+            ua = ua + v * tau
+            remaining -= tau
+            stage = (1 if target > 0 else -1) if stage == 0 else 0
+        ib = 0 if stage == 0 else 1
+        x = _propagate(x, remaining, beta[ib], gain[ib], v)
+        ua = ua + v * remaining
+        f, stage = _consistent(x, ua, c1, c2, g_inf, shift, f_c)
+        out[j] = f
+    return out
+
+
+def two_stage_force(
+    t: np.ndarray,
+    u: np.ndarray,
+    k: float,
+    brush_k1: float,
+    brush_k2: float,
+    critical_force: float,
+    g_inf: float,
+    g_1: float,
+    alpha: float,
+) -> np.ndarray:
+    """Force of cantilever + two-stage brush (Eq. 1) + SLS (Eqs. 2-3), exact per sample.
+
+    Parameters
+    ----------
+    t, u : ndarray
+        Sample times [s] and height travel [m] (increments drive; at rest at ``t[0]``).
+    k : float
+        Cantilever spring constant [N/m] (``inf``: rigid).
+    brush_k1, brush_k2 : float
+        Brush stiffness in stage 1 and tangent stiffness in stage 2 [N/m].
+    critical_force : float
+        Brush force ``F_c`` at which stage 2 begins (``|F| > F_c``, symmetric) [N];
+        ``inf``: single stage.
+    g_inf, g_1, alpha : float
+        Intracellular SLS ``g_inf + g_1 exp(-alpha t)`` [N/m], [N/m], [1/s].
+
+    Returns
+    -------
+    ndarray
+        Force [N].
+    """
+    t = np.ascontiguousarray(t, dtype=float)
+    u = np.ascontiguousarray(u, dtype=float)
+    out = np.empty(t.size)
+    return _two_stage_kernel(
+        t,
+        u,
+        float(k),
+        float(brush_k1),
+        float(brush_k2),
+        float(critical_force),
+        float(g_inf),
+        float(g_1),
+        float(alpha),
+        out,
+    )
+
+
+def stage_relaxation(brush_k: float, g_inf: float, g_1: float, alpha: float):
+    """Eq. 10 for one brush stage in stiffness units: ``(e0i, e1i, alphai)``.
+
+    A spring ``K`` in series with the SLS ``g_inf + g_1 exp(-alpha t)`` relaxes as
+    ``e0i + e1i exp(-alphai t)`` with ``e0i = K g_inf / (K + g_inf)``,
+    ``e0i + e1i = K g_0 / (K + g_0)``, ``alphai = alpha (K + g_inf) / (K + g_0)``
+    (``g_0 = g_inf + g_1``; :func:`brushmap.forward.cell.operators` in moduli).
+    """
+    g0 = g_inf + g_1
+    e0 = brush_k * g_inf / (brush_k + g_inf)
+    return e0, brush_k * g0 / (brush_k + g0) - e0, alpha * (brush_k + g_inf) / (brush_k + g0)
+
+
+# --------------------------------------------------------------------------- models
+@dataclass(frozen=True)
+class Parameter:
+    """One model parameter (natural units in the name)."""
+
+    name: str
+    unit: str
+    description: str
+
+
+@dataclass(frozen=True)
+class RelaxationModel:
+    """A declarative relaxation model (RHEOS style).
+
+    Attributes
+    ----------
+    name : str
+        Identifier (the ``relax_best_model`` value).
+    parameters : tuple of Parameter
+        Natural parameters, in the order of the parameter vectors.
+    relaxation : callable
+        ``relaxation(t_s, p) -> G(t)`` [N/m] (the two-stage brush: stage 1, Eq. 10).
+    response : callable
+        ``response(history, p) -> F`` [N] at every sample (exact, cantilever included).
+    to_natural, to_free : callable
+        Map unconstrained vectors ``theta`` to natural ``p`` and back, given the
+        data scales ``(stiffness [N/m], rate [1/s], force [N])``.
+    info : str
+        What the model is, with the paper's equations.
+    """
+
+    name: str
+    parameters: tuple[Parameter, ...]
+    relaxation: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    response: Callable[[LoadingHistory, np.ndarray], np.ndarray]
+    to_natural: Callable[[np.ndarray, tuple[float, float, float]], np.ndarray]
+    to_free: Callable[[np.ndarray, tuple[float, float, float]], np.ndarray]
+    info: str
+
+    @property
+    def n_parameters(self) -> int:
+        return len(self.parameters)
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.parameters)
+
+
+def _sls_response(h: LoadingHistory, p: np.ndarray) -> np.ndarray:
+    return maxwell_force(h.time_s, h.travel_m, h.spring_constant_N_per_m, p[0], p[1:2], p[2:3])
+
+
+def _two_times_response(h: LoadingHistory, p: np.ndarray) -> np.ndarray:
+    return maxwell_force(
+        h.time_s, h.travel_m, h.spring_constant_N_per_m, p[0], p[[1, 3]], p[[2, 4]]
+    )
+
+
+def _brush_response(h: LoadingHistory, p: np.ndarray) -> np.ndarray:
+    return two_stage_force(h.time_s, h.travel_m, h.spring_constant_N_per_m, *p)
+
+
+def _log_natural(theta, scales, kinds):
+    return np.array([np.exp(th) * scales[kd] for th, kd in zip(theta, kinds, strict=True)])
+
+
+def _log_free(p, scales, kinds):
+    return np.array([np.log(v / scales[kd]) for v, kd in zip(p, kinds, strict=True)])
+
+
+_STIFF, _RATE, _FORCE = 0, 1, 2
+_SLS_KINDS = (_STIFF, _STIFF, _RATE)
+_TWO_KINDS = (_STIFF, _STIFF, _RATE, _STIFF, _RATE)
+
+
+def _two_natural(theta, scales):
+    # alpha_1 = alpha_2 (1 + e^theta_2) > alpha_2: arm 1 is the fast arm
+    k_inf, k1, k2 = (np.exp(theta[i]) * scales[_STIFF] for i in (0, 1, 3))
+    a2 = np.exp(theta[4]) * scales[_RATE]
+    return np.array([k_inf, k1, a2 * (1.0 + np.exp(theta[2])), k2, a2])
+
+
+def _two_free(p, scales):
+    return np.array(
+        [
+            np.log(p[0] / scales[_STIFF]),
+            np.log(p[1] / scales[_STIFF]),
+            np.log(p[2] / p[4] - 1.0),
+            np.log(p[3] / scales[_STIFF]),
+            np.log(p[4] / scales[_RATE]),
+        ]
+    )
+
+
+def _brush_natural(theta, scales):
+    # (K1, K2 = K1 (1 + e^theta), F_c, g_inf, g_1, alpha)
+    k1 = np.exp(theta[0]) * scales[_STIFF]
+    return np.array(
+        [
+            k1,
+            k1 * (1.0 + np.exp(theta[1])),
+            np.exp(theta[2]) * scales[_FORCE],
+            np.exp(theta[3]) * scales[_STIFF],
+            np.exp(theta[4]) * scales[_STIFF],
+            np.exp(theta[5]) * scales[_RATE],
+        ]
+    )
+
+
+def _brush_free(p, scales):
+    return np.array(
+        [
+            np.log(p[0] / scales[_STIFF]),
+            np.log(p[1] / p[0] - 1.0),
+            np.log(p[2] / scales[_FORCE]),
+            np.log(p[3] / scales[_STIFF]),
+            np.log(p[4] / scales[_STIFF]),
+            np.log(p[5] / scales[_RATE]),
+        ]
+    )
+
+
+def _brush_relaxation(t, p):
+    e0, e1, a = stage_relaxation(p[0], p[3], p[4], p[5])
+    return e0 + e1 * np.exp(-a * np.asarray(t, dtype=float))
+
+
+SLS = RelaxationModel(
+    name="sls",
+    parameters=(
+        Parameter("k_inf_N_per_m", "N/m", "relaxed contact stiffness k_inf (e0 of Eq. 3)"),
+        Parameter("k_1_N_per_m", "N/m", "relaxing stiffness k_0 - k_inf (e1 of Eq. 3)"),
+        Parameter("alpha_per_s", "1/s", "relaxation rate alpha (Eq. 3)"),
+    ),
+    relaxation=lambda t, p: p[0] + p[1] * np.exp(-p[2] * np.asarray(t, dtype=float)),
+    response=_sls_response,
+    to_natural=lambda th, sc: _log_natural(th, sc, _SLS_KINDS),
+    to_free=lambda p, sc: _log_free(p, sc, _SLS_KINDS),
+    info=(
+        "Standard linear solid (Eqs. 2-3) in contact-stiffness units, "
+        "G(t) = k_inf + (k_0 - k_inf) exp(-alpha t); behind the cantilever the hold "
+        "relaxes at beta = alpha (k + k_inf) / (k + k_0) (Eq. 18)."
+    ),
+)
+
+TWO_RELAXATION_TIMES = RelaxationModel(
+    name="two_relaxation_times",
+    parameters=(
+        Parameter("k_inf_N_per_m", "N/m", "relaxed stiffness"),
+        Parameter("k_1_N_per_m", "N/m", "stiffness of the fast arm"),
+        Parameter("alpha_1_per_s", "1/s", "rate of the fast arm (> alpha_2)"),
+        Parameter("k_2_N_per_m", "N/m", "stiffness of the slow arm"),
+        Parameter("alpha_2_per_s", "1/s", "rate of the slow arm"),
+    ),
+    relaxation=lambda t, p: (
+        p[0]
+        + p[1] * np.exp(-p[2] * np.asarray(t, dtype=float))
+        + p[3] * np.exp(-p[4] * np.asarray(t, dtype=float))
+    ),
+    response=_two_times_response,
+    to_natural=_two_natural,
+    to_free=_two_free,
+    info=(
+        "Generalised Maxwell solid with two arms (Eq. 3 with a second exponential), "
+        "G(t) = k_inf + k_1 exp(-alpha_1 t) + k_2 exp(-alpha_2 t)."
+    ),
+)
+
+TWO_STAGE_BRUSH = RelaxationModel(
+    name="two_stage_brush",
+    parameters=(
+        Parameter("brush_k1_N_per_m", "N/m", "brush stiffness, stage 1 (Eq. 1, C k_b1 scaled)"),
+        Parameter("brush_k2_N_per_m", "N/m", "brush tangent stiffness, stage 2 (> stage 1)"),
+        Parameter("critical_force_N", "N", "brush force where stage 2 begins (from the start)"),
+        Parameter("g_inf_N_per_m", "N/m", "intracellular SLS relaxed stiffness (e0, Eq. 3)"),
+        Parameter("g_1_N_per_m", "N/m", "intracellular SLS relaxing stiffness (e1, Eq. 3)"),
+        Parameter("alpha_per_s", "1/s", "intracellular SLS rate (alpha, Eq. 3)"),
+    ),
+    relaxation=_brush_relaxation,
+    response=_brush_response,
+    to_natural=_brush_natural,
+    to_free=_brush_free,
+    info=(
+        "Piecewise-linear brush (Eq. 1; continuous at the critical force, symmetric in "
+        "tension/compression) in series with the intracellular SLS (Eqs. 2-3); per stage "
+        "the cell relaxes with Eq. 10 (stage 2 with the continuity shift). A single stage "
+        "is an SLS (Eq. 10), so the model only counts where both stages occur."
+    ),
+)
+
+#: The models, in order of increasing number of parameters.
+MODELS: dict[str, RelaxationModel] = {
+    m.name: m for m in (SLS, TWO_RELAXATION_TIMES, TWO_STAGE_BRUSH)
+}
+
+
+def simulate(model: str | RelaxationModel, history: LoadingHistory, params) -> np.ndarray:
+    """Force [N] of ``model`` with natural ``params`` (sequence or mapping) on ``history``."""
+    m = MODELS[model] if isinstance(model, str) else model
+    if isinstance(params, Mapping):
+        params = [params[n] for n in m.parameter_names]
+    return m.response(history, np.asarray(params, dtype=float))
+
+
+# --------------------------------------------------------------------------- likelihood
+def _loglik(r: np.ndarray, sigma) -> np.ndarray:
+    """Gaussian log-likelihood terms of residuals ``r`` (..., n) with sd ``sigma`` (...)."""
+    sigma = np.asarray(sigma, dtype=float)[..., None]
+    return -0.5 * np.log(2.0 * np.pi) - np.log(sigma) - 0.5 * (r / sigma) ** 2
+
+
+def autocorrelation_time(residual: np.ndarray) -> float:
+    """Integrated autocorrelation time ``n / ESS`` of a residual series, in samples (>= 1).
+
+    ESS by :func:`arviz.ess` (``method="mean"``; Geyer's initial monotone sequence),
+    the residual taken as one chain.
+    """
+    import arviz as az
+
+    r = np.asarray(residual, dtype=float)
+    if r.size < 4 or float(np.std(r)) == 0.0:
+        return 1.0
+    ess = float(az.ess(r[None, :], method="mean"))
+    if not np.isfinite(ess) or ess <= 0:
+        return float(r.size)
+    return float(np.clip(r.size / ess, 1.0, r.size))
+
+
+@dataclass(frozen=True)
+class ModelFit:
+    """Least-squares fit and BIC of one model on one curve.
+
+    Attributes
+    ----------
+    model : str
+        Model name.
+    params : dict
+        Natural parameters at the maximum likelihood (least squares).
+    n_parameters : int
+        Parameters that count (3 for a two-stage brush that is an SLS).
+    sigma_N : float
+        Residual sd [N] (maximum likelihood).
+    tau : float
+        Autocorrelation time [grid points] the likelihood is thinned by.
+    n_effective : float
+        ``n / tau``, the number of independent samples the score counts.
+    loglik : float
+        Maximum log-likelihood of the thinned curve, ``sum_i l_i / tau`` [nats].
+    bic : float
+        ``-2 loglik + (n_parameters + 1) log(n_effective)`` (the 1 is ``sigma``).
+    r2 : float
+        Coefficient of determination of the grid force.
+    engaged : bool
+        Both brush stages occur (always True for the other models).
+    fitted : ndarray
+        Model force on the likelihood grid [N].
+    converged : bool
+        The optimiser reported success and everything is finite.
+    theta, jac : ndarray
+        Unconstrained optimum and the Jacobian of the grid force there [N] (for
+        :func:`psis_loo`).
+    """
+
+    model: str
+    params: dict[str, float]
+    n_parameters: int
+    sigma_N: float
+    tau: float
+    n_effective: float
+    loglik: float
+    bic: float
+    r2: float
+    engaged: bool
+    fitted: np.ndarray = field(repr=False)
+    converged: bool
+    theta: np.ndarray = field(repr=False)
+    jac: np.ndarray = field(repr=False)
+
+
+def _scales(h: LoadingHistory) -> tuple[float, float, float]:
+    """Data scales (stiffness [N/m], rate [1/s], force [N]) for guesses and the prior."""
+    f_max = float(np.max(np.abs(h.force_N))) or 1e-12
+    u_max = float(np.max(np.abs(h.travel_m - h.travel_m[0]))) or 1e-9
+    return f_max / u_max, 1.0 / float(h.time_s[-1]), f_max
+
+
+def _exp_conv(t: np.ndarray, x: np.ndarray, rate: float) -> np.ndarray:
+    """``int exp(-rate (t - s)) dx(s)`` for piecewise-linear ``x`` (exact recursion)."""
+    return _first_order_hold_recursion(t, np.diff(x - x[0], prepend=0.0), -rate, 1.0)
+
+
+def _varpro_starts(h: LoadingHistory, n_arms: int, n_grid: int = 13) -> list[np.ndarray]:
+    """Starting points of the Maxwell models: rates on a log grid, stiffnesses by NNLS.
+
+    Uses the measured indentation ``delta = u - F/k`` as the input, which makes the
+    force linear in the stiffnesses for fixed rates (the fit proper then solves the
+    coupled cantilever recursion). Returns the three best grid points.
+    """
+    k = h.spring_constant_N_per_m
+    delta = h.travel_m - h.travel_m[0]
+    if np.isfinite(k):
+        delta = delta - (h.force_N - h.force_N[0]) / k
+    y = h.observed
+    t_end = float(h.time_s[-1])
+    dt = float(np.median(np.diff(h.time_s)))
+    rates = np.geomspace(0.3 / t_end, 0.3 / dt, n_grid)
+    cols = {r: h.grid(_exp_conv(h.time_s, delta, r)) for r in rates}
+    base = h.grid(delta)
+    combos = (
+        [(r,) for r in rates]
+        if n_arms == 1
+        else [(r1, r2) for i, r1 in enumerate(rates) for r2 in rates[:i]]
+    )
+    ranked = []
+    for combo in combos:
+        design = np.column_stack([base, *(cols[r] for r in combo)])
+        norm = np.max(np.abs(design), axis=0)
+        norm[norm == 0] = 1.0
+        coef, rnorm = nnls(design / norm, y)
+        ranked.append((rnorm, np.r_[coef / norm, combo]))
+    ranked.sort(key=lambda item: item[0])
+    out = []
+    for _, c in ranked[:3]:
+        ks = np.maximum(c[: n_arms + 1], 1e-6 * max(float(c[: n_arms + 1].max()), 1e-12))
+        if n_arms == 1:
+            out.append(np.array([ks[0], ks[1], c[2]]))
+        else:
+            out.append(np.array([ks[0], ks[1], c[3], ks[2], c[4]]))
+    return out
+
+
+def _brush_starts(sls_p: np.ndarray, f_peak: float) -> list[np.ndarray]:
+    """Two-stage starts: stage 1 reproduces the SLS fit, stage 2 (4x harder brush)
+    engages at half and at 80 % of the peak force."""
+    k_inf, k_1, alpha = sls_p
+    k_0 = k_inf + k_1
+    out = []
+    for ratio in (2.0, 6.0):
+        kb1 = ratio * k_0
+        g_inf = kb1 * k_inf / (kb1 - k_inf)
+        g_0 = kb1 * k_0 / (kb1 - k_0)
+        a = alpha * (kb1 + g_0) / (kb1 + g_inf)
+        for frac in (0.5, 0.8):
+            out.append(np.array([kb1, 4.0 * kb1, frac * f_peak, g_inf, g_0 - g_inf, a]))
+    return out
+
+
+#: Bound of every unconstrained coordinate (natural log of a value over its data scale).
+_THETA_BOUND = 25.0
+
+
+def _default_starts(m: RelaxationModel, h: LoadingHistory, sls: ModelFit | None = None):
+    if m.name == "sls":
+        return _varpro_starts(h, 1)
+    if m.name == "two_relaxation_times":
+        return _varpro_starts(h, 2)
+    if sls is None:
+        sls = fit_model(SLS, h)
+    p_sls = np.array([sls.params[nm] for nm in SLS.parameter_names])
+    return _brush_starts(p_sls, float(np.max(np.abs(h.observed))))
+
+
+def _least_squares(m: RelaxationModel, h: LoadingHistory, starts):
+    """White-noise maximum likelihood from several starts (MINPACK Levenberg-Marquardt)."""
+    y = h.observed
+    scales = _scales(h)
+    f_unit = scales[2]
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        th = np.clip(theta, -_THETA_BOUND, _THETA_BOUND)
+        with np.errstate(all="ignore"):
+            r = (y - h.grid(m.response(h, m.to_natural(th, scales)))) / f_unit
+        # in units of the force scale: least_squares' tolerances are absolute
+        return np.where(np.isfinite(r), r, 1e3)
+
+    best = None
+    for p0 in starts:
+        th0 = np.clip(m.to_free(np.asarray(p0, dtype=float), scales), -20.0, 20.0)
+        res = least_squares(residual, th0, method="lm", max_nfev=100 * (th0.size + 1))
+        if best is None or res.cost < best.cost:
+            best = res
+    if best is None:
+        raise ValueError("no starting point")
+    theta = np.clip(best.x, -_THETA_BOUND, _THETA_BOUND)
+    return theta, -best.jac * f_unit, best.status > 0
+
+
+def fit_model(
+    model: str | RelaxationModel,
+    history: LoadingHistory,
+    *,
+    starts: list[np.ndarray] | None = None,
+    tau: float | None = None,
+) -> ModelFit:
+    """Least-squares fit and thinned BIC of one model (module docstring).
+
+    Parameters
+    ----------
+    model : str or RelaxationModel
+        One of :data:`MODELS`.
+    history : LoadingHistory
+        The loading history.
+    starts : list of ndarray, optional
+        Natural-parameter starting points (default: data-driven, see the module).
+    tau : float, optional
+        Autocorrelation time [grid points] to thin by (default: that of this fit's
+        residuals).
+
+    Returns
+    -------
+    ModelFit
+        For a ``two_stage_brush`` fit that does not use both stages ``engaged`` is
+        False and ``n_parameters`` 3.
+    """
+    m = MODELS[model] if isinstance(model, str) else model
+    h = history
+    theta, jac, ok = _least_squares(m, h, starts if starts is not None else _default_starts(m, h))
+    p_hat = m.to_natural(theta, _scales(h))
+    y = h.observed
+    n = y.size
+    fitted = h.grid(m.response(h, p_hat))
+    r = y - fitted
+    sigma = float(np.sqrt(np.mean(r**2)))
+    t = autocorrelation_time(r) if tau is None else float(tau)
+    engaged = True
+    if m.name == "two_stage_brush":
+        in2 = np.abs(h.block_mean(m.response(h, p_hat))) > p_hat[2]
+        engaged = min(int(in2.sum()), int((~in2).sum())) >= MIN_STAGE_SAMPLES
+    n_count = m.n_parameters if engaged else SLS.n_parameters
+    loglik = float(_loglik(r, sigma).sum()) / t if sigma > 0 else float("nan")
+    n_eff = n / t
+    ss_tot = float(np.sum((y - y.mean()) ** 2))
+    return ModelFit(
+        model=m.name,
+        params=dict(zip(m.parameter_names, map(float, p_hat), strict=True)),
+        n_parameters=n_count,
+        sigma_N=sigma,
+        tau=t,
+        n_effective=n_eff,
+        loglik=loglik,
+        bic=float(-2.0 * loglik + (n_count + 1) * np.log(n_eff)),
+        r2=1.0 - float(np.sum(r**2)) / ss_tot if ss_tot > 0 else float("nan"),
+        engaged=engaged,
+        fitted=fitted,
+        converged=bool(ok) and bool(np.isfinite([loglik, *p_hat]).all()) and sigma > 0,
+        theta=theta,
+        jac=jac,
+    )
+
+
+def _with_tau(fit: ModelFit, h: LoadingHistory, tau: float) -> ModelFit:
+    """The same fit scored on another thinning ``tau``."""
+    r = h.observed - fit.fitted
+    loglik = float(_loglik(r, fit.sigma_N).sum()) / tau
+    n_eff = r.size / tau
+    bic = -2.0 * loglik + (fit.n_parameters + 1) * np.log(n_eff)
+    return replace(fit, tau=float(tau), n_effective=n_eff, loglik=loglik, bic=float(bic))
+
+
+# --------------------------------------------------------------------------- comparison
+@dataclass(frozen=True)
+class Comparison:
+    """Per-curve model comparison: the fits (one thinning ``tau``) and the winner."""
+
+    fits: dict[str, ModelFit]
+    best: str
+
+    @property
+    def tau(self) -> float:
+        return next(iter(self.fits.values())).tau
+
+
+def best_model(fits: Mapping[str, ModelFit], margin: float = BIC_MARGIN) -> str:
+    """Winner by BIC with a parsimony margin (module docstring).
+
+    Candidates are ranked by the number of parameters that count; a model with more
+    parameters wins only if its BIC is lower than that of every simpler candidate by
+    more than ``margin`` (default 2: a Bayes factor above e, Kass & Raftery 1995).
+    """
+    order = sorted(fits, key=lambda nm: (fits[nm].n_parameters, list(MODELS).index(nm)))
+    best = order[0]
+    for nm in order[1:]:
+        if fits[nm].n_parameters > fits[best].n_parameters:
+            if fits[nm].bic < fits[best].bic - margin:
+                best = nm
+        elif fits[nm].bic < fits[best].bic:
+            best = nm
+    return best
+
+
+def compare_models(history: LoadingHistory, models: tuple[str, ...] = tuple(MODELS)) -> Comparison:
+    """Fit every model to ``history``, score all on one thinning and pick the winner.
+
+    ``tau`` is the autocorrelation time of the residuals of the best-fitting model
+    (smallest residual sd), the same for every model of the curve. A two-stage brush
+    that does not use both stages, or fits no better than the SLS, is the SLS fit
+    (``engaged = False``, 3 parameters, the SLS score).
+
+    Parameters
+    ----------
+    history : LoadingHistory
+        Loading history.
+    models : tuple of str
+        Model names (default: all of :data:`MODELS`).
+
+    Returns
+    -------
+    Comparison
+
+    Raises
+    ------
+    ValueError
+        For an unknown model name.
+    ArithmeticError
+        If a fit does not converge or its score is not finite (the caller flags the
+        curve).
+    """
+    unknown = [nm for nm in models if nm not in MODELS]
+    if unknown:
+        raise ValueError(f"unknown relaxation model(s) {unknown}; known: {', '.join(MODELS)}")
+    names = sorted(set(models) | {"sls"}, key=list(MODELS).index)
+    fits: dict[str, ModelFit] = {}
+    for nm in names:
+        m = MODELS[nm]
+        fits[nm] = fit_model(m, history, starts=_default_starts(m, history, fits.get("sls")))
+    failed = [nm for nm, f in fits.items() if not f.converged]
+    if failed:
+        raise ArithmeticError(f"least squares did not converge for {', '.join(failed)}")
+    tau = fits[min(fits, key=lambda nm: fits[nm].sigma_N)].tau
+    fits = {nm: _with_tau(f, history, tau) for nm, f in fits.items()}
+    brush = fits.get("two_stage_brush")
+    if brush is not None and (not brush.engaged or brush.loglik <= fits["sls"].loglik):
+        fits["two_stage_brush"] = _collapsed(fits["sls"])
+    fits = {nm: fits[nm] for nm in models}
+    bad = [nm for nm, f in fits.items() if not np.isfinite(f.bic)]
+    if bad:
+        raise ArithmeticError(f"non-finite BIC for model(s) {', '.join(bad)}")
+    return Comparison(fits, best_model(fits))
+
+
+def _collapsed(sls: ModelFit) -> ModelFit:
+    """The two-stage brush as the SLS it reduces to (one stage only)."""
+    p = sls.params
+    return replace(
+        sls,
+        model="two_stage_brush",
+        params={
+            "brush_k1_N_per_m": float("inf"),
+            "brush_k2_N_per_m": float("inf"),
+            "critical_force_N": float("inf"),
+            "g_inf_N_per_m": p["k_inf_N_per_m"],
+            "g_1_N_per_m": p["k_1_N_per_m"],
+            "alpha_per_s": p["alpha_per_s"],
+        },
+        engaged=False,
+    )
+
+
+# --------------------------------------------------------------------------- ELPD check
+@dataclass(frozen=True)
+class LooResult:
+    """PSIS-LOO of one fit (the check of the criterion; module docstring)."""
+
+    elpd_loo: float
+    se: float
+    p_loo: float
+    pareto_k_max: float
+    share_k_above_0p7: float
+    proposal_k: float
+    pointwise: np.ndarray = field(repr=False)
+
+
+def psis_loo(
+    fit: ModelFit, history: LoadingHistory, *, n_draws: int = N_DRAWS, seed: int = 0
+) -> LooResult:
+    """ELPD-LOO of a fit by PSIS with a Laplace proposal corrected by importance weights.
+
+    The posterior is that of the thinned curve, ``exp(sum_i l_i / tau) prior`` (prior:
+    normal, sd :data:`PRIOR_SD`, on every unconstrained coordinate around the data
+    scale); the proposal a multivariate t (5 degrees of freedom) centred at the
+    least-squares point with the Laplace scale (Gauss-Newton Hessian plus the prior
+    precision; ``log sigma`` with curvature ``2 n / tau``). Draws carry the weights
+    posterior / proposal; the leave-one-out ratios are those weights over
+    ``p(y_i | theta)`` (the ``loo_approximate_posterior`` construction of the R
+    package loo), smoothed with :func:`arviz.psislw`. The ELPD of the thinned curve
+    is the pointwise sum over ``tau``.
+
+    Parameters
+    ----------
+    fit : ModelFit
+        From :func:`fit_model` or :func:`compare_models` (not a collapsed brush).
+    history : LoadingHistory
+        The history it was fitted to.
+    n_draws, seed : int
+        Proposal draws and their seed.
+
+    Returns
+    -------
+    LooResult
+        ``proposal_k`` > 0.7 or many ``pareto_k`` > 0.7 mean the estimate is unreliable.
+    """
+    import arviz as az
+    from scipy.special import logsumexp
+    from scipy.stats import multivariate_t
+
+    m = MODELS[fit.model]
+    if not fit.engaged and m.name == "two_stage_brush":
+        raise ValueError("a collapsed two-stage brush is the SLS: score the SLS fit")
+    h = history
+    y = h.observed
+    n = y.size
+    tau = fit.tau
+    scales = _scales(h)
+    n_p = m.n_parameters
+    prior_prec = 1.0 / PRIOR_SD**2
+    prec = fit.jac.T @ fit.jac / (tau * fit.sigma_N**2) + prior_prec * np.eye(n_p)
+    lam, vec = np.linalg.eigh(0.5 * (prec + prec.T))
+    cov = np.zeros((n_p + 1, n_p + 1))
+    cov[:n_p, :n_p] = (vec / np.maximum(lam, prior_prec)) @ vec.T
+    cov[n_p, n_p] = tau / (2.0 * n)
+    cov = 0.5 * (cov + cov.T)
+    df = 5.0
+    proposal = multivariate_t(
+        loc=np.r_[fit.theta, np.log(fit.sigma_N)],
+        shape=cov * (df - 2.0) / df,
+        df=df,
+        seed=seed,
+        allow_singular=True,  # eigenvalues spanning > 1e9 (weakly identified brush)
+    )
+    draws = np.atleast_2d(proposal.rvs(size=n_draws))
+    log_q = proposal.logpdf(draws)
+    ll = np.full((n_draws, n), -np.inf)
+    for s in range(n_draws):
+        if np.all(np.abs(draws[s, :n_p]) <= _THETA_BOUND):
+            with np.errstate(all="ignore"):
+                f = h.grid(m.response(h, m.to_natural(draws[s, :n_p], scales)))
+            ll[s] = _loglik(y - f, np.exp(draws[s, n_p]))
+    ll = np.where(np.isfinite(ll), ll, -np.inf)
+    log_post = ll.sum(axis=1) / tau - 0.5 * prior_prec * np.sum(draws[:, :n_p] ** 2, axis=1)
+    keep = np.isfinite(log_post)
+    if keep.sum() < max(20, n_draws // 4):
+        raise ArithmeticError(f"{m.name}: too few finite proposal draws ({int(keep.sum())})")
+    lw = (log_post - log_q)[keep]
+    ll = ll[keep]
+    lw_full, k_prop = az.psislw(lw - lw.max())
+    lpd_i = logsumexp(lw_full[:, None] + ll, axis=0)
+    lw_loo, k_loo = az.psislw((lw[:, None] - ll).T)
+    elpd_i = logsumexp(lw_loo + ll.T, axis=1)
+    k_loo = np.asarray(k_loo, dtype=float)
+    return LooResult(
+        elpd_loo=float(elpd_i.sum()) / tau,
+        se=float(np.sqrt(n / tau * np.var(elpd_i))),
+        p_loo=float((lpd_i - elpd_i).sum()) / tau,
+        pareto_k_max=float(np.max(k_loo)),
+        share_k_above_0p7=float(np.mean(k_loo > 0.7)),
+        proposal_k=float(k_prop),
+        pointwise=elpd_i,
+    )
