@@ -38,24 +38,27 @@ the hold segment (time measured from the first hold sample, so ``F_0 = F(0+)``) 
 variable projection: for each rate the two amplitudes follow from linear least squares,
 and the rate is found by a bounded one-dimensional search in ``log(beta)``.
 
-SLS comparison (decision)
--------------------------
-At constant height *any* linear viscoelastic solid with one relaxation time, the SLS
-included, relaxes mono-exponentially: a free SLS fit to the hold alone is the same
-three-parameter family as Eq. 17 and would return the same R^2, which says nothing.
-:func:`fit_sls_history` therefore fits the paper's reduced (no brush) model the way a
-plain SLS is used on such data: a linear spring-dashpot (SLS) contact with the
-cantilever compliance ignored, driven by the *measured* loading history, i.e.
+Model comparison
+----------------
+The SLS, two-stage-brush and two-relaxation-time models fitted to the whole loading
+history (cantilever included) and their comparison are in
+:mod:`brushmap.data.relaxation_models`. (A free SLS fitted to the hold alone is the
+same three-parameter family as Eq. 17, so it says nothing beyond it.)
 
-    F(t) = int_0^t G(t - s) d delta(s),   G(t) = k_inf + (k_0 - k_inf) exp(-alpha t),
-
-with ``delta = h_contact - h`` (height travel past the contact point) over the approach
-*and* the hold, ``k_0 >= k_inf >= 0``. The same three parameters must explain the
-loading ramp and the decay, whereas the Eq. 17 fit describes the hold alone with its
-rate ``beta`` free (in the paper ``beta`` differs from the SLS rate ``alpha`` through the
-cantilever and brush stiffnesses, Eq. 18). Both R^2 are evaluated on the hold samples
-only, so they are comparable; because the SLS hold response is a member of the Eq. 17
-family, ``relax_sls_fit_r2 <= relax_fit_r2`` up to the optimiser tolerance.
+Contact at the start of the approach
+------------------------------------
+:func:`contact_at_start` tells a curve whose force already rises at the start of the
+approach (no baseline before contact). Rule: a straight line fitted to the first
+``window`` share (10 %) of the approach, force against height travel, rises across
+the window by more than ``n_sigma`` (5) times the sd of its residual **and** its slope
+is at least ``min_slope_ratio`` (0.2) of the mean slope of the whole approach (a
+baseline tilt, e.g. virtual deflection, is significant but far flatter than the
+contact). Measured on the shared files: the six stress-relaxation curves rise by
+50-64 sigma across the window with 0.74-0.83 of the mean slope (all True; their
+retract detaches near 141 um, below the 146.4 um the approach starts from, and
+the approach starts 100-125 nN above the detached level); the force-distance curves
+(2x2 map, spot3, the bad curve, QI, and the creep curve) rise by at most 1.7 sigma
+(all False).
 """
 
 from __future__ import annotations
@@ -63,18 +66,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar, nnls
-from scipy.signal import lfilter
+from scipy.optimize import minimize_scalar
 
 __all__ = [
     "Baseline",
     "DecayFit",
     "baseline_from_approach",
     "baseline_from_pause",
+    "contact_at_start",
     "contact_point_index",
+    "HertzContact",
     "exponential_decay",
     "fit_exponential_decay",
-    "fit_sls_history",
+    "fit_hertz_contact",
     "force_at_indentation",
     "in_contact",
     "indentation",
@@ -198,15 +202,95 @@ def in_contact(force_corr: np.ndarray, sigma: float, n_sigma: float = 5.0) -> bo
     return bool(np.mean(force_corr[-n_end:]) > n_sigma * sigma)
 
 
-def contact_point_index(
+def contact_at_start(
+    height: np.ndarray,
+    force: np.ndarray,
+    window: float = 0.1,
+    n_sigma: float = 5.0,
+    min_slope_ratio: float = 0.2,
+) -> bool:
+    """Whether the approach is in contact from its first samples (no baseline).
+
+    Rule (module docstring): a line fitted to the first ``window`` share of the
+    approach (force against height travel ``h[0] - h``, at least 10 samples) rises
+    across the window by more than ``n_sigma`` times its residual sd, and its slope
+    is at least ``min_slope_ratio`` times the mean slope ``(F[-1] - F[0]) / travel``
+    of the whole approach.
+
+    Parameters
+    ----------
+    height, force : ndarray
+        Approach segment in recording order [m], [N] (any baseline offset; the rule
+        uses differences only).
+    window : float
+        Share of the approach (from its start) that would be baseline.
+    n_sigma : float
+        Significance of the rise in units of the window's residual sd.
+    min_slope_ratio : float
+        Smallest ratio of the window slope to the mean approach slope.
+
+    Returns
+    -------
+    bool
+
+    Raises
+    ------
+    ValueError
+        If the approach holds fewer than 20 samples, its arrays differ in length or
+        are not finite, or the height does not decrease over the approach.
+    """
+    h = np.asarray(height, dtype=float)
+    f = np.asarray(force, dtype=float)
+    if h.shape != f.shape or h.ndim != 1 or h.size < 2 * MIN_POINTS:
+        raise ValueError(
+            f"contact_at_start needs two equal 1-D arrays of >= {2 * MIN_POINTS} samples"
+        )
+    if not (np.isfinite(h).all() and np.isfinite(f).all()):
+        raise ValueError("contact_at_start: non-finite height or force")
+    travel = h[0] - h
+    if not travel[-1] > 0:
+        raise ValueError("contact_at_start: the height does not decrease over the approach")
+    n = max(MIN_POINTS, int(round(window * h.size)))
+    tw, fw = travel[:n], f[:n]
+    if np.ptp(tw) == 0:
+        return False
+    slope, offset = np.polyfit(tw, fw, 1)
+    sigma = float(np.std(fw - (offset + slope * tw)))
+    rise = float(slope * np.ptp(tw))
+    mean_slope = float((f[-1] - f[0]) / travel[-1])
+    significant = rise > n_sigma * sigma if sigma > 0 else rise > 0
+    return bool(significant and mean_slope > 0 and slope >= min_slope_ratio * mean_slope)
+
+
+@dataclass(frozen=True)
+class HertzContact:
+    """Result of the Hertz contact fit :func:`fit_hertz_contact`.
+
+    Attributes
+    ----------
+    height_m : float
+        Fitted contact height ``h_c`` [m] (tip-position coordinates: ``h + F/k``).
+    amplitude : float
+        ``A`` of ``F = A delta^exponent`` [N / m^exponent]; for a paraboloid
+        ``A = (4/3) E / (1 - nu^2) sqrt(R)``.
+    index : int
+        First approach index at or past ``h_c``.
+    """
+
+    height_m: float
+    amplitude: float
+    index: int
+
+
+def fit_hertz_contact(
     height: np.ndarray,
     force_corr: np.ndarray,
     spring_constant: float,
     i_start: int = 0,
     exponent: float = 1.5,
     n_grid: int = 128,
-) -> int:
-    """Index of the contact point: free contact height of a Hertz fit to the approach.
+) -> HertzContact:
+    """Hertz fit with a free contact height to the approach.
 
     Fits ``F = A * max(delta, 0) ** exponent`` with
     ``delta = (h_c - h) - F / k`` (deflection-corrected indentation; paraboloidal
@@ -230,28 +314,42 @@ def contact_point_index(
 
     Returns
     -------
-    int
-        First approach index at or past the fitted contact height.
+    HertzContact
     """
     h, f = height[i_start:], force_corr[i_start:]
     k = spring_constant if np.isfinite(spring_constant) and spring_constant > 0 else np.inf
     deflection = f / k
 
-    def sse(h_c: float) -> float:
+    def solve(h_c: float) -> tuple[float, float]:
         d = np.clip(h_c - h - deflection, 0.0, None) ** exponent
         den = float(d @ d)
         amp = max(float(d @ f) / den, 0.0) if den > 0 else 0.0
         r = f - amp * d
-        return float(r @ r)
+        return float(r @ r), amp
 
     grid = np.linspace(float(h.min()), float(h.max()), n_grid)
-    j = int(np.argmin([sse(g) for g in grid]))
+    j = int(np.argmin([solve(g)[0] for g in grid]))
     res = minimize_scalar(
-        sse, bounds=(grid[max(j - 1, 0)], grid[min(j + 1, grid.size - 1)]), method="bounded"
+        lambda g: solve(g)[0],
+        bounds=(grid[max(j - 1, 0)], grid[min(j + 1, grid.size - 1)]),
+        method="bounded",
     )
-    h_c = float(res.x) if res.fun <= sse(grid[j]) else float(grid[j])
+    h_c = float(res.x) if res.fun <= solve(grid[j])[0] else float(grid[j])
     past = np.flatnonzero(h <= h_c)
-    return i_start + (int(past[0]) if past.size else h.size - 1)
+    index = i_start + (int(past[0]) if past.size else h.size - 1)
+    return HertzContact(h_c, solve(h_c)[1], index)
+
+
+def contact_point_index(
+    height: np.ndarray,
+    force_corr: np.ndarray,
+    spring_constant: float,
+    i_start: int = 0,
+    exponent: float = 1.5,
+    n_grid: int = 128,
+) -> int:
+    """Index of the contact point: :func:`fit_hertz_contact` ``.index``."""
+    return fit_hertz_contact(height, force_corr, spring_constant, i_start, exponent, n_grid).index
 
 
 def indentation(
@@ -397,72 +495,3 @@ def fit_exponential_decay(t: np.ndarray, force: np.ndarray) -> DecayFit:
     r2 = r_squared(force, f_fit)
     ok = interior and bool(np.isfinite([f_inf, amp, rate, r2]).all())
     return DecayFit(f_inf + amp, f_inf, rate, r2, ok)
-
-
-def _exp_history(t: np.ndarray, x: np.ndarray, rate: float) -> np.ndarray:
-    """``q_n = sum_{j<=n} exp(-rate (t_n - t_j)) (x_j - x_{j-1})`` (hereditary integral).
-
-    Exact for a piecewise-constant increment at the sample times; evaluated with a
-    first-order recursive filter over runs of equal sample spacing.
-    """
-    dx = np.diff(x, prepend=x[0])
-    dt = np.diff(t, prepend=t[0])
-    breaks = np.flatnonzero(~np.isclose(dt[1:], dt[:-1], rtol=1e-6, atol=0.0)) + 1
-    q = np.empty_like(x, dtype=float)
-    q_prev = 0.0
-    for start, stop in zip(np.r_[0, breaks], np.r_[breaks, x.size], strict=True):
-        # The first sample of a run may follow a different spacing: step it alone.
-        q[start] = np.exp(-rate * dt[start]) * q_prev + dx[start]
-        if stop - start > 1:
-            a = np.exp(-rate * dt[start + 1])
-            q[start + 1 : stop], _ = lfilter(
-                [1.0], [1.0, -a], dx[start + 1 : stop], zi=np.array([a * q[start]])
-            )
-        q_prev = q[stop - 1]
-    return q
-
-
-def fit_sls_history(
-    t: np.ndarray, travel: np.ndarray, force: np.ndarray, hold: np.ndarray
-) -> float:
-    """R^2 on the hold of an SLS contact driven by the measured loading history.
-
-    The reduced (no brush) model of the paper's comparison: an SLS relaxation
-    function ``G(t) = k_inf + (k_0 - k_inf) exp(-alpha t)`` (Eq. 3 with a contact
-    stiffness in place of the modulus), cantilever compliance ignored, so that
-    ``F(t) = k_inf travel(t) + (k_0 - k_inf) int exp(-alpha (t - s)) d travel(s)``.
-    ``k_inf, k_0 - k_inf >= 0`` by non-negative least squares for each ``alpha``;
-    ``alpha`` by a bounded search in ``log``. See the module docstring for why the
-    loading ramp is part of the fit.
-
-    Parameters
-    ----------
-    t : ndarray
-        Time [s] from the contact point over approach and hold.
-    travel : ndarray
-        Height travel past the contact point, ``h_c - h`` [m], clipped at 0.
-    force : ndarray
-        Baseline-corrected force [N].
-    hold : ndarray of bool
-        Which samples belong to the hold; R^2 is computed on them.
-
-    Returns
-    -------
-    float
-        R^2 on the hold samples (NaN if the data cannot constrain the fit).
-    """
-    t = np.asarray(t, dtype=float) - float(t[0])
-    scale = float(np.max(np.abs(force))) or 1.0
-    f = force / scale
-
-    def solve(rate: float) -> tuple[np.ndarray, float]:
-        design = np.column_stack([travel, _exp_history(t, travel, rate)])
-        norm = np.max(np.abs(design), axis=0)
-        norm[norm == 0] = 1.0
-        coef, _ = nnls(design / norm, f)
-        return (design / norm) @ coef, float(np.sum((f - (design / norm) @ coef) ** 2))
-
-    dt = float(np.median(np.diff(t)))
-    rate, _ = _log_search(lambda r: solve(r)[1], 0.01 / float(t[-1]), 1.0 / dt)
-    f_fit, _ = solve(rate)
-    return r_squared(force[hold], scale * f_fit[hold])

@@ -4,8 +4,10 @@
 force-distance curves, stress-relaxation and creep-compliance curves - whatever
 ``afmformats.load_data`` reads) into an :class:`xarray.Dataset` on dims ``(y, x)``
 holding the quasi-static channels of MODEL.md section 6 that the recording can give.
-The curve processing (baseline, contact point, Eq. 17 relaxation fit, SLS comparison)
-is in :mod:`brushmap.data.afm_curves`; its docstring states the methods and decisions.
+The curve processing (baseline, contact point, Eq. 17 relaxation fit) is in
+:mod:`brushmap.data.afm_curves`, the relaxation-model comparison in
+:mod:`brushmap.data.relaxation_models`; their docstrings state the methods and
+decisions.
 
 Layout (decision)
 -----------------
@@ -28,8 +30,10 @@ Channels
   that value.
 * Stress-relaxation curves (constant-height hold): ``relax_force_initial_N``
   (``F(0+)`` of the hold), ``relax_force_final_N`` (``F(inf)``), ``relax_rate_per_s``
-  (``beta``), from the Eq. 17-18 closed form; plus the diagnostics ``relax_fit_r2``
-  and ``relax_sls_fit_r2`` (not channels). Present only when a curve has such a hold.
+  (``beta``), from the Eq. 17-18 closed form; plus the diagnostics (not channels)
+  ``relax_best_model`` (``sls``, ``two_stage_brush`` or ``two_relaxation_times``)
+  and ``relax_bic_<model>`` (BIC of each model on the thinned curve; compare within
+  a curve). Present only when a curve has such a hold.
 * Creep-compliance holds are at constant *force*: the force does not relax, so no
   relaxation channel is derived from them (the creep of the indentation has no
   feature name in MODEL.md).
@@ -45,7 +49,8 @@ detection failure.
 
 A curve that cannot be featurised keeps NaN features and says why in ``qc_flag``
 (``"ok"`` or ``;``-joined reasons: ``no_contact``, ``too_few_points``,
-``no_hold_segment``, ``fit_failed``, ``indentation_not_reached``, ``missing``). A file
+``no_hold_segment``, ``fit_failed``, ``relax_models_failed``,
+``indentation_not_reached``, ``missing``). A file
 that cannot be read raises :class:`MeasuredFileError` naming the file.
 """
 
@@ -60,6 +65,7 @@ import numpy as np
 import xarray as xr
 
 from brushmap.data import afm_curves as ac
+from brushmap.data import relaxation_models as rm
 
 __all__ = ["MeasuredFileError", "featurise_curve", "load_curves", "read_measured_map"]
 
@@ -79,7 +85,8 @@ _FEATURE_UNITS = {
     "relax_rate_per_s": "1/s",
 }
 _RELAX = ("relax_force_initial_N", "relax_force_final_N", "relax_rate_per_s")
-_DIAGNOSTICS = {"relax_fit_r2": "1", "relax_sls_fit_r2": "1"}
+_DIAGNOSTICS = {f"relax_bic_{name}": "1" for name in rm.MODELS}
+_STRING_DIAGNOSTICS = ("relax_best_model",)
 _PIXEL_META = {
     "qs_indentation_m": "m",
     "contact_height_m": "m",
@@ -110,7 +117,7 @@ class Curve:
 class CurveFeatures:
     """Features of one curve; NaN where not available, reasons in ``flags``."""
 
-    values: dict[str, float] = field(default_factory=dict)
+    values: dict[str, float | str] = field(default_factory=dict)
     flags: list[str] = field(default_factory=list)
     has_hold: bool = False
 
@@ -204,11 +211,14 @@ def load_curves(path: Path) -> list[Curve]:
     return curves
 
 
-def _nan_features(with_hold: bool) -> dict[str, float]:
+def _nan_features(with_hold: bool) -> dict[str, float | str]:
     names = ["qs_force_N", *_PIXEL_META]
     if with_hold:
         names += [*_RELAX, *_DIAGNOSTICS]
-    return dict.fromkeys(names, np.nan)
+    out: dict[str, float | str] = dict.fromkeys(names, np.nan)
+    if with_hold:
+        out.update(dict.fromkeys(_STRING_DIAGNOSTICS, ""))
+    return out
 
 
 def featurise_curve(curve: Curve, qs_indentation_m: float | None = None) -> CurveFeatures:
@@ -266,7 +276,17 @@ def featurise_curve(curve: Curve, qs_indentation_m: float | None = None) -> Curv
 def _featurise_hold(
     curve: Curve, i_hold: int, base: ac.Baseline, ic: int, out: CurveFeatures
 ) -> None:
-    """Eq. 17 fit and SLS comparison on the constant-height hold; fills ``out``."""
+    """Eq. 17 fit of the hold and the relaxation-model comparison; fills ``out``.
+
+    The Eq. 17-18 closed form gives ``relax_force_initial_N``, ``relax_force_final_N``
+    and ``relax_rate_per_s`` from the hold alone. The models of
+    :mod:`brushmap.data.relaxation_models` are fitted to the loading history from the
+    contact sample ``ic`` over the approach and the hold (height travel past the
+    contact, baseline-corrected force, the curve's spring constant) and compared by
+    the BIC of the thinned curve: ``relax_best_model`` and ``relax_bic_<model>``.
+    A comparison that cannot be made (no spring constant, too few samples, a fit that
+    does not converge) leaves them empty / NaN and flags ``relax_models_failed``.
+    """
     hold = curve.segment == i_hold
     if hold.sum() == 0:
         out.flags.append("no_hold_segment")
@@ -277,22 +297,30 @@ def _featurise_hold(
     th, hh = curve.time[hold], curve.height[hold]
     fh = curve.force[hold] - base(hh)
     fit = ac.fit_exponential_decay(th - th[0], fh)
-    if not fit.ok:
+    if fit.ok:
+        out.values.update(
+            relax_force_initial_N=fit.force_initial,
+            relax_force_final_N=fit.force_final,
+            relax_rate_per_s=fit.rate,
+        )
+    else:
         out.flags.append("fit_failed")
-        return
-    out.values.update(
-        relax_force_initial_N=fit.force_initial,
-        relax_force_final_N=fit.force_final,
-        relax_rate_per_s=fit.rate,
-        relax_fit_r2=fit.r2,
-    )
     appr = np.flatnonzero(curve.segment == _SEGMENTS[curve.modality][1])[ic:]
     sel = np.r_[appr, np.flatnonzero(hold)]
-    h_contact = curve.height[appr[0]]
-    travel = np.clip(h_contact - curve.height[sel], 0.0, None)
-    f_sel = curve.force[sel] - base(curve.height[sel])
-    is_hold = np.r_[np.zeros(appr.size, bool), np.ones(hold.sum(), bool)]
-    out.values["relax_sls_fit_r2"] = ac.fit_sls_history(curve.time[sel], travel, f_sel, is_hold)
+    try:
+        history = rm.loading_history(
+            curve.time[sel],
+            curve.height[appr[0]] - curve.height[sel],
+            curve.force[sel] - base(curve.height[sel]),
+            curve.spring_constant,
+        )
+        comparison = rm.compare_models(history)
+    except (ValueError, ArithmeticError):
+        out.flags.append("relax_models_failed")
+        return
+    out.values["relax_best_model"] = comparison.best
+    for name, model_fit in comparison.fits.items():
+        out.values[f"relax_bic_{name}"] = model_fit.bic
 
 
 def _layout(curves: list[Curve], single_file: bool) -> tuple[list[tuple[int, int]], dict]:
@@ -374,6 +402,9 @@ def read_measured_map(
     for name, units in float_vars.items():
         vals = [f.values.get(name, np.nan) for f in feats]
         data_vars[name] = xr.Variable(("y", "x"), grid(vals, np.nan, np.float64), {"units": units})
+    for name in _STRING_DIAGNOSTICS if has_hold else ():
+        vals = [f.values.get(name, "") for f in feats]
+        data_vars[name] = xr.Variable(("y", "x"), grid(vals, "", object))
     data_vars["qc_flag"] = xr.Variable(
         ("y", "x"), grid([f.qc_flag for f in feats], "missing", object)
     )

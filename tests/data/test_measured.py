@@ -17,6 +17,7 @@ import xarray as xr
 from scipy.integrate import solve_ivp
 
 from brushmap.data import afm_curves as ac
+from brushmap.data import relaxation_models as rm
 from brushmap.data.measured import MeasuredFileError, read_measured_map
 
 AFM_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"
@@ -143,21 +144,26 @@ def test_relaxation_file_gives_finite_decay(sr_ds: xr.Dataset) -> None:
     ]
     px = sr_ds.isel(y=0, x=0)
     f0, finf = float(px["relax_force_initial_N"]), float(px["relax_force_final_N"])
-    rate, r2 = float(px["relax_rate_per_s"]), float(px["relax_fit_r2"])
+    rate = float(px["relax_rate_per_s"])
     assert str(px["qc_flag"].values) == "ok"
-    assert np.isfinite([f0, finf, rate, r2]).all()
+    assert np.isfinite([f0, finf, rate]).all()
     assert rate > 0 and f0 > finf > 0
-    assert 0.9 < r2 <= 1.0
-    # At constant height the SLS hold response is inside the Eq. 17 family.
-    assert float(px["relax_sls_fit_r2"]) <= r2 + 1e-9
     # Independent: afmformats' columns, baseline = mean of the pre-approach pause.
     d = afmformats.load_data(SR)[0]
-    seg, force = np.asarray(d["segment"]), np.asarray(d["force"])
+    seg, force, time = np.asarray(d["segment"]), np.asarray(d["force"]), np.asarray(d["time"])
     base = force[seg == 0].mean()
     hold = force[seg == 2] - base
     assert float(px["qs_force_N"]) == pytest.approx(force[seg == 1][-1] - base, rel=1e-9)
     assert finf == pytest.approx(hold[-hold.size // 10 :].mean(), rel=0.1)
     assert hold[-1] < f0 <= hold[0]
+    # The Eq. 17 closed form at the reported values describes the hold (R^2 > 0.9).
+    th = time[seg == 2] - time[seg == 2][0]
+    assert ac.r_squared(hold, ac.exponential_decay(th, f0, finf, rate)) > 0.9
+    # The model comparison: a winner among the three models, finite BIC for each.
+    assert str(px["relax_best_model"].values) in rm.MODELS
+    bic = {m: float(px[f"relax_bic_{m}"]) for m in rm.MODELS}
+    assert np.isfinite(list(bic.values())).all()
+    assert bic[str(px["relax_best_model"].values)] == min(bic.values())
 
 
 def test_bad_curve_is_flagged_not_crashing() -> None:
@@ -304,23 +310,24 @@ def _ramp_hold_maxwell(t: np.ndarray, v: float, t_r: float, k_inf: float, arms) 
     return force
 
 
-def test_sls_history_fit_exact_for_sls_and_below_free_fit_otherwise() -> None:
-    # Ramp 1 um in 1 s, then hold 20 s (like the sr file).
+def test_history_models_exact_for_sls_and_two_times_win_otherwise() -> None:
+    # Ramp 1 um in 1 s, then hold 20 s (like the sr file); rigid indenter.
     t = np.r_[np.arange(0, 1, 1 / 1024), np.arange(1, 21, 1 / 128)]
     travel = np.clip(t, 0, 1) * 1e-6
-    hold = t >= 1
     # One relaxation time: the SLS history model is exact (also vs the ODE network).
     sls = _ramp_hold_maxwell(t, 1e-6, 1.0, 0.2, [(0.4, 0.5)])
     ode = _sls_network(t, lambda tt: min(tt, 1.0) * 1e-6, np.inf, 0.6, 0.2, 0.5)
     np.testing.assert_allclose(ode, sls, rtol=1e-5, atol=1e-12)
-    assert ac.fit_sls_history(t, travel, sls, hold) > 0.99999
-    # Two relaxation times: one SLS must compromise between ramp and hold; the free
-    # Eq. 17 fit of the hold alone does better.
+    noise = np.random.default_rng(2).normal(0, 1e-10, t.size)
+    fit = rm.fit_model("sls", rm.loading_history(t, travel, sls + noise, np.inf))
+    assert fit.r2 > 0.99999
+    np.testing.assert_allclose(list(fit.params.values()), [0.2, 0.4, 0.5], rtol=1e-3)
+    # Two relaxation times: one SLS must compromise between ramp and hold, and the
+    # comparison picks the two-time model.
     two = _ramp_hold_maxwell(t, 1e-6, 1.0, 0.2, [(0.6, 5.0), (0.3, 0.1)])
-    r2_sls = ac.fit_sls_history(t, travel, two, hold)
-    r2_free = ac.fit_exponential_decay(t[hold] - 1.0, two[hold]).r2
-    assert r2_sls < r2_free - 0.005
-    assert r2_sls < 0.99
+    cmp = rm.compare_models(rm.loading_history(t, travel, two + noise, np.inf))
+    assert cmp.fits["sls"].r2 < 0.995 < cmp.fits["two_relaxation_times"].r2
+    assert cmp.best == "two_relaxation_times"
 
 
 def test_contact_point_of_a_synthetic_hertz_curve() -> None:
