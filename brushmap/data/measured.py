@@ -273,6 +273,52 @@ def featurise_curve(curve: Curve, qs_indentation_m: float | None = None) -> Curv
     return out
 
 
+def relaxation_history(
+    curve: Curve,
+    i_hold: int,
+    base: ac.Baseline,
+    ic: int,
+    scored: str = "all",
+) -> rm.LoadingHistory:
+    """Loading history of a relaxation curve from its contact sample ``ic`` on.
+
+    Approach from ``ic`` (index into the approach) and hold: time, height travel past
+    the contact ``h[ic] - h``, baseline-corrected force, the curve's spring constant.
+
+    Parameters
+    ----------
+    curve : Curve
+        A stress-relaxation curve.
+    i_hold : int
+        Segment number of the hold.
+    base : Baseline
+        Force baseline.
+    ic : int
+        Contact index into the approach.
+    scored : {"all", "hold"}
+        Samples that enter the likelihood (the model is driven by the whole history).
+
+    Raises
+    ------
+    ValueError
+        From :func:`brushmap.data.relaxation_models.loading_history` (e.g. no spring
+        constant) or for an unknown ``scored``.
+    """
+    if scored not in ("all", "hold"):
+        raise ValueError(f"scored = {scored!r}; expected 'all' or 'hold'")
+    appr = np.flatnonzero(curve.segment == _SEGMENTS[curve.modality][1])[ic:]
+    hold = np.flatnonzero(curve.segment == i_hold)
+    sel = np.r_[appr, hold]
+    mask = None if scored == "all" else np.r_[np.zeros(appr.size, bool), np.ones(hold.size, bool)]
+    return rm.loading_history(
+        curve.time[sel],
+        curve.height[appr[0]] - curve.height[sel],
+        curve.force[sel] - base(curve.height[sel]),
+        curve.spring_constant,
+        scored=mask,
+    )
+
+
 def _featurise_hold(
     curve: Curve, i_hold: int, base: ac.Baseline, ic: int, out: CurveFeatures
 ) -> None:
@@ -305,16 +351,8 @@ def _featurise_hold(
         )
     else:
         out.flags.append("fit_failed")
-    appr = np.flatnonzero(curve.segment == _SEGMENTS[curve.modality][1])[ic:]
-    sel = np.r_[appr, np.flatnonzero(hold)]
     try:
-        history = rm.loading_history(
-            curve.time[sel],
-            curve.height[appr[0]] - curve.height[sel],
-            curve.force[sel] - base(curve.height[sel]),
-            curve.spring_constant,
-        )
-        comparison = rm.compare_models(history)
+        comparison = rm.compare_models(relaxation_history(curve, i_hold, base, ic))
     except (ValueError, ArithmeticError):
         out.flags.append("relax_models_failed")
         return
@@ -342,7 +380,7 @@ def _version() -> str:
 
 
 def read_measured_map(
-    paths: Sequence[Path], *, qs_indentation_m: float | None = None
+    paths: Sequence[Path], *, qs_indentation_m: float | None = None, rate_curves: bool = False
 ) -> xr.Dataset:
     """Read AFM files and featurise every curve into a measured map.
 
@@ -354,6 +392,10 @@ def read_measured_map(
     qs_indentation_m : float, optional
         Indentation [m] (> 0) at which ``qs_force_N`` is taken; default: the end of
         the approach.
+    rate_curves : bool
+        Add ``curve_rating``, nanite's quality rating of each force-distance curve
+        (:func:`brushmap.data.afm_curves.curve_ratings`; NaN for other curves). Costs
+        ~0.4 s once and ~10-40 ms per curve.
 
     Returns
     -------
@@ -402,6 +444,12 @@ def read_measured_map(
     for name, units in float_vars.items():
         vals = [f.values.get(name, np.nan) for f in feats]
         data_vars[name] = xr.Variable(("y", "x"), grid(vals, np.nan, np.float64), {"units": units})
+    if rate_curves:
+        ratings = {p: ac.curve_ratings(p) for p in dict.fromkeys(c.path for c in curves)}
+        vals = [ratings[c.path].get(c.index, np.nan) for c in curves]
+        data_vars["curve_rating"] = xr.Variable(
+            ("y", "x"), grid(vals, np.nan, np.float64), {"units": "1"}
+        )
     for name in _STRING_DIAGNOSTICS if has_hold else ():
         vals = [f.values.get(name, "") for f in feats]
         data_vars[name] = xr.Variable(("y", "x"), grid(vals, "", object))
