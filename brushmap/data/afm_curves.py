@@ -1,7 +1,8 @@
 """Processing of single measured AFM force curves into quasi-static features.
 
-Pure numerical functions on NumPy arrays (no file IO); :mod:`brushmap.data.measured`
-applies them to curves read with ``afmformats``. All quantities are SI (N, m, s).
+Pure numerical functions on NumPy arrays; :mod:`brushmap.data.measured` applies them
+to curves read with ``afmformats``. The one exception is :func:`curve_ratings`, which
+reads a file through nanite to rate its curves. All quantities are SI (N, m, s).
 
 Conventions
 -----------
@@ -25,6 +26,47 @@ crossing to the baseline was tried and rejected: the real cell curves show a
 long, weak foot (10-60 pN over ~0.6 um) before the steep rise, which moved that
 estimate by about a micrometre; the Hertz fit puts the contact at the start of the
 steep rise.
+
+Ours or nanite's (compared; decision: ours for the contact point and the Hertz fit)
+----------------------------------------------------------------------------------
+nanite 4.2 (default preprocessing ``compute_tip_position``, ``correct_force_offset``,
+``correct_tip_offset`` by deviation from baseline, ``correct_split_approach_retract``;
+model ``hertz_para``, R = 10 um, nu = 0.5) against :func:`baseline_from_approach`
+(first 30 %) + :func:`fit_hertz_contact` on the shared files; contact heights in the
+same tip-position coordinates ``h + F/k``, ``E`` from ours as
+``3 A (1 - nu^2) / (4 sqrt(R))``, forces from the data at each method's indentation
+(``tests/data/test_afm_curves.py``; timings ``python benchmarks/bench_contact.py``):
+
+* ``fmt-jpk-fd_spot3-0192``: contact heights 0.1 nm apart, E 15.3 kPa both, force at
+  50 / 100 nm of indentation 996 / 2789 pN (ours) vs 1002 / 2795 pN - the same job.
+* 2x2 map (cells with the long weak foot): contact heights 4-33 nm apart (ours higher
+  in 3 of 4),
+  E 1.7-5.5 kPa (ours) vs 2.1-7.3 kPa, force at 50 nm 210-358 pN vs 308-467 pN: on
+  these curves the contact point itself is uncertain by tens of nm.
+* QI curves (``.jpk-qi-data``, 300-sample approaches with a tilted baseline and the
+  contact in the last ~30 nm): nanite puts the contact 405-544 nm out into the
+  baseline and returns E = 12-24 Pa with ``success = True``, silently wrong; ours
+  puts it at the steep rise (E 1.4-3.6 kPa). nanite's ``fit_line_polynomial`` and
+  ``fit_constant_line`` contact points with slope correction do no better (379-463 nm
+  out). (Our contact *test* flags these four curves ``no_contact``: their end force is
+  4.3-4.8 sigma against the 5 sigma rule.)
+* The bad-quality curve: both Hertz fits are meaningless (E ~ 0.01 Pa); ours flags it
+  ``no_contact``, nanite has no contact test (it always fits) but rates it 0.57 of 10.
+* Stress-relaxation curves: ``nanite.load_group`` skips them (force-distance only);
+  read through afmformats with nanite's ``Indentation`` class and fitted on the
+  approach segment, nanite puts the contact 0.5-0.6 um into the approach, while the force
+  rises from the first approach sample (:func:`contact_at_start`); ours puts it at
+  the start.
+* Time per curve (baseline or preprocessing + fit, median of 5, one run on the shared
+  machine): ours 1.5-48 ms, nanite 38-92 ms (2-34x, median 6x); nanite's rating adds
+  1.4-46 ms per curve after a one-off 0.4 s training of its regressor.
+
+nanite does not do the job at least as well (it fails silently on the QI curves, has
+no no-contact decision, no relaxation-curve support, and is several times slower), so the
+contact point and Hertz fit stay ours; where both apply they agree (test tolerances:
+2 nm and 2 % on spot3, 50 nm on the map). nanite's **curve rating** is used
+(:func:`curve_ratings`; map and spot3 2.7-3.8, the bad curve 0.57, the QI curves 0 -
+its zef18 training set holds tissue-section curves, not QI or relaxation data).
 
 Relaxation in the hold (paper Eqs. 17-18)
 -----------------------------------------
@@ -63,7 +105,9 @@ the approach starts 100-125 nN above the detached level); the force-distance cur
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -74,6 +118,7 @@ __all__ = [
     "baseline_from_approach",
     "baseline_from_pause",
     "contact_at_start",
+    "curve_ratings",
     "contact_point_index",
     "HertzContact",
     "exponential_decay",
@@ -495,3 +540,61 @@ def fit_exponential_decay(t: np.ndarray, force: np.ndarray) -> DecayFit:
     r2 = r_squared(force, f_fit)
     ok = interior and bool(np.isfinite([f_inf, amp, rate, r2]).all())
     return DecayFit(f_inf + amp, f_inf, rate, r2, ok)
+
+
+#: nanite preprocessing used before its Hertz fit and rating (nanite's documented default).
+NANITE_PREPROCESSING = (
+    "compute_tip_position",
+    "correct_force_offset",
+    "correct_tip_offset",
+    "correct_split_approach_retract",
+)
+
+
+@functools.lru_cache(maxsize=4)
+def _nanite_rater(regressor: str, training_set: str):
+    """nanite rater (trains its regressor on the training set once per process, ~0.4 s)."""
+    from nanite.rate import get_rater
+
+    return get_rater(regressor, training_set)
+
+
+def curve_ratings(
+    path: str | Path, regressor: str = "Extra Trees", training_set: str = "zef18"
+) -> dict[int, float]:
+    """nanite's quality rating of every force-distance curve in ``path``.
+
+    Each curve gets nanite's default preprocessing (:data:`NANITE_PREPROCESSING`), a
+    paraboloidal Hertz fit and :meth:`nanite.Indentation.rate_quality`'s regressor
+    (0 worst .. 10 best). Curves of other modalities (relaxation, creep) are not rated.
+
+    Parameters
+    ----------
+    path : str or Path
+        AFM file.
+    regressor, training_set : str
+        nanite rater (default: Extra Trees on nanite's zef18 set).
+
+    Returns
+    -------
+    dict
+        Rating by curve index (afmformats ``enum``); NaN where nanite cannot rate
+        (its features are NaN, it returns -1) or the fit raises.
+    """
+    import warnings
+
+    import nanite
+
+    rater = _nanite_rater(regressor, training_set)
+    out: dict[int, float] = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # nanite / lmfit warnings on poor curves
+        for idnt in nanite.load_group(Path(path)):
+            try:
+                idnt.apply_preprocessing(list(NANITE_PREPROCESSING))
+                idnt.fit_model(model_key="hertz_para")
+                rating = float(rater.rate(datasets=[idnt])[0])
+            except (ValueError, TypeError, ArithmeticError, IndexError, KeyError):
+                rating = float("nan")
+            out[int(idnt.enum)] = rating if 0.0 <= rating <= 10.0 else float("nan")
+    return out
