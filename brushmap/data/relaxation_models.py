@@ -47,9 +47,9 @@ The input ``u`` is taken piecewise linear between samples (first-order hold), an
 the recursion is solved **exactly** per sample: a modal (eigenvector) decomposition
 for the linear models (one first-order recursion per mode, run with
 :func:`scipy.signal.lfilter` over runs of equal sample spacing), and a numba loop for
-the two-stage brush that locates each stage switch inside its sample interval (by
-bisection to machine precision on the closed-form force of the interval) and
-restarts the exact step from there.
+the two-stage brush that locates each stage switch inside its sample interval
+(Illinois regula falsi to ~1e-14 of the interval on the closed-form force of the
+interval) and restarts the exact step from there.
 
 Decisions
 ---------
@@ -70,7 +70,10 @@ either stage at the fitted parameters (``F_c`` at or above the largest force
 reached, or so low that stage 1 is never seen), the fit **is** an SLS; it is then
 reported with the SLS fit, its score and 3 parameters (``engaged = False``) and can
 never win against ``sls``. Its stage-2 brush is the paper's "hard spring":
-``K_2 > K_1``.
+``K_2 > K_1`` (a stage 2 stiffer than ``e^25`` times the data's stiffness scale is
+capped there, i.e. rigid). Its natural parameters have a near-flat direction (one
+combination of ``K_1, K_2, g_inf, g_1, alpha``); what the data fix are ``F_c`` and
+the stage-wise relaxation functions (Eq. 10, :func:`stage_relaxation`).
 
 *Likelihood grid.* The record is block-averaged to a uniform spacing of at least
 ``duration / MAX_GRID_POINTS`` (about 64 Hz for the shared 31 s curves: 4 hold
@@ -100,15 +103,18 @@ count, plus ``sigma``). Why BIC suffices here, and what ELPD-LOO gave:
 corrected by importance weights. On the shared curves it is unreliable: for the SLS
 4-5 % of the points (the approach) have Pareto k > 0.7 (up to 9), and for the two
 larger models the Laplace proposal itself fails (importance-weight k-hat 0.7-1.7) -
-the thinned curve holds only ~12-40 independent points for 3-6 parameters, each
+the thinned curve holds only 11-38 independent points for 3-6 parameters, each
 approach point is highly influential, and exact leave-one-out would need a refit per
-point. With that few effective points and well-separated fits (BIC differences of
-tens against a penalty of ``log(n_eff)`` ~ 3 per parameter), BIC's Laplace
-approximation of the evidence decides the same way; on synthetic curves with white
-noise, where PSIS is reliable (all k < 0.7), BIC and ELPD-LOO pick the same model
-(tests). The winner (:func:`best_model`) has the lowest BIC, except that a model
-with more parameters must beat every simpler candidate by more than
-:data:`BIC_MARGIN` = 2 (a Bayes factor above e; Kass & Raftery 1995).
+point. BIC needs no draws, and where PSIS is reliable (white-noise synthetic curves
+of the linear models, all k < 0.7) BIC and ELPD-LOO rank the models alike (tests);
+on the real curves the BIC differences between the winner and the rest (20-60) are
+large against the penalty (``log(n_eff)`` ~ 3 per parameter), so the choice does not
+hinge on the criterion's fine print (the unreliable ELPD agrees on all six curves
+with the likelihood on the hold, and on four of six on the whole history, where the
+brush's ELPD estimate is broken, p_loo 99-125). The winner (:func:`best_model`) has
+the lowest BIC, except that a model with more parameters must beat every simpler
+candidate by more than :data:`BIC_MARGIN` = 2 (a Bayes factor above e; Kass & Raftery
+1995).
 """
 
 from __future__ import annotations
@@ -996,11 +1002,12 @@ def best_model(fits: Mapping[str, ModelFit], margin: float = BIC_MARGIN) -> str:
     """
     order = sorted(fits, key=lambda nm: (fits[nm].n_parameters, list(MODELS).index(nm)))
     best = order[0]
-    for nm in order[1:]:
-        if fits[nm].n_parameters > fits[best].n_parameters:
-            if fits[nm].bic < fits[best].bic - margin:
-                best = nm
-        elif fits[nm].bic < fits[best].bic:
+    for i, nm in enumerate(order[1:], start=1):
+        f = fits[nm]
+        if all(
+            f.bic < fits[o].bic - (margin if fits[o].n_parameters < f.n_parameters else 0.0)
+            for o in order[:i]
+        ):
             best = nm
     return best
 

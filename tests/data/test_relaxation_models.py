@@ -335,3 +335,26 @@ def test_real_curve_gives_finite_scores() -> None:
 @pytest.mark.parametrize("path", SR_FILES[1:], ids=lambda p: p.name)
 def test_all_real_curves_give_finite_scores(path: Path) -> None:
     _check_real(path)
+
+
+def test_best_model_parsimony_rule() -> None:
+    def fits(**bic):
+        n = {"sls": 3, "two_relaxation_times": 5, "two_stage_brush": 6}
+        common = dict(sigma_N=1.0, tau=1.0, n_effective=10.0, loglik=0.0, r2=1.0)
+        common |= dict(engaged=True, fitted=None, converged=True, theta=None, jac=None)
+        return {
+            m: rm.ModelFit(model=m, params={}, n_parameters=n[m], bic=b, **common)
+            for m, b in bic.items()
+        }
+
+    assert rm.best_model(fits(sls=0.0, two_relaxation_times=-1.9, two_stage_brush=-1.0)) == "sls"
+    assert (
+        rm.best_model(fits(sls=0.0, two_relaxation_times=-5.0, two_stage_brush=-6.0))
+        == "two_relaxation_times"
+    )
+    assert (
+        rm.best_model(fits(sls=0.0, two_relaxation_times=-5.0, two_stage_brush=-7.5))
+        == "two_stage_brush"
+    )
+    # beats the SLS by 3.5 but the two-time model (not itself accepted) only by 1.6
+    assert rm.best_model(fits(sls=0.0, two_relaxation_times=-1.9, two_stage_brush=-3.5)) == "sls"
