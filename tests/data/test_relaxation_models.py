@@ -358,3 +358,17 @@ def test_best_model_parsimony_rule() -> None:
     )
     # beats the SLS by 3.5 but the two-time model (not itself accepted) only by 1.6
     assert rm.best_model(fits(sls=0.0, two_relaxation_times=-1.9, two_stage_brush=-3.5)) == "sls"
+
+
+def test_curve_without_spring_constant_is_flagged_not_scored() -> None:
+    import dataclasses
+
+    from brushmap.data.measured import featurise_curve, load_curves
+
+    if not SR_FILES[0].is_file():
+        pytest.skip(f"{SR_FILES[0].name} not found in {AFM_DIR}")
+    curve = dataclasses.replace(load_curves(SR_FILES[0])[0], spring_constant=float("nan"))
+    out = featurise_curve(curve)
+    assert "relax_models_failed" in out.qc_flag.split(";")
+    assert out.values["relax_best_model"] == ""
+    assert np.isnan([out.values[f"relax_bic_{m}"] for m in rm.MODELS]).all()
