@@ -217,8 +217,6 @@ _FIELD_LIST: tuple[Field, ...] = (
     Field("label", "truth", "", "str", description="class label of the cell"),
     Field("is_cancer", "truth", "1", "int", 0, 1, description="1 for a cancerous cell, else 0"),
     # diagnostics of measured curves
-    Field("relax_fit_r2", "diagnostic", "1", hi=1.0, nan_ok=True, description="R2 of Eq. 17 fit"),
-    Field("relax_sls_fit_r2", "diagnostic", "1", hi=1.0, nan_ok=True, description="R2, SLS fit"),
     Field(
         "in_domain",
         "diagnostic",
@@ -265,6 +263,33 @@ _FIELD_LIST: tuple[Field, ...] = (
         hi=1e-2,
         nan_ok=True,
         description="indentation at which qs_force_N was taken",
+    ),
+    Field(
+        "relax_best_model",
+        "diagnostic",
+        "",
+        "str",
+        empty_ok=True,
+        description="relaxation model of lowest thinned-curve BIC ('' if not compared)",
+    ),
+    *(
+        Field(
+            f"relax_bic_{name}",
+            "diagnostic",
+            "1",
+            nan_ok=True,
+            description=f"BIC of the {name} relaxation model (thinned curve; within a curve)",
+        )
+        for name in ("sls", "two_stage_brush", "two_relaxation_times")
+    ),
+    Field(
+        "curve_rating",
+        "diagnostic",
+        "1",
+        lo=0.0,
+        hi=10.0,
+        nan_ok=True,
+        description="nanite curve rating (0 worst .. 10 best, zef18 training set)",
     ),
     Field(
         "pause_force_mean_N",

@@ -99,7 +99,8 @@ _ENCODER_DTYPES = {
 _FLOAT_DTYPES = {"float-data": ">f4", "float": ">f4", "double-data": ">f8", "double": ">f8"}
 
 #: What a truncated or corrupt zip archive raises.
-_ZIP_ERRORS = (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError)
+# NotImplementedError: a corrupt header can claim an unsupported zip version or compression
+_ZIP_ERRORS = (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError, NotImplementedError)
 _SEG = "force-segment-header."
 _SETTINGS = _SEG + "settings.segment-settings."
 _VDEFL = "vDeflection"

@@ -4,8 +4,10 @@
 force-distance curves, stress-relaxation and creep-compliance curves - whatever
 ``afmformats.load_data`` reads) into an :class:`xarray.Dataset` on dims ``(y, x)``
 holding the quasi-static channels of MODEL.md section 6 that the recording can give.
-The curve processing (baseline, contact point, Eq. 17 relaxation fit, SLS comparison)
-is in :mod:`brushmap.data.afm_curves`; its docstring states the methods and decisions.
+The curve processing (baseline, contact point, Eq. 17 relaxation fit) is in
+:mod:`brushmap.data.afm_curves`, the relaxation-model comparison in
+:mod:`brushmap.data.relaxation_models`; their docstrings state the methods and
+decisions.
 
 Layout (decision)
 -----------------
@@ -38,8 +40,10 @@ Channels
   but extrapolated.
 * Stress-relaxation curves (constant-height hold): ``relax_force_initial_N``
   (``F(0+)`` of the hold), ``relax_force_final_N`` (``F(inf)``), ``relax_rate_per_s``
-  (``beta``), from the Eq. 17-18 closed form; plus the diagnostics ``relax_fit_r2``
-  and ``relax_sls_fit_r2`` (not channels). Present only when a curve has such a hold.
+  (``beta``), from the Eq. 17-18 closed form; plus the diagnostics (not channels)
+  ``relax_best_model`` (``sls``, ``two_stage_brush`` or ``two_relaxation_times``)
+  and ``relax_bic_<model>`` (BIC of each model on the thinned curve; compare within
+  a curve). Present only when a curve has such a hold.
 * Creep-compliance holds are at constant *force*: the force does not relax, so no
   relaxation channel is derived from them (the creep of the indentation has no
   feature name in MODEL.md).
@@ -55,10 +59,10 @@ detection failure.
 
 A curve that cannot be featurised keeps NaN features and says why in ``qc_flag``
 (``"ok"`` or ``;``-joined reasons: ``no_contact``, ``too_few_points``,
-``no_hold_segment``, ``fit_failed``, ``indentation_not_reached``, ``contact_at_start``,
-``missing``). A file that cannot be read, a curve without a usable spring constant, or a
-file that contradicts the scene it is read with raises :class:`MeasuredFileError`
-naming the file, the curve and the key.
+``no_hold_segment``, ``fit_failed``, ``relax_models_failed``, ``indentation_not_reached``,
+``contact_at_start``, ``missing``). A file that cannot be read, a curve without a usable
+spring constant, or a file that contradicts the scene it is read with raises
+:class:`MeasuredFileError` naming the file, the curve and the key.
 """
 
 from __future__ import annotations
@@ -72,6 +76,7 @@ import numpy as np
 import xarray as xr
 
 from brushmap.data import afm_curves as ac
+from brushmap.data import relaxation_models as rm
 
 __all__ = ["MeasuredFileError", "featurise_curve", "load_curves", "read_measured_map"]
 
@@ -81,6 +86,8 @@ _SEGMENTS: dict[str, tuple[int | None, int, int | None]] = {
     "stress-relaxation": (0, 1, 2),
     "creep-compliance": (None, 0, 1),
 }
+#: Contact within this share of the approach (or the baseline window) counts as "at the start".
+CONTACT_AT_START_FRACTION = 0.05
 #: Files read as JPK archives (brushmap.data.jpk_archive) when they hold modulation segments.
 JPK_SUFFIXES = (".jpk-force", ".jpk-force-map", ".jpk-qi-data")
 #: Share of the approach (from its far end) used for the baseline without a pause segment.
@@ -93,16 +100,14 @@ _FEATURE_UNITS = {
     "relax_rate_per_s": "1/s",
 }
 _RELAX = ("relax_force_initial_N", "relax_force_final_N", "relax_rate_per_s")
-_DIAGNOSTICS = {"relax_fit_r2": "1", "relax_sls_fit_r2": "1"}
+_DIAGNOSTICS = {f"relax_bic_{name}": "1" for name in rm.MODELS}
+_STRING_DIAGNOSTICS = ("relax_best_model",)
 _PIXEL_META = {
     "qs_indentation_m": "m",
     "contact_height_m": "m",
     "max_indentation_m": "m",
     "approach_end_force_N": "N",
 }
-#: Contact within this share of the approach (from its far end) counts as "at the start":
-#: less than that of free baseline was recorded before contact.
-CONTACT_AT_START_FRACTION = 0.05
 
 
 class MeasuredFileError(ValueError):
@@ -129,7 +134,7 @@ class Curve:
 class CurveFeatures:
     """Features of one curve; NaN where not available, reasons in ``flags``."""
 
-    values: dict[str, float] = field(default_factory=dict)
+    values: dict[str, float | str] = field(default_factory=dict)
     flags: list[str] = field(default_factory=list)
     has_hold: bool = False
 
@@ -229,11 +234,14 @@ def load_curves(path: Path) -> list[Curve]:
     return curves
 
 
-def _nan_features(with_hold: bool) -> dict[str, float]:
+def _nan_features(with_hold: bool) -> dict[str, float | str]:
     names = ["qs_force_N", *_PIXEL_META]
     if with_hold:
         names += [*_RELAX, *_DIAGNOSTICS]
-    return dict.fromkeys(names, np.nan)
+    out: dict[str, float | str] = dict.fromkeys(names, np.nan)
+    if with_hold:
+        out.update(dict.fromkeys(_STRING_DIAGNOSTICS, ""))
+    return out
 
 
 def featurise_curve(curve: Curve, qs_indentation_m: float | None = None) -> CurveFeatures:
@@ -274,9 +282,11 @@ def featurise_curve(curve: Curve, qs_indentation_m: float | None = None) -> Curv
     if appr.sum() - ic < 3:
         out.flags.append("too_few_points")
         return out
-    if ic <= max(i_fit, int(CONTACT_AT_START_FRACTION * h.size)):
-        # contact inside the baseline window or in the first few % of the approach:
-        # no free part of the approach was recorded before contact
+    if ic <= max(i_fit, int(CONTACT_AT_START_FRACTION * h.size)) and ac.contact_at_start(h, f):
+        # the contact point lies in the baseline window (or the first few % of the
+        # approach) and the force rises from the first samples: no free part of the
+        # approach was recorded before contact. Both are required: a free approach that
+        # drifts (the microrheology map's, 25-140 pN before contact) is not a contact.
         out.flags.append("contact_at_start")
     delta = ac.indentation(h, fc, ic, curve.spring_constant)
     out.values["contact_height_m"] = float(h[ic])
@@ -292,10 +302,66 @@ def featurise_curve(curve: Curve, qs_indentation_m: float | None = None) -> Curv
     return out
 
 
+def relaxation_history(
+    curve: Curve,
+    i_hold: int,
+    base: ac.Baseline,
+    ic: int,
+    scored: str = "all",
+) -> rm.LoadingHistory:
+    """Loading history of a relaxation curve from its contact sample ``ic`` on.
+
+    Approach from ``ic`` (index into the approach) and hold: time, height travel past
+    the contact ``h[ic] - h``, baseline-corrected force, the curve's spring constant.
+
+    Parameters
+    ----------
+    curve : Curve
+        A stress-relaxation curve.
+    i_hold : int
+        Segment number of the hold.
+    base : Baseline
+        Force baseline.
+    ic : int
+        Contact index into the approach.
+    scored : {"all", "hold"}
+        Samples that enter the likelihood (the model is driven by the whole history).
+
+    Raises
+    ------
+    ValueError
+        From :func:`brushmap.data.relaxation_models.loading_history` (e.g. no spring
+        constant) or for an unknown ``scored``.
+    """
+    if scored not in ("all", "hold"):
+        raise ValueError(f"scored = {scored!r}; expected 'all' or 'hold'")
+    appr = np.flatnonzero(curve.segment == _SEGMENTS[curve.modality][1])[ic:]
+    hold = np.flatnonzero(curve.segment == i_hold)
+    sel = np.r_[appr, hold]
+    mask = None if scored == "all" else np.r_[np.zeros(appr.size, bool), np.ones(hold.size, bool)]
+    return rm.loading_history(
+        curve.time[sel],
+        curve.height[appr[0]] - curve.height[sel],
+        curve.force[sel] - base(curve.height[sel]),
+        curve.spring_constant,
+        scored=mask,
+    )
+
+
 def _featurise_hold(
     curve: Curve, i_hold: int, base: ac.Baseline, ic: int, out: CurveFeatures
 ) -> None:
-    """Eq. 17 fit and SLS comparison on the constant-height hold; fills ``out``."""
+    """Eq. 17 fit of the hold and the relaxation-model comparison; fills ``out``.
+
+    The Eq. 17-18 closed form gives ``relax_force_initial_N``, ``relax_force_final_N``
+    and ``relax_rate_per_s`` from the hold alone. The models of
+    :mod:`brushmap.data.relaxation_models` are fitted to the loading history from the
+    contact sample ``ic`` over the approach and the hold (height travel past the
+    contact, baseline-corrected force, the curve's spring constant) and compared by
+    the BIC of the thinned curve: ``relax_best_model`` and ``relax_bic_<model>``.
+    A comparison that cannot be made (no spring constant, too few samples, a fit that
+    does not converge) leaves them empty / NaN and flags ``relax_models_failed``.
+    """
     hold = curve.segment == i_hold
     if hold.sum() == 0:
         out.flags.append("no_hold_segment")
@@ -306,22 +372,22 @@ def _featurise_hold(
     th, hh = curve.time[hold], curve.height[hold]
     fh = curve.force[hold] - base(hh)
     fit = ac.fit_exponential_decay(th - th[0], fh)
-    if not fit.ok:
+    if fit.ok:
+        out.values.update(
+            relax_force_initial_N=fit.force_initial,
+            relax_force_final_N=fit.force_final,
+            relax_rate_per_s=fit.rate,
+        )
+    else:
         out.flags.append("fit_failed")
+    try:
+        comparison = rm.compare_models(relaxation_history(curve, i_hold, base, ic))
+    except (ValueError, ArithmeticError):
+        out.flags.append("relax_models_failed")
         return
-    out.values.update(
-        relax_force_initial_N=fit.force_initial,
-        relax_force_final_N=fit.force_final,
-        relax_rate_per_s=fit.rate,
-        relax_fit_r2=fit.r2,
-    )
-    appr = np.flatnonzero(curve.segment == _SEGMENTS[curve.modality][1])[ic:]
-    sel = np.r_[appr, np.flatnonzero(hold)]
-    h_contact = curve.height[appr[0]]
-    travel = np.clip(h_contact - curve.height[sel], 0.0, None)
-    f_sel = curve.force[sel] - base(curve.height[sel])
-    is_hold = np.r_[np.zeros(appr.size, bool), np.ones(hold.sum(), bool)]
-    out.values["relax_sls_fit_r2"] = ac.fit_sls_history(curve.time[sel], travel, f_sel, is_hold)
+    out.values["relax_best_model"] = comparison.best
+    for name, model_fit in comparison.fits.items():
+        out.values[f"relax_bic_{name}"] = model_fit.bic
 
 
 def _layout(curves: list[Curve], single_file: bool) -> tuple[list[tuple[int, int]], dict]:
@@ -400,7 +466,11 @@ def check_microrheology_scene(path: Path, protocol, scene) -> None:
 
 
 def read_measured_map(
-    paths: Sequence[Path], *, qs_indentation_m: float | None = None, scene=None
+    paths: Sequence[Path],
+    *,
+    qs_indentation_m: float | None = None,
+    scene=None,
+    rate_curves: bool = False,
 ) -> xr.Dataset:
     """Read AFM files and featurise every curve into a measured map.
 
@@ -416,6 +486,10 @@ def read_measured_map(
     scene : Scene, optional
         The scene of this measurement (``brushmap scene``); checked against the files
         (:func:`check_scene_matches`).
+    rate_curves : bool
+        Add ``curve_rating``, nanite's quality rating of each force-distance curve
+        (:func:`brushmap.data.afm_curves.curve_ratings`; NaN for other curves). Costs
+        ~0.4 s once and ~10-40 ms per curve.
 
     Returns
     -------
@@ -504,6 +578,15 @@ def read_measured_map(
     for name, units in float_vars.items():
         vals = [f.values.get(name, np.nan) for f in feats]
         data_vars[name] = xr.Variable(("y", "x"), grid(vals, np.nan, np.float64), {"units": units})
+    if rate_curves:
+        ratings = {p: ac.curve_ratings(p) for p in dict.fromkeys(c.path for c in curves)}
+        vals = [ratings[c.path].get(c.index, np.nan) for c in curves]
+        data_vars["curve_rating"] = xr.Variable(
+            ("y", "x"), grid(vals, np.nan, np.float64), {"units": "1"}
+        )
+    for name in _STRING_DIAGNOSTICS if has_hold else ():
+        vals = [f.values.get(name, "") for f in feats]
+        data_vars[name] = xr.Variable(("y", "x"), grid(vals, "", object))
     data_vars["qc_flag"] = xr.Variable(
         ("y", "x"), grid([f.qc_flag for f in feats], "missing", object)
     )

@@ -40,6 +40,7 @@ __all__ = [
     "validate_table",
 ]
 
+
 class SchemaError(ValueError):
     """A table or map breaks the schema; the message names the file, column and row."""
 
