@@ -203,6 +203,43 @@ _FIELD_LIST: tuple[Field, ...] = (
     # diagnostics of measured curves
     Field("relax_fit_r2", "diagnostic", "1", hi=1.0, nan_ok=True, description="R2 of Eq. 17 fit"),
     Field("relax_sls_fit_r2", "diagnostic", "1", hi=1.0, nan_ok=True, description="R2, SLS fit"),
+    # outputs of classify (brushmap.classify)
+    Field(
+        "mapping_index",
+        "diagnostic",
+        "1",
+        lo=0.0,
+        hi=1.0,
+        nan_ok=True,
+        description="P(cancer | data): map-level with --spatial/--group, else per cell",
+    ),
+    Field(
+        "mapping_index_cell",
+        "diagnostic",
+        "1",
+        lo=0.0,
+        hi=1.0,
+        nan_ok=True,
+        description="per-cell mapping index P(cancer | own features), at the stated prevalence",
+    ),
+    Field(
+        "in_domain",
+        "diagnostic",
+        "1",
+        "int",
+        0,
+        1,
+        description="1 if the cell's channels lie in the classifier's training domain, else 0",
+    ),
+    Field(
+        "evidence",
+        "diagnostic",
+        "1",
+        "int",
+        0,
+        1,
+        description="1 if the cell contributed evidence to the map-level index, else 0",
+    ),
     # meta
     Field("cell_id", "meta", "1", "int", 0, 2**63 - 1, description="cell identifier"),
     Field("x", "meta", "1", "int", -(2**31), 2**31, description="pixel / grid index along x"),
