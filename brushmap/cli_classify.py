@@ -155,6 +155,10 @@ def cmd_classify(args: argparse.Namespace) -> int:
         seeds={"train_seed": model.meta.get("seed")},
     )
     total = time.perf_counter() - t0
+    for note in res.notes:
+        print(f"brushmap classify: note: {note}", file=sys.stderr)
+    if res.domain is not None and res.domain.n_out:
+        print(f"brushmap classify: warning: {res.domain.summary()}", file=sys.stderr)
     if not args.quiet:
         print(
             f"{res.out}: mapping_index for {res.n_classified} of {res.n_cells} cells "

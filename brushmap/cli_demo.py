@@ -26,10 +26,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from .cli import main
     from .studies.demo import map_report
 
-    idx = map_report(args.map, args.model, args.out, main)
+    idx = map_report(args.map, args.model, args.out)
     print(f"report: {idx}", file=sys.stderr)
     return 0
 

@@ -3,9 +3,10 @@
 A *table* (CSV/Parquet) has one row per cell; a *map* is an
 :class:`xarray.Dataset` with dims ``(y, x)`` and one variable per feature
 (MODEL.md §1/§6 names). Classifying adds ``mapping_index`` in [0, 1] — the
-calibrated P(cancer | features) — and leaves every other column, variable,
-coordinate and attribute of the input untouched. Cells with a non-finite
-channel get NaN.
+calibrated P(cancer | features) — and ``in_domain`` (1 inside the classifier's
+training domain, :mod:`brushmap.classify.domain`), and leaves every other column,
+variable, coordinate and attribute of the input untouched. Cells with a non-finite
+channel, and cells outside the training domain, get a NaN index (``in_domain = 0``).
 """
 
 from __future__ import annotations
@@ -19,9 +20,11 @@ import pandas as pd
 
 from ..data.io import InputError, atomic_path, read_netcdf, read_table, write_netcdf, write_table
 from ..data.schema import validate_table
+from .domain import DomainCheck, check_compatible
 from .model import NEGATIVE_LABEL, POSITIVE_LABEL, ClassifierModel
 
 __all__ = [
+    "DOMAIN_NAME",
     "INDEX_NAME",
     "ClassifyResult",
     "classify_file",
@@ -33,6 +36,7 @@ __all__ = [
 ]
 
 INDEX_NAME = "mapping_index"
+DOMAIN_NAME = "in_domain"
 MAP_DIMS = ("y", "x")
 
 
@@ -45,6 +49,8 @@ class ClassifyResult:
     classify_time_s: float
     out: Path
     png: Path | None
+    domain: DomainCheck | None = None
+    notes: tuple[str, ...] = ()
 
 
 #: Rows per chunk when classifying on a scheduler.
@@ -54,26 +60,40 @@ CHUNK_ROWS = 65536
 def predict_chunk(task: tuple[ClassifierModel, pd.DataFrame, str]) -> dict[str, np.ndarray]:
     """Mapping index of one chunk of rows (a picklable task for brushmap.batch)."""
     model, table, src = task
-    return {INDEX_NAME: model.predict_proba(table, src)}
+    return {INDEX_NAME: model.predict_proba(table, src)[:, 1]}
 
 
 def _predict(model: ClassifierModel, table: pd.DataFrame, src: str, runner=None) -> np.ndarray:
     if runner is None or len(table) <= CHUNK_ROWS:
-        return model.predict_proba(table, src)
+        return model.predict_proba(table, src)[:, 1]
     model.check_channels(table.columns, src)
     cols = table[list(model.channels)]
     tasks = [(model, cols.iloc[i : i + CHUNK_ROWS], src) for i in range(0, len(cols), CHUNK_ROWS)]
     return np.concatenate([r[INDEX_NAME] for r in runner(predict_chunk, tasks)])
 
 
+def cell_index(
+    model: ClassifierModel, table: pd.DataFrame, src: str = "<table>", runner=None
+) -> tuple[np.ndarray, DomainCheck]:
+    """Per-cell mapping index (NaN outside the training domain) and the domain check."""
+    check = model.check_domain(table, src)
+    idx = _predict(model, table, src, runner)
+    idx = np.where(check.in_domain, idx, np.nan)
+    return idx, check
+
+
 def classify_table(model: ClassifierModel, table: pd.DataFrame, src: str = "<table>", runner=None):
-    """Copy of ``table`` with a ``mapping_index`` column added (or replaced).
+    """Copy of ``table`` with ``mapping_index`` and ``in_domain`` columns added (or replaced).
 
     ``runner(fn, tasks)`` (brushmap.batch.map_chunks) classifies row chunks on a
     scheduler; each row's index depends only on that row, so the result is identical.
+    The domain check is in ``out.attrs["domain_check"]``.
     """
+    idx, check = cell_index(model, table, src, runner)
     out = table.copy()
-    out[INDEX_NAME] = _predict(model, table, src, runner)
+    out[INDEX_NAME] = idx
+    out[DOMAIN_NAME] = check.in_domain.astype(np.int8)
+    out.attrs["domain_check"] = check
     return out
 
 
@@ -90,17 +110,28 @@ def map_channels_table(ds, channels, src: str = "<map>") -> pd.DataFrame:
 
 
 def classify_map(model: ClassifierModel, ds, src: str = "<map>", runner=None):
-    """Copy of map ``ds`` with a (y, x) variable ``mapping_index`` added."""
+    """Copy of map ``ds`` with (y, x) variables ``mapping_index`` and ``in_domain``, and the
+    :class:`~brushmap.classify.domain.DomainCheck` of its pixels."""
     missing_dims = [d for d in MAP_DIMS if d not in ds.dims]
     if missing_dims:
         raise InputError(f"{src}: a map needs dims {MAP_DIMS}; it has {tuple(ds.dims)}")
     model.check_channels(ds.data_vars, src)
     table = map_channels_table(ds, model.channels, src)
-    idx = _predict(model, table, src, runner).reshape(ds.sizes["y"], ds.sizes["x"])
+    shape = (ds.sizes["y"], ds.sizes["x"])
+    idx, check = cell_index(model, table, src, runner)
     out = ds.copy()
+    out[DOMAIN_NAME] = (
+        MAP_DIMS,
+        check.in_domain.reshape(shape).astype(np.int8),
+        {
+            "long_name": "1 inside the classifier's training domain, 0 outside",
+            "units": "1",
+            "rule": model.domain.to_dict()["rule"],
+        },
+    )
     out[INDEX_NAME] = (
         MAP_DIMS,
-        idx,
+        idx.reshape(shape),
         {
             "long_name": "mapping index: calibrated P(cancer | features)",
             "units": "1",
@@ -109,9 +140,10 @@ def classify_map(model: ClassifierModel, ds, src: str = "<map>", runner=None):
             "channels": ", ".join(model.channels),
             "trained_on_scene": str(model.meta.get("scene", "")),
             "brushmap_version": str(model.meta.get("versions", {}).get("brushmap", "")),
+            "n_out_of_domain": check.n_out,
         },
     )
-    return out
+    return out, check
 
 
 def map_truth(ds) -> np.ndarray | None:
@@ -152,11 +184,18 @@ def plot_map(ds, path: str | Path, title: str = "") -> None:
     fig, axes = plt.subplots(1, n, figsize=(5.2 * n, 4.4), squeeze=False, constrained_layout=True)
     ext, xl, yl = _extent(ds)
     ax = axes[0, 0]
+    cmap_idx = plt.get_cmap("magma").with_extremes(bad="#9e9e9e")
     im = ax.imshow(
-        ds[INDEX_NAME].values, vmin=0.0, vmax=1.0, cmap="magma", extent=ext, interpolation="nearest"
+        ds[INDEX_NAME].values,
+        vmin=0.0,
+        vmax=1.0,
+        cmap=cmap_idx,
+        extent=ext,
+        interpolation="nearest",
     )
     fig.colorbar(im, ax=ax, label="mapping index P(cancer | features)")
-    ax.set_title("mapping index")
+    n_nan = int(np.isnan(ds[INDEX_NAME].values).sum())
+    ax.set_title("mapping index" + (f" (grey: {n_nan} without index)" if n_nan else ""))
     ax.set_xlabel(xl)
     ax.set_ylabel(yl)
     if truth is not None:
@@ -208,20 +247,27 @@ def classify_file(
         )
     if kind_in == "table":
         table = read_table(inp)
-        present = [c for c in model.channels if c in table.columns]
-        validate_table(table[present], str(inp), kind="features")
+        model.check_channels(table.columns, str(inp))
+        notes = check_compatible(model.scene, model.channels, {}, list(table.columns), str(inp))
+        validate_table(table[list(model.channels)], str(inp), kind="features")
         t0 = time.perf_counter()
         res = classify_table(model, table, str(inp), runner)
+        check = res.attrs.pop("domain_check")
         dt = time.perf_counter() - t0
         write_table(res, out)
         idx = res[INDEX_NAME].to_numpy()
     else:
         ds = read_netcdf(inp)
-        present = [c for c in model.channels if c in ds.data_vars]
-        flat = pd.DataFrame({c: np.asarray(ds[c].values, dtype=float).ravel() for c in present})
+        model.check_channels(ds.data_vars, str(inp))
+        notes = check_compatible(
+            model.scene, model.channels, ds.attrs, list(ds.data_vars), str(inp)
+        )
+        flat = pd.DataFrame(
+            {c: np.asarray(ds[c].values, dtype=float).ravel() for c in model.channels}
+        )
         validate_table(flat, f"{inp} (pixels in row-major y, x order)", kind="features")
         t0 = time.perf_counter()
-        res = classify_map(model, ds, str(inp), runner)
+        res, check = classify_map(model, ds, str(inp), runner)
         dt = time.perf_counter() - t0
         if kind_out == "map":
             write_netcdf(res, out)
@@ -236,4 +282,6 @@ def classify_file(
         classify_time_s=dt,
         out=out,
         png=None if png_path is None else Path(png_path),
+        domain=check,
+        notes=tuple(notes),
     )

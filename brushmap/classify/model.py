@@ -23,6 +23,10 @@ expected calibration error (:func:`~brushmap.classify.metrics.expected_calibrati
 are those of the chosen candidate's out-of-fold probabilities. The chosen
 candidate is then refitted on all training cells.
 
+The training domain (:mod:`brushmap.classify.domain`: per-channel bounds in the
+pipeline's transformed space) is stored with the model; classifying flags cells
+outside it (``in_domain = 0``) instead of extrapolating.
+
 Saving uses ``skops`` (no pickle: loading runs no code from the file) and accepts
 only the types this module builds; the file also carries the scene (TOML),
 channels, seed, versions and cross-validated scores it was trained with.
@@ -62,7 +66,8 @@ CANDIDATES = ("logistic-quadratic", "logistic-linear", "hist-gradient-boosting")
 POSITIVE_LABEL = "cancer"
 NEGATIVE_LABEL = "normal"
 MODEL_FORMAT = "brushmap-classifier"
-MODEL_FORMAT_VERSION = 1
+#: Version 2: the training domain (``meta["domain"]``) and ``predict_proba`` of shape (n, 2).
+MODEL_FORMAT_VERSION = 2
 
 
 class ModelError(ValueError):
@@ -275,19 +280,63 @@ class ClassifierModel:
                 "the input has with `brushmap train --channels …`"
             )
 
-    def predict_proba(self, table: pd.DataFrame, src: str = "<input>") -> np.ndarray:
-        """Mapping index P(cancer | features) per row; NaN where a channel is not finite."""
+    @property
+    def domain(self):
+        """The :class:`~brushmap.classify.domain.TrainingDomain` stored with the model."""
+        from .domain import TrainingDomain
+
+        return TrainingDomain.from_dict(self.meta["domain"])
+
+    @property
+    def scene(self):
+        """The scene the model was trained on (from ``meta["scene_toml"]``), or None."""
+        text = self.meta.get("scene_toml")
+        if not text:
+            return None
+        import tomllib
+
+        from ..scene import scene_from_dict
+
+        return scene_from_dict(tomllib.loads(text), "model scene")
+
+    def channel_matrix(self, table: pd.DataFrame, src: str = "<input>") -> np.ndarray:
+        """The model's channels of ``table`` as a float array (n, channels)."""
         self.check_channels(table.columns, src)
         try:
             A = table[list(self.channels)].apply(pd.to_numeric, errors="coerce")
         except (TypeError, ValueError) as e:
             raise ValueError(f"{src}: channel columns are not numeric ({e})") from None
-        A = A.to_numpy(dtype=np.float64)
+        return A.to_numpy(dtype=np.float64)
+
+    def check_domain(self, table: pd.DataFrame, src: str = "<input>"):
+        """:class:`~brushmap.classify.domain.DomainCheck` of every row of ``table``."""
+        A = self.channel_matrix(table, src)
+        T = np.full_like(A, np.nan)
         ok = np.all(np.isfinite(A), axis=1)
-        out = np.full(len(table), np.nan)
+        if ok.any():
+            T[ok] = self.pipeline.named_steps["channels"].transform(
+                pd.DataFrame(A[ok], columns=list(self.channels))
+            )
+        return self.domain.check(T, A)
+
+    @property
+    def classes_(self) -> np.ndarray:
+        """Class order of :meth:`predict_proba`'s columns: 0 = normal, 1 = cancer."""
+        return np.array([0, 1])
+
+    def predict_proba(self, table: pd.DataFrame, src: str = "<input>") -> np.ndarray:
+        """P(normal | features), P(cancer | features) per row, shape (n, 2) (scikit-learn order).
+
+        Rows with a non-finite channel get NaN in both columns. The training domain is
+        not applied here (see :meth:`check_domain` and
+        :func:`brushmap.classify.mapping.cell_index`).
+        """
+        A = self.channel_matrix(table, src)
+        ok = np.all(np.isfinite(A), axis=1)
+        out = np.full((len(table), 2), np.nan)
         if ok.any():
             frame = pd.DataFrame(A[ok], columns=list(self.channels))
-            out[ok] = self.pipeline.predict_proba(frame)[:, 1]
+            out[ok] = self.pipeline.predict_proba(frame)
         return out
 
     def save(self, path: str | Path) -> None:
@@ -368,10 +417,12 @@ def load_model(path: str | Path) -> ClassifierModel:
     if obj.get("format_version") != MODEL_FORMAT_VERSION:
         raise ModelError(
             f"{path}: model format version {obj.get('format_version')!r}; "
-            f"this brushmap reads version {MODEL_FORMAT_VERSION}"
+            f"this brushmap reads version {MODEL_FORMAT_VERSION} (retrain with `brushmap train`)"
         )
     try:
         meta = json.loads(obj["meta_json"])
+        if "domain" not in meta:
+            raise KeyError("domain")
         return ClassifierModel(
             pipeline=obj["pipeline"],
             channels=tuple(obj["channels"]),
@@ -472,6 +523,9 @@ def train_classifier(
         calibration_folds=settings.calibration_folds,
         seed=settings.seed,
     ).fit(X, y)
+    from .domain import fit_domain
+
+    domain = fit_domain(final.named_steps["channels"], X, channels)
     info = dict(meta or {})
     info.update(
         {
@@ -490,6 +544,7 @@ def train_classifier(
             "cv": cv,
             "metrics": {**cv[best], "method": best},
             "train_time_s": time.perf_counter() - t0,
+            "domain": domain.to_dict(),
         }
     )
     return ClassifierModel(pipeline=final, channels=channels, method=best, meta=info)

@@ -118,6 +118,17 @@ class ChannelTransform(TransformerMixin, BaseEstimator):
                 A[:, j] = _wrap(A[:, j] - self.centres_[j])
         return A
 
+    def inverse_transform(self, X) -> np.ndarray:
+        """Channels in their own units from transformed values (phases wrapped)."""
+        check_is_fitted(self, "scales_")
+        A = np.array(X, dtype=np.float64, copy=True)
+        for j, kind in enumerate(self.kinds_):
+            if kind == "magnitude":
+                A[:, j] = np.sinh(A[:, j]) * self.scales_[j]
+            elif kind == "phase":
+                A[:, j] = _wrap(A[:, j] + self.centres_[j])
+        return A
+
     def get_feature_names_out(self, input_features=None) -> np.ndarray:
         prefix = {"magnitude": "asinh", "phase": "dphase", "linear": "id"}
         return np.array([f"{prefix[channel_kind(c)]}({c})" for c in self.channels], dtype=object)

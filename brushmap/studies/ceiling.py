@@ -397,7 +397,7 @@ def ceiling_study(
     if test is None:
         test = make_population(scene, n_test, test_seed)
     y = truth_from_table(test, "held-out cells")
-    p_clf = model.predict_proba(test, "held-out cells")
+    p_clf = model.predict_proba(test, "held-out cells")[:, 1]
     m_clf = classification_metrics(y, p_clf)
     reps, posts, times = [], [], []
     it = range(repeats) if progress is None else progress(range(repeats))

@@ -519,24 +519,30 @@ def map_report(
     map_path: str | Path,
     model_path: str | Path,
     out_dir: str | Path,
-    cli_main: Callable[[list[str]], int],
+    cli_main: Callable[[list[str]], int] | None = None,
 ) -> Path:
-    """Report of one map (simulated or measured), showing only what its channels allow."""
+    """Report of one map (simulated or measured), showing only what its channels allow.
+
+    The map is classified with :func:`brushmap.classify.mapping.classify_file` (the
+    library function behind ``brushmap classify``); a map the model refuses (missing
+    channels, a contradicting scene or quasi-static reading) raises before anything
+    is written. Pixels outside the classifier's training domain are reported in a
+    banner at the top of the page. ``cli_main`` is not used (kept for old callers).
+    """
+    from ..classify.mapping import classify_file
+    from ..classify.model import load_model
+
     out = Path(out_dir)
+    model = load_model(model_path)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
-    _call(
-        cli_main,
-        [
-            "classify",
-            str(map_path),
-            "--model",
-            str(model_path),
-            "--out",
-            str(out / "classified.nc"),
-            "--png",
-            str(out / "mapping_index.png"),
-        ],
-    )
+    try:
+        res = classify_file(model, map_path, out / "classified.nc", out / "mapping_index.png")
+    except BaseException:
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise
+    banners = _domain_banners(res)
     ds = read_netcdf(out / "classified.nc")
     from ..data.schema import feature_names
 
@@ -563,7 +569,7 @@ def map_report(
         "cancerous, computed from the channels this map has."
     ]
     figs2 = [Figure("mapping_index.png", "mapping index")]
-    if "is_cancer" in ds:
+    if "is_cancer" in ds and np.isfinite(ds["mapping_index"].values).any():
         auc = _roc(ds, out / "roc.png")
         para.append(f"ROC AUC against the map's truth: {auc:.3f}.")
         figs2.append(Figure("roc.png", "ROC curve"))
@@ -588,4 +594,15 @@ def map_report(
         f"brushmap report: {Path(map_path).name}",
         sections,
         meta=f"model {Path(model_path).name}",
+        banners=banners,
     )
+
+
+def _domain_banners(res) -> tuple[str, ...]:
+    """Warnings for the top of a map report: pixels outside the training domain, notes."""
+    out = []
+    d = res.domain
+    if d is not None and d.n_out:
+        out.append("Warning: " + d.summary("pixels") + ".")
+    out += [f"Note: {n}" for n in res.notes]
+    return tuple(out)

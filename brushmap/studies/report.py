@@ -49,6 +49,8 @@ figure img{max-width:520px;border:1px solid #eee} figcaption{font-size:.85em;col
 max-width:520px} table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
 td,th{border:1px solid #ddd;padding:.25em .5em;text-align:right} th{background:#f6f6f6}
 nav a{margin-right:1em} .meta{color:#666;font-size:.85em}
+.banner{background:#fdecea;border:2px solid #c62828;color:#8e1c1c;padding:.7em 1em;
+margin:1em 0;font-weight:600}
 """
 
 _CHECK = """
@@ -72,9 +74,17 @@ def _table_html(df: pd.DataFrame) -> str:
 
 
 def write_report(
-    out_dir: str | Path, title: str, sections: list[Section], *, meta: str = ""
+    out_dir: str | Path,
+    title: str,
+    sections: list[Section],
+    *,
+    meta: str = "",
+    banners: tuple[str, ...] = (),
 ) -> Path:
     """Write ``out_dir/index.html`` (atomically); figures must already be in ``out_dir``.
+
+    ``banners`` are warnings shown at the top of the page, above every section, in
+    an element ``#warnings`` (one ``p.banner`` each; plain text, escaped).
 
     Raises
     ------
@@ -91,6 +101,13 @@ def write_report(
         f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
         f"<h1>{html.escape(title)}</h1>",
         f"<p class='meta'>{html.escape(meta)}</p>" if meta else "",
+        (
+            "<div id='warnings'>"
+            + "".join(f"<p class='banner'>{html.escape(b)}</p>" for b in banners)
+            + "</div>"
+        )
+        if banners
+        else "",
         "<nav>"
         + "".join(f"<a href='#{s.key}'>{html.escape(s.title)}</a>" for s in sections)
         + "</nav>",

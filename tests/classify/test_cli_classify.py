@@ -63,11 +63,16 @@ def test_classify_population_csv_carries_columns(model_path, tmp_path, scene):
     )
     res = pd.read_csv(out)
     before = pd.read_csv(inp)
-    assert list(res.columns) == list(before.columns) + ["mapping_index"]
+    assert list(res.columns) == list(before.columns) + ["mapping_index", "in_domain"]
     pd.testing.assert_frame_equal(res[before.columns], before)
     m = load_model(model_path)
-    np.testing.assert_allclose(res["mapping_index"], m.predict_proba(before), rtol=1e-12)
-    assert res["mapping_index"].between(0, 1).all()
+    inside = res["in_domain"].to_numpy() == 1
+    np.testing.assert_array_equal(inside, m.check_domain(before).in_domain)
+    assert inside.mean() >= 0.98  # a 2000-cell training set: its domain is a little narrower
+    p = m.predict_proba(before)[:, 1]
+    np.testing.assert_allclose(res["mapping_index"][inside], p[inside], rtol=1e-12)
+    assert res["mapping_index"][~inside].isna().all()
+    assert res["mapping_index"][inside].between(0, 1).all()
 
 
 def test_classify_map_nc_and_png(model_path, tmp_path, scene):
@@ -97,7 +102,10 @@ def test_classify_map_nc_and_png(model_path, tmp_path, scene):
     # second route: the same cells as a table
     m = load_model(model_path)
     flat = pd.DataFrame({c: orig[c].values.ravel() for c in m.channels})
-    np.testing.assert_allclose(res["mapping_index"].values.ravel(), m.predict_proba(flat))
+    inside = res["in_domain"].values.ravel() == 1
+    np.testing.assert_allclose(
+        res["mapping_index"].values.ravel()[inside], m.predict_proba(flat)[inside, 1]
+    )
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # a map may also be written as a table, one row per pixel
     csv = tmp_path / "out.csv"
@@ -232,9 +240,10 @@ def test_classify_128_map_under_2_s(model_path, scene):
     m = load_model(model_path)
     classify_map(m, ds.isel(y=slice(0, 2)))  # warm-up (imports)
     t0 = time.perf_counter()
-    out = classify_map(m, ds)
+    out, check = classify_map(m, ds)
     dt = time.perf_counter() - t0
-    assert np.isfinite(out["mapping_index"].values).all()
+    assert np.isfinite(out["mapping_index"].values).mean() >= 0.98
+    assert check.n == 128 * 128
     assert dt < 2.0, dt
 
 

@@ -21,7 +21,10 @@ from brushmap.classify.model import (
 
 def test_calibration_on_held_out_cells(trained, held_out):
     y = truth_from_table(held_out)
-    p = trained.predict_proba(held_out)
+    proba = trained.predict_proba(held_out)
+    assert proba.shape == (len(held_out), 2) and list(trained.classes_) == [0, 1]
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0, rtol=1e-12)
+    p = proba[:, 1]
     assert np.all((p >= 0) & (p <= 1))
     # with 20 000 held-out cells the sampling noise of the ECE is ≈ 0.007
     assert expected_calibration_error(y, p) <= 0.03
@@ -87,7 +90,7 @@ def test_non_finite_cells_get_nan(trained, held_out):
     cells = held_out.iloc[:10].copy()
     cells.loc[cells.index[3], "qs_force_N"] = np.nan
     p = trained.predict_proba(cells)
-    assert np.isnan(p[3]) and np.isfinite(np.delete(p, 3)).all()
+    assert np.isnan(p[3]).all() and np.isfinite(np.delete(p, 3, axis=0)).all()
 
 
 def test_selection_picks_the_better_candidate(scene):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -34,6 +35,11 @@ def test_demo_outputs_are_consistent(demo_dir):
     with xr.open_dataset(demo_dir / "work" / "classified.nc", engine="h5netcdf") as ds:
         mi = ds["mapping_index"].values
         truth = ds["is_cancer"].values
+        inside = ds["in_domain"].values == 1
+    # a NaN index exactly where a pixel is outside the training domain (rare on the scene)
+    np.testing.assert_array_equal(np.isfinite(mi), inside)
+    assert inside.mean() >= 0.97
+    mi, truth = mi[inside], truth[inside]
     assert ((mi >= 0) & (mi <= 1)).all()
     # the index ranks cancerous pixels above normal ones (the classes overlap: AUC ≈ 0.7)
     assert mi[truth == 1].mean() > mi[truth == 0].mean()
@@ -44,63 +50,52 @@ def test_demo_outputs_are_consistent(demo_dir):
     assert (steady.value < 1e-2).all()
 
 
-def test_report_of_the_real_jpk_map(tmp_path):
+def _train(path, scene, channels=None):
+    argv = ["train", "--scene", str(scene), "--seed", "1", "--out", str(path), "--n", "1500"]
+    argv += ["--candidates", "logistic-linear", "--folds", "3", "--quiet"]
+    if channels:
+        argv += ["--channels", channels]
+    assert main(argv) == 0
+
+
+def test_report_of_the_real_jpk_map(tmp_path, capsys):
+    from dataclasses import replace
+
+    from brushmap.scene import load_scene, scene_to_toml
+
     f = AFM_DIR / "fmt-jpk-fd_map2x2_extracted.jpk-force-map"
     if not f.exists():
         pytest.skip(f"measured AFM files not found at {AFM_DIR}")
+    # read at the trigger setpoint (no scene): the report refuses in one line, writes nothing
+    m0 = tmp_path / "setpoint.nc"
+    assert main(["read", str(f), "--out", str(m0), "--quiet"]) == 0
+    model0 = tmp_path / "qs0.skops"
+    _train(model0, "cervical", "qs_force_N")
+    capsys.readouterr()
+    assert main(["report", str(m0), "--model", str(model0), "--out", str(tmp_path / "r0")]) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0
+    assert not (tmp_path / "r0").exists()
+    # a scene that says at which indentation the measured curves are read (issue 13 §4)
+    base = load_scene("cervical")
+    sc = replace(base, measured=replace(base.measured, qs_indentation_m=1.5e-7))
+    toml = tmp_path / "scene.toml"
+    toml.write_text(scene_to_toml(sc))
     m = tmp_path / "jpk.nc"
-    assert main(["read", str(f), "--out", str(m), "--quiet"]) == 0
+    assert main(["read", str(f), "--scene", str(toml), "--out", str(m), "--quiet"]) == 0
     model = tmp_path / "qs.skops"
-    assert (
-        main(
-            [
-                "train",
-                "--scene",
-                "cervical",
-                "--seed",
-                "1",
-                "--out",
-                str(model),
-                "--n",
-                "1500",
-                "--channels",
-                "qs_force_N",
-                "--candidates",
-                "logistic-linear",
-                "--folds",
-                "3",
-                "--quiet",
-            ]
-        )
-        == 0
-    )
+    _train(model, toml, "qs_force_N")
     out = tmp_path / "report"
     assert main(["report", str(m), "--model", str(model), "--out", str(out)]) == 0
+    # nN forces against pN in training: every pixel is flagged, and the page says so on top
+    page = (out / "index.html").read_text()
+    assert page.index("id='warnings'") < page.index("<section")
+    assert "all 4 pixels lie outside the classifier" in page
     r = render(out / "index.html")
     assert r["ok"] == "true"
     assert r["sections"] == ["channels", "mapping-index", "quality"]
     assert "qs_force_N" in r["dom"] and "hf_amplitude_m" not in r["dom"]
+    assert "all 4 pixels lie outside" in r["dom"]
     # a model needing channels the measured map lacks is an error naming them
     full = tmp_path / "full.skops"
-    assert (
-        main(
-            [
-                "train",
-                "--scene",
-                "cervical",
-                "--seed",
-                "1",
-                "--out",
-                str(full),
-                "--n",
-                "1500",
-                "--candidates",
-                "logistic-linear",
-                "--folds",
-                "3",
-                "--quiet",
-            ]
-        )
-        == 0
-    )
+    _train(full, toml)
     assert main(["report", str(m), "--model", str(full), "--out", str(tmp_path / "r2")]) == 2
