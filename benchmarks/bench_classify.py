@@ -29,9 +29,9 @@ COLUMNS = ["study", "method", "setting", "metric", "value", "wall_time_s"]
 
 
 def _floors(channels, noise):
-    from brushmap.data.population import feature_noise_sd
+    from brushmap.classify.train import noise_floors
 
-    return [float(feature_noise_sd(c, np.zeros(1), noise)[0]) for c in channels]
+    return noise_floors(channels, noise)
 
 
 def _scaled_noise(scene, k: float):
@@ -156,7 +156,7 @@ def run(out_dir: str | Path | None = None, quick: bool = False) -> pd.DataFrame:
     side = 128
     cells = make_population(scene, side * side, 99)
     ds = xr.Dataset({c: (("y", "x"), cells[c].to_numpy().reshape(side, side)) for c in ch})
-    classify_map(model, ds.isel(y=slice(0, 2)))
+    classify_map(model, ds.isel(y=slice(0, 2)))  # warm-up
     times = []
     for _ in range(3):
         t0 = time.perf_counter()

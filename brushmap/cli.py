@@ -19,27 +19,19 @@ import numpy as np
 import pandas as pd
 
 from . import __version__
+from .cli_common import (  # noqa: F401  (re-exported for the command modules)
+    CLIError,
+    add_common,
+    add_scheduler,
+    check_output,
+    progress,
+    scheduler_runner,
+)
 
 __all__ = ["main"]
 
 #: Modules that add subcommands: each has ``register(subparsers)``.
 COMMAND_MODULES = ("cli_data", "cli_classify", "cli_infer", "cli_bench", "cli_demo")
-
-
-class CLIError(ValueError):
-    """A usage error found after parsing (message is shown, exit code 2)."""
-
-
-def _progress_enabled(args: argparse.Namespace) -> bool:
-    return not getattr(args, "quiet", False) and sys.stderr.isatty()
-
-
-def progress(iterable, *, total: int | None = None, desc: str = "", args=None, enabled=None):
-    """tqdm progress bar on stderr, off with ``--quiet`` or when stderr is not a terminal."""
-    from tqdm.auto import tqdm
-
-    on = enabled if enabled is not None else (args is None or _progress_enabled(args))
-    return tqdm(iterable, total=total, desc=desc, disable=not on, leave=False, file=sys.stderr)
 
 
 # --------------------------------------------------------------------------- forward commands
@@ -54,33 +46,6 @@ def _load_params(path: str, scene):
 
 def _chunks(n: int, size: int) -> list[np.ndarray]:
     return [np.arange(i, min(n, i + size)) for i in range(0, n, size)]
-
-
-def scheduler_runner(args: argparse.Namespace, desc: str):
-    """``runner(fn, tasks)`` running chunk tasks on ``--scheduler`` (see brushmap.batch);
-    the results are in task order and identical to a sync run."""
-    from .batch import map_chunks
-
-    def run(fn, tasks):
-        return map_chunks(
-            fn,
-            tasks,
-            scheduler=args.scheduler,
-            desc=desc,
-            progress=lambda it, **kw: progress(it, args=args, **kw),
-        )
-
-    return run
-
-
-def add_scheduler(p) -> None:
-    """``--scheduler`` of every batch command (see brushmap.batch)."""
-    p.add_argument(
-        "--scheduler",
-        default="local",
-        help="local (embedded Dask LocalCluster, default), sync (in-process) or the "
-        "address of a Dask scheduler, tcp://host:port",
-    )
 
 
 def add_batch(p: argparse.ArgumentParser, chunk: int | None = None) -> None:
@@ -103,17 +68,6 @@ def add_batch(p: argparse.ArgumentParser, chunk: int | None = None) -> None:
         "(default: .OUT.run beside the output)",
     )
     g.add_argument("--keep-run", action="store_true", help="keep the run folder afterwards")
-
-
-def check_output(path: str | Path, suffixes: tuple[str, ...]) -> None:
-    """Fail before any work when an output path cannot be written."""
-    p = Path(path)
-    if p.suffix.lower() not in suffixes:
-        raise CLIError(f"{p}: output must end in {' or '.join(suffixes)}")
-    if not p.parent.is_dir():
-        raise CLIError(f"{p}: output folder {p.parent} does not exist")
-    if p.is_dir():
-        raise CLIError(f"{p}: is a folder, not a file")
 
 
 def cmd_features(args: argparse.Namespace) -> int:
@@ -283,10 +237,6 @@ def cmd_modulus(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- parser
-def add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="brushmap",

@@ -1,128 +1,62 @@
 """Commands ``train``, ``classify``, ``importance`` and ``ceiling`` (the mapping index).
 
-Registered by :mod:`brushmap.cli`; scikit-learn is imported inside the commands.
+Registered by :mod:`brushmap.cli`. Each command parses its options, calls one library
+function (:func:`brushmap.classify.train.train_model`,
+:func:`brushmap.classify.mapping.classify_file`,
+:func:`brushmap.classify.importance.importance_study`,
+:func:`brushmap.studies.ceiling.ceiling_study`) and prints; scikit-learn is imported
+inside the commands.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
-import numpy as np
+from .cli_common import add_common, add_scheduler, progress, scheduler_runner
 
 __all__ = ["register"]
 
 
-def _cli():
-    from . import cli
-
-    return cli
-
-
-def _floors(channels, noise) -> list[float]:
-    from .data.population import feature_noise_sd
-
-    return [float(feature_noise_sd(c, np.zeros(1), noise)[0]) for c in channels]
-
-
-def _channels_arg(value: str | None, available, src: str) -> tuple[str, ...]:
-    cli = _cli()
+def _channel_list(value: str | None) -> tuple[str, ...] | None:
     if not value:
-        return tuple(available)
-    chans = tuple(c.strip() for c in value.replace(",", " ").split() if c.strip())
-    bad = [c for c in chans if c not in available]
-    if bad:
-        raise cli.CLIError(
-            f"--channels: {', '.join(bad)} not in {src} (available: {', '.join(available)})"
-        )
-    if len(set(chans)) != len(chans):
-        raise cli.CLIError(f"--channels {value!r}: a channel is listed twice")
-    return chans
-
-
-def _metrics_path(model_path: Path) -> Path:
-    return model_path.with_name(model_path.stem + ".metrics.json")
+        return None
+    return tuple(c.strip() for c in value.replace(",", " ").split() if c.strip())
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from .classify.model import TrainSettings, train_classifier, truth_from_table
-    from .data.io import read_table, write_text
-    from .data.population import make_population
-    from .scene import load_scene, scene_to_toml
+    from .classify.model import TrainSettings
+    from .classify.train import train_model
+    from .scene import load_scene
 
-    cli = _cli()
     scene = load_scene(args.scene)
-    out = Path(args.out)
-    if out.suffix.lower() != ".skops":
-        raise cli.CLIError(f"--out {out}: a model file ends in .skops")
-    if not out.parent.exists():
-        raise cli.CLIError(f"--out {out}: folder {out.parent} does not exist")
-    if args.population:
-        table = read_table(args.population)
-        src = args.population
-        available = (
-            [c for c in scene.features if c in table.columns]
-            if not args.channels
-            else [c for c in table.columns]
-        )
-        if not args.channels and not available:
-            raise cli.CLIError(
-                f"{src}: has none of the scene's channels ({', '.join(scene.features)})"
-            )
-        channels = _channels_arg(args.channels, available, src)
-    else:
-        if args.n < 100:
-            raise cli.CLIError(f"--n = {args.n}: train on at least 100 cells")
-        if not scene.populations:
-            raise cli.CLIError(
-                f"--scene {args.scene}: has no [population.*] tables to draw cells from; "
-                "give --population POP.csv or a scene with populations (e.g. cervical)"
-            )
-        channels = _channels_arg(args.channels, scene.features, f"scene {scene.name}")
-        table = make_population(scene, args.n, args.seed)
-        src = f"population of scene {scene.name} (n={args.n}, seed={args.seed})"
-    y = truth_from_table(table, src)
-    from .classify.model import ModelError
-
-    missing = [c for c in channels if c not in table.columns]
-    if missing:
-        raise ModelError(f"{src}: lacks channel column(s) {', '.join(missing)}")
     settings = TrainSettings(
         candidates=tuple(args.candidates) if args.candidates else TrainSettings().candidates,
         cv_folds=args.folds,
         calibration=args.calibration,
         seed=args.seed,
     )
-    meta = {
-        "scene": scene.name,
-        "scene_toml": scene_to_toml(scene),
-        "seed": args.seed,
-        "training_data": src,
-    }
 
     def bar(jobs):
-        return cli.progress(jobs, total=len(jobs), desc="cross-validation", args=args)
+        return progress(jobs, total=len(jobs), desc="cross-validation", args=args)
 
-    model = train_classifier(
-        table, y, channels, _floors(channels, scene.noise), settings, meta=meta, progress=bar
+    res = train_model(
+        scene,
+        args.out,
+        n=args.n,
+        seed=args.seed,
+        population=args.population,
+        channels=_channel_list(args.channels),
+        settings=settings,
+        metrics_path=args.metrics,
+        progress=bar,
     )
-    model.save(out)
-    report = {
-        "model": str(out),
-        "method": model.method,
-        "channels": list(model.channels),
-        "n_train": model.meta["n_train"],
-        "metrics": model.meta["metrics"],
-        "candidates": model.meta["cv"],
-        "train_time_s": model.meta["train_time_s"],
-    }
-    mpath = Path(args.metrics) if args.metrics else _metrics_path(out)
-    write_text(json.dumps(report, indent=2, sort_keys=True) + "\n", mpath)
+    model = res.model
     m = model.meta["metrics"]
-    print(f"model {out}: {model.method} on {', '.join(model.channels)} (n = {len(table)})")
+    print(
+        f"model {res.model_path}: {model.method} on {', '.join(model.channels)} (n = {res.n_train})"
+    )
     print(f"{'candidate':<24} {'ROC AUC':>8} {'Brier':>8} {'ECE':>8} {'log loss':>9}")
     for c, cm in model.meta["cv"].items():
         mark = " *" if c == model.method else ""
@@ -132,21 +66,19 @@ def cmd_train(args: argparse.Namespace) -> int:
         )
     print(
         f"cross-validated ({settings.cv_folds}-fold) ROC AUC {m['auc']:.4f}, "
-        f"Brier {m['brier']:.4f}, ECE {m['ece']:.4f} (15 bins); metrics in {mpath}"
+        f"Brier {m['brier']:.4f}, ECE {m['ece']:.4f} (15 bins); metrics in {res.metrics_path}"
     )
     return 0
 
 
 def cmd_classify(args: argparse.Namespace) -> int:
+    from .batch import write_run_log
     from .classify.mapping import classify_file
     from .classify.model import load_model
 
     model = load_model(args.model)
     t0 = time.perf_counter()
-    runner = _cli().scheduler_runner(args, "classify")
-    res = classify_file(model, args.input, args.out, args.png, runner)
-    from .batch import write_run_log
-
+    res = classify_file(model, args.input, args.out, args.png, scheduler_runner(args, "classify"))
     write_run_log(
         args.out,
         command=sys.argv,
@@ -170,22 +102,9 @@ def cmd_classify(args: argparse.Namespace) -> int:
 
 
 def cmd_importance(args: argparse.Namespace) -> int:
-    from .classify.importance import (
-        ImportanceSettings,
-        ablation_and_permutation,
-        importance_population,
-        plot_importance,
-        summarise_findings,
-    )
-    from .data.io import write_table, write_text
+    from .classify.importance import ImportanceSettings, importance_study
     from .scene import load_scene
 
-    cli = _cli()
-    scene = load_scene(args.scene)
-    if not scene.populations:
-        raise cli.CLIError(f"--scene {args.scene}: has no [population.*] tables")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     settings = ImportanceSettings(
         n_cells=args.n,
         folds=args.folds,
@@ -194,27 +113,13 @@ def cmd_importance(args: argparse.Namespace) -> int:
         method=args.method,
         seed=args.seed,
     )
-    sweep = None if args.sweep.lower() == "none" else args.sweep
-    table, channels, floors = importance_population(scene, settings.n_cells, args.seed, sweep)
-    t0 = time.perf_counter()
 
     def bar(jobs):
-        return cli.progress(jobs, total=len(jobs), desc="ablation fits", args=args)
+        return progress(jobs, total=len(jobs), desc="ablation fits", args=args)
 
-    abl, perm = ablation_and_permutation(table, channels, floors, settings, progress=bar)
-    write_table(abl, out / "ablation.csv")
-    write_table(perm, out / "permutation.csv")
-    plot_importance(abl, perm, out / "importance.png")
-    text = (
-        f"# Channel importance — scene {scene.name}\n\n"
-        f"{settings.n_cells} cells, {settings.repeats}×{settings.folds}-fold CV, "
-        f"classifier {settings.method}, seed {args.seed}"
-        + (f", sweep channels from scene {sweep}" if sweep else "")
-        + f"; {time.perf_counter() - t0:.0f} s.\n\n"
-        + summarise_findings(abl, perm)
-    )
-    write_text(text, out / "findings.md")
-    print(text)
+    sweep = None if args.sweep.lower() == "none" else args.sweep
+    res = importance_study(load_scene(args.scene), args.out, settings, sweep=sweep, progress=bar)
+    print(res.findings)
     return 0
 
 
@@ -224,23 +129,12 @@ def cmd_ceiling(args: argparse.Namespace) -> int:
     from .scene import load_scene
     from .studies.ceiling import CeilingSettings, ceiling_study
 
-    cli = _cli()
     model = load_model(args.model)
     scene = load_scene(args.scene) if args.scene else None
-    if scene is None:
-        import tomllib
-
-        from .scene import scene_from_dict
-
-        scene = scene_from_dict(tomllib.loads(model.meta["scene_toml"]), f"{args.model} (scene)")
-    if args.test_seed == model.meta.get("seed"):
-        raise cli.CLIError(
-            f"--test-seed {args.test_seed} is the training seed; held-out cells need another"
-        )
     settings = CeilingSettings(n_draws=args.draws, seed=args.seed, qmc=not args.no_qmc)
 
     def bar(it):
-        return cli.progress(it, total=args.repeats, desc="ceiling repeats", args=args)
+        return progress(it, total=args.repeats, desc="ceiling repeats", args=args)
 
     summary, cells = ceiling_study(
         scene,
@@ -264,7 +158,6 @@ def cmd_ceiling(args: argparse.Namespace) -> int:
 
 def register(sub) -> None:
     """Add the classify commands to the ``brushmap`` parser."""
-    cli = _cli()
     from .classify.model import CANDIDATES
 
     p = sub.add_parser(
@@ -292,7 +185,7 @@ def register(sub) -> None:
     p.add_argument("--folds", type=int, default=5, help="cross-validation folds (default 5)")
     p.add_argument("--calibration", choices=("sigmoid", "isotonic"), default="sigmoid")
     p.add_argument("--metrics", help="metrics JSON (default: MODEL with .metrics.json)")
-    cli.add_common(p)
+    add_common(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser(
@@ -306,8 +199,8 @@ def register(sub) -> None:
     p.add_argument("--model", required=True, help="model file from `brushmap train`")
     p.add_argument("--out", required=True, help="output (.csv/.parquet, or .nc for a map)")
     p.add_argument("--png", help="PNG of the mapping index of a map")
-    cli.add_common(p)
-    _cli().add_scheduler(p)
+    add_common(p)
+    add_scheduler(p)
     p.set_defaults(func=cmd_classify)
 
     p = sub.add_parser(
@@ -330,7 +223,7 @@ def register(sub) -> None:
         help="scene whose sweep protocol adds the sweep channels (default sweep; none to skip)",
     )
     p.add_argument("--seed", type=int, default=0)
-    cli.add_common(p)
+    add_common(p)
     p.set_defaults(func=cmd_importance)
 
     p = sub.add_parser(
@@ -349,5 +242,5 @@ def register(sub) -> None:
     p.add_argument("--no-qmc", action="store_true", help="pseudo-random instead of Sobol draws")
     p.add_argument("--out", help="summary table (.csv)")
     p.add_argument("--cells", help="per-cell table (.csv): truth, mapping index, p_bayes, ESS")
-    cli.add_common(p)
+    add_common(p)
     p.set_defaults(func=cmd_ceiling)

@@ -37,21 +37,24 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..data.io import atomic_path
+from ..data.io import atomic_path, write_table, write_text
 from ..data.params import cell_params_from_table
-from ..data.population import add_feature_noise, feature_noise_sd, make_population
+from ..data.population import add_feature_noise, make_population
 from ..forward.features import scene_features
 from ..scene import Scene, load_scene
 from .model import _base_estimator, truth_from_table
+from .train import noise_floors
 from .transforms import ChannelTransform
 
 __all__ = [
     "GROUP_ORDER",
+    "ImportanceResult",
     "ImportanceSettings",
     "ablation_and_permutation",
     "channel_groups",
     "corrected_interval",
     "importance_population",
+    "importance_study",
     "plot_importance",
     "summarise_findings",
     "sweep_variant",
@@ -147,7 +150,7 @@ def importance_population(
         for k, v in f.items():
             df[k] = v
         chans += list(f)
-    floors = tuple(float(feature_noise_sd(c, np.zeros(1), scene.noise)[0]) for c in chans)
+    floors = tuple(noise_floors(chans, scene.noise))
     return df, tuple(chans), floors
 
 
@@ -394,3 +397,55 @@ def summarise_findings(ablation: pd.DataFrame, permutation: pd.DataFrame) -> str
         "information no other group carries.",
     ]
     return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class ImportanceResult:
+    """What :func:`importance_study` wrote: the two tables, the findings text, the files."""
+
+    ablation: pd.DataFrame
+    permutation: pd.DataFrame
+    findings: str
+    files: tuple[Path, ...]
+    seconds: float
+
+
+def importance_study(
+    scene: Scene,
+    out_dir: str | Path,
+    settings: ImportanceSettings | None = None,
+    *,
+    sweep: str | Scene | None = "sweep",
+    progress: Callable[[Iterable], Iterable] | None = None,
+) -> ImportanceResult:
+    """``brushmap importance``: both studies on ``scene``, written to ``out_dir``.
+
+    Writes ``ablation.csv``, ``permutation.csv``, ``importance.png`` and ``findings.md``.
+    ``sweep`` adds the sweep channels of that scene's protocol (None: the scene's own).
+    """
+    import time
+
+    settings = settings or ImportanceSettings()
+    if not scene.populations:
+        raise ValueError(f"--scene {scene.name}: has no [population.*] tables")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table, channels, floors = importance_population(scene, settings.n_cells, settings.seed, sweep)
+    t0 = time.perf_counter()
+    abl, perm = ablation_and_permutation(table, channels, floors, settings, progress=progress)
+    files = (out / "ablation.csv", out / "permutation.csv", out / "importance.png")
+    write_table(abl, files[0])
+    write_table(perm, files[1])
+    plot_importance(abl, perm, files[2])
+    sweep_name = sweep.name if isinstance(sweep, Scene) else sweep
+    seconds = time.perf_counter() - t0
+    text = (
+        f"# Channel importance — scene {scene.name}\n\n"
+        f"{settings.n_cells} cells, {settings.repeats}×{settings.folds}-fold CV, "
+        f"classifier {settings.method}, seed {settings.seed}"
+        + (f", sweep channels from scene {sweep_name}" if sweep_name else "")
+        + f"; {seconds:.0f} s.\n\n"
+        + summarise_findings(abl, perm)
+    )
+    write_text(text, out / "findings.md")
+    return ImportanceResult(abl, perm, text, (*files, out / "findings.md"), seconds)

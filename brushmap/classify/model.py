@@ -17,11 +17,14 @@ one of the candidate classifiers below, chosen by cross-validated log loss:
 * ``hist-gradient-boosting``: histogram gradient-boosted trees with early stopping
   (no assumption on the shape of the likelihood ratio).
 
-Selection is by the mean out-of-fold log loss (a proper scoring rule, so it
-rewards both ranking and calibration); the reported ROC AUC, Brier score and
-expected calibration error (:func:`~brushmap.classify.metrics.expected_calibration_error`)
-are those of the chosen candidate's out-of-fold probabilities. The chosen
-candidate is then refitted on all training cells.
+Selection is by the out-of-fold log loss (a proper scoring rule, so it rewards
+both ranking and calibration): every candidate's out-of-fold probabilities come
+from :func:`sklearn.model_selection.cross_val_predict` on one stratified K-fold
+split, pooled over the folds; the reported ROC AUC, Brier score and expected
+calibration error (:func:`~brushmap.classify.metrics.expected_calibration_error`)
+are those of the chosen candidate's pooled out-of-fold probabilities (pooled rather
+than averaged per fold: the ECE of a fold of 2000 cells is biased upward by its
+sampling noise). The chosen candidate is then refitted on all training cells.
 
 The training domain (:mod:`brushmap.classify.domain`: per-channel bounds in the
 pipeline's transformed space) is stored with the model; classifying flags cells
@@ -34,6 +37,7 @@ channels, seed, versions and cross-validated scores it was trained with.
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -343,43 +347,57 @@ class ClassifierModel:
         """Write the model to ``path`` with skops (atomically)."""
         import skops.io as sio
 
-        obj = {
-            "format": MODEL_FORMAT,
-            "format_version": MODEL_FORMAT_VERSION,
-            "channels": list(self.channels),
-            "method": self.method,
-            "meta_json": json.dumps(self.meta, sort_keys=True),
-            "pipeline": self.pipeline,
-        }
+        obj = _archive(self.pipeline, self.channels, self.method, self.meta)
         with atomic_path(path) as tmp:
             sio.dump(obj, tmp)
 
 
-def _allowed_types() -> set[str]:
-    """Type names a model file may contain beyond skops' defaults: those we build."""
+def _archive(pipeline, channels, method: str, meta: dict) -> dict:
+    """The object a model file holds (also what :func:`_allowed_types` builds from)."""
     return {
-        "brushmap.classify.transforms.ChannelTransform",
-        "sklearn.calibration.CalibratedClassifierCV",
-        "sklearn.calibration._CalibratedClassifier",
-        "sklearn.calibration._SigmoidCalibration",
-        "sklearn.isotonic.IsotonicRegression",
-        "sklearn.model_selection._split.StratifiedKFold",
-        "sklearn.pipeline.Pipeline",
-        "sklearn.preprocessing._data.StandardScaler",
-        "sklearn.preprocessing._polynomial.PolynomialFeatures",
-        "sklearn.linear_model._logistic.LogisticRegression",
-        "sklearn.ensemble._hist_gradient_boosting.gradient_boosting.HistGradientBoostingClassifier",
-        "sklearn.ensemble._hist_gradient_boosting.binning._BinMapper",
-        "sklearn.ensemble._hist_gradient_boosting.predictor.TreePredictor",
-        "sklearn._loss.loss.HalfBinomialLoss",
-        "sklearn._loss.link.LogitLink",
-        "sklearn._loss.link.Interval",
-        "sklearn._loss._loss.CyHalfBinomialLoss",
-        "sklearn.utils._bunch.Bunch",
-        "collections.OrderedDict",
-        "numpy.dtype",
-        "builtins.slice",
+        "format": MODEL_FORMAT,
+        "format_version": MODEL_FORMAT_VERSION,
+        "channels": list(channels),
+        "method": method,
+        "meta_json": json.dumps(meta, sort_keys=True),
+        "pipeline": pipeline,
     }
+
+
+@functools.cache
+def _allowed_types() -> frozenset[str]:
+    """Type names a model file may contain beyond skops' defaults, built from the objects.
+
+    Every candidate of :data:`CANDIDATES` with either calibration is fitted on a small
+    synthetic set (one channel of each kind) and written with skops as
+    :meth:`ClassifierModel.save` writes it; the types skops does not trust by default in
+    those archives are the allowed ones. So the list follows scikit-learn's internals
+    (private module paths, fitted sub-objects) instead of naming them (≈ 0.2 s, once
+    per process).
+    """
+    import skops.io as sio
+
+    rng = np.random.default_rng(0)
+    n = 90
+    y = np.repeat([0, 1], n // 2)
+    X = pd.DataFrame(
+        {
+            "qs_force_N": np.exp(rng.normal(-27.0 + 0.3 * y, 0.3)),
+            "hf_phase_rad": rng.normal(2.0 + 0.1 * y, 0.1),
+            "peak_interval_Hz": rng.normal(100.0, 0.1, n),
+        }
+    )
+    chans = tuple(X.columns)
+    found: set[str] = set()
+    for name in CANDIDATES:
+        for cal in ("sigmoid", "isotonic"):
+            est = make_candidate(name, chans, (1e-14, 1e-3, 0.125), calibration=cal)
+            if name == "hist-gradient-boosting":  # the same types after 2 boosting rounds
+                est.set_params(classifier__estimator__max_iter=2)
+            est.fit(X, y)
+            data = sio.dumps(_archive(est, chans, name, {}))
+            found |= set(sio.get_untrusted_types(data=data))
+    return frozenset(found)
 
 
 def load_model(path: str | Path) -> ClassifierModel:
@@ -460,7 +478,7 @@ def train_classifier(
     meta
         Extra metadata to store (scene, seed, …).
     progress
-        Wrapper for the loop over (candidate, fold) fits, e.g. a progress bar.
+        Wrapper for the loop over candidates, e.g. a progress bar.
 
     Returns
     -------
@@ -468,8 +486,7 @@ def train_classifier(
         With ``meta["cv"]`` (out-of-fold scores of every candidate) and
         ``meta["metrics"]`` (those of the chosen one).
     """
-    from sklearn.base import clone
-    from sklearn.model_selection import StratifiedKFold
+    from sklearn.model_selection import StratifiedKFold, cross_val_predict
 
     settings = settings or TrainSettings()
     channels = tuple(channels)
@@ -488,15 +505,10 @@ def train_classifier(
     if not np.all(np.isfinite(X.to_numpy(dtype=np.float64))):
         raise ValueError("training channels contain non-finite values")
     t0 = time.perf_counter()
-    folds = list(
-        StratifiedKFold(settings.cv_folds, shuffle=True, random_state=settings.seed).split(X, y)
-    )
-    jobs = [(c, k) for c in settings.candidates for k in range(len(folds))]
-    oof = {c: np.empty(y.size) for c in settings.candidates}
-    fit_time = dict.fromkeys(settings.candidates, 0.0)
-    it = progress(jobs) if progress is not None else jobs
-    for cand, k in it:
-        tr, te = folds[k]
+    folds = StratifiedKFold(settings.cv_folds, shuffle=True, random_state=settings.seed)
+    cv = {}
+    it = progress(settings.candidates) if progress is not None else settings.candidates
+    for cand in it:
         est = make_candidate(
             cand,
             channels,
@@ -506,13 +518,10 @@ def train_classifier(
             seed=settings.seed,
         )
         t1 = time.perf_counter()
-        est = clone(est).fit(X.iloc[tr], y[tr])
-        fit_time[cand] += time.perf_counter() - t1
-        oof[cand][te] = est.predict_proba(X.iloc[te])[:, 1]
-    cv = {}
-    for cand in settings.candidates:
-        m = classification_metrics(y, oof[cand])
-        m["fit_time_s"] = fit_time[cand] / len(folds)
+        # pooled out-of-fold probabilities (every cell predicted by the fit that did not see it)
+        oof = cross_val_predict(est, X, y, cv=folds, method="predict_proba")[:, 1]
+        m = classification_metrics(y, oof)
+        m["fit_time_s"] = (time.perf_counter() - t1) / settings.cv_folds
         cv[cand] = m
     best = min(settings.candidates, key=lambda c: cv[c]["log_loss"])
     final = make_candidate(

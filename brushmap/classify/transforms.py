@@ -16,6 +16,11 @@ Which transform each channel gets follows from its unit suffix (MODEL.md §1):
 
 :class:`ChannelTransform` is a scikit-learn transformer that takes a DataFrame
 (or an array whose columns are in ``channels`` order) and returns a float array.
+It follows scikit-learn's estimator conventions (``validate_data``,
+``n_features_in_``/``feature_names_in_``, ``get_feature_names_out``; tested with
+``sklearn.utils.estimator_checks``): with ``channels=None`` it takes the input's
+columns as they come (names from a DataFrame, else ``x0, x1, …``, which have no
+unit suffix and so pass unchanged).
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 from sklearn.base import BaseEstimator, TransformerMixin
-from sklearn.utils.validation import check_is_fitted
+from sklearn.utils.validation import check_is_fitted, validate_data
 
 __all__ = ["ChannelTransform", "channel_kind"]
 
@@ -46,9 +51,10 @@ class ChannelTransform(TransformerMixin, BaseEstimator):
 
     Parameters
     ----------
-    channels : tuple of str
-        Feature names, in order. A DataFrame input must have these columns;
-        an array input must have them as its columns in this order.
+    channels : tuple of str or None
+        Feature names, in order. A DataFrame input must have these columns (others
+        are ignored); an array input must have them as its columns in this order.
+        ``None``: every input column, named by the DataFrame (or ``x0, x1, …``).
     floors : tuple of float or None
         Absolute noise floor of each channel (the scale of ``asinh``), same
         order. ``None`` or a zero floor uses 1e-3 × the median |x| of the
@@ -56,61 +62,71 @@ class ChannelTransform(TransformerMixin, BaseEstimator):
 
     Attributes
     ----------
+    names_ : list of str
+        Channel names used (``channels``, or the input's).
     kinds_ : list of str
         Transform per channel (:func:`channel_kind`).
     scales_ : ndarray
         Scale s of each magnitude channel (1 for the others).
     centres_ : ndarray
         Circular mean of each phase channel (0 for the others).
+    n_features_in_ : int
+    feature_names_in_ : ndarray of str
+        Present when fitted on a DataFrame.
     """
 
-    def __init__(self, channels: tuple[str, ...] = (), floors: tuple[float, ...] | None = None):
+    def __init__(self, channels: tuple[str, ...] | None = None, floors: tuple | None = None):
         self.channels = channels
         self.floors = floors
 
-    def _matrix(self, X) -> np.ndarray:
-        chans = list(self.channels)
-        if isinstance(X, pd.DataFrame):
+    def _select(self, X):
+        if self.channels and isinstance(X, pd.DataFrame):
+            chans = list(self.channels)
             missing = [c for c in chans if c not in X.columns]
             if missing:
                 raise ValueError(f"input lacks channel column(s) {', '.join(missing)}")
-            return X[chans].to_numpy(dtype=np.float64)
-        A = np.asarray(X, dtype=np.float64)
-        if A.ndim != 2 or A.shape[1] != len(chans):
-            raise ValueError(
-                f"expected a 2-D array with {len(chans)} columns ({', '.join(chans)}), "
-                f"got shape {A.shape}"
-            )
-        return A
+            return X[chans]
+        return X
 
     def fit(self, X, y=None) -> ChannelTransform:
         """Learn the magnitude scales (when no floor is given) and the phase centres."""
-        if not self.channels:
-            raise ValueError("ChannelTransform needs at least one channel")
-        A = self._matrix(X)
-        floors = self.floors if self.floors is not None else (None,) * len(self.channels)
-        if len(floors) != len(self.channels):
-            raise ValueError(f"{len(floors)} floors for {len(self.channels)} channels")
-        self.kinds_ = [channel_kind(c) for c in self.channels]
-        self.scales_ = np.ones(len(self.channels))
-        self.centres_ = np.zeros(len(self.channels))
+        if self.channels is not None and len(self.channels) == 0:
+            raise ValueError("ChannelTransform needs at least one channel (or channels=None)")
+        A = validate_data(self, self._select(X), reset=True, dtype=np.float64)
+        if self.channels:
+            if A.shape[1] != len(self.channels):
+                raise ValueError(
+                    f"expected {len(self.channels)} columns ({', '.join(self.channels)}), "
+                    f"got {A.shape[1]}"
+                )
+            self.names_ = list(self.channels)
+        elif hasattr(self, "feature_names_in_"):
+            self.names_ = [str(c) for c in self.feature_names_in_]
+        else:
+            self.names_ = [f"x{j}" for j in range(A.shape[1])]
+        d = len(self.names_)
+        floors = self.floors if self.floors is not None else (None,) * d
+        if len(floors) != d:
+            raise ValueError(f"{len(floors)} floors for {d} channels")
+        self.kinds_ = [channel_kind(c) for c in self.names_]
+        self.scales_ = np.ones(d)
+        self.centres_ = np.zeros(d)
         for j, (kind, fl) in enumerate(zip(self.kinds_, floors, strict=True)):
-            col = A[:, j][np.isfinite(A[:, j])]
+            col = A[:, j]
             if kind == "magnitude":
                 if fl is not None and fl > 0:
                     self.scales_[j] = 2.0 * float(fl)
                 else:
-                    med = float(np.median(np.abs(col))) if col.size else 1.0
+                    med = float(np.median(np.abs(col)))
                     self.scales_[j] = 1e-3 * med if med > 0 else 1.0
-            elif kind == "phase" and col.size:
+            elif kind == "phase":
                 self.centres_[j] = float(np.angle(np.mean(np.exp(1j * col))))
-        self.n_features_in_ = len(self.channels)
         return self
 
     def transform(self, X) -> np.ndarray:
         """Transformed channels as a float array (n_cells, n_channels)."""
         check_is_fitted(self, "scales_")
-        A = self._matrix(X).copy()
+        A = validate_data(self, self._select(X), reset=False, dtype=np.float64, copy=True)
         for j, kind in enumerate(self.kinds_):
             if kind == "magnitude":
                 A[:, j] = np.arcsinh(A[:, j] / self.scales_[j])
@@ -130,5 +146,9 @@ class ChannelTransform(TransformerMixin, BaseEstimator):
         return A
 
     def get_feature_names_out(self, input_features=None) -> np.ndarray:
+        check_is_fitted(self, "scales_")
         prefix = {"magnitude": "asinh", "phase": "dphase", "linear": "id"}
-        return np.array([f"{prefix[channel_kind(c)]}({c})" for c in self.channels], dtype=object)
+        return np.array(
+            [f"{prefix[k]}({c})" for c, k in zip(self.names_, self.kinds_, strict=True)],
+            dtype=object,
+        )

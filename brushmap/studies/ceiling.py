@@ -354,7 +354,7 @@ def bayes_posterior(
 
 
 def ceiling_study(
-    scene: Scene,
+    scene: Scene | None,
     model: ClassifierModel,
     *,
     n_test: int = 4000,
@@ -369,7 +369,8 @@ def ceiling_study(
     Parameters
     ----------
     scene
-        The scene the model was trained on (its generative model defines the ceiling).
+        The scene the model was trained on (its generative model defines the ceiling);
+        None: the scene stored in the model file.
     model
         Fitted classifier.
     n_test, test_seed
@@ -394,7 +395,15 @@ def ceiling_study(
         ESS of the first repeat.
     """
     settings = settings or CeilingSettings()
+    if scene is None:
+        scene = model.scene
+        if scene is None:
+            raise ValueError("the model carries no scene; give the scene of its training cells")
     if test is None:
+        if test_seed == model.meta.get("seed"):
+            raise ValueError(
+                f"--test-seed {test_seed} is the training seed; held-out cells need another"
+            )
         test = make_population(scene, n_test, test_seed)
     y = truth_from_table(test, "held-out cells")
     p_clf = model.predict_proba(test, "held-out cells")[:, 1]

@@ -1,8 +1,9 @@
 """The main job end to end (``brushmap demo``) and the report of a map (``brushmap report``).
 
-The demo runs the same commands a user would — ``simulate-map``, ``train``,
+The demo runs the same steps a user would — ``simulate-map``, ``train``,
 ``classify``, ``infer``, ``importance``, ``bench accuracy`` — in-process, into
-one folder, and assembles their outputs into ``index.html``:
+one folder (``train``, ``classify`` and ``importance`` through the library functions
+those commands call), and assembles their outputs into ``index.html``:
 
 1. a 32×32 map of the ``cervical`` scene with a coherent cancerous region;
 2. a classifier trained on a synthetic population of the same scene;
@@ -31,6 +32,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ..data.io import read_netcdf, read_table  # noqa: E402
+from ..scene import load_scene  # noqa: E402
 from .report import Figure, Section, write_report  # noqa: E402
 
 __all__ = ["DemoSettings", "run_demo", "map_report"]
@@ -48,9 +50,12 @@ class DemoSettings:
         self.seed = seed
         self.shape = "16x16" if quick else "32x32"
         self.n_train = 2000 if quick else 10000
-        self.train_extra = ["--candidates", "logistic-quadratic", "--folds", "3"] if quick else []
+        self.train_settings = (
+            {"candidates": ("logistic-quadratic",), "cv_folds": 3} if quick else {}
+        )
         self.importance_n = 1500 if quick else 4000
-        self.importance_extra = ["--folds", "3", "--sweep", "none"] if quick else []
+        self.importance_settings = {"folds": 3} if quick else {}
+        self.importance_sweep = None if quick else "sweep"
         self.infer_sample = 2 if quick else 8
         self.draws = 150 if quick else 500
         self.tune = 150 if quick else 500
@@ -156,58 +161,42 @@ def run_demo(
                 ],
             )
         elif step == "train":
-            _call(
-                cli_main,
-                [
-                    "train",
-                    "--scene",
-                    "cervical",
-                    "--seed",
-                    str(seed + 1),
-                    "--out",
-                    str(work / "model.skops"),
-                    "--n",
-                    str(s.n_train),
-                    *s.train_extra,
-                    *q,
-                ],
+            from ..classify.model import TrainSettings
+            from ..classify.train import train_model
+
+            train_model(
+                load_scene("cervical"),
+                work / "model.skops",
+                n=s.n_train,
+                seed=seed + 1,
+                settings=TrainSettings(seed=seed + 1, **s.train_settings),
             )
         elif step == "classify":
-            _call(
-                cli_main,
-                [
-                    "classify",
-                    str(work / "map.nc"),
-                    "--model",
-                    str(work / "model.skops"),
-                    "--out",
-                    str(work / "classified.nc"),
-                    "--png",
-                    str(out / "mapping_index.png"),
-                ],
+            from ..classify.mapping import classify_file
+            from ..classify.model import load_model
+
+            classify_file(
+                load_model(work / "model.skops"),
+                work / "map.nc",
+                work / "classified.nc",
+                out / "mapping_index.png",
             )
         elif step == "infer":
             _infer_step(cli_main, work, out, s, q)
         elif step == "importance":
-            _call(
-                cli_main,
-                [
-                    "importance",
-                    "--scene",
-                    "cervical",
-                    "--out",
-                    str(work / "importance"),
-                    "--n",
-                    str(s.importance_n),
-                    *s.importance_extra,
-                    "--repeats",
-                    "1",
-                    "--permutation-repeats",
-                    "2",
-                    "--seed",
-                    str(seed),
-                    *q,
-                ],
+            from ..classify.importance import ImportanceSettings, importance_study
+
+            importance_study(
+                load_scene("cervical"),
+                work / "importance",
+                ImportanceSettings(
+                    n_cells=s.importance_n,
+                    repeats=1,
+                    permutation_repeats=2,
+                    seed=seed,
+                    **s.importance_settings,
+                ),
+                sweep=s.importance_sweep,
             )
         elif step == "accuracy":
             if quick:

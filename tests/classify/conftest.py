@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from brushmap.classify.model import TrainSettings, train_classifier, truth_from_table
-from brushmap.data.population import feature_noise_sd, make_population
+from brushmap.classify.train import noise_floors
+from brushmap.data.population import make_population
 from brushmap.scene import load_scene
 
 TRAIN_SEED = 1
@@ -19,7 +20,7 @@ def scene():
 
 
 def floors_of(channels, scene):
-    return [float(feature_noise_sd(c, np.zeros(1), scene.noise)[0]) for c in channels]
+    return noise_floors(channels, scene.noise)
 
 
 @pytest.fixture(scope="session")

@@ -119,3 +119,30 @@ def test_truth_columns():
         truth_from_table(pd.DataFrame({"label": ["normal", "tumour"]}), "pop.csv")
     with pytest.raises(ValueError, match="no truth column"):
         truth_from_table(pd.DataFrame({"a": [1]}))
+
+
+def test_trusted_types_are_those_of_the_objects(scene, tmp_path):
+    """Every type skops does not trust by default in a saved model of any candidate is in the
+    allow-list, and the list holds nothing the candidates do not contain."""
+    import skops.io as sio
+
+    from brushmap.classify.model import CANDIDATES, _allowed_types
+    from brushmap.data.population import make_population
+
+    table = make_population(scene, 600, 5)
+    seen = set()
+    for cand in CANDIDATES:
+        m = train_classifier(
+            table,
+            truth_from_table(table),
+            scene.features,
+            None,
+            TrainSettings(candidates=(cand,), cv_folds=2, calibration_folds=2),
+        )
+        path = tmp_path / f"{cand}.skops"
+        m.save(path)
+        untrusted = set(sio.get_untrusted_types(file=path))
+        assert untrusted <= _allowed_types(), untrusted - _allowed_types()
+        seen |= untrusted
+        assert load_model(path).method == cand
+    assert "brushmap.classify.transforms.ChannelTransform" in seen

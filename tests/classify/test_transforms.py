@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from brushmap.classify.transforms import ChannelTransform, channel_kind
 
@@ -45,3 +46,40 @@ def test_dataframe_input_selects_and_names_missing():
     assert out[1, 1] == 2.0
     with pytest.raises(ValueError, match="b_Hz"):
         tr.transform(df.drop(columns=["b_Hz"]))
+
+
+# scikit-learn's own estimator checks (fit/transform contracts, n_features_in_, feature
+# names, NaN and sparse input refused, clone/set_params, idempotent fit, pickling)
+@parametrize_with_checks([ChannelTransform(), ChannelTransform(floors=None)])
+def test_sklearn_estimator_checks(estimator, check):
+    check(estimator)
+
+
+def test_named_channels_follow_the_conventions():
+    from sklearn.base import clone
+
+    rng = np.random.default_rng(1)
+    df = pd.DataFrame(
+        {
+            "qs_force_N": np.exp(rng.normal(-27, 0.3, 50)),
+            "hf_phase_rad": rng.normal(2.0, 0.1, 50),
+            "extra": rng.normal(size=50),
+        }
+    )
+    tr = ChannelTransform(("qs_force_N", "hf_phase_rad"), (1e-14, 1e-3)).fit(df)
+    assert tr.n_features_in_ == 2
+    assert list(tr.feature_names_in_) == ["qs_force_N", "hf_phase_rad"]
+    assert list(tr.get_feature_names_out()) == ["asinh(qs_force_N)", "dphase(hf_phase_rad)"]
+    out = tr.transform(df)
+    # an array in channel order gives the same numbers
+    with pytest.warns(UserWarning, match="feature names"):  # scikit-learn's convention
+        arr = tr.transform(df[["qs_force_N", "hf_phase_rad"]].to_numpy())
+    np.testing.assert_array_equal(arr, out)
+    np.testing.assert_allclose(tr.inverse_transform(out), df[["qs_force_N", "hf_phase_rad"]])
+    # clone keeps the parameters and drops the fitted state
+    c = clone(tr)
+    assert c.get_params() == tr.get_params() and not hasattr(c, "scales_")
+    with pytest.raises(ValueError, match="NaN"):
+        tr.transform(df.assign(qs_force_N=np.nan))
+    with pytest.raises(ValueError, match="3 columns"):
+        ChannelTransform(("a_m", "b_m", "c_m")).fit(np.ones((4, 2)))
