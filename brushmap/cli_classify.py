@@ -73,24 +73,54 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_classify(args: argparse.Namespace) -> int:
     from .batch import write_run_log
-    from .classify.mapping import classify_file
+    from .classify.mapping import PoolOptions, classify_file, parse_prevalence
     from .classify.model import load_model
+    from .classify.spatial import SpatialSettings
 
+    opts = PoolOptions(
+        spatial=args.spatial,
+        prevalence=parse_prevalence(args.prevalence),
+        group=args.group,
+        spatial_settings=SpatialSettings(
+            sweeps=args.sweeps, burn=args.sweeps * 2 // 5, seed=args.seed, chains=args.chains
+        ),
+        group_method=args.group_method,
+    )
     model = load_model(args.model)
     t0 = time.perf_counter()
-    res = classify_file(model, args.input, args.out, args.png, scheduler_runner(args, "classify"))
+    res = classify_file(
+        model, args.input, args.out, args.png, scheduler_runner(args, "classify"), opts
+    )
     write_run_log(
         args.out,
         command=sys.argv,
         inputs=[args.input, args.model],
         scene_toml=model.meta.get("scene_toml"),
-        seeds={"train_seed": model.meta.get("seed")},
+        seeds={"train_seed": model.meta.get("seed"), "spatial_seed": args.seed},
+        extra={k: v for k, v in res.attrs.items() if isinstance(v, int | float | str)},
     )
     total = time.perf_counter() - t0
     for note in res.notes:
         print(f"brushmap classify: note: {note}", file=sys.stderr)
     if res.domain is not None and res.domain.n_out:
         print(f"brushmap classify: warning: {res.domain.summary()}", file=sys.stderr)
+    a = res.attrs
+    if "prevalence_cell" in a:
+        print(
+            f"prevalence (EM on the class prior, per cell): {a['prevalence_cell']:.3f} "
+            f"(95 % {a['prevalence_cell_lo']:.3f}–{a['prevalence_cell_hi']:.3f})",
+            file=sys.stderr,
+        )
+    if res.spatial is not None:
+        print(
+            f"map-level index: prevalence {a['prevalence']:.3f} "
+            f"(95 % {a['prevalence_lo']:.3f}–{a['prevalence_hi']:.3f}), coupling "
+            f"{a['spatial_coupling']:.2f} ({a['spatial_coupling_lo']:.2f}–"
+            f"{a['spatial_coupling_hi']:.2f}), range {a['spatial_range_px']:.1f} px, "
+            f"R-hat(fraction) {res.spatial.rhat['fraction']:.3f}, "
+            f"{res.spatial.seconds:.1f} s",
+            file=sys.stderr,
+        )
     if not args.quiet:
         print(
             f"{res.out}: mapping_index for {res.n_classified} of {res.n_cells} cells "
@@ -199,6 +229,34 @@ def register(sub) -> None:
     p.add_argument("--model", required=True, help="model file from `brushmap train`")
     p.add_argument("--out", required=True, help="output (.csv/.parquet, or .nc for a map)")
     p.add_argument("--png", help="PNG of the mapping index of a map")
+    g = p.add_argument_group("map-level index")
+    g.add_argument(
+        "--spatial",
+        action="store_true",
+        help="pool neighbouring cells: mapping_index becomes the map-level posterior of a "
+        "latent class field whose range, strength and prevalence are learned from the map "
+        "(a table needs integer x, y columns); mapping_index_cell keeps the per-cell index",
+    )
+    g.add_argument(
+        "--prevalence",
+        metavar="auto|P",
+        help="class prior of the map: P in (0, 1) shifts the per-cell index to it; auto "
+        "estimates it by EM (with a 95 %% interval)",
+    )
+    g.add_argument(
+        "--group",
+        metavar="COLUMN",
+        help="pool the pixels whose COLUMN is equal (one cell) into one class posterior",
+    )
+    g.add_argument(
+        "--group-method",
+        choices=("mean-features", "product", "tempered"),
+        default="mean-features",
+        help="how a group's pixels are pooled (default mean-features; brushmap.classify.groups)",
+    )
+    g.add_argument("--sweeps", type=int, default=1000, help="Gibbs sweeps per chain (--spatial)")
+    g.add_argument("--chains", type=int, default=2, help="chains, one per core (--spatial)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the spatial sampler")
     add_common(p)
     add_scheduler(p)
     p.set_defaults(func=cmd_classify)

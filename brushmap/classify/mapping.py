@@ -11,8 +11,9 @@ channel, and cells outside the training domain, get a NaN index (``in_domain = 0
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,10 +23,17 @@ from ..data.io import InputError, atomic_path, read_netcdf, read_table, write_ne
 from ..data.schema import validate_table
 from .domain import DomainCheck, check_compatible
 from .model import NEGATIVE_LABEL, POSITIVE_LABEL, ClassifierModel
+from .spatial import SpatialSettings
 
 __all__ = [
+    "CELL_INDEX_NAME",
     "DOMAIN_NAME",
+    "EVIDENCE_NAME",
     "INDEX_NAME",
+    "PoolOptions",
+    "parse_prevalence",
+    "plot_pooled",
+    "pool_index",
     "ClassifyResult",
     "classify_file",
     "classify_map",
@@ -36,6 +44,8 @@ __all__ = [
 ]
 
 INDEX_NAME = "mapping_index"
+CELL_INDEX_NAME = "mapping_index_cell"
+EVIDENCE_NAME = "evidence"
 DOMAIN_NAME = "in_domain"
 MAP_DIMS = ("y", "x")
 
@@ -51,6 +61,8 @@ class ClassifyResult:
     png: Path | None
     domain: DomainCheck | None = None
     notes: tuple[str, ...] = ()
+    attrs: dict = field(default_factory=dict)
+    spatial: object = None
 
 
 #: Rows per chunk when classifying on a scheduler.
@@ -224,19 +236,272 @@ def _kind(path: Path) -> str:
     raise InputError(f"{path}: expected a .csv/.parquet table or a .nc map")
 
 
+@dataclass(frozen=True)
+class PoolOptions:
+    """Map-level index options of :func:`classify_file` (``--spatial``, ``--prevalence``,
+    ``--group``).
+
+    Parameters
+    ----------
+    spatial : bool
+        Pool neighbouring cells through the latent class field
+        (:mod:`brushmap.classify.spatial`).
+    prevalence : None, "auto" or float
+        Class prior of the map: a number in (0, 1) shifts the per-cell index to it (and
+        fixes the spatial prior's prevalence); ``auto`` estimates it by EM
+        (:mod:`brushmap.classify.prevalence`; the spatial model learns its own).
+    group : str or None
+        Column (table) or (y, x) variable (map) whose equal values are one cell
+        (:mod:`brushmap.classify.groups`).
+    spatial_settings : SpatialSettings
+        Sweeps, chains, seed of the spatial sampler.
+    group_method : str
+        Pooling rule of a group (:data:`brushmap.classify.groups.GROUP_METHODS`).
+    """
+
+    spatial: bool = False
+    prevalence: str | float | None = None
+    group: str | None = None
+    spatial_settings: SpatialSettings = field(default_factory=SpatialSettings)
+    group_method: str = "mean-features"
+
+    @property
+    def active(self) -> bool:
+        return self.spatial or self.group is not None or self.prevalence is not None
+
+
+def parse_prevalence(text: str | float | None) -> str | float | None:
+    """``None``, ``"auto"`` or a float in (0, 1) (``--prevalence``); else ValueError."""
+    if text is None:
+        return None
+    if isinstance(text, str) and text.strip().lower() == "auto":
+        return "auto"
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"--prevalence {text!r}: expected auto or a number in (0, 1)") from None
+    if not (math.isfinite(v) and 0.0 < v < 1.0):
+        raise ValueError(f"--prevalence {text!r}: expected auto or a number in (0, 1)")
+    return v
+
+
+def _train_prior(model: ClassifierModel) -> float:
+    n, k = model.meta.get("n_train"), model.meta.get("n_cancer")
+    if not n or k is None or not 0 < k < n:
+        raise ValueError("the model file does not record its training class balance; retrain it")
+    return float(k) / float(n)
+
+
+def _grid_of_table(table: pd.DataFrame, src: str) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """Row → (iy, ix) of a table with integer ``x``/``y`` columns, and the grid shape."""
+    missing = [c for c in ("x", "y") if c not in table.columns]
+    if missing:
+        raise InputError(
+            f"{src}: --spatial needs the grid position of every row (integer columns x and y); "
+            f"it lacks {', '.join(missing)}"
+        )
+    xy = {}
+    for c in ("y", "x"):
+        v = pd.to_numeric(table[c], errors="coerce").to_numpy(dtype=np.float64)
+        bad = ~np.isfinite(v) | (v != np.round(v))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise InputError(
+                f"{src}: column {c!r}, row {i}: {table[c].iloc[i]!r} is not a grid index"
+            )
+        xy[c] = (v - v.min()).astype(np.int64)
+    shape = (int(xy["y"].max()) + 1, int(xy["x"].max()) + 1)
+    if shape[0] * shape[1] > 16 * len(table) + 64:
+        raise InputError(
+            f"{src}: the rows fill only {len(table)} of a {shape[0]}x{shape[1]} grid; --spatial "
+            "needs rows on a (mostly filled) grid of x, y indices"
+        )
+    flat = xy["y"] * shape[1] + xy["x"]
+    dup = pd.Series(flat).duplicated().to_numpy()
+    if dup.any():
+        i = int(np.flatnonzero(dup)[0])
+        raise InputError(
+            f"{src}: row {i}: a second row at (y={table['y'].iloc[i]}, x={table['x'].iloc[i]})"
+        )
+    return xy["y"], xy["x"], shape
+
+
+def _check_pool_input(opts: PoolOptions, columns, src: str, kind: str) -> None:
+    """Refuse bad options before any work (exit 2 at the CLI, nothing written)."""
+    if opts.spatial and opts.group is not None:
+        raise InputError(
+            f"{src}: --group pools the pixels of one cell and --spatial pools neighbouring "
+            "cells; use one of them"
+        )
+    if opts.group is not None and opts.group not in columns:
+        what = "column" if kind == "table" else "variable"
+        raise InputError(f"{src}: --group {opts.group!r} is not a {what} of the input")
+    if opts.spatial and kind == "table":
+        missing = [c for c in ("x", "y") if c not in columns]
+        if missing:
+            raise InputError(
+                f"{src}: --spatial needs the grid position of every row (integer columns x "
+                f"and y); it lacks {', '.join(missing)}"
+            )
+
+
+def pool_index(
+    model: ClassifierModel,
+    table: pd.DataFrame,
+    cell_idx: np.ndarray,
+    check: DomainCheck,
+    opts: PoolOptions,
+    *,
+    grid: tuple[np.ndarray, np.ndarray, tuple] | None = None,
+    src: str = "<input>",
+) -> tuple[dict[str, np.ndarray], dict, object]:
+    """The map-level index of every row from the per-cell index (module ``PoolOptions``).
+
+    Returns
+    -------
+    columns : dict
+        ``mapping_index`` (map-level), ``mapping_index_cell`` (per cell, at the given
+        prevalence or the training prior), ``evidence`` (0/1).
+    attrs : dict
+        Learned parameters and prevalence (NetCDF attributes).
+    spatial : SpatialResult or None
+    """
+    from scipy.special import logit
+
+    from .groups import group_index
+    from .prevalence import estimate_prevalence, log_likelihood_ratio, shift_prior
+    from .spatial import spatial_posterior
+
+    pi_t = _train_prior(model)
+    usable = np.isfinite(cell_idx) & check.in_domain
+    lr = np.where(usable, log_likelihood_ratio(np.where(usable, cell_idx, 0.5), pi_t), np.nan)
+    attrs: dict = {"training_prior": pi_t}
+    P = opts.prevalence
+    if P == "auto":
+        est = estimate_prevalence(lr)
+        attrs.update(
+            prevalence_cell=est.value, prevalence_cell_lo=est.lo, prevalence_cell_hi=est.hi
+        )
+        P_cell = est.value
+    else:
+        P_cell = P
+    if P_cell is not None:
+        cell_out = np.where(
+            usable, shift_prior(np.where(usable, cell_idx, 0.5), pi_t, P_cell), np.nan
+        )
+        attrs["prior_of_mapping_index_cell"] = float(P_cell)
+    else:
+        cell_out = np.where(usable, cell_idx, np.nan)
+        attrs["prior_of_mapping_index_cell"] = pi_t
+    spatial = None
+    if opts.spatial:
+        iy, ix, shape = grid if grid is not None else _grid_of_table(table, src)
+        G = np.full(shape, np.nan)
+        G[iy, ix] = lr
+        settings = opts.spatial_settings
+        if isinstance(P, float):
+            from dataclasses import replace as _replace
+
+            settings = _replace(settings, prevalence=P)
+        spatial = spatial_posterior(G, np.isfinite(G), settings)
+        index = spatial.posterior[iy, ix]
+        attrs.update(spatial.attrs())
+        attrs["index_kind"] = "map-level posterior (spatial prior)"
+    elif opts.group is not None:
+        gi = group_index(
+            model,
+            table,
+            opts.group,
+            usable=usable,
+            cell_log_lr=np.where(usable, lr, 0.0),
+            train_prior=pi_t,
+            method=opts.group_method,
+            src=src,
+        )
+        prior = P_cell if P_cell is not None else pi_t
+        g_idx = np.where(
+            np.isfinite(gi.log_lr), 1 / (1 + np.exp(-(gi.log_lr + logit(prior)))), np.nan
+        )
+        index = g_idx[gi.row_group]
+        attrs.update(
+            index_kind=f"group posterior ({opts.group_method} of the pixels of each {opts.group})",
+            n_groups=int(gi.groups.size),
+            n_groups_without_evidence=int((gi.n_pixels == 0).sum()),
+        )
+    else:
+        index = cell_out
+        attrs["index_kind"] = "per-cell index at the map's prevalence"
+    cols = {
+        INDEX_NAME: index,
+        CELL_INDEX_NAME: cell_out,
+        EVIDENCE_NAME: usable.astype(np.int8),
+    }
+    return cols, attrs, spatial
+
+
+def plot_pooled(ds, path: str | Path, title: str = "") -> None:
+    """PNG: map-level index, per-cell index and (where the map has it) the truth, side by side."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    truth = map_truth(ds)
+    n = 3 if truth is not None else 2
+    fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.4), squeeze=False, constrained_layout=True)
+    ext, xl, yl = _extent(ds)
+    cmap = plt.get_cmap("magma").with_extremes(bad="#9e9e9e")
+    for ax, name, ttl in (
+        (axes[0, 0], INDEX_NAME, "map-level index"),
+        (axes[0, 1], CELL_INDEX_NAME, "per-cell index"),
+    ):
+        im = ax.imshow(
+            ds[name].values, vmin=0, vmax=1, cmap=cmap, extent=ext, interpolation="nearest"
+        )
+        ax.set_title(ttl)
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+    fig.colorbar(im, ax=axes[0, :2].tolist(), label="P(cancer)", shrink=0.9)
+    if truth is not None:
+        ax = axes[0, 2]
+        im = ax.imshow(
+            truth,
+            vmin=0,
+            vmax=1,
+            cmap=ListedColormap(["#3b7dd8", "#d8503b"]),
+            extent=ext,
+            interpolation="nearest",
+        )
+        cb = fig.colorbar(im, ax=ax, ticks=[0.25, 0.75])
+        cb.ax.set_yticklabels([NEGATIVE_LABEL, POSITIVE_LABEL])
+        ax.set_title("truth")
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+    if title:
+        fig.suptitle(title)
+    with atomic_path(Path(path)) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+
+
 def classify_file(
     model: ClassifierModel,
     input_path: str | Path,
     out_path: str | Path,
     png_path: str | Path | None = None,
     runner=None,
+    options: PoolOptions | None = None,
 ) -> ClassifyResult:
     """Classify a table or map file and write the result (and the PNG of a map).
 
     A map may be written as a map (.nc) or flattened to a table (.csv/.parquet,
     one row per pixel with its ``y`` and ``x``); a table can only be written as a
-    table. The PNG needs a map input.
+    table. The PNG needs a map input. With ``options`` (:class:`PoolOptions`) the
+    output's ``mapping_index`` is the map-level index and ``mapping_index_cell`` the
+    per-cell one; every check runs before anything is written.
     """
+    opts = options or PoolOptions()
     inp, out = Path(input_path), Path(out_path)
     kind_in, kind_out = _kind(inp), _kind(out)
     if kind_in == "table" and kind_out == "map":
@@ -250,9 +515,17 @@ def classify_file(
         model.check_channels(table.columns, str(inp))
         notes = check_compatible(model.scene, model.channels, {}, list(table.columns), str(inp))
         validate_table(table[list(model.channels)], str(inp), kind="features")
+        _check_pool_input(opts, list(table.columns), str(inp), "table")
+        grid = _grid_of_table(table, str(inp)) if opts.spatial else None
         t0 = time.perf_counter()
         res = classify_table(model, table, str(inp), runner)
         check = res.attrs.pop("domain_check")
+        if opts.active:
+            cols, attrs, spatial = pool_index(
+                model, table, res[INDEX_NAME].to_numpy(), check, opts, grid=grid, src=str(inp)
+            )
+            for k, v in cols.items():
+                res[k] = v
         dt = time.perf_counter() - t0
         write_table(res, out)
         idx = res[INDEX_NAME].to_numpy()
@@ -266,15 +539,54 @@ def classify_file(
             {c: np.asarray(ds[c].values, dtype=float).ravel() for c in model.channels}
         )
         validate_table(flat, f"{inp} (pixels in row-major y, x order)", kind="features")
+        _check_pool_input(opts, list(ds.data_vars), str(inp), "map")
         t0 = time.perf_counter()
         res, check = classify_map(model, ds, str(inp), runner)
+        if opts.active:
+            ny, nx = ds.sizes["y"], ds.sizes["x"]
+            iy, ix = np.divmod(np.arange(ny * nx), nx)
+            tab = flat
+            if opts.group is not None:
+                if tuple(ds[opts.group].dims) != MAP_DIMS:
+                    raise InputError(f"{inp}: --group {opts.group!r} must have dims {MAP_DIMS}")
+                tab = flat.assign(**{opts.group: np.asarray(ds[opts.group].values).ravel()})
+            cols, attrs, spatial = pool_index(
+                model,
+                tab,
+                res[INDEX_NAME].values.ravel(),
+                check,
+                opts,
+                grid=(iy, ix, (ny, nx)),
+                src=str(inp),
+            )
+            meta = dict(res[INDEX_NAME].attrs)
+            meta.update(attrs)
+            meta["long_name"] = "mapping index: " + attrs["index_kind"]
+            res[INDEX_NAME] = (MAP_DIMS, cols[INDEX_NAME].reshape(ny, nx), meta)
+            res[CELL_INDEX_NAME] = (
+                MAP_DIMS,
+                cols[CELL_INDEX_NAME].reshape(ny, nx),
+                {
+                    "long_name": "per-cell mapping index P(cancer | own features)",
+                    "units": "1",
+                    "prior": attrs["prior_of_mapping_index_cell"],
+                },
+            )
+            res[EVIDENCE_NAME] = (
+                MAP_DIMS,
+                cols[EVIDENCE_NAME].reshape(ny, nx),
+                {"long_name": "1 if the cell gave evidence to the map-level index", "units": "1"},
+            )
         dt = time.perf_counter() - t0
         if kind_out == "map":
             write_netcdf(res, out)
         else:
             write_table(res.to_dataframe().reset_index(), out)
         if png_path is not None:
-            plot_map(res, png_path, title=f"{inp.name} — {model.method}")
+            if opts.active:
+                plot_pooled(res, png_path, title=f"{inp.name} — {model.method}")
+            else:
+                plot_map(res, png_path, title=f"{inp.name} — {model.method}")
         idx = res[INDEX_NAME].values.ravel()
     return ClassifyResult(
         n_cells=int(idx.size),
@@ -284,4 +596,6 @@ def classify_file(
         png=None if png_path is None else Path(png_path),
         domain=check,
         notes=tuple(notes),
+        attrs=attrs if opts.active else {},
+        spatial=spatial if opts.active else None,
     )
