@@ -23,7 +23,7 @@ Model (Decision)
   outside the training domain give no evidence (Λ = 1, ``evidence = 0``) and still
   receive a posterior through the field.
 * Hyperparameters θ = (π, ℓ, s) are learned from the map itself (a full posterior):
-  π ~ U(0, 1), log ℓ ~ U(log 0.3, log max(ny, nx)), log s ~ U(log 0.05, log 20);
+  π ~ U(0, 1), log ℓ ~ U(log 1, log max(ny, nx)), log s ~ U(log 0.05, log 20);
   with ``prevalence`` given, π is fixed (the prior is shifted, not learned).
 
 Sampler
@@ -37,10 +37,15 @@ the grid:
    step sizes adapted during burn-in; exact because L is diagonalised by the 2-D
    orthonormal DCT-II (Neumann boundaries; Strang 1999, *SIAM Review* 41:135), so
    u ~ N(μ1, s² C_ℓ + I) has a diagonal covariance in that basis;
-4. g | u, θ: a Gaussian, diagonal in the same basis, drawn exactly.
+4. a joint move of s and the scale of u (parameter expansion, Liu & Wu 1999, *JASA*
+   94:1264): u → a u with a = √((1 + s'²)/(1 + s²)) keeps every class and is accepted
+   with the Jacobian aⁿ;
+5. g | u, θ: a Gaussian, diagonal in the same basis, drawn exactly.
 
-Collapsing g out of the θ update (step 3) is what makes ℓ and s mix: updating them
-given g (or given the whitened g) moved ℓ by a few per cent per 1000 sweeps.
+Collapsing g out of the θ update (step 3) is what makes ℓ mix (updating it given g, or
+given the whitened g, moved ℓ by a few per cent per 1000 sweeps), and the expansion move
+(step 4) what makes s mix: without it the chains reached the s ≈ 4 of coherent maps only
+after ≈ 2000 sweeps, and the map-level index was under-confident (ECE up to 0.06).
 The map-level index is the Rao–Blackwellised average of P(z_i = 1 | g_i, x_i) over
 the draws after burn-in; the map's prevalence is the posterior of the fraction of
 its cells in the cancerous class (mean and 95 % interval over the draws of z); the
@@ -70,7 +75,10 @@ from scipy.special import expit, logit, ndtr, ndtri
 __all__ = ["SpatialResult", "SpatialSettings", "heat_spectrum", "spatial_posterior"]
 
 #: Prior bounds of the hyperparameters (see the module docstring).
-RANGE_MIN_PX = 0.3
+#: ℓ ≥ 1 px: below one pixel the kernel is nearly white, and a white field's sd is not
+#: identified (any s gives independent cells); the sampler froze in such states (large s,
+#: classes fixed by the field) and lost up to 0.03 of AUC on maps without structure.
+RANGE_MIN_PX = 1.0
 SD_BOUNDS = (0.05, 20.0)
 #: Start of the chain: a moderate field (measured: from s = 1 the chain needs ≈ 2000
 #: sweeps to reach the s ≈ 4 of coherent maps; from s = 2 fewer, and flat maps leave it).
@@ -263,13 +271,13 @@ def _chain(
 
     mu, C = parts(th)
     g = np.full((ny, nx), mu)
-    step = np.full(3, 0.15)
-    n_acc = np.zeros(3)
+    step = np.array([0.15, 0.15, 0.15, 0.05])
+    n_acc = np.zeros(4)
     n_try = 0
     keep = settings.sweeps - settings.burn
     post_sum = np.zeros((ny, nx))
     draws = {k: np.empty(keep) for k in ("fraction", "pi", "range_px", "sd")}
-    acc_total = np.zeros(3)
+    acc_total = np.zeros(4)
     pz = ndtr(g)
     for t in range(settings.sweeps):
         w = pz * L
@@ -289,6 +297,17 @@ def _chain(
                     if t >= settings.burn:
                         acc_total[k] += 1
             n_try += 1
+        # joint move of s and the utilities (parameter expansion, Liu & Wu 1999): u → a u,
+        # a = √((1 + s'²)/(1 + s²)), keeps every sign (so z) and moves along the ridge of s
+        # and the scale of u, which the collapsed update alone crosses in thousands of sweeps
+        prop = th.copy()
+        prop[2] += step[3] * rng.standard_normal()
+        a = math.sqrt((1.0 + math.exp(2 * prop[2])) / (1.0 + math.exp(2 * th[2])))
+        new = log_post(prop, a * uh, a * a * uh2) + n * math.log(a)
+        if math.log(rng.random()) < new - cur:
+            th, uh, uh2 = prop, a * uh, a * a * uh2
+            cur = new - n * math.log(a)
+            n_acc[3] += MH_ROUNDS
         mu, C = parts(th)
         shrink = C / (C + 1.0)
         rh = uh - mu * e0
@@ -368,7 +387,7 @@ def spatial_posterior(
     keep = settings.sweeps - settings.burn
     draws = {k: np.concatenate([c["draws"][k] for c in chains]) for k in chains[0]["draws"]}
     post_sum = sum(c["post_sum"] for c in chains)
-    acc_total = sum(c["acc_total"] for c in chains)
+    acc_total = sum(c["acc_total"] for c in chains)[:3]
     rhat = {
         k: _split_rhat(np.stack([c["draws"][k] for c in chains]))
         for k in ("fraction", "pi", "range_px", "sd")

@@ -7,7 +7,8 @@ those commands call), and assembles their outputs into ``index.html``:
 
 1. a 32×32 map of the ``cervical`` scene with a coherent cancerous region;
 2. a classifier trained on a synthetic population of the same scene;
-3. the mapping index over the map and its ROC curve against the truth;
+3. the mapping index over the map and its ROC curve against the truth, and the
+   map-level index (``classify --spatial``) beside it with both calibrations;
 4. posterior inference on the whole map (posterior maps of λE_b) and per-cell
    reports for a sample of cells;
 5. the feature-importance study on a small budget;
@@ -142,6 +143,7 @@ def run_demo(
     steps = ["map", "train", "classify", "infer", "importance", "accuracy"]
     bar = progress(steps, total=len(steps), desc="demo") if progress else steps
     sections: list[Section] = []
+    spatial_res = None
     for step in bar:
         t0 = time.time()
         if step == "map":
@@ -172,14 +174,17 @@ def run_demo(
                 settings=TrainSettings(seed=seed + 1, **s.train_settings),
             )
         elif step == "classify":
-            from ..classify.mapping import classify_file
+            from ..classify.mapping import PoolOptions, classify_file
             from ..classify.model import load_model
 
-            classify_file(
-                load_model(work / "model.skops"),
+            mdl = load_model(work / "model.skops")
+            classify_file(mdl, work / "map.nc", work / "classified.nc", out / "mapping_index.png")
+            spatial_res = classify_file(
+                mdl,
                 work / "map.nc",
-                work / "classified.nc",
-                out / "mapping_index.png",
+                work / "classified_spatial.nc",
+                out / "map_level.png",
+                options=PoolOptions(spatial=True),
             )
         elif step == "infer":
             _infer_step(cli_main, work, out, s, q)
@@ -241,6 +246,11 @@ def run_demo(
                 Figure("mapping_index.png", "mapping index (left) and truth"),
                 Figure("roc.png", "ROC curve against the truth"),
             ),
+        )
+    )
+    sections.append(
+        _map_level_section(
+            spatial_res, read_netcdf(work / "classified_spatial.nc"), out, "map_level.png"
         )
     )
     sections.append(_posterior_section(work, out))
@@ -504,6 +514,70 @@ def _accuracy_section(work: Path, out: Path) -> Section:
     )
 
 
+def _reliability(ds, path: Path) -> pd.DataFrame:
+    """Reliability diagram of both indices against the truth, and their scores."""
+    from ..classify.metrics import ECE_BINS, classification_metrics
+
+    y = ds["is_cancer"].values.ravel().astype(int)
+    fig, ax = plt.subplots(figsize=(4.2, 4.2))
+    rows = []
+    edges = np.linspace(0, 1, ECE_BINS + 1)
+    for var, label in (("mapping_index", "map-level"), ("mapping_index_cell", "per-cell")):
+        p = ds[var].values.ravel()
+        ok = np.isfinite(p)
+        m = classification_metrics(y[ok], p[ok])
+        rows.append(
+            {
+                "index": label,
+                "variable": var,
+                "ROC AUC": m["auc"],
+                "ECE (15 bins)": m["ece"],
+                "Brier": m["brier"],
+                "cells": int(ok.sum()),
+            }
+        )
+        b = np.clip(np.digitize(p[ok], edges) - 1, 0, ECE_BINS - 1)
+        cnt = np.bincount(b, minlength=ECE_BINS)
+        mp = np.bincount(b, p[ok], ECE_BINS) / np.maximum(cnt, 1)
+        fy = np.bincount(b, y[ok], ECE_BINS) / np.maximum(cnt, 1)
+        keep = cnt > 0
+        ax.plot(mp[keep], fy[keep], "o-", ms=3, label=f"{label} (ECE {m['ece']:.3f})")
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.set_xlabel("predicted P(cancer)")
+    ax.set_ylabel("observed fraction cancerous")
+    ax.set_title("calibration against the truth")
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return pd.DataFrame(rows)
+
+
+def _map_level_section(res, ds, out: Path, png: str) -> Section:
+    """Section: the map-level index beside the per-cell one (AUC, calibration, parameters)."""
+    a = res.attrs
+    para = [
+        "The map-level index pools the evidence of neighbouring cells: a latent class field "
+        "over the grid with a spatial prior whose range, strength and prevalence are learned "
+        "from this map (brushmap.classify.spatial); each cell's calibrated likelihood ratio "
+        "from the per-cell model is its evidence. Cells without evidence (missing, NaN "
+        "channels, outside the training domain) get a posterior from their neighbours.",
+        f"Learned: prevalence {a['prevalence']:.3f} (95 % {a['prevalence_lo']:.3f}–"
+        f"{a['prevalence_hi']:.3f}); coupling of neighbours {a['spatial_coupling']:.2f} "
+        f"({a['spatial_coupling_lo']:.2f}–{a['spatial_coupling_hi']:.2f}); range "
+        f"{a['spatial_range_px']:.1f} px ({a['spatial_range_px_lo']:.1f}–"
+        f"{a['spatial_range_px_hi']:.1f}); R-hat of the fraction "
+        f"{res.spatial.rhat['fraction']:.3f} over {res.spatial.chains} chains.",
+    ]
+    figs = [Figure(png, "map-level index, per-cell index and truth")]
+    tables = []
+    if "is_cancer" in ds:
+        scores = _reliability(ds, out / "calibration.png")
+        figs.append(Figure("calibration.png", "calibration of both indices"))
+        tables.append(("both indices against the truth", scores))
+    return Section("map-level", "Map-level index", tuple(para), tuple(figs), tuple(tables))
+
+
 def map_report(
     map_path: str | Path,
     model_path: str | Path,
@@ -532,6 +606,17 @@ def map_report(
             out.rmdir()
         raise
     banners = _domain_banners(res)
+    spatial = None
+    if res.n_classified >= 2:
+        from ..classify.mapping import PoolOptions
+
+        spatial = classify_file(
+            model,
+            map_path,
+            out / "classified_spatial.nc",
+            out / "map_level.png",
+            options=PoolOptions(spatial=True),
+        )
     ds = read_netcdf(out / "classified.nc")
     from ..data.schema import feature_names
 
@@ -563,6 +648,14 @@ def map_report(
         para.append(f"ROC AUC against the map's truth: {auc:.3f}.")
         figs2.append(Figure("roc.png", "ROC curve"))
     sections.append(Section("mapping-index", "Mapping index", tuple(para), tuple(figs2)))
+    if spatial is not None:
+        sections.append(
+            _map_level_section(
+                spatial, read_netcdf(out / "classified_spatial.nc"), out, "map_level.png"
+            )
+        )
+    else:
+        banners = (*banners, "Note: no map-level index: fewer than 2 cells have evidence.")
     if "qc_flag" in ds:
         flags = (
             pd.Series(ds["qc_flag"].values.ravel())

@@ -10,7 +10,15 @@ from brushmap.cli import main
 from tests.browser import render
 from tests.conftest import AFM_DIR
 
-DEMO_SECTIONS = ["map", "mapping-index", "posterior", "importance", "accuracy", "timing"]
+DEMO_SECTIONS = [
+    "map",
+    "mapping-index",
+    "map-level",
+    "posterior",
+    "importance",
+    "accuracy",
+    "timing",
+]
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +34,7 @@ def test_demo_report_renders_with_every_section_and_image(demo_dir):
     r = render(idx)
     assert r["sections"] == DEMO_SECTIONS
     assert r["ok"] == "true", "an image of the demo report did not load"
-    assert r["images"] >= 6
+    assert r["images"] >= 8
 
 
 def test_demo_outputs_are_consistent(demo_dir):

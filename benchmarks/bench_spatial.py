@@ -1,0 +1,241 @@
+"""The map-level mapping index (issue 15): accuracy, calibration, prevalence, groups, speed.
+
+Run as ``python benchmarks/bench_spatial.py [--quick] [--out DIR]``; writes
+``spatial.csv`` (columns ``study, method, setting, metric, value, wall_time_s``) and
+prints it. Studies:
+
+* ``coherent``: held-out 64×64 maps of the cervical scene (``simulate_map``, seeds
+  1001…), map-level index against the per-cell one: ROC AUC, ECE (15 bins) per map and
+  pooled over the maps, the learned coupling, range and prevalence.
+* ``flat``: the same with ``[map] correlation_px = 0.3`` (no spatial structure).
+* ``prevalence``: maps with 10 %, 30 %, 60 % cancerous cells: the spatial posterior of
+  the fraction and the per-cell EM estimate (``--prevalence auto``), error against the
+  truth; for models trained on 10 000 and 40 000 cells (the EM's sensitivity to the
+  per-cell calibration).
+* ``groups``: 200 cells × 16 pixels (features redrawn per pixel with the scene's noise):
+  single-pixel AUC/ECE against the pooled ones of every pooling rule.
+* ``coverage``: maps simulated from the spatial prior itself with known range and sd:
+  how often the 95 % intervals cover them.
+* ``speed``: a 128×128 map, spatial posterior alone and ``classify_file`` end to end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+COLUMNS = ["study", "method", "setting", "metric", "value", "wall_time_s"]
+
+
+def _model(n: int, seed: int = 1):
+    from brushmap.classify.model import TrainSettings, train_classifier, truth_from_table
+    from brushmap.classify.train import noise_floors
+    from brushmap.data.population import make_population
+    from brushmap.scene import load_scene, scene_to_toml
+
+    sc = load_scene("cervical")
+    t = make_population(sc, n, seed)
+    ch = sc.features
+    return train_classifier(
+        t,
+        truth_from_table(t),
+        ch,
+        noise_floors(ch, sc.noise),
+        TrainSettings(candidates=("logistic-quadratic",)),
+        meta={"scene": sc.name, "scene_toml": scene_to_toml(sc), "seed": seed},
+    )
+
+
+def _classify_map(model, ds, tmp: Path, name: str, **kw):
+    from brushmap.classify.mapping import PoolOptions, classify_file
+    from brushmap.data.io import read_netcdf, write_netcdf
+
+    inp, out = tmp / f"{name}.nc", tmp / f"{name}-out.nc"
+    write_netcdf(ds, inp)
+    t0 = time.perf_counter()
+    res = classify_file(model, inp, out, options=PoolOptions(**kw))
+    return read_netcdf(out), res, time.perf_counter() - t0
+
+
+def _map_rows(study, setting, ds, res, dt):
+    from brushmap.classify.metrics import classification_metrics
+
+    y = ds["is_cancer"].values.ravel()
+    rows = []
+    for method, var in (("map-level", "mapping_index"), ("per-cell", "mapping_index_cell")):
+        p = ds[var].values.ravel()
+        ok = np.isfinite(p)
+        m = classification_metrics(y[ok], p[ok])
+        rows += [(study, method, setting, k, m[k], dt) for k in ("auc", "ece", "brier")]
+    a = res.attrs
+    for k in ("spatial_coupling", "spatial_range_px", "spatial_sd", "prevalence"):
+        rows.append((study, "map-level", setting, k, a[k], dt))
+    rows.append((study, "map-level", setting, "rhat_fraction", res.spatial.rhat["fraction"], dt))
+    rows.append((study, "truth", setting, "fraction", float(y.mean()), 0.0))
+    return rows, y, ds["mapping_index"].values.ravel()
+
+
+def run(out_dir: str | Path | None = None, quick: bool = False) -> pd.DataFrame:
+    from brushmap.classify.groups import GROUP_METHODS
+    from brushmap.classify.mapping import PoolOptions, classify_file
+    from brushmap.classify.metrics import classification_metrics, expected_calibration_error
+    from brushmap.classify.model import truth_from_table
+    from brushmap.classify.spatial import SpatialSettings, spatial_posterior
+    from brushmap.data.io import write_table
+    from brushmap.data.maps import simulate_map
+    from brushmap.data.population import add_feature_noise, make_population
+    from brushmap.scene import load_scene
+
+    sc = load_scene("cervical")
+    rows: list[tuple] = []
+    n_maps = 2 if quick else 8
+    t0 = time.perf_counter()
+    model = _model(40000)
+    rows.append(("setup", "train", "n=40000", "seconds", time.perf_counter() - t0, 0.0))
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        for study, scene in (("coherent", sc), ("flat", replace(sc, map_correlation_px=0.3))):
+            ys, ps = [], []
+            for k in range(n_maps):
+                seed = 1001 + k if study == "coherent" else 2001 + k
+                ds, res, dt = _classify_map(
+                    model, simulate_map(scene, (64, 64), seed), tmp, f"{study}{k}", spatial=True
+                )
+                r, y, p = _map_rows(study, f"seed={seed}", ds, res, dt)
+                rows += r
+                ys.append(y)
+                ps.append(p)
+            rows.append(
+                (
+                    study,
+                    "map-level",
+                    f"pooled over {n_maps} maps",
+                    "ece",
+                    expected_calibration_error(np.concatenate(ys), np.concatenate(ps)),
+                    0.0,
+                )
+            )
+        for n_train in (10000, 40000):
+            m = model if n_train == 40000 else _model(n_train)
+            for frac in (0.1, 0.3, 0.6):
+                for k in range(1 if quick else 3):
+                    seed = 3001 + 10 * k + int(frac * 10)
+                    s2 = replace(sc, map_cancer_fraction=frac)
+                    ds, res, dt = _classify_map(
+                        m,
+                        simulate_map(s2, (64, 64), seed),
+                        tmp,
+                        "prev",
+                        spatial=True,
+                        prevalence="auto",
+                    )
+                    a = res.attrs
+                    st = f"fraction={frac} n_train={n_train} seed={seed}"
+                    rows.append(("prevalence", "spatial", st, "error", a["prevalence"] - frac, dt))
+                    rows.append(("prevalence", "em", st, "error", a["prevalence_cell"] - frac, 0.0))
+                    rows.append(
+                        (
+                            "prevalence",
+                            "em",
+                            st,
+                            "interval_width",
+                            a["prevalence_cell_hi"] - a["prevalence_cell_lo"],
+                            0.0,
+                        )
+                    )
+        # groups: 200 cells x 16 pixels
+        cells = make_population(sc, 200, 17, noisy=False)
+        rng = np.random.default_rng(18)
+        parts = []
+        for _ in range(16):
+            f = add_feature_noise({c: cells[c].to_numpy() for c in sc.features}, sc.noise, rng)
+            parts.append(pd.DataFrame({**f, "group_id": cells["cell_id"], "label": cells["label"]}))
+        table = pd.concat(parts, ignore_index=True)
+        write_table(table, tmp / "pixels.csv")
+        for method in GROUP_METHODS:
+            o = tmp / f"g-{method}.csv"
+            t1 = time.perf_counter()
+            classify_file(
+                model,
+                tmp / "pixels.csv",
+                o,
+                options=PoolOptions(group="group_id", group_method=method),
+            )
+            dt = time.perf_counter() - t1
+            r = pd.read_csv(o)
+            if method == GROUP_METHODS[0]:
+                ok = np.isfinite(r["mapping_index_cell"])
+                m = classification_metrics(truth_from_table(r)[ok], r["mapping_index_cell"][ok])
+                rows += [
+                    ("groups", "single pixel", "3200 pixels", k, m[k], 0.0) for k in ("auc", "ece")
+                ]
+            g = r.groupby("group_id").first()
+            ok = np.isfinite(g["mapping_index"])
+            m = classification_metrics(truth_from_table(g)[ok], g["mapping_index"][ok])
+            rows += [("groups", method, "200 cells x 16", k, m[k], dt) for k in ("auc", "ece")]
+        # coverage on maps from the model's own prior
+        from scipy.fft import idctn
+        from scipy.special import ndtri
+
+        from brushmap.classify.spatial import _laplacian_eigenvalues, heat_spectrum
+
+        R = 6 if quick else 30
+        hits = {"range_px": 0, "sd": 0, "fraction": 0}
+        rng = np.random.default_rng(7)
+        t1 = time.perf_counter()
+        for r_ in range(R):
+            ell, s = rng.uniform(2.0, 6.0), rng.uniform(1.0, 3.0)
+            shape = (40, 40)
+            c = s * s * heat_spectrum(_laplacian_eigenvalues(*shape), ell)
+            g = ndtri(0.35) * np.sqrt(1 + s * s) + idctn(
+                np.sqrt(c) * rng.standard_normal(shape), norm="ortho"
+            )
+            z = g + rng.standard_normal(shape) > 0
+            lr = np.where(z, 0.405, -0.405) + 0.9 * rng.standard_normal(shape)
+            res = spatial_posterior(lr, settings=SpatialSettings(sweeps=800, burn=300, seed=r_))
+            hits["range_px"] += res.range_px["lo"] <= ell <= res.range_px["hi"]
+            hits["sd"] += res.sd["lo"] <= s <= res.sd["hi"]
+            hits["fraction"] += res.prevalence["lo"] <= z.mean() <= res.prevalence["hi"]
+        dt = (time.perf_counter() - t1) / R
+        for k, h in hits.items():
+            rows.append(("coverage", "95 % interval", f"{R} maps 40x40", k, h / R, dt))
+        # speed: 128 x 128
+        ds = simulate_map(sc, (128, 128), 4001)
+        _, res, dt = _classify_map(model, ds, tmp, "big", spatial=True)
+        rows.append(("speed", "classify --spatial", "128x128", "seconds", dt, dt))
+        rows.append(
+            (
+                "speed",
+                "spatial posterior",
+                "128x128",
+                "seconds",
+                res.spatial.seconds,
+                res.spatial.seconds,
+            )
+        )
+    df = pd.DataFrame(rows, columns=COLUMNS)
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        df.to_csv(out / "spatial.csv", index=False)
+    return df
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    df = run(args.out, args.quick)
+    with pd.option_context("display.max_rows", None, "display.width", 160):
+        print(df.to_string(index=False))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,318 @@
+"""The map-level index: the spatial model, the prevalence EM, groups, and bad input."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.fft import dctn, idctn
+from scipy.linalg import expm
+from scipy.optimize import minimize_scalar
+from scipy.special import expit, logit, ndtri
+from scipy.stats import multivariate_normal
+
+from brushmap.classify.mapping import INDEX_NAME, PoolOptions, classify_file
+from brushmap.classify.metrics import classification_metrics, expected_calibration_error
+from brushmap.classify.model import TrainSettings, train_classifier, truth_from_table
+from brushmap.classify.prevalence import estimate_prevalence, shift_prior
+from brushmap.classify.spatial import (
+    SpatialSettings,
+    _laplacian_eigenvalues,
+    heat_spectrum,
+    spatial_posterior,
+)
+from brushmap.classify.train import noise_floors
+from brushmap.cli import main
+from brushmap.data.io import read_netcdf, write_netcdf, write_table
+from brushmap.data.maps import simulate_map
+from brushmap.data.population import add_feature_noise, make_population
+from brushmap.scene import load_scene
+
+SCENE = load_scene("cervical")
+
+
+def neumann_laplacian(ny: int, nx: int) -> np.ndarray:
+    """Dense 5-point graph Laplacian of the (ny, nx) grid (reflecting boundaries)."""
+    n = ny * nx
+    A = np.zeros((n, n))
+    for y in range(ny):
+        for x in range(nx):
+            i = y * nx + x
+            for dy, dx in ((0, 1), (1, 0)):
+                if y + dy < ny and x + dx < nx:
+                    j = (y + dy) * nx + x + dx
+                    A[i, j] = A[j, i] = 1
+    return np.diag(A.sum(1)) - A
+
+
+def test_dct_diagonalises_the_diffusion_kernel():
+    """Second route: the dense matrix exponential of the grid Laplacian."""
+    ny, nx, ell = 5, 4, 1.7
+    Lap = neumann_laplacian(ny, nx)
+    K = expm(-(ell**2) / 2 * Lap)
+    K /= np.trace(K) / K.shape[0]
+    c = heat_spectrum(_laplacian_eigenvalues(ny, nx), ell)
+    # apply the kernel to every unit vector through the DCT
+    cols = []
+    for i in range(ny * nx):
+        e = np.zeros(ny * nx)
+        e[i] = 1.0
+        cols.append(idctn(c * dctn(e.reshape(ny, nx), norm="ortho"), norm="ortho").ravel())
+    np.testing.assert_allclose(np.array(cols).T, K, atol=1e-12)
+    # eigenvalues of the Laplacian itself
+    np.testing.assert_allclose(
+        np.sort(_laplacian_eigenvalues(ny, nx).ravel()), np.linalg.eigvalsh(Lap), atol=1e-12
+    )
+
+
+def test_collapsed_likelihood_is_the_dense_gaussian():
+    """u ~ N(μ1, s² C + I): the DCT form of the sampler's θ update against scipy."""
+    ny, nx, ell, s, pi = 4, 5, 2.3, 1.4, 0.3
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(ny, nx))
+    Lap = neumann_laplacian(ny, nx)
+    K = expm(-(ell**2) / 2 * Lap)
+    K /= np.trace(K) / K.shape[0]
+    mu = ndtri(pi) * np.sqrt(1 + s * s)
+    dense = multivariate_normal(np.full(ny * nx, mu), s * s * K + np.eye(ny * nx)).logpdf(u.ravel())
+    c = s * s * heat_spectrum(_laplacian_eigenvalues(ny, nx), ell)
+    uh = dctn(u, norm="ortho")
+    uh[0, 0] -= mu * np.sqrt(ny * nx)
+    V = c + 1
+    diag = -0.5 * np.sum(np.log(V)) - 0.5 * np.sum(uh**2 / V) - 0.5 * ny * nx * np.log(2 * np.pi)
+    assert diag == pytest.approx(dense, rel=1e-12)
+
+
+def test_prevalence_em_is_the_maximum_likelihood():
+    rng = np.random.default_rng(3)
+    z = rng.random(5000) < 0.2
+    lr = np.where(z, rng.normal(0.3, 0.8, z.size), rng.normal(-0.3, 0.8, z.size))
+    est = estimate_prevalence(lr)
+    lam = np.exp(lr)
+    ref = minimize_scalar(
+        lambda p: -np.sum(np.log(p * lam + 1 - p)), bounds=(1e-6, 1 - 1e-6), method="bounded"
+    )
+    assert est.value == pytest.approx(ref.x, abs=1e-5)
+    assert est.lo < est.value < est.hi
+    # the profile interval's ends lie 1.92 below the maximum
+    ll = lambda p: np.sum(np.log(p * lam + 1 - p))  # noqa: E731
+    assert ll(est.value) - ll(est.lo) == pytest.approx(1.9207, abs=1e-3)
+    # shifting the prior: odds multiply
+    p = np.array([0.2, 0.5, 0.9])
+    q = shift_prior(p, 0.5, 0.3)
+    np.testing.assert_allclose(logit(q) - logit(p), logit(0.3), rtol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def model():
+    """The per-cell model the map-level index sits on (20 000 training cells: the prevalence
+    EM needs a well-calibrated likelihood ratio, see brushmap.classify.prevalence)."""
+    table = make_population(SCENE, 20000, 1)
+    ch = SCENE.features
+    return train_classifier(
+        table,
+        truth_from_table(table),
+        ch,
+        noise_floors(ch, SCENE.noise),
+        TrainSettings(candidates=("logistic-quadratic",), cv_folds=3),
+        meta={"scene": SCENE.name, "seed": 1},
+    )
+
+
+def _classify(model, ds, tmp_path, name, **kw):
+    inp, out = tmp_path / f"{name}.nc", tmp_path / f"{name}-out.nc"
+    write_netcdf(ds, inp)
+    settings = SpatialSettings(seed=5)
+    res = classify_file(model, inp, out, options=PoolOptions(spatial_settings=settings, **kw))
+    return read_netcdf(out), res
+
+
+def _scores(ds, name):
+    y = ds["is_cancer"].values.ravel()
+    p = ds[name].values.ravel()
+    ok = np.isfinite(p)
+    return classification_metrics(y[ok], p[ok])
+
+
+@pytest.mark.slow
+def test_coherent_maps_get_a_sharp_calibrated_index(model, tmp_path):
+    """Held-out 64×64 maps of the cervical scene's coherent regions (other seeds)."""
+    ys, ps = [], []
+    for seed in (101, 102):
+        ds, res = _classify(
+            model, simulate_map(SCENE, (64, 64), seed), tmp_path, f"c{seed}", spatial=True
+        )
+        m, mc = _scores(ds, INDEX_NAME), _scores(ds, "mapping_index_cell")
+        assert m["auc"] >= 0.85 and m["auc"] > mc["auc"] + 0.2, (m, mc)
+        assert res.attrs["spatial_coupling"] > 0.6
+        assert np.isfinite(ds[INDEX_NAME].values).all()  # also the pixels without evidence
+        ys.append(ds["is_cancer"].values.ravel())
+        ps.append(ds[INDEX_NAME].values.ravel())
+    assert expected_calibration_error(np.concatenate(ys), np.concatenate(ps)) <= 0.05
+
+
+@pytest.mark.slow
+def test_a_map_without_structure_gets_no_invented_regions(model, tmp_path):
+    flat = replace(SCENE, map_correlation_px=0.3)
+    ds, res = _classify(model, simulate_map(flat, (64, 64), 201), tmp_path, "flat", spatial=True)
+    m, mc = _scores(ds, INDEX_NAME), _scores(ds, "mapping_index_cell")
+    assert abs(m["auc"] - mc["auc"]) <= 0.01, (m, mc)
+    assert m["ece"] <= 0.05
+    assert res.attrs["spatial_coupling"] < 0.35  # against > 0.8 on coherent maps
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fraction", [0.1, 0.3, 0.6])
+def test_auto_prevalence_recovers_the_fraction(model, tmp_path, fraction):
+    sc = replace(SCENE, map_cancer_fraction=fraction)
+    ds, res = _classify(
+        model,
+        simulate_map(sc, (64, 64), 301),
+        tmp_path,
+        f"p{fraction}",
+        spatial=True,
+        prevalence="auto",
+    )
+    a = res.attrs
+    assert abs(a["prevalence"] - fraction) <= 0.05, a
+    assert abs(a["prevalence_cell"] - fraction) <= 0.05, a
+    assert a["prevalence_cell_lo"] < a["prevalence_cell"] < a["prevalence_cell_hi"]
+
+
+def test_groups_pool_the_pixels_of_one_cell(model, tmp_path):
+    """200 cells × 16 pixels, the features redrawn per pixel with the scene's noise model."""
+    cells = make_population(SCENE, 200, 17, noisy=False)
+    rng = np.random.default_rng(18)
+    rows = []
+    for _ in range(16):
+        f = add_feature_noise({c: cells[c].to_numpy() for c in SCENE.features}, SCENE.noise, rng)
+        rows.append(pd.DataFrame({**f, "cell_id": cells["cell_id"], "label": cells["label"]}))
+    table = pd.concat(rows, ignore_index=True).rename(columns={"cell_id": "group_id"})
+    table.insert(0, "cell_id", np.arange(len(table)))
+    inp = tmp_path / "pixels.csv"
+    write_table(table, inp)
+    y_cell = truth_from_table(cells)
+    out = {}
+    for method in ("mean-features", "tempered", "product"):
+        o = tmp_path / f"g-{method}.csv"
+        classify_file(model, inp, o, options=PoolOptions(group="group_id", group_method=method))
+        r = pd.read_csv(o).groupby("group_id").first()
+        out[method] = r
+    single = out["mean-features"]["mapping_index_cell"]
+    y = truth_from_table(out["mean-features"])
+    pix = pd.read_csv(tmp_path / "g-mean-features.csv")
+    ok = np.isfinite(pix["mapping_index_cell"].to_numpy())
+    auc_pixel = classification_metrics(
+        truth_from_table(pix)[ok], pix["mapping_index_cell"].to_numpy()[ok]
+    )["auc"]
+    # a cell whose every pixel lies outside the training domain has no pooled index
+    has = np.isfinite(out["mean-features"]["mapping_index"].to_numpy())
+    assert has.mean() >= 0.98
+    pooled = classification_metrics(y[has], out["mean-features"]["mapping_index"][has])
+    product = classification_metrics(y[has], out["product"]["mapping_index"][has])
+    assert len(y) == 200 and y.sum() == y_cell.sum()
+    # 16 pixels of one cell carry little more than one (noise ≪ cell-to-cell spread)
+    assert pooled["auc"] >= auc_pixel - 0.02
+    # pixels treated as independent cells: the same ranking, far too confident
+    assert product["ece"] > 2 * pooled["ece"] and product["ece"] > 0.15
+    assert pooled["ece"] <= 0.12  # 200 cells: sampling noise of the ECE ≈ 0.05
+    assert np.isfinite(single).mean() >= 0.98
+
+
+def _simulate_prior_map(shape, pi, ell, s, d, rng):
+    """A map from the model's own prior: diffusion-kernel field, probit classes, and
+    calibrated Gaussian evidence log Λ ~ N(±d²/2, d²)."""
+    ny, nx = shape
+    c = s * s * heat_spectrum(_laplacian_eigenvalues(ny, nx), ell)
+    mu = ndtri(pi) * np.sqrt(1 + s * s)
+    g = mu + idctn(np.sqrt(c) * rng.standard_normal(shape), norm="ortho")
+    z = g + rng.standard_normal(shape) > 0
+    lr = np.where(z, d * d / 2, -d * d / 2) + d * rng.standard_normal(shape)
+    return z, lr
+
+
+@pytest.mark.slow
+def test_intervals_of_the_spatial_parameters_cover_known_values():
+    """Maps simulated from the prior with known (range, sd): the 95 % intervals cover them."""
+    rng = np.random.default_rng(7)
+    hits = {"range_px": 0, "sd": 0, "fraction": 0}
+    R = 12
+    for r in range(R):
+        ell, s = rng.uniform(2.0, 6.0), rng.uniform(1.0, 3.0)
+        z, lr = _simulate_prior_map((40, 40), 0.35, ell, s, 0.9, rng)
+        res = spatial_posterior(lr, settings=SpatialSettings(sweeps=800, burn=300, seed=r))
+        hits["range_px"] += res.range_px["lo"] <= ell <= res.range_px["hi"]
+        hits["sd"] += res.sd["lo"] <= s <= res.sd["hi"]
+        hits["fraction"] += res.prevalence["lo"] <= z.mean() <= res.prevalence["hi"]
+    # 95 % intervals over 12 maps: ≥ 9 hits unless the intervals are too narrow (P < 0.02)
+    assert all(h >= 9 for h in hits.values()), hits
+
+
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(model, tmp_path, capsys):
+    mpath = tmp_path / "m.skops"
+    model.save(mpath)
+    pop = tmp_path / "pop.csv"
+    write_table(make_population(SCENE, 50, 3), pop)
+    ds = simulate_map(SCENE, (8, 8), 4)
+    mp = tmp_path / "map.nc"
+    write_netcdf(ds, mp)
+    cases = [
+        ([str(pop), "--spatial"], "x and y"),
+        ([str(pop), "--group", "no_such_column"], "no_such_column"),
+        ([str(mp), "--group", "no_such_variable"], "no_such_variable"),
+        ([str(mp), "--prevalence", "1.5"], "(0, 1)"),
+        ([str(mp), "--prevalence", "0"], "(0, 1)"),
+        ([str(mp), "--prevalence", "abc"], "(0, 1)"),
+        ([str(mp), "--spatial", "--group", "label"], "use one of them"),
+        ([str(mp), "--spatial", "--sweeps", "10"], "sweeps"),
+    ]
+    for argv, needle in cases:
+        out = tmp_path / ("o.csv" if argv[0] == str(pop) else "o.nc")
+        capsys.readouterr()
+        rc = main(["classify", *argv, "--model", str(mpath), "--out", str(out), "--quiet"])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and err.count("\n") == 0 and needle in err, (argv, err)
+        assert not out.exists() and not list(tmp_path.glob("o.*")), argv
+
+
+def test_spatial_cli_on_a_small_map(model, tmp_path, capsys):
+    mpath = tmp_path / "m.skops"
+    model.save(mpath)
+    mp, out, png = tmp_path / "map.nc", tmp_path / "o.nc", tmp_path / "o.png"
+    write_netcdf(simulate_map(SCENE, (16, 16), 9), mp)
+    argv = ["classify", str(mp), "--model", str(mpath), "--out", str(out), "--png", str(png)]
+    assert main([*argv, "--spatial", "--prevalence", "auto", "--sweeps", "300"]) == 0
+    err = capsys.readouterr().err
+    assert "map-level index: prevalence" in err and "prevalence (EM" in err
+    ds = read_netcdf(out)
+    assert {"mapping_index", "mapping_index_cell", "evidence", "in_domain"} <= set(ds.data_vars)
+    a = ds["mapping_index"].attrs
+    assert {"prevalence", "spatial_coupling", "spatial_range_px", "prevalence_cell"} <= set(a)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert np.isfinite(ds["mapping_index"].values).all()
+    # a fixed prevalence shifts the per-cell index exactly
+    out2 = tmp_path / "o2.nc"
+    assert (
+        main(
+            [
+                "classify",
+                str(mp),
+                "--model",
+                str(mpath),
+                "--out",
+                str(out2),
+                "--prevalence",
+                "0.2",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    d2 = read_netcdf(out2)
+    prior = ds["mapping_index_cell"].attrs["prior"]  # the EM estimate of the auto run
+    assert prior == pytest.approx(a["prevalence_cell"])
+    ok = d2["in_domain"].values == 1
+    want = expit(logit(ds["mapping_index_cell"].values[ok]) + logit(0.2) - logit(prior))
+    np.testing.assert_allclose(d2["mapping_index"].values[ok], want, rtol=1e-9)
