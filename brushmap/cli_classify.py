@@ -88,6 +88,34 @@ def cmd_classify(args: argparse.Namespace) -> int:
     )
     model = load_model(args.model)
     t0 = time.perf_counter()
+    if len(args.input) > 1:  # many maps: one task each on the scheduler
+        from .classify.mapping import classify_files
+
+        rows = classify_files(
+            model,
+            args.input,
+            args.out,
+            png_dir=args.png,
+            options=opts,
+            runner=scheduler_runner(args, "maps"),
+        )
+        n = sum(int(r["n_cells"][0]) for r in rows)
+        k = sum(int(r["n_classified"][0]) for r in rows)
+        bad = sum(int(r["n_out_of_domain"][0]) for r in rows)
+        if bad:
+            print(
+                f"brushmap classify: warning: {bad} of {n} cells lie outside the classifier's "
+                "training domain: mapping_index is NaN there (in_domain = 0)",
+                file=sys.stderr,
+            )
+        if not args.quiet:
+            print(
+                f"{args.out}: {len(rows)} files, mapping_index for {k} of {n} cells "
+                f"({time.perf_counter() - t0:.1f} s)",
+                file=sys.stderr,
+            )
+        return 0
+    args.input = args.input[0]
     res = classify_file(
         model, args.input, args.out, args.png, scheduler_runner(args, "classify"), opts
     )
@@ -221,11 +249,19 @@ def register(sub) -> None:
     p = sub.add_parser(
         "classify",
         help="add the mapping index to a table or map",
-        description="Add mapping_index = calibrated P(cancer | features) in [0, 1] to a "
-        "table (.csv/.parquet) or a map (.nc, dims y, x), carrying every other column or "
-        "variable through untouched; --png draws the index of a map (and its truth).",
+        description="Add mapping_index = calibrated P(cancer | features) in [0, 1] and "
+        "in_domain to a table (.csv/.parquet) or a map (.nc, dims y, x), carrying every "
+        "other column or variable through untouched; cells outside the classifier's "
+        "training domain get NaN. --spatial / --group make mapping_index the map-level "
+        "posterior (mapping_index_cell keeps the per-cell one); --prevalence sets the "
+        "map's class prior. --png draws the index of a map (and its truth).",
     )
-    p.add_argument("input", help="table (.csv/.parquet) or map (.nc)")
+    p.add_argument(
+        "input",
+        nargs="+",
+        help="table (.csv/.parquet) or map (.nc); several: one task per file on --scheduler, "
+        "written to the folder --out (and --png)",
+    )
     p.add_argument("--model", required=True, help="model file from `brushmap train`")
     p.add_argument("--out", required=True, help="output (.csv/.parquet, or .nc for a map)")
     p.add_argument("--png", help="PNG of the mapping index of a map")

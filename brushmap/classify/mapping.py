@@ -36,6 +36,7 @@ __all__ = [
     "pool_index",
     "ClassifyResult",
     "classify_file",
+    "classify_files",
     "classify_map",
     "classify_table",
     "map_channels_table",
@@ -599,3 +600,62 @@ def classify_file(
         attrs=attrs if opts.active else {},
         spatial=spatial if opts.active else None,
     )
+
+
+def classify_task(task: tuple) -> dict[str, np.ndarray]:
+    """One map of :func:`classify_files` (a picklable task for brushmap.batch)."""
+    model, inp, out, png, opts = task
+    res = classify_file(model, inp, out, png, None, opts)
+    return {
+        "n_cells": np.array([res.n_cells]),
+        "n_classified": np.array([res.n_classified]),
+        "n_out_of_domain": np.array([res.domain.n_out if res.domain is not None else 0]),
+        "seconds": np.array([res.classify_time_s]),
+    }
+
+
+def classify_files(
+    model: ClassifierModel,
+    inputs: list[str | Path],
+    out_dir: str | Path,
+    *,
+    png_dir: str | Path | None = None,
+    options: PoolOptions | None = None,
+    runner=None,
+) -> list[dict[str, np.ndarray]]:
+    """Classify many tables or maps, one task per file (the map is the unit of work).
+
+    Each input ``NAME.ext`` is written to ``out_dir/NAME.ext`` (and ``png_dir/NAME.png``);
+    ``runner(fn, tasks)`` (brushmap.batch.map_chunks) runs the files on a scheduler.
+    Every path is checked before the first file is classified.
+    """
+    out = Path(out_dir)
+    if not out.is_dir():
+        raise InputError(f"--out {out}: with several inputs, --out must be an existing folder")
+    if png_dir is not None and not Path(png_dir).is_dir():
+        raise InputError(f"--png {png_dir}: with several inputs, --png must be an existing folder")
+    paths = [Path(p) for p in inputs]
+    for p in paths:
+        _kind(p)
+        if not p.is_file():
+            raise InputError(f"{p}: no such input file")
+    names = [p.name for p in paths]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InputError(f"{dup[0]}: two inputs have this name; their outputs would collide")
+    clash = [p for p in paths if (out / p.name).resolve() == p.resolve()]
+    if clash:
+        raise InputError(f"--out {out}: would overwrite the input {clash[0]}")
+    tasks = [
+        (
+            model,
+            p,
+            out / p.name,
+            None if png_dir is None or _kind(p) != "map" else Path(png_dir) / (p.stem + ".png"),
+            options,
+        )
+        for p in paths
+    ]
+    if runner is None:
+        return [classify_task(t) for t in tasks]
+    return runner(classify_task, tasks)

@@ -316,3 +316,46 @@ def test_spatial_cli_on_a_small_map(model, tmp_path, capsys):
     ok = d2["in_domain"].values == 1
     want = expit(logit(ds["mapping_index_cell"].values[ok]) + logit(0.2) - logit(prior))
     np.testing.assert_allclose(d2["mapping_index"].values[ok], want, rtol=1e-9)
+
+
+def test_many_maps_go_through_the_batch_runner(model, tmp_path, capsys):
+    """The map is the unit of work: two maps on the sync scheduler, one output each."""
+    mpath = tmp_path / "m.skops"
+    model.save(mpath)
+    ins = []
+    for seed in (41, 42):
+        p = tmp_path / f"map{seed}.nc"
+        write_netcdf(simulate_map(SCENE, (12, 12), seed), p)
+        ins.append(str(p))
+    out = tmp_path / "out"
+    out.mkdir()
+    argv = ["classify", *ins, "--model", str(mpath), "--out", str(out), "--spatial"]
+    assert main([*argv, "--sweeps", "200", "--scheduler", "sync", "--quiet"]) == 0
+    for seed in (41, 42):
+        ds = read_netcdf(out / f"map{seed}.nc")
+        alone = tmp_path / f"alone{seed}.nc"
+        assert (
+            main(
+                [
+                    "classify",
+                    str(tmp_path / f"map{seed}.nc"),
+                    "--model",
+                    str(mpath),
+                    "--out",
+                    str(alone),
+                    "--spatial",
+                    "--sweeps",
+                    "200",
+                    "--quiet",
+                ]
+            )
+            == 0
+        )
+        # the same seed gives the same posterior, in a batch or alone
+        np.testing.assert_array_equal(
+            ds["mapping_index"].values, read_netcdf(alone)["mapping_index"].values
+        )
+    # --out must be a folder with several inputs
+    capsys.readouterr()
+    assert main(["classify", *ins, "--model", str(mpath), "--out", str(tmp_path / "x.nc")]) == 2
+    assert "folder" in capsys.readouterr().err
