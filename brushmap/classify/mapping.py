@@ -7,6 +7,18 @@ calibrated P(cancer | features) — and ``in_domain`` (1 inside the classifier's
 training domain, :mod:`brushmap.classify.domain`), and leaves every other column,
 variable, coordinate and attribute of the input untouched. Cells with a non-finite
 channel, and cells outside the training domain, get a NaN index (``in_domain = 0``).
+
+Map-level options (:class:`PoolOptions`): with ``--spatial`` (or ``--group``) the output's
+``mapping_index`` is the map-level posterior (:mod:`brushmap.classify.spatial`,
+:mod:`brushmap.classify.groups`), ``mapping_index_cell`` the per-cell index (at the
+given prevalence, else the training prior) and ``evidence`` marks the cells that gave
+evidence; the learned parameters are attributes of ``mapping_index``. ``--prevalence``
+alone shifts the per-cell index to the map's class prior.
+
+Decision: ``--spatial`` and ``--group`` are not combined. A group is one cell (its pixels
+share one class and its parameters); the spatial prior relates neighbouring cells on a
+regular grid, which a map of a few multi-pixel cells is not. Use ``--group`` for maps of
+single cells, ``--spatial`` for maps with one cell per pixel.
 """
 
 from __future__ import annotations
