@@ -416,7 +416,9 @@ def pool_index(
             from dataclasses import replace as _replace
 
             settings = _replace(settings, prevalence=P)
-        spatial = spatial_posterior(G, np.isfinite(G), settings)
+        exist = np.zeros(shape, bool)
+        exist[iy, ix] = True
+        spatial = spatial_posterior(G, np.isfinite(G), settings, cells=exist)
         index = spatial.posterior[iy, ix]
         attrs.update(spatial.attrs())
         attrs["index_kind"] = "map-level posterior (spatial prior)"

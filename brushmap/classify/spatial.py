@@ -161,7 +161,7 @@ class SpatialResult:
         out["spatial_sweeps"] = int(self.sweeps)
         out["spatial_burn"] = int(self.burn)
         out["spatial_chains"] = int(self.chains)
-        out["spatial_rhat_max"] = float(max(self.rhat.values())) if self.rhat else float("nan")
+        out["spatial_rhat_fraction"] = float(self.rhat.get("fraction", float("nan")))
         return out
 
 
@@ -229,6 +229,7 @@ def _chain(
     seed: np.random.SeedSequence,
     pi0: float,
     sd0: float,
+    exist: np.ndarray,
 ) -> dict:
     """One Gibbs chain (module docstring); returns its sums and draws after burn-in."""
     ny, nx = L.shape
@@ -322,7 +323,7 @@ def _chain(
             j = t - settings.burn
             w = pz * L
             post_sum += w / (w + 1.0 - pz)
-            draws["fraction"][j] = z.mean()
+            draws["fraction"][j] = z[exist].mean()
             draws["pi"][j] = expit(th[0])
             draws["range_px"][j] = math.exp(th[1])
             draws["sd"][j] = math.exp(th[2])
@@ -330,7 +331,11 @@ def _chain(
 
 
 def spatial_posterior(
-    log_lr: np.ndarray, evidence: np.ndarray | None = None, settings: SpatialSettings | None = None
+    log_lr: np.ndarray,
+    evidence: np.ndarray | None = None,
+    settings: SpatialSettings | None = None,
+    *,
+    cells: np.ndarray | None = None,
 ) -> SpatialResult:
     """Posterior of the latent class field of a map (module docstring).
 
@@ -342,6 +347,9 @@ def spatial_posterior(
         Cells whose log Λ counts (default: the finite ones).
     settings : SpatialSettings
         Sweeps, burn-in, seed, fixed prevalence.
+    cells : ndarray of bool (ny, nx), optional
+        Grid positions that hold a cell (default: all); the map's prevalence is the
+        fraction of cancerous cells among them (a table's grid may have holes).
 
     Raises
     ------
@@ -360,6 +368,7 @@ def spatial_posterior(
             "classifier's training domain); there is nothing to pool"
         )
     ny, nx = lr.shape
+    exist = np.ones((ny, nx), bool) if cells is None else np.asarray(cells, bool)
     L = np.where(ev, np.exp(np.clip(lr, -50.0, 50.0)), 1.0)
     lam = _laplacian_eigenvalues(ny, nx)
     # start: prevalence from the evidence alone; chains start from a weak and a strong field
@@ -373,14 +382,14 @@ def spatial_posterior(
     seeds = np.random.SeedSequence([int(settings.seed), 0x5A7]).spawn(settings.chains)
     inits = [INIT_SD[c % len(INIT_SD)] for c in range(settings.chains)]
     if settings.chains == 1:
-        chains = [_chain(L, lam, settings, seeds[0], pi0, inits[0])]
+        chains = [_chain(L, lam, settings, seeds[0], pi0, inits[0], exist)]
     else:
         from concurrent.futures import ThreadPoolExecutor
 
         # NumPy, SciPy's special functions and its FFTs release the GIL on whole arrays
         with ThreadPoolExecutor(settings.chains) as ex:
             futs = [
-                ex.submit(_chain, L, lam, settings, seeds[c], pi0, inits[c])
+                ex.submit(_chain, L, lam, settings, seeds[c], pi0, inits[c], exist)
                 for c in range(settings.chains)
             ]
             chains = [f.result() for f in futs]

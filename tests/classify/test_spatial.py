@@ -359,3 +359,26 @@ def test_many_maps_go_through_the_batch_runner(model, tmp_path, capsys):
     capsys.readouterr()
     assert main(["classify", *ins, "--model", str(mpath), "--out", str(tmp_path / "x.nc")]) == 2
     assert "folder" in capsys.readouterr().err
+
+
+def test_a_table_with_x_y_gives_the_map_result(model, tmp_path):
+    """Second route: the map flattened to a table (rows shuffled) pools the same evidence."""
+    ds = simulate_map(SCENE, (10, 12), 43)
+    mp = tmp_path / "map.nc"
+    write_netcdf(ds, mp)
+    cols = [*SCENE.features, "is_cancer"]
+    tab = ds[cols].to_dataframe().reset_index().sample(frac=1.0, random_state=0)
+    tp = tmp_path / "map.csv"
+    write_table(tab, tp)
+    opts = PoolOptions(spatial=True, spatial_settings=SpatialSettings(sweeps=200, burn=80))
+    classify_file(model, mp, tmp_path / "o.nc", options=opts)
+    classify_file(model, tp, tmp_path / "o.csv", options=opts)
+    m = read_netcdf(tmp_path / "o.nc")["mapping_index"].values
+    t = pd.read_csv(tmp_path / "o.csv")
+    np.testing.assert_allclose(t["mapping_index"], m[t["y"], t["x"]], rtol=1e-12)
+    # a table with holes: the prevalence counts the rows only
+    hole = tab.iloc[: len(tab) // 2]
+    write_table(hole, tmp_path / "hole.csv")
+    res = classify_file(model, tmp_path / "hole.csv", tmp_path / "oh.csv", options=opts)
+    assert 0.0 < res.attrs["prevalence"] < 1.0
+    assert len(pd.read_csv(tmp_path / "oh.csv")) == len(hole)
