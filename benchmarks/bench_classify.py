@@ -129,7 +129,7 @@ def run(out_dir: str | Path | None = None, quick: bool = False) -> pd.DataFrame:
             p = est.predict_proba(test[list(ch)])[:, 1]
             rows += _score_rows("classify-size", meth, f"n_train={n}", y, p, fit_s)
             if meth == "logistic-quadratic" and n == max(sizes):
-                model_for_map = est
+                model_for_map, train_for_map = est, train
 
     n_noise = 2000 if quick else 8000
     for k in noise_k:
@@ -150,9 +150,13 @@ def run(out_dir: str | Path | None = None, quick: bool = False) -> pd.DataFrame:
     # map timing: 128 × 128 cells through the fitted pipeline
     import xarray as xr
 
+    from brushmap.classify.domain import fit_domain
     from brushmap.classify.model import ClassifierModel
 
-    model = ClassifierModel(model_for_map, tuple(ch), "logistic-quadratic")
+    dom = fit_domain(model_for_map.named_steps["channels"], train_for_map[list(ch)], ch)
+    model = ClassifierModel(
+        model_for_map, tuple(ch), "logistic-quadratic", {"domain": dom.to_dict()}
+    )
     side = 128
     cells = make_population(scene, side * side, 99)
     ds = xr.Dataset({c: (("y", "x"), cells[c].to_numpy().reshape(side, side)) for c in ch})

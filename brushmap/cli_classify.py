@@ -82,7 +82,11 @@ def cmd_classify(args: argparse.Namespace) -> int:
         prevalence=parse_prevalence(args.prevalence),
         group=args.group,
         spatial_settings=SpatialSettings(
-            sweeps=args.sweeps, burn=args.sweeps * 2 // 5, seed=args.seed, chains=args.chains
+            sweeps=args.sweeps,
+            burn=args.sweeps * 2 // 5,
+            seed=args.seed,
+            chains=args.chains,
+            workers=args.workers,
         ),
         group_method=args.group_method,
     )
@@ -291,7 +295,10 @@ def register(sub) -> None:
         help="how a group's pixels are pooled (default mean-features; brushmap.classify.groups)",
     )
     g.add_argument("--sweeps", type=int, default=1000, help="Gibbs sweeps per chain (--spatial)")
-    g.add_argument("--chains", type=int, default=2, help="chains, one per core (--spatial)")
+    g.add_argument("--chains", type=int, default=2, help="independent chains (--spatial)")
+    g.add_argument(
+        "--workers", type=int, default=1, help="processes running the chains (default 1)"
+    )
     g.add_argument("--seed", type=int, default=0, help="seed of the spatial sampler")
     add_common(p)
     add_scheduler(p)

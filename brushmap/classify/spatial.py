@@ -53,8 +53,9 @@ coupling is the prior correlation of the utilities u of two neighbouring cells,
 ρ₁ = s² c_ℓ(1) / (s² + 1) (c_ℓ(1): the kernel's correlation at one pixel in the map's
 centre; 0 without spatial structure, → 1 for large coherent regions).
 
-Cost: per sweep two DCTs and O(n) work; 128 × 128 cells, 800 sweeps ≈ 5 s on one core
-(``benchmarks/bench_spatial.py``).
+Cost: per sweep two DCTs and O(n) work; 128 × 128 cells, 2 chains × 1000 sweeps ≈ 7 s
+on one core (``benchmarks/bench_spatial.py``; ``workers=2`` runs the chains in two
+processes).
 
 Groups
 ------
@@ -100,8 +101,10 @@ class SpatialSettings:
     seed : int
         Seed of the sampler.
     chains : int
-        Independent chains, run in threads (one per core); they start from a weak and
-        a strong field, and their split R-hat is reported.
+        Independent chains; they start from a weak and a strong field, and their split
+        R-hat is reported.
+    workers : int
+        Processes running the chains (1: in turn, in this process).
     prevalence : float or None
         Fixed prior probability π of the cancerous class; None learns it.
     """
@@ -110,6 +113,7 @@ class SpatialSettings:
     burn: int = 400
     seed: int = 0
     chains: int = 2
+    workers: int = 1
     prevalence: float | None = None
 
     def __post_init__(self) -> None:
@@ -330,6 +334,10 @@ def _chain(
     return {"post_sum": post_sum, "draws": draws, "acc_total": acc_total}
 
 
+def _chain_star(a: tuple) -> dict:
+    return _chain(*a)
+
+
 def spatial_posterior(
     log_lr: np.ndarray,
     evidence: np.ndarray | None = None,
@@ -381,18 +389,19 @@ def spatial_posterior(
     pi0 = float(np.clip(pi0, 0.02, 0.98))
     seeds = np.random.SeedSequence([int(settings.seed), 0x5A7]).spawn(settings.chains)
     inits = [INIT_SD[c % len(INIT_SD)] for c in range(settings.chains)]
-    if settings.chains == 1:
-        chains = [_chain(L, lam, settings, seeds[0], pi0, inits[0], exist)]
+    args = [(L, lam, settings, seeds[c], pi0, inits[c], exist) for c in range(settings.chains)]
+    workers = min(settings.chains, settings.workers or 1)
+    if workers <= 1:
+        chains = [_chain(*a) for a in args]
     else:
-        from concurrent.futures import ThreadPoolExecutor
+        # one process per chain (threads do not help: a sweep is many small NumPy calls,
+        # and two threads on 128 × 128 took 9.3 s against 2 × 3.4 s in turn)
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
 
-        # NumPy, SciPy's special functions and its FFTs release the GIL on whole arrays
-        with ThreadPoolExecutor(settings.chains) as ex:
-            futs = [
-                ex.submit(_chain, L, lam, settings, seeds[c], pi0, inits[c], exist)
-                for c in range(settings.chains)
-            ]
-            chains = [f.result() for f in futs]
+        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx) as ex:
+            chains = list(ex.map(_chain_star, args))
     keep = settings.sweeps - settings.burn
     draws = {k: np.concatenate([c["draws"][k] for c in chains]) for k in chains[0]["draws"]}
     post_sum = sum(c["post_sum"] for c in chains)
