@@ -18,6 +18,9 @@ from .cli_common import add_common, add_scheduler, progress, scheduler_runner
 
 __all__ = ["register"]
 
+#: Split R-hat of the map's fraction above which classify --spatial warns.
+RHAT_WARN = 1.1
+
 
 def _channel_list(value: str | None) -> tuple[str, ...] | None:
     if not value:
@@ -153,6 +156,13 @@ def cmd_classify(args: argparse.Namespace) -> int:
             f"{res.spatial.seconds:.1f} s",
             file=sys.stderr,
         )
+        if res.spatial.rhat["fraction"] > RHAT_WARN:
+            print(
+                f"brushmap classify: warning: the chains disagree on the map's fraction "
+                f"(R-hat {res.spatial.rhat['fraction']:.2f} > {RHAT_WARN}): its interval is "
+                "too narrow; rerun with more --sweeps (e.g. 4000) for a converged interval",
+                file=sys.stderr,
+            )
     if not args.quiet:
         print(
             f"{res.out}: mapping_index for {res.n_classified} of {res.n_cells} cells "
