@@ -1,126 +1,65 @@
 """Commands ``train``, ``classify``, ``importance`` and ``ceiling`` (the mapping index).
 
-Registered by :mod:`brushmap.cli`; scikit-learn is imported inside the commands.
+Registered by :mod:`brushmap.cli`. Each command parses its options, calls one library
+function (:func:`brushmap.classify.train.train_model`,
+:func:`brushmap.classify.mapping.classify_file`,
+:func:`brushmap.classify.importance.importance_study`,
+:func:`brushmap.studies.ceiling.ceiling_study`) and prints; scikit-learn is imported
+inside the commands.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
+
+from .cli_common import add_common, add_scheduler, progress, scheduler_runner
 
 __all__ = ["register"]
 
-
-def _cli():
-    from . import cli
-
-    return cli
+#: Split R-hat of the map's fraction above which classify --spatial warns.
+RHAT_WARN = 1.1
 
 
-def _floors(channels, noise) -> list[float]:
-    from .data.noise import noise_floor
-
-    return [noise_floor(c, noise) for c in channels]
-
-
-def _channels_arg(value: str | None, available, src: str) -> tuple[str, ...]:
-    cli = _cli()
+def _channel_list(value: str | None) -> tuple[str, ...] | None:
     if not value:
-        return tuple(available)
-    chans = tuple(c.strip() for c in value.replace(",", " ").split() if c.strip())
-    bad = [c for c in chans if c not in available]
-    if bad:
-        raise cli.CLIError(
-            f"--channels: {', '.join(bad)} not in {src} (available: {', '.join(available)})"
-        )
-    if len(set(chans)) != len(chans):
-        raise cli.CLIError(f"--channels {value!r}: a channel is listed twice")
-    return chans
-
-
-def _metrics_path(model_path: Path) -> Path:
-    return model_path.with_name(model_path.stem + ".metrics.json")
+        return None
+    return tuple(c.strip() for c in value.replace(",", " ").split() if c.strip())
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from .classify.model import TrainSettings, train_classifier, truth_from_table
-    from .data.io import read_table, write_text
-    from .data.population import make_population
-    from .scene import load_scene, scene_to_toml
+    from .classify.model import TrainSettings
+    from .classify.train import train_model
+    from .scene import load_scene
 
-    cli = _cli()
     scene = load_scene(args.scene)
-    out = Path(args.out)
-    if out.suffix.lower() != ".skops":
-        raise cli.CLIError(f"--out {out}: a model file ends in .skops")
-    if not out.parent.exists():
-        raise cli.CLIError(f"--out {out}: folder {out.parent} does not exist")
-    if args.population:
-        table = read_table(args.population)
-        src = args.population
-        available = (
-            [c for c in scene.features if c in table.columns]
-            if not args.channels
-            else [c for c in table.columns]
-        )
-        if not args.channels and not available:
-            raise cli.CLIError(
-                f"{src}: has none of the scene's channels ({', '.join(scene.features)})"
-            )
-        channels = _channels_arg(args.channels, available, src)
-    else:
-        if args.n < 100:
-            raise cli.CLIError(f"--n = {args.n}: train on at least 100 cells")
-        if not scene.populations:
-            raise cli.CLIError(
-                f"--scene {args.scene}: has no [population.*] tables to draw cells from; "
-                "give --population POP.csv or a scene with populations (e.g. cervical)"
-            )
-        channels = _channels_arg(args.channels, scene.features, f"scene {scene.name}")
-        table = make_population(scene, args.n, args.seed)
-        src = f"population of scene {scene.name} (n={args.n}, seed={args.seed})"
-    y = truth_from_table(table, src)
-    from .classify.model import ModelError
-
-    missing = [c for c in channels if c not in table.columns]
-    if missing:
-        raise ModelError(f"{src}: lacks channel column(s) {', '.join(missing)}")
     settings = TrainSettings(
         candidates=tuple(args.candidates) if args.candidates else TrainSettings().candidates,
         cv_folds=args.folds,
         calibration=args.calibration,
         seed=args.seed,
     )
-    meta = {
-        "scene": scene.name,
-        "scene_toml": scene_to_toml(scene),
-        "seed": args.seed,
-        "training_data": src,
-    }
 
     def bar(jobs):
-        return cli.progress(jobs, total=len(jobs), desc="cross-validation", args=args)
+        return progress(jobs, total=len(jobs), desc="cross-validation", args=args)
 
-    model = train_classifier(
-        table, y, channels, _floors(channels, scene.noise), settings, meta=meta, progress=bar
+    res = train_model(
+        scene,
+        args.out,
+        n=args.n,
+        seed=args.seed,
+        population=args.population,
+        channels=_channel_list(args.channels),
+        settings=settings,
+        metrics_path=args.metrics,
+        progress=bar,
     )
-    model.save(out)
-    report = {
-        "model": str(out),
-        "method": model.method,
-        "channels": list(model.channels),
-        "n_train": model.meta["n_train"],
-        "metrics": model.meta["metrics"],
-        "candidates": model.meta["cv"],
-        "train_time_s": model.meta["train_time_s"],
-    }
-    mpath = Path(args.metrics) if args.metrics else _metrics_path(out)
-    write_text(json.dumps(report, indent=2, sort_keys=True) + "\n", mpath)
+    model = res.model
     m = model.meta["metrics"]
-    print(f"model {out}: {model.method} on {', '.join(model.channels)} (n = {len(table)})")
+    print(
+        f"model {res.model_path}: {model.method} on {', '.join(model.channels)} (n = {res.n_train})"
+    )
     print(f"{'candidate':<24} {'ROC AUC':>8} {'Brier':>8} {'ECE':>8} {'log loss':>9}")
     for c, cm in model.meta["cv"].items():
         mark = " *" if c == model.method else ""
@@ -130,29 +69,100 @@ def cmd_train(args: argparse.Namespace) -> int:
         )
     print(
         f"cross-validated ({settings.cv_folds}-fold) ROC AUC {m['auc']:.4f}, "
-        f"Brier {m['brier']:.4f}, ECE {m['ece']:.4f} (15 bins); metrics in {mpath}"
+        f"Brier {m['brier']:.4f}, ECE {m['ece']:.4f} (15 bins); metrics in {res.metrics_path}"
     )
     return 0
 
 
 def cmd_classify(args: argparse.Namespace) -> int:
-    from .classify.mapping import classify_file
+    from .batch import write_run_log
+    from .classify.mapping import PoolOptions, classify_file, parse_prevalence
     from .classify.model import load_model
+    from .classify.spatial import SpatialSettings
 
+    opts = PoolOptions(
+        spatial=args.spatial,
+        prevalence=parse_prevalence(args.prevalence),
+        group=args.group,
+        spatial_settings=SpatialSettings(
+            sweeps=args.sweeps,
+            burn=args.sweeps * 2 // 5,
+            seed=args.seed,
+            chains=args.chains,
+            workers=args.workers,
+        ),
+        group_method=args.group_method,
+    )
     model = load_model(args.model)
     t0 = time.perf_counter()
-    runner = _cli().scheduler_runner(args, "classify")
-    res = classify_file(model, args.input, args.out, args.png, runner)
-    from .batch import write_run_log
+    if len(args.input) > 1:  # many maps: one task each on the scheduler
+        from .classify.mapping import classify_files
 
+        rows = classify_files(
+            model,
+            args.input,
+            args.out,
+            png_dir=args.png,
+            options=opts,
+            runner=scheduler_runner(args, "maps"),
+        )
+        n = sum(int(r["n_cells"][0]) for r in rows)
+        k = sum(int(r["n_classified"][0]) for r in rows)
+        bad = sum(int(r["n_out_of_domain"][0]) for r in rows)
+        if bad:
+            print(
+                f"brushmap classify: warning: {bad} of {n} cells lie outside the classifier's "
+                "training domain: mapping_index is NaN there (in_domain = 0)",
+                file=sys.stderr,
+            )
+        if not args.quiet:
+            print(
+                f"{args.out}: {len(rows)} files, mapping_index for {k} of {n} cells "
+                f"({time.perf_counter() - t0:.1f} s)",
+                file=sys.stderr,
+            )
+        return 0
+    args.input = args.input[0]
+    res = classify_file(
+        model, args.input, args.out, args.png, scheduler_runner(args, "classify"), opts
+    )
     write_run_log(
         args.out,
         command=sys.argv,
         inputs=[args.input, args.model],
         scene_toml=model.meta.get("scene_toml"),
-        seeds={"train_seed": model.meta.get("seed")},
+        seeds={"train_seed": model.meta.get("seed"), "spatial_seed": args.seed},
+        extra={k: v for k, v in res.attrs.items() if isinstance(v, int | float | str)},
     )
     total = time.perf_counter() - t0
+    for note in res.notes:
+        print(f"brushmap classify: note: {note}", file=sys.stderr)
+    if res.domain is not None and res.domain.n_out:
+        print(f"brushmap classify: warning: {res.domain.summary()}", file=sys.stderr)
+    a = res.attrs
+    if "prevalence_cell" in a:
+        print(
+            f"prevalence (EM on the class prior, per cell): {a['prevalence_cell']:.3f} "
+            f"(95 % {a['prevalence_cell_lo']:.3f}–{a['prevalence_cell_hi']:.3f})",
+            file=sys.stderr,
+        )
+    if res.spatial is not None:
+        print(
+            f"map-level index: prevalence {a['prevalence']:.3f} "
+            f"(95 % {a['prevalence_lo']:.3f}–{a['prevalence_hi']:.3f}), coupling "
+            f"{a['spatial_coupling']:.2f} ({a['spatial_coupling_lo']:.2f}–"
+            f"{a['spatial_coupling_hi']:.2f}), range {a['spatial_range_px']:.1f} px, "
+            f"R-hat(fraction) {res.spatial.rhat['fraction']:.3f}, "
+            f"{res.spatial.seconds:.1f} s",
+            file=sys.stderr,
+        )
+        if res.spatial.rhat["fraction"] > RHAT_WARN:
+            print(
+                f"brushmap classify: warning: the chains disagree on the map's fraction "
+                f"(R-hat {res.spatial.rhat['fraction']:.2f} > {RHAT_WARN}): its interval is "
+                "too narrow; rerun with more --sweeps (e.g. 4000) for a converged interval",
+                file=sys.stderr,
+            )
     if not args.quiet:
         print(
             f"{res.out}: mapping_index for {res.n_classified} of {res.n_cells} cells "
@@ -164,22 +174,9 @@ def cmd_classify(args: argparse.Namespace) -> int:
 
 
 def cmd_importance(args: argparse.Namespace) -> int:
-    from .classify.importance import (
-        ImportanceSettings,
-        ablation_and_permutation,
-        importance_population,
-        plot_importance,
-        summarise_findings,
-    )
-    from .data.io import write_table, write_text
+    from .classify.importance import ImportanceSettings, importance_study
     from .scene import load_scene
 
-    cli = _cli()
-    scene = load_scene(args.scene)
-    if not scene.populations:
-        raise cli.CLIError(f"--scene {args.scene}: has no [population.*] tables")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     settings = ImportanceSettings(
         n_cells=args.n,
         folds=args.folds,
@@ -188,27 +185,13 @@ def cmd_importance(args: argparse.Namespace) -> int:
         method=args.method,
         seed=args.seed,
     )
-    sweep = None if args.sweep.lower() == "none" else args.sweep
-    table, channels, floors = importance_population(scene, settings.n_cells, args.seed, sweep)
-    t0 = time.perf_counter()
 
     def bar(jobs):
-        return cli.progress(jobs, total=len(jobs), desc="ablation fits", args=args)
+        return progress(jobs, total=len(jobs), desc="ablation fits", args=args)
 
-    abl, perm = ablation_and_permutation(table, channels, floors, settings, progress=bar)
-    write_table(abl, out / "ablation.csv")
-    write_table(perm, out / "permutation.csv")
-    plot_importance(abl, perm, out / "importance.png")
-    text = (
-        f"# Channel importance — scene {scene.name}\n\n"
-        f"{settings.n_cells} cells, {settings.repeats}×{settings.folds}-fold CV, "
-        f"classifier {settings.method}, seed {args.seed}"
-        + (f", sweep channels from scene {sweep}" if sweep else "")
-        + f"; {time.perf_counter() - t0:.0f} s.\n\n"
-        + summarise_findings(abl, perm)
-    )
-    write_text(text, out / "findings.md")
-    print(text)
+    sweep = None if args.sweep.lower() == "none" else args.sweep
+    res = importance_study(load_scene(args.scene), args.out, settings, sweep=sweep, progress=bar)
+    print(res.findings)
     return 0
 
 
@@ -218,23 +201,12 @@ def cmd_ceiling(args: argparse.Namespace) -> int:
     from .scene import load_scene
     from .studies.ceiling import CeilingSettings, ceiling_study
 
-    cli = _cli()
     model = load_model(args.model)
     scene = load_scene(args.scene) if args.scene else None
-    if scene is None:
-        import tomllib
-
-        from .scene import scene_from_dict
-
-        scene = scene_from_dict(tomllib.loads(model.meta["scene_toml"]), f"{args.model} (scene)")
-    if args.test_seed == model.meta.get("seed"):
-        raise cli.CLIError(
-            f"--test-seed {args.test_seed} is the training seed; held-out cells need another"
-        )
     settings = CeilingSettings(n_draws=args.draws, seed=args.seed, qmc=not args.no_qmc)
 
     def bar(it):
-        return cli.progress(it, total=args.repeats, desc="ceiling repeats", args=args)
+        return progress(it, total=args.repeats, desc="ceiling repeats", args=args)
 
     summary, cells = ceiling_study(
         scene,
@@ -258,7 +230,6 @@ def cmd_ceiling(args: argparse.Namespace) -> int:
 
 def register(sub) -> None:
     """Add the classify commands to the ``brushmap`` parser."""
-    cli = _cli()
     from .classify.model import CANDIDATES
 
     p = sub.add_parser(
@@ -286,22 +257,61 @@ def register(sub) -> None:
     p.add_argument("--folds", type=int, default=5, help="cross-validation folds (default 5)")
     p.add_argument("--calibration", choices=("sigmoid", "isotonic"), default="sigmoid")
     p.add_argument("--metrics", help="metrics JSON (default: MODEL with .metrics.json)")
-    cli.add_common(p)
+    add_common(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser(
         "classify",
         help="add the mapping index to a table or map",
-        description="Add mapping_index = calibrated P(cancer | features) in [0, 1] to a "
-        "table (.csv/.parquet) or a map (.nc, dims y, x), carrying every other column or "
-        "variable through untouched; --png draws the index of a map (and its truth).",
+        description="Add mapping_index = calibrated P(cancer | features) in [0, 1] and "
+        "in_domain to a table (.csv/.parquet) or a map (.nc, dims y, x), carrying every "
+        "other column or variable through untouched; cells outside the classifier's "
+        "training domain get NaN. --spatial / --group make mapping_index the map-level "
+        "posterior (mapping_index_cell keeps the per-cell one); --prevalence sets the "
+        "map's class prior. --png draws the index of a map (and its truth).",
     )
-    p.add_argument("input", help="table (.csv/.parquet) or map (.nc)")
+    p.add_argument(
+        "input",
+        nargs="+",
+        help="table (.csv/.parquet) or map (.nc); several: one task per file on --scheduler, "
+        "written to the folder --out (and --png)",
+    )
     p.add_argument("--model", required=True, help="model file from `brushmap train`")
     p.add_argument("--out", required=True, help="output (.csv/.parquet, or .nc for a map)")
     p.add_argument("--png", help="PNG of the mapping index of a map")
-    cli.add_common(p)
-    _cli().add_scheduler(p)
+    g = p.add_argument_group("map-level index")
+    g.add_argument(
+        "--spatial",
+        action="store_true",
+        help="pool neighbouring cells: mapping_index becomes the map-level posterior of a "
+        "latent class field whose range, strength and prevalence are learned from the map "
+        "(a table needs integer x, y columns); mapping_index_cell keeps the per-cell index",
+    )
+    g.add_argument(
+        "--prevalence",
+        metavar="auto|P",
+        help="class prior of the map: P in (0, 1) shifts the per-cell index to it; auto "
+        "estimates it by EM (with a 95 %% interval)",
+    )
+    g.add_argument(
+        "--group",
+        metavar="COLUMN",
+        help="pool the pixels whose COLUMN is equal (one cell) into one class posterior",
+    )
+    g.add_argument(
+        "--group-method",
+        choices=("mean-features", "product", "tempered"),
+        default="mean-features",
+        help="how a group's pixels are pooled (default mean-features; brushmap.classify.groups)",
+    )
+    g.add_argument("--sweeps", type=int, default=1000, help="Gibbs sweeps per chain (--spatial)")
+    g.add_argument("--chains", type=int, default=2, help="independent chains (--spatial)")
+    g.add_argument(
+        "--workers", type=int, default=1, help="processes running the chains (default 1)"
+    )
+    g.add_argument("--seed", type=int, default=0, help="seed of the spatial sampler")
+    add_common(p)
+    add_scheduler(p)
     p.set_defaults(func=cmd_classify)
 
     p = sub.add_parser(
@@ -324,7 +334,7 @@ def register(sub) -> None:
         help="scene whose sweep protocol adds the sweep channels (default sweep; none to skip)",
     )
     p.add_argument("--seed", type=int, default=0)
-    cli.add_common(p)
+    add_common(p)
     p.set_defaults(func=cmd_importance)
 
     p = sub.add_parser(
@@ -343,5 +353,5 @@ def register(sub) -> None:
     p.add_argument("--no-qmc", action="store_true", help="pseudo-random instead of Sobol draws")
     p.add_argument("--out", help="summary table (.csv)")
     p.add_argument("--cells", help="per-cell table (.csv): truth, mapping index, p_bayes, ESS")
-    cli.add_common(p)
+    add_common(p)
     p.set_defaults(func=cmd_ceiling)

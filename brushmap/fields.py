@@ -216,7 +216,35 @@ _FIELD_LIST: tuple[Field, ...] = (
     # truth
     Field("label", "truth", "", "str", description="class label of the cell"),
     Field("is_cancer", "truth", "1", "int", 0, 1, description="1 for a cancerous cell, else 0"),
-    # diagnostics of measured curves
+    # outputs of classify (brushmap.classify)
+    Field(
+        "mapping_index",
+        "diagnostic",
+        "1",
+        lo=0.0,
+        hi=1.0,
+        nan_ok=True,
+        description="P(cancer | data): map-level with --spatial/--group, else per cell",
+    ),
+    Field(
+        "mapping_index_cell",
+        "diagnostic",
+        "1",
+        lo=0.0,
+        hi=1.0,
+        nan_ok=True,
+        description="per-cell mapping index P(cancer | own features), at the stated prevalence",
+    ),
+    Field(
+        "evidence",
+        "diagnostic",
+        "1",
+        "int",
+        0,
+        1,
+        description="1 if the cell contributed evidence to the map-level index, else 0",
+    ),
+    # domain checks (classify, inference) and diagnostics of measured curves
     Field(
         "in_domain",
         "diagnostic",

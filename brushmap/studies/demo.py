@@ -1,12 +1,14 @@
 """The main job end to end (``brushmap demo``) and the report of a map (``brushmap report``).
 
-The demo runs the same commands a user would — ``simulate-map``, ``train``,
+The demo runs the same steps a user would — ``simulate-map``, ``train``,
 ``classify``, ``infer``, ``importance``, ``bench accuracy`` — in-process, into
-one folder, and assembles their outputs into ``index.html``:
+one folder (``train``, ``classify`` and ``importance`` through the library functions
+those commands call), and assembles their outputs into ``index.html``:
 
 1. a 32×32 map of the ``cervical`` scene with a coherent cancerous region;
 2. a classifier trained on a synthetic population of the same scene;
-3. the mapping index over the map and its ROC curve against the truth;
+3. the mapping index over the map and its ROC curve against the truth, and the
+   map-level index (``classify --spatial``) beside it with both calibrations;
 4. posterior inference on the whole map (posterior maps of λE_b) and per-cell
    reports for a sample of cells;
 5. the feature-importance study on a small budget;
@@ -31,6 +33,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ..data.io import read_netcdf, read_table  # noqa: E402
+from ..scene import load_scene  # noqa: E402
 from .report import Figure, Section, write_report  # noqa: E402
 
 __all__ = ["DemoSettings", "run_demo", "map_report"]
@@ -56,9 +59,12 @@ class DemoSettings:
         self.map_draws_out = 100
         self.shape = "16x16" if quick else "32x32"
         self.n_train = 2000 if quick else 10000
-        self.train_extra = ["--candidates", "logistic-quadratic", "--folds", "3"] if quick else []
+        self.train_settings = (
+            {"candidates": ("logistic-quadratic",), "cv_folds": 3} if quick else {}
+        )
         self.importance_n = 1500 if quick else 4000
-        self.importance_extra = ["--folds", "3", "--sweep", "none"] if quick else []
+        self.importance_settings = {"folds": 3} if quick else {}
+        self.importance_sweep = None if quick else "sweep"
         self.infer_sample = 2 if quick else 8
         self.draws = 150 if quick else 500
         self.tune = 150 if quick else 500
@@ -153,6 +159,7 @@ def run_demo(
     steps = ["map", "train", "classify", "infer", "importance", "accuracy"]
     bar = progress(steps, total=len(steps), desc="demo") if progress else steps
     sections: list[Section] = []
+    spatial_res = None
     for step in bar:
         t0 = time.time()
         if step == "map":
@@ -172,58 +179,45 @@ def run_demo(
                 ],
             )
         elif step == "train":
-            _call(
-                cli_main,
-                [
-                    "train",
-                    "--scene",
-                    "cervical",
-                    "--seed",
-                    str(seed + 1),
-                    "--out",
-                    str(work / "model.skops"),
-                    "--n",
-                    str(s.n_train),
-                    *s.train_extra,
-                    *q,
-                ],
+            from ..classify.model import TrainSettings
+            from ..classify.train import train_model
+
+            train_model(
+                load_scene("cervical"),
+                work / "model.skops",
+                n=s.n_train,
+                seed=seed + 1,
+                settings=TrainSettings(seed=seed + 1, **s.train_settings),
             )
         elif step == "classify":
-            _call(
-                cli_main,
-                [
-                    "classify",
-                    str(work / "map.nc"),
-                    "--model",
-                    str(work / "model.skops"),
-                    "--out",
-                    str(work / "classified.nc"),
-                    "--png",
-                    str(out / "mapping_index.png"),
-                ],
+            from ..classify.mapping import PoolOptions, classify_file
+            from ..classify.model import load_model
+
+            mdl = load_model(work / "model.skops")
+            classify_file(mdl, work / "map.nc", work / "classified.nc", out / "mapping_index.png")
+            spatial_res = classify_file(
+                mdl,
+                work / "map.nc",
+                work / "classified_spatial.nc",
+                out / "map_level.png",
+                options=PoolOptions(spatial=True),
             )
         elif step == "infer":
             _infer_step(cli_main, work, out, s, q)
         elif step == "importance":
-            _call(
-                cli_main,
-                [
-                    "importance",
-                    "--scene",
-                    "cervical",
-                    "--out",
-                    str(work / "importance"),
-                    "--n",
-                    str(s.importance_n),
-                    *s.importance_extra,
-                    "--repeats",
-                    "1",
-                    "--permutation-repeats",
-                    "2",
-                    "--seed",
-                    str(seed),
-                    *q,
-                ],
+            from ..classify.importance import ImportanceSettings, importance_study
+
+            importance_study(
+                load_scene("cervical"),
+                work / "importance",
+                ImportanceSettings(
+                    n_cells=s.importance_n,
+                    repeats=1,
+                    permutation_repeats=2,
+                    seed=seed,
+                    **s.importance_settings,
+                ),
+                sweep=s.importance_sweep,
             )
         elif step == "accuracy":
             if quick:
@@ -268,6 +262,11 @@ def run_demo(
                 Figure("mapping_index.png", "mapping index (left) and truth"),
                 Figure("roc.png", "ROC curve against the truth"),
             ),
+        )
+    )
+    sections.append(
+        _map_level_section(
+            spatial_res, read_netcdf(work / "classified_spatial.nc"), out, "map_level.png"
         )
     )
     sections.append(_posterior_section(work, out))
@@ -533,28 +532,109 @@ def _accuracy_section(work: Path, out: Path) -> Section:
     )
 
 
+def _reliability(ds, path: Path) -> pd.DataFrame:
+    """Reliability diagram of both indices against the truth, and their scores."""
+    from ..classify.metrics import ECE_BINS, classification_metrics
+
+    y = ds["is_cancer"].values.ravel().astype(int)
+    fig, ax = plt.subplots(figsize=(4.2, 4.2))
+    rows = []
+    edges = np.linspace(0, 1, ECE_BINS + 1)
+    for var, label in (("mapping_index", "map-level"), ("mapping_index_cell", "per-cell")):
+        p = ds[var].values.ravel()
+        ok = np.isfinite(p)
+        m = classification_metrics(y[ok], p[ok])
+        rows.append(
+            {
+                "index": label,
+                "variable": var,
+                "ROC AUC": m["auc"],
+                "ECE (15 bins)": m["ece"],
+                "Brier": m["brier"],
+                "cells": int(ok.sum()),
+            }
+        )
+        b = np.clip(np.digitize(p[ok], edges) - 1, 0, ECE_BINS - 1)
+        cnt = np.bincount(b, minlength=ECE_BINS)
+        mp = np.bincount(b, p[ok], ECE_BINS) / np.maximum(cnt, 1)
+        fy = np.bincount(b, y[ok], ECE_BINS) / np.maximum(cnt, 1)
+        keep = cnt > 0
+        ax.plot(mp[keep], fy[keep], "o-", ms=3, label=f"{label} (ECE {m['ece']:.3f})")
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.set_xlabel("predicted P(cancer)")
+    ax.set_ylabel("observed fraction cancerous")
+    ax.set_title("calibration against the truth")
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return pd.DataFrame(rows)
+
+
+def _map_level_section(res, ds, out: Path, png: str) -> Section:
+    """Section: the map-level index beside the per-cell one (AUC, calibration, parameters)."""
+    a = res.attrs
+    para = [
+        "The map-level index pools the evidence of neighbouring cells: a latent class field "
+        "over the grid with a spatial prior whose range, strength and prevalence are learned "
+        "from this map (brushmap.classify.spatial); each cell's calibrated likelihood ratio "
+        "from the per-cell model is its evidence. Cells without evidence (missing, NaN "
+        "channels, outside the training domain) get a posterior from their neighbours.",
+        f"Learned: prevalence {a['prevalence']:.3f} (95 % {a['prevalence_lo']:.3f}–"
+        f"{a['prevalence_hi']:.3f}); coupling of neighbours {a['spatial_coupling']:.2f} "
+        f"({a['spatial_coupling_lo']:.2f}–{a['spatial_coupling_hi']:.2f}); range "
+        f"{a['spatial_range_px']:.1f} px ({a['spatial_range_px_lo']:.1f}–"
+        f"{a['spatial_range_px_hi']:.1f}); R-hat of the fraction "
+        f"{res.spatial.rhat['fraction']:.3f} over {res.spatial.chains} chains.",
+    ]
+    figs = [Figure(png, "map-level index, per-cell index and truth")]
+    tables = []
+    if "is_cancer" in ds:
+        scores = _reliability(ds, out / "calibration.png")
+        figs.append(Figure("calibration.png", "calibration of both indices"))
+        tables.append(("both indices against the truth", scores))
+    return Section("map-level", "Map-level index", tuple(para), tuple(figs), tuple(tables))
+
+
 def map_report(
     map_path: str | Path,
     model_path: str | Path,
     out_dir: str | Path,
-    cli_main: Callable[[list[str]], int],
+    cli_main: Callable[[list[str]], int] | None = None,
 ) -> Path:
-    """Report of one map (simulated or measured), showing only what its channels allow."""
+    """Report of one map (simulated or measured), showing only what its channels allow.
+
+    The map is classified with :func:`brushmap.classify.mapping.classify_file` (the
+    library function behind ``brushmap classify``); a map the model refuses (missing
+    channels, a contradicting scene or quasi-static reading) raises before anything
+    is written. Pixels outside the classifier's training domain are reported in a
+    banner at the top of the page. ``cli_main`` is not used (kept for old callers).
+    """
+    from ..classify.mapping import classify_file
+    from ..classify.model import load_model
+
     out = Path(out_dir)
+    model = load_model(model_path)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
-    _call(
-        cli_main,
-        [
-            "classify",
-            str(map_path),
-            "--model",
-            str(model_path),
-            "--out",
-            str(out / "classified.nc"),
-            "--png",
-            str(out / "mapping_index.png"),
-        ],
-    )
+    try:
+        res = classify_file(model, map_path, out / "classified.nc", out / "mapping_index.png")
+    except BaseException:
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise
+    banners = _domain_banners(res)
+    spatial = None
+    if res.n_classified >= 2:
+        from ..classify.mapping import PoolOptions
+
+        spatial = classify_file(
+            model,
+            map_path,
+            out / "classified_spatial.nc",
+            out / "map_level.png",
+            options=PoolOptions(spatial=True),
+        )
     ds = read_netcdf(out / "classified.nc")
     from ..data.schema import feature_names
 
@@ -581,11 +661,19 @@ def map_report(
         "cancerous, computed from the channels this map has."
     ]
     figs2 = [Figure("mapping_index.png", "mapping index")]
-    if "is_cancer" in ds:
+    if "is_cancer" in ds and np.isfinite(ds["mapping_index"].values).any():
         auc = _roc(ds, out / "roc.png")
         para.append(f"ROC AUC against the map's truth: {auc:.3f}.")
         figs2.append(Figure("roc.png", "ROC curve"))
     sections.append(Section("mapping-index", "Mapping index", tuple(para), tuple(figs2)))
+    if spatial is not None:
+        sections.append(
+            _map_level_section(
+                spatial, read_netcdf(out / "classified_spatial.nc"), out, "map_level.png"
+            )
+        )
+    else:
+        banners = (*banners, "Note: no map-level index: fewer than 2 cells have evidence.")
     if "qc_flag" in ds:
         flags = (
             pd.Series(ds["qc_flag"].values.ravel())
@@ -606,4 +694,15 @@ def map_report(
         f"brushmap report: {Path(map_path).name}",
         sections,
         meta=f"model {Path(model_path).name}",
+        banners=banners,
     )
+
+
+def _domain_banners(res) -> tuple[str, ...]:
+    """Warnings for the top of a map report: pixels outside the training domain, notes."""
+    out = []
+    d = res.domain
+    if d is not None and d.n_out:
+        out.append("Warning: " + d.summary("pixels") + ".")
+    out += [f"Note: {n}" for n in res.notes]
+    return tuple(out)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from brushmap.classify.model import TrainSettings, train_classifier, truth_from_table
-from brushmap.data.noise import noise_floor
+from brushmap.classify.train import noise_floors
 from brushmap.data.population import make_population
 from brushmap.scene import load_scene
 
@@ -20,7 +20,7 @@ def scene():
 
 
 def floors_of(channels, scene):
-    return [noise_floor(c, scene.noise) for c in channels]
+    return noise_floors(channels, scene.noise)
 
 
 @pytest.fixture(scope="session")

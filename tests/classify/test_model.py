@@ -21,7 +21,10 @@ from brushmap.classify.model import (
 
 def test_calibration_on_held_out_cells(trained, held_out):
     y = truth_from_table(held_out)
-    p = trained.predict_proba(held_out)
+    proba = trained.predict_proba(held_out)
+    assert proba.shape == (len(held_out), 2) and list(trained.classes_) == [0, 1]
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0, rtol=1e-12)
+    p = proba[:, 1]
     assert np.all((p >= 0) & (p <= 1))
     # with 20 000 held-out cells the sampling noise of the ECE is ≈ 0.007
     assert expected_calibration_error(y, p) <= 0.03
@@ -87,7 +90,7 @@ def test_non_finite_cells_get_nan(trained, held_out):
     cells = held_out.iloc[:10].copy()
     cells.loc[cells.index[3], "qs_force_N"] = np.nan
     p = trained.predict_proba(cells)
-    assert np.isnan(p[3]) and np.isfinite(np.delete(p, 3)).all()
+    assert np.isnan(p[3]).all() and np.isfinite(np.delete(p, 3, axis=0)).all()
 
 
 def test_selection_picks_the_better_candidate(scene):
@@ -116,3 +119,30 @@ def test_truth_columns():
         truth_from_table(pd.DataFrame({"label": ["normal", "tumour"]}), "pop.csv")
     with pytest.raises(ValueError, match="no truth column"):
         truth_from_table(pd.DataFrame({"a": [1]}))
+
+
+def test_trusted_types_are_those_of_the_objects(scene, tmp_path):
+    """Every type skops does not trust by default in a saved model of any candidate is in the
+    allow-list, and the list holds nothing the candidates do not contain."""
+    import skops.io as sio
+
+    from brushmap.classify.model import CANDIDATES, _allowed_types
+    from brushmap.data.population import make_population
+
+    table = make_population(scene, 600, 5)
+    seen = set()
+    for cand in CANDIDATES:
+        m = train_classifier(
+            table,
+            truth_from_table(table),
+            scene.features,
+            None,
+            TrainSettings(candidates=(cand,), cv_folds=2, calibration_folds=2),
+        )
+        path = tmp_path / f"{cand}.skops"
+        m.save(path)
+        untrusted = set(sio.get_untrusted_types(file=path))
+        assert untrusted <= _allowed_types(), untrusted - _allowed_types()
+        seen |= untrusted
+        assert load_model(path).method == cand
+    assert "brushmap.classify.transforms.ChannelTransform" in seen

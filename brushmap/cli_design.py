@@ -1,0 +1,121 @@
+"""``brushmap design``: which protocol separates the classes best (issue 14 §4)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .cli import CLIError, add_common, add_scheduler, scheduler_runner
+
+__all__ = ["register"]
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    from .data.io import atomic_path, write_table, write_text
+    from .scene import load_scene
+    from .studies.design import (
+        DesignError,
+        DesignSettings,
+        design_grid,
+        influence,
+        parse_vary,
+        plot_design,
+        run_design,
+    )
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"--out {out}: exists and is not a folder")
+    if not out.parent.is_dir():
+        raise CLIError(f"--out {out}: parent folder {out.parent} does not exist")
+    try:
+        vary = parse_vary(args.vary or [])
+        settings = DesignSettings(n_cells=args.n_cells, seed=args.seed)
+        scene = load_scene(args.scene)
+        grid = design_grid(scene, vary or None)
+        if len(grid) > 10_000 and not args.yes:
+            raise DesignError(f"the grid has {len(grid)} protocols (> 10000); pass --yes to run it")
+    except DesignError as e:
+        raise CLIError(str(e)) from None
+    if not args.quiet:
+        print(f"design: {len(grid)} protocols of scene {scene.name!r}", file=sys.stderr)
+    df = run_design(
+        scene,
+        vary=vary or None,
+        settings=settings,
+        runner=scheduler_runner(args, "protocols"),
+        allow_large=args.yes,
+    )
+    out.mkdir(exist_ok=True)
+    write_table(df, out / "design.csv")
+    keys = [
+        c
+        for c in (
+            "step_m",
+            "velocity_m_per_s",
+            "dither_frequency_Hz",
+            "dither_amplitude_m",
+            "record_s",
+        )
+        if c in df
+    ]
+    with atomic_path(out / "design.png") as tmp:
+        kx, ky = plot_design(df, keys, tmp, title=f"{scene.name}")
+    best = df.loc[df["auc_ceiling"].idxmax()]
+    default = df[df["is_default"]].iloc[0]
+    inf = influence(df, keys)
+    lines = [
+        f"# Protocol design: scene {scene.name}",
+        "",
+        f"{len(df)} protocols, {settings.n_cells} held-out cells each, Bayes ceiling "
+        f"with {settings.n_draws} draws per class.",
+        "",
+        f"- default protocol: AUC {default.auc_ceiling:.3f} "
+        f"({default.auc_ceiling_lo:.3f}–{default.auc_ceiling_hi:.3f}), contraction of "
+        f"log λE_b {default.contraction_lambda_Eb:.3f}, stage 2 engaged in "
+        f"{default.stage2_fraction_cancer:.0%} of cancerous cells",
+        "- best protocol: "
+        + ", ".join(f"{k} = {best[k]:g}" for k in keys)
+        + f": AUC {best.auc_ceiling:.3f} ({best.auc_ceiling_lo:.3f}–{best.auc_ceiling_hi:.3f}), "
+        f"contraction {best.contraction_lambda_Eb:.3f}, stage 2 engaged in "
+        f"{best.stage2_fraction_cancer:.0%} of cancerous and "
+        f"{best.stage2_fraction_normal:.0%} of normal cells",
+        "- influence (range of the mean AUC over a key's levels): "
+        + ", ".join(f"{k} {v:.3f}" for k, v in inf.items()),
+        f"- design.png: the ceiling over {kx} and {ky}",
+        "",
+    ]
+    write_text("\n".join(lines), out / "design.md")
+    if not args.quiet:
+        print("\n".join(lines))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "design",
+        help="which protocol separates normal from cancerous cells best",
+        description="Evaluate a grid of protocols (indentation step, approach speed, dither "
+        "frequency and amplitude, record length; default: 40 protocols including the "
+        "scene's own) by the Bayes-optimal AUC between the scene's populations under each "
+        "protocol's features and noise, with a 95 %% interval, and by the posterior "
+        "contraction of log lambda*E_b. Writes DIR/design.csv, DIR/design.png (the ceiling "
+        "over the two most influential keys) and DIR/design.md (best protocol, the stage "
+        "it engages).",
+    )
+    p.add_argument("--scene", default="cervical", help="scene with normal and cancer populations")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument(
+        "--vary",
+        nargs="+",
+        metavar="KEY=v1,v2",
+        help="protocol keys and values (SI units) to combine instead of the default grid, "
+        "e.g. step_m=0,4e-6 velocity_m_per_s=25e-9,2.5e-6",
+    )
+    p.add_argument("--n-cells", type=int, default=2000, help="held-out cells per protocol")
+    p.add_argument("--seed", type=int, default=2026, help="seed of the held-out cells")
+    p.add_argument("--yes", action="store_true", help="run grids of more than 10 000 protocols")
+    add_scheduler(p)
+    add_common(p)
+    p.set_defaults(func=cmd_design)

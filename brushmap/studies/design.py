@@ -1,0 +1,455 @@
+"""Protocol design: which measurement separates normal from cancerous cells best.
+
+``brushmap design`` evaluates a grid of protocols — variants of a scene's force-clamp
+protocol (indentation step z₀, approach speed v, dither frequency f and amplitude A,
+record length T, …) — by two numbers each, computed under that protocol's features and
+its noise model (MODEL.md §6–7):
+
+``auc_ceiling``
+    the Bayes-optimal ROC AUC between the scene's ``normal`` and ``cancer`` populations
+    (:func:`brushmap.studies.ceiling.bayes_posterior`, the machinery of ``brushmap
+    ceiling``) on ``n_cells`` held-out cells, with a 95 % interval: a bootstrap over
+    the held-out cells (the dominant part) widened by the Monte Carlo spread of
+    independent ceiling estimates (added in quadrature).
+``contraction_lambda_Eb``
+    the posterior contraction 1 − var_post/var_prior of log λE_b (stage 1), averaged
+    over the same cells, from the Laplace (Fisher) approximation at each cell's true
+    parameters: in the standardised log-parameters z of its class (prior N(0, I)),
+    P = I + Jᵀ diag(1/sd²) J with J = ∂f/∂z by central differences of the forward
+    model, and log λE_b = const + gᵀz. It says how well the protocol pins the brush
+    down, which the AUC alone does not.
+
+Every protocol also reports ``stage2_fraction_cancer`` / ``_normal``: the share of cells
+whose brush reaches its second stage during the record (quasi-static closed form):
+the short brush of the cancerous cells (Sokolov's double brush, MODEL.md §3) engages
+only at ≈ 390 Pa, far above the few Pa of the default record, so under the default
+protocol cancer-double and cancer-long-only cells give the same features.
+
+Common random numbers: every protocol sees the same held-out cells (the same
+parameters and the same standard-normal noise draws, ``make_population`` with one
+seed) and the same ceiling draws, so differences between protocols are not
+differences between samples.
+
+Default grid (≥ 30 protocols, the scene's own among them): the full factorial of
+z₀ ∈ {0, 1, 4, 10} µm × v ∈ {25, 250, 2500} nm/s × f ∈ {40, 100, 200} Hz at the scene's
+A and T, plus A ∈ {2, 50} nm and T ∈ {2, 32} s one at a time — 40 protocols. The band
+follows f (``band_Hz`` = max(the scene's, 2f) up to Nyquist). ``--vary KEY=v1,v2,…``
+replaces the default grid by the Cartesian product of the given keys (any numeric
+``[protocol]`` or ``[cantilever]`` key, ``protocol.`` prefix optional).
+
+The grid runs on the batch runner (one protocol a task; sync, local or tcp).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+import pandas as pd
+
+from ..classify.metrics import classification_metrics
+from ..data.noise import feature_noise_sd
+from ..data.params import cell_params_from_table
+from ..data.population import make_population
+from ..forward.cantilever import beam_properties
+from ..forward.features import scene_features
+from ..forward.quasistatic import quasistatic_response
+from ..scene import Cantilever, Protocol, Scene, SceneError, check_protocol
+from .ceiling import CeilingSettings, bayes_posterior, class_parameters, varying_parameters
+
+__all__ = [
+    "DEFAULT_GRID",
+    "DesignSettings",
+    "DesignError",
+    "design_grid",
+    "evaluate_protocol",
+    "parse_vary",
+    "protocol_variant",
+    "run_design",
+]
+
+#: Grids larger than this need an explicit confirmation (``--yes``).
+MAX_PROTOCOLS = 10_000
+
+#: Route of the design's forward features (the steady route where it is valid).
+ROUTE = "steady"
+
+
+class DesignError(ValueError):
+    """A bad ``--vary`` key or value list, or a grid that is too large."""
+
+
+_NUMERIC_KEYS = {
+    **{
+        f"protocol.{f.name}": "protocol"
+        for f in fields(Protocol)
+        if f.name not in ("kind", "segments")
+    },
+    **{f"cantilever.{f.name}": "cantilever" for f in fields(Cantilever)},
+}
+
+#: The default grid: a factorial over (z₀, v, f) plus A and T one at a time.
+DEFAULT_GRID = {
+    "factorial": {
+        "protocol.step_m": (0.0, 1e-6, 4e-6, 10e-6),
+        "protocol.velocity_m_per_s": (25e-9, 250e-9, 2.5e-6),
+        "protocol.dither_frequency_Hz": (40.0, 100.0, 200.0),
+    },
+    "one_at_a_time": {
+        "protocol.dither_amplitude_m": (2e-9, 50e-9),
+        "protocol.record_s": (2.0, 32.0),
+    },
+}
+
+
+@dataclass(frozen=True)
+class DesignSettings:
+    """Sizes and seeds of a design study.
+
+    ``n_cells`` held-out cells per protocol (both classes, the scene's priors);
+    ``n_draws`` ceiling draws per class; ``repeats`` independent ceiling estimates;
+    ``n_fisher`` cells per class for the contraction; ``seed`` of the held-out cells.
+    """
+
+    n_cells: int = 2000
+    n_draws: int = 2**15
+    repeats: int = 2
+    n_fisher: int = 200
+    seed: int = 2026
+    n_boot: int = 400
+
+    def __post_init__(self) -> None:
+        if self.n_cells < 50:
+            raise DesignError(f"--n-cells {self.n_cells}: need at least 50 held-out cells")
+        if self.repeats < 1 or self.n_draws < 2 or self.n_fisher < 2:
+            raise DesignError("repeats ≥ 1, n_draws ≥ 2 and n_fisher ≥ 2 are needed")
+
+
+def _canonical_key(key: str) -> str:
+    k = key.strip()
+    if "." not in k:
+        k = f"protocol.{k}"
+    if k not in _NUMERIC_KEYS:
+        raise DesignError(
+            f"--vary {key}: unknown key; known: "
+            + ", ".join(sorted(n.split(".", 1)[1] for n in _NUMERIC_KEYS if n.startswith("prot")))
+            + " (protocol) and cantilever.<key>"
+        )
+    return k
+
+
+def parse_vary(items: Sequence[str]) -> dict[str, tuple[float, ...]]:
+    """``["step_m=0,1e-6", …]`` → ``{"protocol.step_m": (0.0, 1e-6), …}``.
+
+    Raises
+    ------
+    DesignError
+        An item without ``=``, an unknown key, a key given twice, or an empty or
+        non-numeric value list (the message names the item).
+    """
+    out: dict[str, tuple[float, ...]] = {}
+    for item in items:
+        if "=" not in item:
+            raise DesignError(f"--vary {item!r}: expected KEY=v1,v2,…")
+        key, values = item.split("=", 1)
+        k = _canonical_key(key)
+        if k in out:
+            raise DesignError(f"--vary {item!r}: {k} is given twice")
+        parts = [v.strip() for v in values.split(",")]
+        if not parts or any(v == "" for v in parts):
+            raise DesignError(f"--vary {item!r}: empty value list")
+        try:
+            vals = tuple(float(v) for v in parts)
+        except ValueError:
+            raise DesignError(f"--vary {item!r}: values must be numbers") from None
+        if not all(math.isfinite(v) for v in vals):
+            raise DesignError(f"--vary {item!r}: values must be finite")
+        out[k] = vals
+    return out
+
+
+def design_grid(scene: Scene, vary: dict[str, tuple[float, ...]] | None = None) -> list[dict]:
+    """The protocols to evaluate, as ``{key: value}`` overrides of the scene's protocol.
+
+    The scene's own protocol (no override) is always the first row.
+    """
+    if scene.protocol.kind != "force-clamp":
+        raise DesignError(
+            f"{scene.source}: design varies a force-clamp protocol; scene {scene.name!r} is "
+            f"{scene.protocol.kind!r}"
+        )
+    rows: list[dict] = [{}]
+    if vary:
+        keys = list(vary)
+        rows += [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*vary.values())]
+    else:
+        fac = DEFAULT_GRID["factorial"]
+        keys = list(fac)
+        rows += [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*fac.values())]
+        for k, vals in DEFAULT_GRID["one_at_a_time"].items():
+            rows += [{k: v} for v in vals]
+    # drop overrides equal to the scene's values and duplicate protocols
+    seen, out = set(), []
+    for r in rows:
+        r = {k: v for k, v in r.items() if _current(scene, k) != v}
+        key = tuple(sorted(r.items()))
+        if key not in seen:
+            seen.add(key)
+            out.append(r)
+    return out
+
+
+def _current(scene: Scene, key: str) -> float:
+    sec, name = key.split(".", 1)
+    v = getattr(getattr(scene, sec), name)
+    return v[0] if isinstance(v, tuple) else v
+
+
+def protocol_variant(scene: Scene, overrides: dict) -> Scene:
+    """The scene with ``overrides`` applied; the band follows the dither frequency.
+
+    Raises
+    ------
+    DesignError
+        The variant is not a valid protocol (e.g. a record that holds no whole number
+        of periods); the message names the protocol.
+    """
+    prot, cant = {}, {}
+    for k, v in overrides.items():
+        sec, name = k.split(".", 1)
+        if name == "dither_frequency_Hz":
+            v = (float(v),)
+        (prot if sec == "protocol" else cant)[name] = v
+    p = replace(scene.protocol, **prot)
+    f = max(p.dither_frequency_Hz)
+    band = min(max(scene.protocol.band_Hz, 2 * f), p.sample_rate_Hz / 2)
+    p = replace(p, band_Hz=band)
+    try:
+        check_protocol(p, f"protocol {overrides or 'default'}")
+        variant = replace(scene, protocol=p, cantilever=replace(scene.cantilever, **cant))
+    except (SceneError, TypeError, ValueError) as e:
+        raise DesignError(str(e)) from None
+    return variant
+
+
+def _stage2_fraction(scene: Scene, table: pd.DataFrame) -> float:
+    """Share of cells whose brush is in stage 2 at some time of the quasi-static run."""
+    cell = cell_params_from_table(table, scene.cell, src="design", allow_extra=True)
+    p = scene.protocol
+    qs = quasistatic_response(
+        cell,
+        beam_properties(scene.cantilever),
+        np.array([p.record_s]),
+        step_m=p.step_m,
+        velocity_m_per_s=p.velocity_m_per_s,
+    )
+    engaged = (qs.n_switches > 0) | (qs.stage == 2)
+    return float(np.mean(engaged)) if engaged.size else 0.0
+
+
+def _log_lambda_eb_gradient(scene: Scene, label: str) -> np.ndarray:
+    """g with log λE_b = const + gᵀz in class ``label``'s standardised z."""
+    pop = {p.label: p for p in scene.populations}[label]
+    var = varying_parameters(scene, label)
+    brush = ("brush_density_per_m2", "brush_stiffness_N_per_m", "brush_length_m", "area_ratio")
+    return np.array([pop.params[k].sigma_log if k in brush else 0.0 for k in var])
+
+
+def _contraction(scene: Scene, label: str, channels: list[str], n: int, seed: int) -> float:
+    """Mean Laplace (Fisher) contraction of log λE_b over ``n`` cells of class ``label``."""
+    var = varying_parameters(scene, label)
+    g = _log_lambda_eb_gradient(scene, label)
+    if not np.any(g):
+        return float("nan")
+    z0 = np.random.default_rng(seed).standard_normal((n, len(var)))
+
+    def feats(z: np.ndarray) -> dict[str, np.ndarray]:
+        table = class_parameters(scene, label, z)
+        cell = cell_params_from_table(table, scene.cell, src="design")
+        return scene_features(scene, cell, ROUTE)
+
+    h = 1e-4
+    base = feats(z0)
+    sd = np.column_stack([feature_noise_sd(c, base[c], scene.noise, base) for c in channels])
+    J = np.empty((n, len(channels), len(var)))
+    for j in range(len(var)):
+        dz = np.zeros(len(var))
+        dz[j] = h
+        fp, fm = feats(z0 + dz), feats(z0 - dz)
+        for i, c in enumerate(channels):
+            d = fp[c] - fm[c]
+            if c.endswith("_rad"):
+                d = np.angle(np.exp(1j * d))  # a phase difference, wrapped
+            J[:, i, j] = d / (2 * h)
+    Jw = J / sd[:, :, None]
+    P = np.eye(len(var))[None] + np.einsum("nci,ncj->nij", Jw, Jw)
+    v_post = np.einsum("i,nij,j->n", g, np.linalg.inv(P), g)
+    return float(np.mean(1.0 - v_post / (g @ g)))
+
+
+def _auc_interval(y: np.ndarray, p: np.ndarray, n_boot: int, seed: int) -> tuple[float, float]:
+    """95 % bootstrap interval of the AUC over held-out cells."""
+    from ..classify.metrics import _auc_fast
+
+    rng = np.random.default_rng(seed)
+    vals = np.empty(n_boot)
+    for i in range(n_boot):  # each resample vectorised over cells
+        idx = rng.integers(0, y.size, y.size)
+        vals[i] = _auc_fast(y[idx], p[idx]) if 0 < y[idx].sum() < y.size else np.nan
+    lo, hi = np.nanpercentile(vals, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+@dataclass(frozen=True)
+class ProtocolTask:
+    """One protocol of the grid (a batch-runner task)."""
+
+    scene: Scene
+    overrides: dict
+    settings: DesignSettings
+    channels: tuple[str, ...]
+
+
+def evaluate_protocol(task: ProtocolTask) -> dict:
+    """Ceiling AUC with its interval, contraction and stage-2 shares of one protocol."""
+    s = task.settings
+    sc = protocol_variant(task.scene, task.overrides)
+    channels = list(task.channels) or [c for c in sc.features if c != "peak_interval_Hz"]
+    channels = [c for c in channels if c in sc.features]
+    test = make_population(sc, s.n_cells, s.seed, route=ROUTE)
+    y = (test["label"] == "cancer").to_numpy().astype(np.int64)
+    posts, aucs = [], []
+    for r in range(s.repeats):
+        cs = CeilingSettings(n_draws=s.n_draws, seed=s.seed + 1000 * r)
+        p = bayes_posterior(sc, test, channels, cs)["p_bayes"].to_numpy()
+        posts.append(p)
+        aucs.append(classification_metrics(y, p)["auc"])
+    p_mean = np.mean(posts, axis=0)
+    auc = classification_metrics(y, p_mean)["auc"]
+    lo, hi = _auc_interval(y, p_mean, s.n_boot, s.seed)
+    mc_sd = float(np.std(aucs, ddof=1)) if s.repeats > 1 else 0.0
+    half_lo, half_hi = math.hypot(auc - lo, mc_sd), math.hypot(hi - auc, mc_sd)
+    cancer, normal = test[test["label"] == "cancer"], test[test["label"] == "normal"]
+    row = {
+        **{k.split(".", 1)[1]: _current(sc, k) for k in sorted(_GRID_COLUMNS)},
+        "auc_ceiling": auc,
+        "auc_ceiling_lo": auc - half_lo,
+        "auc_ceiling_hi": auc + half_hi,
+        "auc_ceiling_mc_sd": mc_sd,
+        "contraction_lambda_Eb": float(
+            np.nanmean(
+                [
+                    _contraction(sc, lab, channels, s.n_fisher, s.seed + 17 * j)
+                    for j, lab in enumerate(("normal", "cancer"))
+                ]
+            )
+        ),
+        "stage2_fraction_cancer": _stage2_fraction(sc, cancer.drop(columns=["label"])),
+        "stage2_fraction_normal": _stage2_fraction(sc, normal.drop(columns=["label"])),
+        "channels": ",".join(channels),
+        "is_default": not task.overrides,
+    }
+    return row
+
+
+#: Protocol columns of design.csv (the keys the default grid varies, plus the rest).
+_GRID_COLUMNS = (
+    "protocol.step_m",
+    "protocol.velocity_m_per_s",
+    "protocol.dither_frequency_Hz",
+    "protocol.dither_amplitude_m",
+    "protocol.record_s",
+    "protocol.band_Hz",
+)
+
+
+def influence(df: pd.DataFrame, keys: Sequence[str]) -> dict[str, float]:
+    """Range of the mean ``auc_ceiling`` over the levels of each key (larger: more influential)."""
+    out = {}
+    for k in keys:
+        if df[k].nunique() > 1:
+            m = df.groupby(k)["auc_ceiling"].mean()
+            out[k] = float(m.max() - m.min())
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+def plot_design(df: pd.DataFrame, keys: Sequence[str], path, title: str = "") -> tuple[str, str]:
+    """PNG heat map of the ceiling AUC over the two most influential keys (others at
+    their best level); returns the two keys."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    inf = list(influence(df, keys))
+    if len(inf) < 2:
+        inf = [*inf, *[k for k in keys if k not in inf]][:2]
+    kx, ky = inf[0], inf[1]
+    piv = df.pivot_table(index=ky, columns=kx, values="auc_ceiling", aggfunc="max")
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    im = ax.imshow(piv.to_numpy(), origin="lower", aspect="auto", cmap="viridis")
+    ax.set_xticks(range(piv.shape[1]), [f"{v:g}" for v in piv.columns])
+    ax.set_yticks(range(piv.shape[0]), [f"{v:g}" for v in piv.index])
+    ax.set_xlabel(kx)
+    ax.set_ylabel(ky)
+    for (i, j), v in np.ndenumerate(piv.to_numpy()):
+        if np.isfinite(v):
+            ax.text(j, i, f"{v:.3f}", ha="center", va="center", color="w", fontsize=8)
+    fig.colorbar(im, ax=ax, label="Bayes ceiling AUC (best over the other keys)")
+    ax.set_title(title or "protocol design")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, format="png")
+    plt.close(fig)
+    return kx, ky
+
+
+def run_design(
+    scene: Scene,
+    *,
+    vary: dict[str, tuple[float, ...]] | None = None,
+    settings: DesignSettings | None = None,
+    channels: Sequence[str] = (),
+    runner: Callable | None = None,
+    allow_large: bool = False,
+) -> pd.DataFrame:
+    """Evaluate every protocol of the grid (module docstring); one row per protocol.
+
+    Parameters
+    ----------
+    scene : Scene
+        With ``normal`` and ``cancer`` populations and a force-clamp protocol.
+    vary : dict, optional
+        :func:`parse_vary` output; default: :data:`DEFAULT_GRID`.
+    settings : DesignSettings, optional
+    channels : sequence of str
+        Channels observed (default: all the protocol gives but the peak interval).
+    runner : callable, optional
+        ``runner(fn, tasks) -> results`` (the batch runner; default: in process).
+    allow_large : bool
+        Allow more than :data:`MAX_PROTOCOLS` protocols.
+
+    Raises
+    ------
+    DesignError
+        Too many protocols, or a protocol that is not valid (checked before any work).
+    """
+    settings = settings or DesignSettings()
+    grid = design_grid(scene, vary)
+    if len(grid) > MAX_PROTOCOLS and not allow_large:
+        raise DesignError(
+            f"the grid has {len(grid)} protocols (> {MAX_PROTOCOLS}); pass --yes to run it"
+        )
+    for g in grid:
+        protocol_variant(scene, g)  # every protocol valid before any work
+    tasks = [ProtocolTask(scene, g, settings, tuple(channels)) for g in grid]
+    rows = (
+        runner(evaluate_protocol, tasks)
+        if runner is not None
+        else list(map(evaluate_protocol, tasks))
+    )
+    df = pd.DataFrame(rows)
+    df.insert(0, "protocol", np.arange(len(df)))
+    return df
