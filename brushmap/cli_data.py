@@ -137,6 +137,8 @@ def cmd_read(args: argparse.Namespace) -> int:
         from .scene import scene_to_toml
 
         ds.attrs["scene"] = scene_to_toml(scene)
+        if Path(args.scene).is_file():  # the file itself: its comments are the provenance
+            ds.attrs["scene_text"] = Path(args.scene).read_text(encoding="utf-8")
     if not args.quiet:
         for note in filter(None, ds.attrs.get("undefined_channels", "").split(" | ")):
             print(f"note: not defined: {note}", file=sys.stderr)

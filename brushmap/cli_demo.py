@@ -60,12 +60,18 @@ def register(sub) -> None:
     p = sub.add_parser(
         "report",
         help="HTML report of a map (simulated or measured)",
-        description="Classify a map with a trained model and write DIR/index.html with the "
-        "channels the map has, the mapping index, its ROC when the map carries a "
-        "truth, and the curve-quality flags of a measured map.",
+        description="Write DIR/index.html of a map: the channels it has; with --model the "
+        "mapping index (per cell and map-level), its ROC when the map carries a truth and "
+        "a banner for pixels outside the model's domain; for a measured map every curve "
+        "with the fits its channels were read from and their residuals, the qc_flag and "
+        "in_domain maps and the scene's provenance.",
     )
     p.add_argument("map", help="map (.nc) from simulate-map or read")
-    p.add_argument("--model", required=True, help="model from `brushmap train`")
+    p.add_argument(
+        "--model",
+        help="model from `brushmap train` (without one the report shows the map, its curves "
+        "and flags, unclassified)",
+    )
     p.add_argument("--out", type=Path, required=True, help="output folder")
     add_common(p)
     p.set_defaults(func=cmd_report)

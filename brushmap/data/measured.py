@@ -137,6 +137,11 @@ class CurveFeatures:
     values: dict[str, float | str] = field(default_factory=dict)
     flags: list[str] = field(default_factory=list)
     has_hold: bool = False
+    #: what the features were read from, for plots of the curve and its fits (report):
+    #: ``indentation_m``/``force_N`` from the contact point on, ``hertz_amplitude`` of the
+    #: contact fit F = A δ^1.5, the hold's ``hold_time_s``/``hold_force_N`` and
+    #: ``decay`` (F(0+), F(∞), β), the relaxation models' ``comparison``.
+    trace: dict = field(default_factory=dict)
 
     @property
     def qc_flag(self) -> str:
@@ -289,6 +294,13 @@ def featurise_curve(curve: Curve, qs_indentation_m: float | None = None) -> Curv
         # drifts (the microrheology map's, 25-140 pN before contact) is not a contact.
         out.flags.append("contact_at_start")
     delta = ac.indentation(h, fc, ic, curve.spring_constant)
+    d_in, f_in = delta[ic:], fc[ic:]
+    d15 = np.clip(d_in, 0.0, None) ** 1.5
+    out.trace.update(
+        indentation_m=d_in,
+        force_N=f_in,
+        hertz_amplitude=float(d15 @ f_in / (d15 @ d15)) if d15 @ d15 > 0 else np.nan,
+    )
     out.values["contact_height_m"] = float(h[ic])
     out.values["max_indentation_m"] = float(np.max(delta[ic:]))
     out.values["approach_end_force_N"] = float(fc[-1])
@@ -372,7 +384,9 @@ def _featurise_hold(
     th, hh = curve.time[hold], curve.height[hold]
     fh = curve.force[hold] - base(hh)
     fit = ac.fit_exponential_decay(th - th[0], fh)
+    out.trace.update(hold_time_s=th - th[0], hold_force_N=fh)
     if fit.ok:
+        out.trace["decay"] = (fit.force_initial, fit.force_final, fit.rate)
         out.values.update(
             relax_force_initial_N=fit.force_initial,
             relax_force_final_N=fit.force_final,
@@ -385,6 +399,7 @@ def _featurise_hold(
     except (ValueError, ArithmeticError):
         out.flags.append("relax_models_failed")
         return
+    out.trace["comparison"] = comparison
     out.values["relax_best_model"] = comparison.best
     for name, model_fit in comparison.fits.items():
         out.values[f"relax_bic_{name}"] = model_fit.bic

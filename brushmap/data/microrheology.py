@@ -213,6 +213,9 @@ class Demodulation:
     phase_se_rad: np.ndarray
     residual_rms_m: np.ndarray
     amplitude_se_white_m: np.ndarray
+    #: the least-squares fit of the deflection (sine + drift) on the samples used,
+    #: shape (..., n_samples): for plots of the fit and its residual
+    fitted_deflection_m: np.ndarray | None = None
 
     @property
     def ratio(self) -> np.ndarray:
@@ -367,6 +370,7 @@ def demodulate(
         phase_se_rad=shaped(np.where(amp_d > 0, phase_se, np.inf)),
         residual_rms_m=shaped(s_white[b:]),
         amplitude_se_white_m=shaped(se_white[b:]),
+        fitted_deflection_m=(design @ coef[:, b:]).T.reshape(*lead, n),
     )
 
 

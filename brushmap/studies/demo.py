@@ -598,46 +598,53 @@ def _map_level_section(res, ds, out: Path, png: str) -> Section:
 
 def map_report(
     map_path: str | Path,
-    model_path: str | Path,
+    model_path: str | Path | None,
     out_dir: str | Path,
     cli_main: Callable[[list[str]], int] | None = None,
 ) -> Path:
     """Report of one map (simulated or measured), showing only what its channels allow.
 
-    The map is classified with :func:`brushmap.classify.mapping.classify_file` (the
-    library function behind ``brushmap classify``); a map the model refuses (missing
-    channels, a contradicting scene or quasi-static reading) raises before anything
-    is written. Pixels outside the classifier's training domain are reported in a
-    banner at the top of the page. ``cli_main`` is not used (kept for old callers).
+    With a model, the map is classified with :func:`brushmap.classify.mapping.classify_file`
+    (the library function behind ``brushmap classify``); a map the model refuses (missing
+    channels, a contradicting scene or quasi-static reading) raises before anything is
+    written, and pixels outside the classifier's training domain are reported in a banner
+    at the top of the page. Without a model (``model_path=None``) the report shows the
+    map itself. A measured map adds every curve with its fits and residuals, the flag
+    and domain maps and the scene's provenance
+    (:func:`brushmap.studies.measured_report.measured_sections`). ``cli_main`` is not
+    used (kept for old callers).
     """
     from ..classify.mapping import classify_file
     from ..classify.model import load_model
-
-    out = Path(out_dir)
-    model = load_model(model_path)
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        res = classify_file(model, map_path, out / "classified.nc", out / "mapping_index.png")
-    except BaseException:
-        if created and not any(out.iterdir()):
-            out.rmdir()
-        raise
-    banners = _domain_banners(res)
-    spatial = None
-    if res.n_classified >= 2:
-        from ..classify.mapping import PoolOptions
-
-        spatial = classify_file(
-            model,
-            map_path,
-            out / "classified_spatial.nc",
-            out / "map_level.png",
-            options=PoolOptions(spatial=True),
-        )
-    ds = read_netcdf(out / "classified.nc")
     from ..data.schema import feature_names
 
+    out = Path(out_dir)
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    res = spatial = None
+    banners: tuple[str, ...] = ()
+    if model_path is not None:
+        model = load_model(model_path)
+        try:
+            res = classify_file(model, map_path, out / "classified.nc", out / "mapping_index.png")
+        except BaseException:
+            if created and not any(out.iterdir()):
+                out.rmdir()
+            raise
+        banners = _domain_banners(res)
+        if res.n_classified >= 2:
+            from ..classify.mapping import PoolOptions
+
+            spatial = classify_file(
+                model,
+                map_path,
+                out / "classified_spatial.nc",
+                out / "map_level.png",
+                options=PoolOptions(spatial=True),
+            )
+        ds = read_netcdf(out / "classified.nc")
+    else:
+        ds = read_netcdf(map_path)
     feats = [v for v in feature_names(list(ds.data_vars))]
     sections = []
     kind = ds.attrs.get("kind", "map")
@@ -656,25 +663,30 @@ def map_report(
             figs,
         )
     )
-    para = [
-        "The mapping index is the classifier's calibrated probability that a cell is "
-        "cancerous, computed from the channels this map has."
-    ]
-    figs2 = [Figure("mapping_index.png", "mapping index")]
-    if "is_cancer" in ds and np.isfinite(ds["mapping_index"].values).any():
-        auc = _roc(ds, out / "roc.png")
-        para.append(f"ROC AUC against the map's truth: {auc:.3f}.")
-        figs2.append(Figure("roc.png", "ROC curve"))
-    sections.append(Section("mapping-index", "Mapping index", tuple(para), tuple(figs2)))
-    if spatial is not None:
-        sections.append(
-            _map_level_section(
-                spatial, read_netcdf(out / "classified_spatial.nc"), out, "map_level.png"
+    if res is not None:
+        para = [
+            "The mapping index is the classifier's calibrated probability that a cell is "
+            "cancerous, computed from the channels this map has."
+        ]
+        figs2 = [Figure("mapping_index.png", "mapping index")]
+        if "is_cancer" in ds and np.isfinite(ds["mapping_index"].values).any():
+            auc = _roc(ds, out / "roc.png")
+            para.append(f"ROC AUC against the map's truth: {auc:.3f}.")
+            figs2.append(Figure("roc.png", "ROC curve"))
+        sections.append(Section("mapping-index", "Mapping index", tuple(para), tuple(figs2)))
+        if spatial is not None:
+            sections.append(
+                _map_level_section(
+                    spatial, read_netcdf(out / "classified_spatial.nc"), out, "map_level.png"
+                )
             )
-        )
-    else:
-        banners = (*banners, "Note: no map-level index: fewer than 2 cells have evidence.")
-    if "qc_flag" in ds:
+        else:
+            banners = (*banners, "Note: no map-level index: fewer than 2 cells have evidence.")
+    if kind == "measured":
+        from .measured_report import measured_sections
+
+        sections += measured_sections(ds, out)
+    elif "qc_flag" in ds:
         flags = (
             pd.Series(ds["qc_flag"].values.ravel())
             .value_counts()
@@ -693,7 +705,7 @@ def map_report(
         out,
         f"brushmap report: {Path(map_path).name}",
         sections,
-        meta=f"model {Path(model_path).name}",
+        meta=f"model {Path(model_path).name}" if model_path is not None else "no model",
         banners=banners,
     )
 

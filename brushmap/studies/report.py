@@ -38,6 +38,8 @@ class Section:
     paragraphs: tuple[str, ...] = ()
     figures: tuple[Figure, ...] = ()
     tables: tuple[tuple[str, pd.DataFrame], ...] = field(default_factory=tuple)
+    #: plain text shown as is (escaped, in a <pre> block), e.g. a scene file
+    preformatted: str = ""
 
 
 _CSS = """
@@ -49,6 +51,8 @@ figure img{max-width:520px;border:1px solid #eee} figcaption{font-size:.85em;col
 max-width:520px} table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
 td,th{border:1px solid #ddd;padding:.25em .5em;text-align:right} th{background:#f6f6f6}
 nav a{margin-right:1em} .meta{color:#666;font-size:.85em}
+.pre{background:#f7f7f7;border:1px solid #ddd;padding:.6em;font-size:.78em;overflow-x:auto;
+white-space:pre-wrap}
 .banner{background:#fdecea;border:2px solid #c62828;color:#8e1c1c;padding:.7em 1em;
 margin:1em 0;font-weight:600}
 """
@@ -122,6 +126,8 @@ def write_report(
             )
         for cap, df in s.tables:
             parts.append(f"<h3>{html.escape(cap)}</h3>{_table_html(df)}")
+        if s.preformatted:
+            parts.append(f"<pre class='pre'>{html.escape(s.preformatted)}</pre>")
         parts.append("</section>")
     parts.append("<p id='image-check' data-ok='pending'>checking images…</p>")
     parts.append(_CHECK + "</body></html>")

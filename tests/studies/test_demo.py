@@ -100,10 +100,36 @@ def test_report_of_the_real_jpk_map(tmp_path, capsys):
     assert "all 4 pixels lie outside the classifier" in page
     r = render(out / "index.html")
     assert r["ok"] == "true"
-    assert r["sections"] == ["channels", "mapping-index", "quality"]
+    assert r["sections"] == ["channels", "mapping-index", "curves", "flags", "provenance"]
     assert "qs_force_N" in r["dom"] and "hf_amplitude_m" not in r["dom"]
     assert "all 4 pixels lie outside" in r["dom"]
     # a model needing channels the measured map lacks is an error naming them
     full = tmp_path / "full.skops"
     _train(full, toml)
     assert main(["report", str(m), "--model", str(full), "--out", str(tmp_path / "r2")]) == 2
+
+
+def test_report_of_measured_maps_shows_curves_fits_flags_and_provenance(tmp_path):
+    """Issue 13 §6: per pixel the curve with its fit and residual, flag maps, the scene."""
+    files = {
+        "fd": [AFM_DIR / "fmt-jpk-fd_map2x2_extracted.jpk-force-map"],
+        "mr": [AFM_DIR / "microrheology_map4x4_2021-11-05.jpk-force-map"],
+        "sr": sorted(AFM_DIR.glob("sr_oocyte_cell1-000*.jpk-force")),
+    }
+    if not all(p.is_file() for ps in files.values() for p in ps):
+        pytest.skip(f"shared AFM files not found in {AFM_DIR}")
+    for key, paths in files.items():
+        scene, m, out = tmp_path / f"{key}.toml", tmp_path / f"{key}.nc", tmp_path / key
+        argv = ["scene", str(paths[0]), "--out", str(scene), "--tip-radius-m", "5e-6", "--quiet"]
+        assert main(argv) == 0
+        assert (
+            main(["read", *map(str, paths), "--scene", str(scene), "--out", str(m), "--quiet"]) == 0
+        )
+        assert main(["report", str(m), "--out", str(out)]) == 0
+        r = render(out / "index.html")
+        assert r["ok"] == "true", key
+        assert r["sections"] == ["channels", "curves", "flags", "provenance"], key
+        n_curves = {"fd": 4, "mr": 16 + 4, "sr": len(paths)}[key]
+        assert r["images"] >= n_curves + 2, (key, r["images"])
+        # the provenance is the scene file with its comments, escaped
+        assert "# file: " in r["dom"] and "&lt;" not in scene.read_text()
