@@ -41,8 +41,9 @@ def _best(fn, repeats: int = 3) -> float:
 
 def run(quick: bool = False) -> pd.DataFrame:
     """Steady cells/s (1e5 cells), exact cells/s (default record) and speed-up over reference."""
-    from brushmap.forward.dynamic import exact_lti, reference
+    from brushmap.forward.exact import exact_lti
     from brushmap.forward.features import drives, scene_features
+    from brushmap.forward.reference import reference
     from brushmap.scene import load_scene
 
     scene = load_scene("force-clamp")

@@ -366,7 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
-    from .forward.dynamic import RouteError
+    from .forward.system import RouteError
 
     return (ValueError, RouteError, FileNotFoundError, PermissionError, IsADirectoryError)
 

@@ -169,6 +169,8 @@ def operators(
     alpha_per_s: ArrayLike,
     brush_length_m: ArrayLike,
     cell_length_m: ArrayLike,
+    *,
+    xp=np,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Differential operators p₁, q₀, q₁ of the cell law σ + p₁σ̇ = q₀ε + q₁ε̇ (Eqs. 7–8).
 
@@ -181,20 +183,32 @@ def operators(
         Intracellular SLS relaxation function E_v = e₀ + e₁exp(−αt) (Eq. 3).
     brush_length_m, cell_length_m
         l_b and l_v; the total strain is Δd/(l_b + l_v) (Eq. 5).
+    xp
+        Array namespace: ``numpy`` (any K ∈ (0, ∞]) or ``pytensor.tensor``
+        (finite K: the likelihood's stage 1).
 
     Returns
     -------
     p1_s, q0_Pa, q1_Pa_s : ndarray
         Eq. 8, written in e₀, e₁, α (see the module docstring).
     """
-    K, e0, e1, alpha = map(_f, (effective_brush_modulus_Pa, e0_Pa, e1_Pa, alpha_per_s))
-    r = (_f(brush_length_m) + _f(cell_length_m)) / _f(cell_length_m)
+    if xp is np:
+        K, e0, e1, alpha = map(_f, (effective_brush_modulus_Pa, e0_Pa, e1_Pa, alpha_per_s))
+        lb, lv = _f(brush_length_m), _f(cell_length_m)
+    else:
+        K, e0, e1, alpha = effective_brush_modulus_Pa, e0_Pa, e1_Pa, alpha_per_s
+        lb, lv = brush_length_m, cell_length_m
+    r = (lb + lv) / lv
     E2 = e0 + e1
-    finite = np.isfinite(K)
-    Kf = np.where(finite, K, 1.0)
-    # fractions K/(K+e0) and (K+E2)/(K+e0), with their K → ∞ limits
-    frac = np.where(finite, Kf / (Kf + e0), 1.0)
-    ratio = np.where(finite, (Kf + E2) / (Kf + e0), 1.0)
+    if xp is np:
+        finite = np.isfinite(K)
+        Kf = np.where(finite, K, 1.0)
+        # fractions K/(K+e0) and (K+E2)/(K+e0), with their K → ∞ limits
+        frac = np.where(finite, Kf / (Kf + e0), 1.0)
+        ratio = np.where(finite, (Kf + E2) / (Kf + e0), 1.0)
+    else:
+        frac = K / (K + e0)
+        ratio = (K + E2) / (K + e0)
     p1 = ratio / alpha
     q0 = r * frac * e0
     q1 = r * frac * E2 / alpha

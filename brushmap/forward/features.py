@@ -15,14 +15,12 @@ whole number of dithering periods), restricted to the band.
 * ``qs_force_N`` — interaction force of the quasi-static run at t = T.
 
 Steady-state route (features only, no time series): Δu over the record is the
-steady sinusoid Im(U e^{iωt}) plus the slow transient c e^{s_p t} of
-:func:`brushmap.forward.dynamic.steady_state`. Both have closed-form DFTs —
-the sinusoid fills bin k_f = fT only, the exponential gives
-X_k = c (1 − rⁿ)/(1 − r e^{−2πik/n}), r = e^{s_p/f_s}, whose magnitude falls
-monotonically with k — so the features need bins 0, 1 and k_f only. What the
-steady route leaves out is the beam's own ring-down (τ = 2Q/ω₁ ≈ 1 ms) and the
-beam inertia in the slow transient (O(s_p²/ω₁²)); the difference from exact LTI
-+ FFT is measured in the tests and in ``brushmap bench accuracy``.
+steady sinusoid Im(U e^{iωt}) plus the slow transient c e^{s_p t}; both have
+closed-form DFTs (:mod:`brushmap.forward.steady`, written once for NumPy and
+PyTensor). What the steady route leaves out is the beam's own ring-down
+(τ = 2Q/ω₁ ≈ 1 ms) and the beam inertia in the slow transient (O(s_p²/ω₁²));
+the difference from exact LTI + FFT is measured in the tests and in
+``brushmap bench accuracy``.
 """
 
 from __future__ import annotations
@@ -33,16 +31,13 @@ from numpy.typing import NDArray
 from ..scene import Protocol, Scene, protocol_features, sweep_feature_names
 from .cantilever import beam_properties
 from .cell import CellParams
-from .dynamic import (
-    Drive,
-    RouteError,
-    Signals,
-    beam_coefficients,
-    exact_lti,
-    reference,
-    steady_state,
-)
+from .exact import exact_lti
 from .quasistatic import quasistatic_response, relaxation_closed_form
+from .reference import reference
+from .steady import harmonic_response, steady_setup
+from .steady import steady_features as _steady_features
+from .steady import wrap_phase as _wrap_phase
+from .system import Drive, RouteError, Signals
 
 FloatArray = NDArray[np.float64]
 
@@ -60,8 +55,8 @@ ROUTES = ("steady", "exact", "reference")
 
 
 def wrap_phase(phi: FloatArray) -> FloatArray:
-    """Wrap to (−π, π]."""
-    return np.pi - np.mod(np.pi - np.asarray(phi), 2 * np.pi)
+    """Wrap to (−π, π] (:func:`brushmap.forward.steady.wrap_phase`)."""
+    return _wrap_phase(phi)
 
 
 def amplitude_spectrum(
@@ -170,39 +165,24 @@ def _steady_spectral(
     p = scene.protocol
     bp = beam_properties(scene.cantilever)
     ops = cell.stage_operators()
-    freqs = np.asarray(p.dither_frequency_Hz)
-    coeffs = beam_coefficients(scene.cantilever, 2 * np.pi * freqs, scene.solver.dqm_points)
-    n = p.n_samples
-    fs = p.sample_rate_Hz
+    c = steady_setup(scene)
+    idx = np.arange(qs_stage.shape[0])
+    p1, q0, q1 = ops.p1_s[qs_stage, idx], ops.q0_Pa[qs_stage, idx], ops.q1_Pa_s[qs_stage, idx]
+    L = ops.total_length_m
+    names = [n for n in c.feature_names() if n != "qs_force_N"]
+    feats = _steady_features(p1, q0, q1, L, c, names=names)
     out = []
-    for j, fd in enumerate(freqs):
-        ss = steady_state(ops, qs_stage, coeffs, j, bp.contact_area_m2, p.dither_amplitude_m)
-        U, sp, c = ss["U"], ss["pole_per_s"], ss["transient_m"]
+    for j, fd in enumerate(c.frequencies_Hz):
         if qs_force is not None:
+            U, _, _ = harmonic_response(p1, q0, q1, L, c, j)
             _check_no_dithered_switch(
                 ops, qs_stage, qs_force, U, 2 * np.pi * fd, p.dither_amplitude_m, bp.contact_area_m2
             )
-        kf = int(round(fd * p.record_s))
-        r = np.exp(sp / fs)
-        rn = np.exp(sp * n / fs)
-
-        def X_exp(k: int, r=r, rn=rn, c=c):
-            return c * (1 - rn) / (1 - r * np.exp(-2j * np.pi * k / n))
-
-        # Im(U e^{iωt}) = |U| sin(ωt + arg U) → DFT bin k_f = (n/2)|U| e^{i(arg U − π/2)}
-        Xk = 0.5 * n * U * np.exp(-0.5j * np.pi) + X_exp(kf)
-        a0 = np.abs(X_exp(0)) / n
-        a1 = 2 * np.abs(X_exp(1)) / n
-        df = 1.0 / p.record_s
-        lf_is_dc = a0 > a1
-        out.append(
-            {
-                "hf_amplitude_m": 2 * np.abs(Xk) / n,
-                "hf_phase_rad": wrap_phase(np.angle(Xk) + np.pi / 2),
-                "lf_amplitude_m": np.where(lf_is_dc, a0, a1),
-                "peak_interval_Hz": kf * df - np.where(lf_is_dc, 0.0, df),
-            }
-        )
+        if p.kind == "force-clamp":
+            out.append(feats)
+        else:
+            na, nph = sweep_feature_names(fd)
+            out.append({"hf_amplitude_m": feats[na], "hf_phase_rad": feats[nph]})
     return out
 
 

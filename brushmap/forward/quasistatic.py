@@ -33,7 +33,16 @@ from .cell import CellParams, StageOperators
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["QuasiStatic", "quasistatic_response", "relaxation_closed_form", "tip_shape"]
+__all__ = [
+    "QuasiStatic",
+    "quasistatic_response",
+    "ramp_force_N",
+    "relaxation_closed_form",
+    "stage_coefficients",
+    "stage_stress",
+    "step_stress",
+    "tip_shape",
+]
 
 
 def tip_shape(x_m: ArrayLike, length_m: float) -> FloatArray:
@@ -63,11 +72,9 @@ class QuasiStatic:
         return self.force_N / self.spring_constant_N_per_m
 
 
-def _coeffs(ops: StageOperators, s: NDArray, h: FloatArray, z0: float, v: float):
-    """Per-cell rate β and forcing c₀ + c₁t of stage ``s`` (0 or 1)."""
-    idx = np.arange(s.shape[0])
-    p1, q0, q1 = ops.p1_s[s, idx], ops.q0_Pa[s, idx], ops.q1_Pa_s[s, idx]
-    L, es = ops.total_length_m, ops.strain_shift[s, idx]
+def stage_coefficients(p1, q0, q1, es, L, h, z0: float, v: float):
+    """Rate β and forcing c₀ + c₁t of one stage: (p₁ + q₁h)σ̇ + (1 + q₀h)σ = q₀(z/L − ε_s) + q₁ż/L
+    for z = z₀ + vt (any array namespace: plain arithmetic)."""
     D = p1 + q1 * h
     beta = (1 + q0 * h) / D
     c1 = q0 * v / (L * D)
@@ -75,12 +82,44 @@ def _coeffs(ops: StageOperators, s: NDArray, h: FloatArray, z0: float, v: float)
     return beta, c0, c1
 
 
-def _sigma(t, ta, sa, beta, c0, c1):
-    """σ(t) in one stage, σ(tₐ) = sₐ (broadcasts over a trailing time axis)."""
+def stage_stress(t, ta, sa, beta, c0, c1, xp=np):
+    """σ(t) in one stage from σ(tₐ) = sₐ: a line plus one exponential (broadcasts)."""
     A1 = c1 / beta
     A0 = (c0 - A1) / beta
     dt = t - ta
-    return A0 + A1 * t + (sa - A0 - A1 * ta) * np.exp(-beta * dt)
+    return A0 + A1 * t + (sa - A0 - A1 * ta) * xp.exp(-beta * dt)
+
+
+def step_stress(p1, q1, L, h, z0: float):
+    """σ(0⁺) of a step z₀ from rest in one stage (instantaneous law (p₁ + q₁h) dσ = q₁ dz/L)."""
+    return z0 / ((p1 + q1 * h) * L / q1)
+
+
+def ramp_force_N(p1, q0, q1, L, contact_area_m2, spring_constant_N_per_m, z0, v, T, xp=np):
+    """F(T) = Sσ(T) of z = z₀ + vt from rest, one stage, no strain shift (Eqs. 15–18 + ramp).
+
+    The closed form that :func:`quasistatic_response` evaluates per stage, for
+    operators that stay in one stage (the inference model's stage 1); any
+    array namespace ``xp``.
+    """
+    S = contact_area_m2
+    h = S / (spring_constant_N_per_m * L)
+    beta, c0, c1 = stage_coefficients(p1, q0, q1, 0.0, L, h, z0, v)
+    s0 = step_stress(p1, q1, L, h, z0)
+    return S * stage_stress(T, 0.0, s0, beta, c0, c1, xp)
+
+
+def _coeffs(ops: StageOperators, s: NDArray, h: FloatArray, z0: float, v: float):
+    """Per-cell rate β and forcing c₀ + c₁t of stage ``s`` (0 or 1)."""
+    idx = np.arange(s.shape[0])
+    p1, q0, q1 = ops.p1_s[s, idx], ops.q0_Pa[s, idx], ops.q1_Pa_s[s, idx]
+    L, es = ops.total_length_m, ops.strain_shift[s, idx]
+    return stage_coefficients(p1, q0, q1, es, L, h, z0, v)
+
+
+def _sigma(t, ta, sa, beta, c0, c1):
+    """σ(t) in one stage, σ(tₐ) = sₐ (broadcasts over a trailing time axis)."""
+    return stage_stress(t, ta, sa, beta, c0, c1)
 
 
 def _jump(ops: StageOperators, h: FloatArray, z0: float) -> tuple[FloatArray, NDArray]:

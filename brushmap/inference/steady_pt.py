@@ -1,33 +1,28 @@
-"""The steady-state feature route written once for NumPy and PyTensor (differentiable).
+"""The steady-state feature route for the likelihood: NumPy values and a PyTensor graph.
 
 This is route 3 of MODEL.md §5 restricted to **stage 1** of the brush law, the
-form the inference model needs: every operation is a NumPy/PyTensor ufunc, so
-the same code gives NumPy values (posterior predictive, checks) and a PyTensor
-graph whose gradient NUTS uses. Complex arithmetic is written with real and
-imaginary parts (PyTensor's complex gradients are not relied on).
+form the inference model needs. The physics is not written here: Eq. 8
+(:func:`brushmap.forward.cell.operators`), the quasi-static closed form
+(:func:`brushmap.forward.quasistatic.ramp_force_N`), the harmonic response and
+the closed-form DFT (:func:`brushmap.forward.steady.steady_features`) and
+``wrap_phase`` are the forward model's own functions, written once over an array
+namespace; this module passes them ``pytensor.tensor`` (or ``numpy``) and the
+per-scene constants. Every operation is elementwise, so the graph fuses into one
+kernel and its gradient is what NUTS uses; complex arithmetic is carried as
+(re, im) pairs of real tensors (:class:`brushmap.forward.steady.PairComplex`).
 
-Equations (per cell; K = λE_b, L = l_b + l_v, E₂ = e₀ + e₁, r = L/l_v)
-----------------------------------------------------------------------
-operators (Eq. 8, e₀/e₁/α form of :mod:`brushmap.forward.cell`)
-    p₁ = (K + E₂)/(α(K + e₀)), q₀ = r K e₀/(K + e₀), q₁ = r K E₂/(α(K + e₀)).
-quasi-static force (Eqs. 14–18, ramp z = z₀ + vt; :mod:`brushmap.forward.quasistatic`)
-    h = S/(k_c L), D = p₁ + q₁h, β = (1 + q₀h)/D, c₁ = q₀v/(LD),
-    c₀ = (q₀z₀/L + q₁v/L)/D, A₁ = c₁/β, A₀ = (c₀ − A₁)/β,
-    σ(0⁺) = z₀ q₁/((p₁ + q₁h)L), F(T) = S[A₀ + A₁T + (σ(0⁺) − A₀)e^{−βT}].
-harmonic response (Eq. 12; :func:`brushmap.forward.dynamic.steady_state`)
-    Z = S(q₀ + iωq₁)/((1 + iωp₁)L), U = A(H_A/(1 + H_P Z) − 1),
-    slow pole s_p = −(L + H_s S q₀)/(L p₁ + H_s S q₁), transient amplitude
-    c = L(1 + p₁s_p)/(L p₁ + H_s S q₁) · Aω/(s_p² + ω²).
-features (closed-form DFT of :func:`brushmap.forward.features._steady_spectral`)
-    X_exp(k) = c(1 − rⁿ)/(1 − r e^{−2πik/n}), r = e^{s_p/f_s};
-    X_kf = −(n/2) i U + X_exp(k_f); ``hf_amplitude_m`` = 2|X_kf|/n,
-    ``hf_phase_rad`` = wrap(arg X_kf + π/2), ``lf_amplitude_m`` =
-    max(|X_exp(0)|/n, 2|X_exp(1)|/n); ``peak_interval_Hz`` = k_f/T − (0 or 1/T).
+Entry points
+------------
+:func:`steady_features`
+    From the raw parameters (K = λE_b, l_b, e₀, e₁, α).
+:func:`series_features`
+    From the series moduli (a, g, αᵢ) of :func:`series_moduli` — the
+    likelihood's forward map, in which the brush length has cancelled.
 
 Assumption (stage 1 only)
 -------------------------
 The cells stay in stage 1 of the brush law for the whole record, i.e. the
-quasi-static stress σ(T) stays below the critical stress λE_b1ε_c. For the
+quasi-static stress σ(t) stays below the critical stress λE_b1ε_c. For the
 built-in ``cervical`` scene σ(T) ≤ 17 Pa over 5000 population cells while
 σ_c ≥ 75 Pa, so stage 2 is never reached and the short brush of a cancerous
 (double-brush) cell does not enter the features. :func:`check_stage_one`
@@ -40,12 +35,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..forward.cantilever import beam_properties
-from ..forward.dynamic import beam_coefficients
-from ..scene import Scene, sweep_feature_names
+from ..forward import cell as _cell
+from ..forward import quasistatic as _quasistatic
+from ..forward import steady as _steady
+from ..forward.steady import SteadySetup, setup_fields
+from ..forward.steady import wrap_phase as _wrap_phase
+from ..scene import Scene
 
 __all__ = [
+    "GRAPH_MODULES",
     "LIKELIHOOD_FEATURES",
+    "LIKELIHOOD_FEATURES_FORCE_CLAMP",
     "SteadyConstants",
     "StageTwoError",
     "check_stage_one",
@@ -55,7 +55,12 @@ __all__ = [
     "series_moduli",
     "steady_constants",
     "steady_features",
+    "wrap_phase",
 ]
+
+#: Modules whose source the likelihood graph is built from (a compiled-density cache
+#: keyed on the model's source must include them).
+GRAPH_MODULES = (_cell, _quasistatic, _steady)
 
 
 class StageTwoError(ValueError):
@@ -63,46 +68,12 @@ class StageTwoError(ValueError):
 
 
 @dataclass(frozen=True)
-class SteadyConstants:
-    """Per-scene constants of the steady route (beam coefficients at each frequency)."""
+class SteadyConstants(SteadySetup):
+    """Per-scene constants of the steady route (beam coefficients at each frequency),
+    plus the scene's known cell constants l_v and λ."""
 
-    contact_area_m2: float
-    spring_constant_N_per_m: float
     cell_length_m: float
     area_ratio: float
-    step_m: float
-    velocity_m_per_s: float
-    amplitude_m: float
-    record_s: float
-    sample_rate_Hz: float
-    frequencies_Hz: tuple[float, ...]
-    H_A_re: tuple[float, ...]
-    H_A_im: tuple[float, ...]
-    H_P_re: tuple[float, ...]
-    H_P_im: tuple[float, ...]
-    static_compliance_m_per_N: float
-    kind: str
-
-    @property
-    def n_samples(self) -> int:
-        return int(round(self.record_s * self.sample_rate_Hz))
-
-    def feature_names(self) -> dict[str, tuple[str, int]]:
-        """Map feature name → (kind, frequency index) of the features this route gives."""
-        out: dict[str, tuple[str, int]] = {"qs_force_N": ("qs", 0)}
-        if self.kind == "force-clamp":
-            out.update(
-                hf_amplitude_m=("amp", 0),
-                hf_phase_rad=("phase", 0),
-                lf_amplitude_m=("lf", 0),
-                peak_interval_Hz=("interval", 0),
-            )
-        else:
-            for j, f in enumerate(self.frequencies_Hz):
-                na, nph = sweep_feature_names(f)
-                out[na] = ("amp", j)
-                out[nph] = ("phase", j)
-        return out
 
 
 def steady_constants(scene: Scene) -> SteadyConstants:
@@ -119,26 +90,10 @@ def steady_constants(scene: Scene) -> SteadyConstants:
             f"scene {scene.name!r}: inference supports force-clamp and sweep protocols, "
             f"not {p.kind!r}"
         )
-    bp = beam_properties(scene.cantilever)
-    freqs = np.asarray(p.dither_frequency_Hz, dtype=np.float64)
-    co = beam_coefficients(scene.cantilever, 2 * np.pi * freqs, scene.solver.dqm_points)
     return SteadyConstants(
-        contact_area_m2=float(bp.contact_area_m2),
-        spring_constant_N_per_m=float(bp.spring_constant_N_per_m),
+        **setup_fields(scene),
         cell_length_m=float(scene.cell.cell_length_m),
         area_ratio=float(scene.cell.area_ratio),
-        step_m=float(p.step_m),
-        velocity_m_per_s=float(p.velocity_m_per_s),
-        amplitude_m=float(p.dither_amplitude_m),
-        record_s=float(p.record_s),
-        sample_rate_Hz=float(p.sample_rate_Hz),
-        frequencies_Hz=tuple(float(f) for f in freqs),
-        H_A_re=tuple(float(v) for v in co.H_A.real),
-        H_A_im=tuple(float(v) for v in co.H_A.imag),
-        H_P_re=tuple(float(v) for v in co.H_P_m_per_N.real),
-        H_P_im=tuple(float(v) for v in co.H_P_m_per_N.imag),
-        static_compliance_m_per_N=float(co.static_compliance_m_per_N),
-        kind=p.kind,
     )
 
 
@@ -149,87 +104,38 @@ LIKELIHOOD_FEATURES_FORCE_CLAMP = ("qs_force_N", "hf_amplitude_m", "hf_phase_rad
 LIKELIHOOD_FEATURES = LIKELIHOOD_FEATURES_FORCE_CLAMP
 
 
-# --------------------------------------------------------------------------- complex helpers
-def _cmul(a, b):
-    return a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]
-
-
-def _cdiv(a, b, xp):
-    d = b[0] * b[0] + b[1] * b[1]
-    return (a[0] * b[0] + a[1] * b[1]) / d, (a[1] * b[0] - a[0] * b[1]) / d
-
-
-def _cabs(a, xp):
-    return xp.sqrt(a[0] * a[0] + a[1] * a[1])
-
-
 def wrap_phase(phi, xp=np):
-    """Wrap to (−π, π] (same convention as :func:`brushmap.forward.features.wrap_phase`)."""
-    return np.pi - xp.mod(np.pi - phi, 2 * np.pi)
+    """Wrap to (−π, π] (:func:`brushmap.forward.steady.wrap_phase`)."""
+    return _wrap_phase(phi, xp)
 
 
-# --------------------------------------------------------------------------- route
-def operators(K, lb, e0, e1, alpha, lv: float):
-    """p₁, q₀, q₁ of Eq. 8 for finite K = λE_b (stage 1)."""
-    E2 = e0 + e1
-    r = (lb + lv) / lv
-    frac = K / (K + e0)
-    ratio = (K + E2) / (K + e0)
-    return ratio / alpha, r * frac * e0, r * frac * E2 / alpha
+def operators(K, lb, e0, e1, alpha, lv: float, xp=np):
+    """p₁, q₀, q₁ of Eq. 8 for finite K = λE_b (:func:`brushmap.forward.cell.operators`)."""
+    return _cell.operators(K, e0, e1, alpha, lb, lv, xp=xp)
 
 
 def quasistatic_force(p1, q0, q1, L, c: SteadyConstants, xp=np):
     """F(T) and σ(T) of the ramp z₀ + vt from rest (closed form of Eqs. 15–18, stage 1)."""
-    S = c.contact_area_m2
-    h = S / (c.spring_constant_N_per_m * L)
-    D = p1 + q1 * h
-    beta = (1 + q0 * h) / D
-    c1 = q0 * c.velocity_m_per_s / (L * D)
-    c0 = (q0 * (c.step_m / L) + q1 * c.velocity_m_per_s / L) / D
-    A1 = c1 / beta
-    A0 = (c0 - A1) / beta
-    s0 = c.step_m / ((p1 + q1 * h) * L / q1)
-    T = c.record_s
-    sigma = A0 + A1 * T + (s0 - A0) * xp.exp(-beta * T)
-    return S * sigma, sigma
+    F = _quasistatic.ramp_force_N(
+        p1,
+        q0,
+        q1,
+        L,
+        c.contact_area_m2,
+        c.spring_constant_N_per_m,
+        c.step_m,
+        c.velocity_m_per_s,
+        c.record_s,
+        xp,
+    )
+    return F, F / c.contact_area_m2
 
 
-def _spectral(p1, q0, q1, L, c: SteadyConstants, j: int, xp):
-    """(X_kf re/im, a0, a1) at frequency j (closed-form DFT bins)."""
-    S = c.contact_area_m2
-    A = c.amplitude_m
-    f = c.frequencies_Hz[j]
-    w = 2 * np.pi * f
-    n = c.n_samples
-    fs = c.sample_rate_Hz
-    # Z = S (q0 + i w q1) / ((1 + i w p1) L)
-    Z = _cdiv((S * q0, S * w * q1), (L + 0.0 * p1, L * w * p1), xp)
-    HP = (c.H_P_re[j], c.H_P_im[j])
-    HA = (c.H_A_re[j], c.H_A_im[j])
-    den = _cmul(HP, Z)
-    den = (1.0 + den[0], den[1])
-    ratio = _cdiv((HA[0] + 0.0 * Z[0], HA[1] + 0.0 * Z[1]), den, xp)
-    U = (A * (ratio[0] - 1.0), A * ratio[1])
-    Hs = c.static_compliance_m_per_N
-    dd = L * p1 + Hs * S * q1
-    sp = -(L + Hs * S * q0) / dd
-    res = L * (1 + p1 * sp) / dd
-    camp = res * A * w / (sp**2 + w**2)
-    r = xp.exp(sp / fs)
-    rn = xp.exp(sp * n / fs)
-    num = camp * (1 - rn)
-    kf = int(round(f * c.record_s))
+def _features(p1, q0, q1, L, c: SteadyConstants, names, xp) -> dict:
+    def qs():
+        return quasistatic_force(p1, q0, q1, L, c, xp)[0]
 
-    def x_exp(k: int):
-        th = -2 * np.pi * k / n
-        return _cdiv((num, 0.0 * num), (1 - r * np.cos(th), -r * np.sin(th)), xp)
-
-    xk = x_exp(kf)
-    # -(n/2) i U = (n/2) (U_im, -U_re)
-    X = (0.5 * n * U[1] + xk[0], -0.5 * n * U[0] + xk[1])
-    a0 = xp.abs(num / (1 - r)) / n
-    a1 = 2 * _cabs(x_exp(1), xp) / n
-    return X, a0, a1, kf
+    return _steady.steady_features(p1, q0, q1, L, c, qs_force=qs, names=names, xp=xp)
 
 
 def steady_features(K, lb, e0, e1, alpha, c: SteadyConstants, names=None, xp=np) -> dict:
@@ -251,39 +157,9 @@ def steady_features(K, lb, e0, e1, alpha, c: SteadyConstants, names=None, xp=np)
     dict
         Feature name → array/tensor. ``hf_phase*`` is wrapped to (−π, π].
     """
-    table = c.feature_names()
-    names = list(table) if names is None else list(names)
-    for nm in names:
-        if nm not in table:
-            raise KeyError(f"feature {nm!r} is not given by the steady route of this scene")
     lv = c.cell_length_m
-    p1, q0, q1 = operators(K, lb, e0, e1, alpha, lv)
-    L = lb + lv
-    return _assemble(p1, q0, q1, L, c, table, names, xp)
-
-
-def _assemble(p1, q0, q1, L, c, table, names, xp) -> dict:
-    """Named steady-route features from the cell operators (shared by both entry points)."""
-    out = {}
-    cache: dict[int, tuple] = {}
-    for nm in names:
-        kind, j = table[nm]
-        if kind == "qs":
-            out[nm] = quasistatic_force(p1, q0, q1, L, c, xp)[0]
-            continue
-        if j not in cache:
-            cache[j] = _spectral(p1, q0, q1, L, c, j, xp)
-        X, a0, a1, kf = cache[j]
-        if kind == "amp":
-            out[nm] = 2 * _cabs(X, xp) / c.n_samples
-        elif kind == "phase":
-            out[nm] = wrap_phase(xp.arctan2(X[1], X[0]) + np.pi / 2, xp)
-        elif kind == "lf":
-            out[nm] = xp.maximum(a0, a1)
-        else:  # interval
-            df = 1.0 / c.record_s
-            out[nm] = kf * df - xp.where(a0 > a1, 0.0, df)
-    return out
+    p1, q0, q1 = operators(K, lb, e0, e1, alpha, lv, xp)
+    return _features(p1, q0, q1, lb + lv, c, names, xp)
 
 
 def series_moduli(K, e0, e1, alpha, xp=np):
@@ -310,13 +186,12 @@ def series_features(a, g, ai, c: SteadyConstants, names=None, xp=np) -> dict:
     """
     table = c.feature_names()
     names = [n for n in table if n != "peak_interval_Hz"] if names is None else list(names)
+    if "peak_interval_Hz" in names:
+        raise KeyError("peak_interval_Hz is not a likelihood feature")
     p1 = 1.0 / ai
     q0 = a
     q1 = g / ai
-    L = c.cell_length_m
-    if "peak_interval_Hz" in names:
-        raise KeyError("peak_interval_Hz is not a likelihood feature")
-    return _assemble(p1, q0, q1, L, c, table, names, xp)
+    return _features(p1, q0, q1, c.cell_length_m, c, names, xp)
 
 
 def check_stage_one(K, lb, e0, e1, alpha, critical_strain, c: SteadyConstants) -> np.ndarray:

@@ -39,9 +39,11 @@ import pandas as pd
 
 from ..forward.cantilever import beam_properties
 from ..forward.cell import CellParams
-from ..forward.dynamic import Drive, RouteError, exact_lti, reference
+from ..forward.exact import exact_lti
 from ..forward.features import drives, scene_features
 from ..forward.quasistatic import quasistatic_response
+from ..forward.reference import reference
+from ..forward.system import Drive, RouteError
 from ..scene import Scene
 from .stability import case_by_name, signal_features
 

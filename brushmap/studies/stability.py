@@ -14,7 +14,7 @@ exact-LTI route (MODEL.md §5.2), which anchors the comparison:
   recursion, full record, all features.
 * ``reference`` — adaptive Radau (``scipy``), on the first ``SHORT_RECORD_S`` of
   the record (the ring-down phase, its costliest), signal against signal; or a
-  :class:`~brushmap.forward.dynamic.RouteError` when its step estimate exceeds
+  :class:`~brushmap.forward.system.RouteError` when its step estimate exceeds
   the bound.
 * ``closed-form`` — quasi-static closed form (Eqs. 15–18 with the ramp) against
   the exact route's A = 0 run at t = T.
@@ -43,9 +43,11 @@ from ..forward.cantilever import (
     natural_frequencies,
 )
 from ..forward.cell import CellParams, double_brush
-from ..forward.dynamic import Drive, RouteError, Signals, exact_lti, reference
+from ..forward.exact import exact_lti
 from ..forward.features import drives, scene_features, spectral_features
 from ..forward.quasistatic import quasistatic_response
+from ..forward.reference import reference, reference_steps_estimate
+from ..forward.system import Drive, RouteError, Signals
 from ..scene import CellDefaults, Scene, load_scene
 
 __all__ = [
@@ -395,8 +397,6 @@ def _adaptive_short(case: Case, scene: Scene, cell: CellParams, dr: Drive, N: in
     reference_check = reference  # the estimate is checked inside reference()
     short = replace(dr, record_s=SHORT_RECORD_S)
     full_est_drive = dr
-    from ..forward.dynamic import reference_steps_estimate
-
     est_full = reference_steps_estimate(full_est_drive, scene.cantilever, N, 1e-6, s.atol_m)
     if est_full > s.max_steps:
         # what a user asking for this record gets: the RouteError

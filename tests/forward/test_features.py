@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pytest
 
-from brushmap.forward import dynamic
+from brushmap.forward import features as features_module
 from brushmap.forward.cantilever import dqm_beam
 from brushmap.forward.features import scene_features, spectral_features, wrap_phase
 from brushmap.scene import load_scene
@@ -93,31 +95,48 @@ def test_no_brush_is_sls_signal():
             np.testing.assert_allclose(a[k], c[k], rtol=1e-6, atol=1e-9 if "phase" in k else 0)
 
 
-def test_relaxation_scene_builds_no_dynamic_system(reference_cells):
+@pytest.fixture
+def solver_calls(monkeypatch):
+    """Count the calls of each solver route made by ``scene_features`` (spies on the
+    route functions the features module calls)."""
+    calls = Counter()
+    for route, name in (
+        ("exact", "exact_lti"),
+        ("reference", "reference"),
+        ("steady", "_steady_features"),
+    ):
+        fn = getattr(features_module, name)
+
+        def spy(*a, _fn=fn, _route=route, **kw):
+            calls[_route] += 1
+            return _fn(*a, **kw)
+
+        monkeypatch.setattr(features_module, name, spy)
+    return calls
+
+
+def test_relaxation_scene_builds_no_dynamic_system(reference_cells, solver_calls):
     dqm_beam.cache_clear()
-    dynamic.SOLVER_CALLS.clear()
     scene_features(load_scene("relaxation"), reference_cells)
     assert dqm_beam.cache_info().currsize == 0
-    assert sum(dynamic.SOLVER_CALLS.values()) == 0
+    assert sum(solver_calls.values()) == 0
 
 
-def test_steady_route_forms_no_time_series(reference_cells):
-    dynamic.SOLVER_CALLS.clear()
+def test_steady_route_forms_no_time_series(reference_cells, solver_calls):
     scene_features(FC, reference_cells, "steady")
-    assert dynamic.SOLVER_CALLS["steady"] == 1
-    assert dynamic.SOLVER_CALLS["exact"] == dynamic.SOLVER_CALLS["reference"] == 0
+    assert solver_calls["steady"] == 1
+    assert solver_calls["exact"] == solver_calls["reference"] == 0
 
 
 @pytest.mark.parametrize("route", ["steady", "exact", "reference"])
-def test_quasistatic_channels_run_no_dynamic_solver(reference_cells, route):
+def test_quasistatic_channels_run_no_dynamic_solver(reference_cells, route, solver_calls):
     import dataclasses
 
     qs_only = dataclasses.replace(FC, channels=("qs_force_N",))
     dqm_beam.cache_clear()
-    dynamic.SOLVER_CALLS.clear()
     f = scene_features(qs_only, reference_cells, route)
     assert list(f) == ["qs_force_N"]
-    assert sum(dynamic.SOLVER_CALLS.values()) == 0
+    assert sum(solver_calls.values()) == 0
     assert dqm_beam.cache_info().currsize == 0
 
 

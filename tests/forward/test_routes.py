@@ -6,15 +6,12 @@ import numpy as np
 import pytest
 
 from brushmap.forward.cantilever import beam_properties
-from brushmap.forward.dynamic import (
-    Drive,
-    beam_coefficients,
-    exact_lti,
-    reference,
-    steady_state,
-)
+from brushmap.forward.exact import exact_lti
 from brushmap.forward.features import drives, scene_features, spectral_features
 from brushmap.forward.quasistatic import quasistatic_response, relaxation_closed_form
+from brushmap.forward.reference import reference
+from brushmap.forward.steady import beam_coefficients, steady_state
+from brushmap.forward.system import Drive
 from brushmap.scene import load_scene
 from tests.conftest import NORMAL, make_cells
 

@@ -1,0 +1,368 @@
+"""Reference route: DQM + an implicit, A-stable Radau IIA integrator (MODEL.md §5.1).
+
+The paper's route: DQM in space (Eqs. 19–23) and an implicit time integrator
+with a controllable step or tolerance; the system is stiff (beam modes at
+kHz–MHz, cell relaxation at ~0.1 s⁻¹). Two methods:
+
+adaptive
+    ``scipy.integrate.solve_ivp(method="Radau")`` (order 5, error control,
+    terminal events at each stage switch). Loops over cells.
+fixed
+    The same Radau IIA scheme with a fixed step, as the matrix recursion
+    x_{k+1} = R(hM)x_k of a Runge–Kutta method on a linear system: vectorised
+    over cells through the piecewise-LTI sampler of :mod:`brushmap.forward.system`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.integrate import solve_ivp
+
+from ..scene import Cantilever
+from .cantilever import beam_properties, dqm_beam_stable
+from .cell import CellParams
+from .system import (
+    N_GEN,
+    Drive,
+    RouteError,
+    Signals,
+    initial_states,
+    pack_signals,
+    solve_piecewise,
+    state_space,
+)
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "REF_STEPS_PER_RAD_RING",
+    "REF_STEPS_PER_RAD_SLOW",
+    "fixed_steps_per_sample",
+    "radau_increment",
+    "reference",
+    "reference_steps_estimate",
+]
+
+
+#: Radau IIA (3 stages, order 5): R(z) = P(z)/Q(z), the (2, 3) Padé approximant of eᶻ,
+#: P = 1 + 2z/5 + z²/20, Q = 1 − 3z/5 + 3z²/20 − z³/60. The increment R − 1 = z·G(z),
+#: G = (1 − z/10 + z²/60)/Q, is evaluated in partial fractions G = Σ bᵢ/(rᵢ − z) over the
+#: roots rᵢ of Q (one real, one complex pair), as Radau codes factor their stage systems.
+_RADAU_Q = np.poly1d([-1.0 / 60.0, 3.0 / 20.0, -3.0 / 5.0, 1.0])
+_RADAU_ROOTS = np.roots(_RADAU_Q.coeffs)
+_RADAU_RES = -np.poly1d([1.0 / 60.0, -0.1, 1.0])(_RADAU_ROOTS) / _RADAU_Q.deriv()(_RADAU_ROOTS)
+_RADAU_C = int(np.argmax(np.abs(_RADAU_ROOTS.imag)))  # one root of the complex pair
+_RADAU_R = int(np.argmin(np.abs(_RADAU_ROOTS.imag)))  # the real root
+
+
+def radau_increment(Z: FloatArray) -> FloatArray:
+    """E = R(Z) − I of one Radau IIA step for the linear system ẋ = Mx, Z = hM (batched).
+
+    A Runge–Kutta method applied to a linear ODE is the matrix recursion
+    x_{k+1} = R(hM) x_k with R its stability function. Keeping the increment
+    E = Z·G(Z) instead of R preserves the relative precision of slow modes when
+    hM is small (R = I + E with ‖E‖ ≪ 1).
+    """
+    d = Z.shape[-1]
+    eye = np.eye(d)
+    rc, bc = _RADAU_ROOTS[_RADAU_C], _RADAU_RES[_RADAU_C]
+    rr, br = _RADAU_ROOTS[_RADAU_R].real, _RADAU_RES[_RADAU_R].real
+    Gc = np.linalg.solve(rc * eye - Z.astype(complex), np.broadcast_to(eye, Z.shape))
+    Gr = np.linalg.solve(rr * eye - Z, np.broadcast_to(eye, Z.shape))
+    G = 2.0 * (bc * Gc).real + br * Gr
+    return Z @ G
+
+
+class _RadauPropagator:
+    """Fixed-step Radau IIA propagator of one stage: R(hM)^q R(rM) for τ = qh + r.
+
+    ``h`` is the step; ``E[i]`` holds R(hM)^{2^i} − I (by E ← 2E + E², exact
+    doubling of the increment), so that any whole number of steps costs
+    log₂ of it in matrix products and a partial last step lands on τ exactly
+    (the event-located step of a fixed-step integrator).
+    """
+
+    def __init__(self, M: FloatArray, h: float, n_levels: int):
+        self.M, self.h = M, h
+        E = radau_increment(M * h)
+        self.E = [E]
+        for _ in range(n_levels):
+            E = 2.0 * E + E @ E
+            self.E.append(E)
+
+    def power(self, q: int) -> FloatArray:
+        d = self.M.shape[-1]
+        out = np.eye(d)
+        i = 0
+        while q:
+            if q & 1:
+                out = out + self.E[i] @ out
+            q >>= 1
+            i += 1
+        return out
+
+    def __call__(self, tau: float) -> FloatArray:
+        q = int(math.floor(tau / self.h * (1 + 1e-14)))
+        r = tau - q * self.h
+        P = self.power(q)
+        if r > 1e-14 * self.h:
+            P = P + radau_increment(self.M * r) @ P
+        return P
+
+
+def _beam_omega_max(cantilever: Cantilever, dqm_points: int) -> float:
+    """Highest natural frequency ω_max [rad/s] of the condensed DQM beam (base fixed)."""
+    bp = beam_properties(cantilever)
+    beam = dqm_beam_stable(dqm_points)
+    lam = np.abs(np.linalg.eigvals(beam.K)).max()
+    return float(math.sqrt(lam * bp.EI_N_m2 / (bp.mass_per_length_kg_per_m * bp.length_m**4)))
+
+
+#: Adaptive Radau steps per radian at rtol = 1 (steps/rad ≈ c · rtol^(−1/5)), calibrated
+#: on the default cantilever (N = 9, 13; rtol 1e-4 … 1e-8): during the ring-down of the
+#: fastest DQM mode (``_RING``) and afterwards, following the forcing (``_SLOW``).
+REF_STEPS_PER_RAD_RING = 0.2
+REF_STEPS_PER_RAD_SLOW = 1.3
+
+
+def reference_steps_estimate(
+    drive: Drive, cantilever: Cantilever, dqm_points: int, rtol: float, atol_m: float
+) -> int:
+    """Step count of the adaptive Radau route over one run of ``drive`` (within ≈ 2×).
+
+    Two phases: the DQM beam modes all decay at the same rate γ/2m = ω₁/2Q, so
+    after the start from rest (the base moves at Aω, the beam does not) the
+    fastest mode ω_max rings until its amplitude a₀ ≈ Aω/ω₁ falls below
+    ``atol_m``; the integrator resolves it for t_ring = τ ln(a₀/atol),
+    τ = 2m/γ. After that it follows the forcing ω over the rest of the record.
+    Steps per radian scale as rtol^(−1/5) (order 5).
+    """
+    bp = beam_properties(cantilever)
+    w_max = _beam_omega_max(cantilever, dqm_points)
+    a0 = drive.amplitude_m * drive.omega / bp.omega1_rad_per_s
+    t_ring = bp.ringdown_s * math.log(max(a0 / atol_m, 1.0))
+    t_ring = min(t_ring, drive.record_s)
+    w_slow = max(drive.omega, 2 * math.pi / drive.record_s)
+    ring = REF_STEPS_PER_RAD_RING * t_ring * w_max
+    slow = REF_STEPS_PER_RAD_SLOW * (drive.record_s - t_ring) * w_slow
+    return int(rtol ** (-0.2) * (ring + slow)) + 100
+
+
+def fixed_steps_per_sample(
+    drive: Drive, cantilever: Cantilever, rtol: float, max_levels: int = 30
+) -> int:
+    """Radau IIA steps per sample (a power of 2) for a relative error ≈ ``rtol``.
+
+    Radau IIA's error constant is e^z − R(z) ≈ z⁶/7200; a mode ω followed over
+    ωT radians drifts by ≈ (hω)⁵ ωT / 7200. Two modes matter: the first beam
+    mode during its ring-down (ωT → 2Q) and the dithering (ωT → ωT_record).
+    """
+    bp = beam_properties(cantilever)
+    w1, Q = bp.omega1_rad_per_s, min(bp.quality_factor, 1e6)
+    hs = 1.0 / drive.sample_rate_Hz
+    need = []
+    for w, n_rad in ((w1, 2 * Q), (drive.omega, drive.omega * drive.record_s)):
+        if w > 0 and n_rad > 0:
+            hw = (7200.0 * rtol / n_rad) ** 0.2
+            need.append(hs * w / hw)
+    m = max([1.0, *need])
+    return 1 << min(max_levels, math.ceil(math.log2(m)))
+
+
+def reference(
+    cell: CellParams,
+    cantilever: Cantilever,
+    drive: Drive,
+    *,
+    dqm_points: int = 9,
+    rtol: float = 1e-8,
+    atol_m: float = 1e-16,
+    max_steps: int = 2_000_000,
+    dynamic: bool = True,
+    quasistatic: bool = True,
+    max_switches: int = 100_000,
+    method: str = "adaptive",
+    steps_per_sample: int | None = None,
+) -> Signals:
+    """Reference route: DQM + an implicit, A-stable Radau IIA integrator (MODEL.md §5.1).
+
+    Parameters
+    ----------
+    method
+        ``"adaptive"`` (default): ``scipy.integrate.solve_ivp(method="Radau")``,
+        order 5 with error control by ``rtol`` and ``atol_m`` (deflections;
+        stress and velocity tolerances scale with the state scaling) and
+        terminal events at each stage switch — the paper's route. Loops over
+        cells. A record that would need more than ``max_steps`` steps (by
+        :func:`reference_steps_estimate`) is refused with a :class:`RouteError`
+        pointing to the exact route.
+
+        ``"fixed"``: the same Radau IIA scheme with a fixed step h = 1/(m f_s),
+        m = ``steps_per_sample`` (a power of 2; default from ``rtol`` by
+        :func:`fixed_steps_per_sample`). On the linear system between stage
+        switches the scheme is the matrix recursion x_{k+1} = R(hM)x_k, so m
+        steps cost log₂ m matrix products and the cells are vectorised; a stage
+        switch is located by shortening the step onto σ = σ_c. The step size is
+        the resolution knob; beam modes with hω ≫ 1 are damped by L-stability
+        instead of ringing down (the error that the knob controls).
+    """
+    if method == "fixed":
+        m = steps_per_sample or fixed_steps_per_sample(drive, cantilever, rtol)
+        if m < 1 or m & (m - 1):
+            raise ValueError(f"steps_per_sample = {m}: must be a power of 2 (1, 2, 4, …)")
+        levels = int(round(math.log2(m)))
+        h = 1.0 / drive.sample_rate_Hz
+
+        def one_sample(M: FloatArray, h: float) -> FloatArray:
+            # R(hM/m)^m by exact doubling of the increment E ← 2E + E²
+            E = radau_increment(M * (h / m))
+            for _ in range(levels):
+                E = 2.0 * E + E @ E
+            return np.eye(E.shape[-1]) + E
+
+        return solve_piecewise(
+            cell,
+            cantilever,
+            drive,
+            dqm_points=dqm_points,
+            dynamic=dynamic,
+            quasistatic=quasistatic,
+            max_switches=max_switches,
+            route="reference-fixed",
+            one_sample=one_sample,
+            stage_propagator=lambda Ms: _RadauPropagator(Ms, h / m, levels),
+        )
+    if method != "adaptive":
+        raise ValueError(f"method = {method!r}; expected 'adaptive' or 'fixed'")
+    return _reference_adaptive(
+        cell,
+        cantilever,
+        drive,
+        dqm_points=dqm_points,
+        rtol=rtol,
+        atol_m=atol_m,
+        max_steps=max_steps,
+        dynamic=dynamic,
+        quasistatic=quasistatic,
+        max_switches=max_switches,
+    )
+
+
+def _reference_adaptive(
+    cell: CellParams,
+    cantilever: Cantilever,
+    drive: Drive,
+    *,
+    dqm_points: int,
+    rtol: float,
+    atol_m: float,
+    max_steps: int,
+    dynamic: bool,
+    quasistatic: bool,
+    max_switches: int,
+) -> Signals:
+    est = 0
+    for r in (("dyn",) if dynamic else ()) + (("qs",) if quasistatic else ()):
+        dr = drive if r == "dyn" else replace(drive, amplitude_m=0.0)
+        est = max(est, reference_steps_estimate(dr, cantilever, dqm_points, rtol, atol_m))
+    if est > max_steps:
+        raise RouteError(
+            f"reference route: this record needs about {est:,} implicit steps at rtol = {rtol:g} "
+            f"(bound max_steps = {max_steps:,}); use --route exact, which is exact at the "
+            f"samples for any record length, or raise solver.max_steps"
+        )
+    bp = beam_properties(cantilever)
+    beam = dqm_beam_stable(dqm_points)
+    ops = cell.stage_operators()
+    sysm = state_space(cell, ops, bp, beam, drive.omega)
+    nc = cell.n_cells
+    ns = drive.n_samples
+    d = sysm.scale.size
+    nx = d - N_GEN
+    t_eval = np.arange(ns + 1) / drive.sample_rate_Hz
+    T = t_eval[-1]
+    runs = [r for r, on in (("dyn", dynamic), ("qs", quasistatic)) if on]
+    Y = np.empty((nc, 2, len(runs), ns + 1))
+    n_sw = np.zeros(nc, dtype=np.int64)
+    gscale = sysm.scale[nx:]
+    om = drive.omega
+    atol = atol_m / 1e-9  # scaled units of deflection are 1 nm
+    # start on the scale of the fastest beam mode: scipy's initial-step guess from ‖f‖
+    # can land far beyond it, where the Newton iteration of the stage system diverges
+    first_step = min(0.1 / _beam_omega_max(cantilever, dqm_points), 0.5 / drive.sample_rate_Hz)
+    for rr, r in enumerate(runs):
+        X0, st0 = initial_states(sysm, drive, nc, r == "dyn")
+        amp = drive.amplitude_m if r == "dyn" else 0.0
+        g_amp = np.array([amp, amp, 1.0, 1.0, 1.0]) / gscale
+        g_off = np.array([0.0, 0.0, drive.step_m, drive.velocity_m_per_s, 1.0]) / gscale
+        g_lin = np.array([0.0, 0.0, drive.velocity_m_per_s, 0.0, 0.0]) / gscale
+        g_on = np.array([1.0, 1.0, 0.0, 0.0, 0.0])
+
+        def gen(t: float, g_amp=g_amp, g_off=g_off, g_lin=g_lin, g_on=g_on) -> FloatArray:
+            trig = np.array([math.sin(om * t), math.cos(om * t), 0.0, 0.0, 0.0])
+            return g_amp * trig * g_on + g_off + g_lin * t
+
+        for ci in range(nc):
+            Ms = sysm.M[:, ci]
+            st = int(st0[ci])
+            x = X0[ci, :nx].copy()
+            t0 = 0.0
+            sc = float(sysm.sigma_c[ci])
+            ys: list[FloatArray] = []
+            ts: list[FloatArray] = []
+            while True:
+                A = np.ascontiguousarray(Ms[st][:nx, :nx])
+                G = np.ascontiguousarray(Ms[st][:nx, nx:])
+
+                def rhs(t, y, A=A, G=G):
+                    return A @ y + G @ gen(t)
+
+                def event(t, y, sc=sc):
+                    return y[sysm.i_sigma] - sc
+
+                event.terminal = True
+                event.direction = 1 if st == 0 else -1
+                te = t_eval[t_eval >= t0]
+                sol = solve_ivp(
+                    rhs,
+                    (t0, T),
+                    x,
+                    method="Radau",
+                    t_eval=te,
+                    rtol=rtol,
+                    atol=atol,
+                    jac=A,
+                    first_step=first_step,
+                    events=event if np.isfinite(sc) else None,
+                )
+                if sol.status == -1:
+                    raise RouteError(f"reference route failed for cell {ci}: {sol.message}")
+                if sol.t.size:
+                    ts.append(sol.t)
+                    ys.append(sol.y)
+                if sol.status == 1 and sol.t_events[0].size:
+                    t0 = float(sol.t_events[0][0])
+                    x = sol.y_events[0][0].copy()
+                    x[sysm.i_sigma] = sc
+                    st = 1 - st
+                    n_sw[ci] += 1
+                    if n_sw[ci] > max_switches:
+                        raise RouteError(
+                            f"reference route: more than {max_switches} stage switches; "
+                            "use --route exact (switches located by Newton on e^{Mτ}x)"
+                        )
+                    continue
+                break
+            tt = np.concatenate(ts)
+            yy = np.concatenate(ys, axis=1)
+            _, keep = np.unique(tt, return_index=True)
+            yy = yy[:, keep]
+            full = np.vstack([yy, np.stack([gen(t) for t in t_eval], axis=1)])
+            Y[ci, :, rr] = sysm.out @ full
+    if not np.isfinite(Y).all():
+        raise RouteError("reference route: non-finite signal; use --route exact")
+    return pack_signals(drive, Y, runs, n_sw, "reference")
