@@ -75,7 +75,7 @@ def _source_versions() -> str:
     h = hashlib.sha256()
     for v in (sys.version, np.__version__, pytensor.__version__, numba.__version__, __version__):
         h.update(v.encode())
-    for mod in (model, priors, steady_pt, sys.modules[__name__]):
+    for mod in (model, priors, steady_pt, *steady_pt.GRAPH_MODULES, sys.modules[__name__]):
         h.update(Path(mod.__file__).read_bytes())
     return h.hexdigest()
 
