@@ -90,10 +90,12 @@ class Protocol:
 
 @dataclass(frozen=True)
 class Solver:
-    """Numerical settings. ``route`` is the default route for dynamic features."""
+    """Numerical settings. ``route`` is the default route for dynamic features:
+    ``auto`` (steady where valid, exact elsewhere; MODEL.md §5), ``steady``,
+    ``exact`` or ``reference``."""
 
     dqm_points: int = 9
-    route: str = "steady"
+    route: str = "auto"
     rtol: float = 1e-8
     atol_m: float = 1e-16
     max_steps: int = 2_000_000
@@ -102,7 +104,14 @@ class Solver:
 @dataclass(frozen=True)
 class CellDefaults:
     """Parameters a table may leave out (MODEL.md §1, §3). Default cell: the
-    normal cervical brush on a JJ012 intracellular structure."""
+    normal cervical brush on a JJ012 intracellular structure.
+
+    Two scene-wide choices of the cell law (MODEL.md §3): ``series_strain`` —
+    ``"printed"`` (Eq. 8 as printed) or ``"consistent"`` (Eq. 5 carried through);
+    ``critical_brush_strain_tensile`` — the brush strain beyond which a stretched
+    brush enters stage 2 (``None``: the law is symmetric, the cell's own ε_c;
+    ``inf``: tension stays in stage 1).
+    """
 
     brush_density_per_m2: float = 300e12
     brush_stiffness_N_per_m: float = 0.01
@@ -116,6 +125,8 @@ class CellDefaults:
     e0_Pa: float = 230.0
     e1_Pa: float = 210.0
     alpha_per_s: float = 0.125
+    series_strain: str = "printed"
+    critical_brush_strain_tensile: float | None = None
 
 
 @dataclass(frozen=True)
@@ -309,7 +320,7 @@ _PROT_RANGES = {
 }
 _SOLVER_RANGES = {
     "dqm_points": {"lo": 5, "hi": 61},
-    "route": {"choices": ("steady", "exact", "reference")},
+    "route": {"choices": ("auto", "steady", "exact", "reference")},
     "rtol": {"lo": 1e-14, "hi": 1e-2},
     "atol_m": {"lo": 0.0, "lo_open": True},
     "max_steps": {"lo": 1},
@@ -327,6 +338,8 @@ _CELL_RANGES = {
     "e0_Pa": _POS,
     "e1_Pa": {"lo": 0.0},
     "alpha_per_s": _POS,
+    "series_strain": {"choices": ("printed", "consistent")},
+    "critical_brush_strain_tensile": {"lo": 0.0, "lo_open": True, "allow_inf": True},
 }
 _NOISE_RANGES = {
     k: {"lo": 0.0}
@@ -552,10 +565,15 @@ def scene_to_toml(scene: Scene) -> str:
     import tomli_w  # local: only needed when writing
 
     def clean(d: dict) -> dict:
+        # ∞ is the default of the keys that take it, except a tensile ε_c (default None:
+        # the symmetric law), whose ∞ must survive the round trip
         return {
             k: (list(v) if isinstance(v, tuple) else v)
             for k, v in d.items()
-            if v is not None and not (isinstance(v, float) and math.isinf(v))
+            if v is not None
+            and not (
+                isinstance(v, float) and math.isinf(v) and k != "critical_brush_strain_tensile"
+            )
         }
 
     out: dict[str, Any] = {
