@@ -12,6 +12,10 @@ __all__ = ["features_chunk"]
 
 
 def features_chunk(task: tuple[Scene, CellParams, str]) -> dict[str, np.ndarray]:
-    """Features of one chunk of cells: ``(scene, cells, route)`` → dict of arrays."""
+    """Features of one chunk of cells: ``(scene, cells, route)`` → dict of arrays.
+
+    The chunks of a run come from :func:`brushmap.forward.features.route_chunks`, so
+    ``route`` is the one route that serves all cells of the chunk (steady or exact
+    under ``auto``)."""
     scene, cells, route = task
     return scene_features(scene, cells, route)

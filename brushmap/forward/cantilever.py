@@ -106,7 +106,9 @@ class BeamProperties:
 
     @property
     def ringdown_s(self) -> float:
-        """Amplitude decay time of the first mode, τ = 2m/γ (= 2Q/ω₁)."""
+        """Amplitude decay time of the first mode, τ = 2m/γ (= 2Q/ω₁; ∞ for γ = 0)."""
+        if self.damping_N_s_per_m2 <= 0:
+            return float("inf")
         return 2 * self.mass_per_length_kg_per_m / self.damping_N_s_per_m2
 
 

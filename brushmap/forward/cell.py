@@ -58,6 +58,10 @@ FloatArray = NDArray[np.float64]
 
 __all__ = [
     "CellParams",
+    "STAGE_1",
+    "STAGE_2_COMPRESSION",
+    "STAGE_2_TENSION",
+    "STAGE_LABELS",
     "StageOperators",
     "brush_modulus_Pa",
     "complex_modulus_Pa",
@@ -331,12 +335,23 @@ class CellParams:
         return stage_operators(self)
 
 
+#: Stage indices of :class:`StageOperators`: stage 1, stage 2 in compression
+#: (σ > σ_c), stage 2 in tension (σ < −σ_ct).
+STAGE_1, STAGE_2_COMPRESSION, STAGE_2_TENSION = 0, 1, 2
+#: Stage labels as reported (``QuasiStatic.stage``): 1, 2 and −2.
+STAGE_LABELS = np.array([1, 2, -2], dtype=np.int8)
+
+
 @dataclass(frozen=True)
 class StageOperators:
-    """Operators of both brush stages, each of shape ``(2, n_cells)`` (Eq. 8).
+    """Operators of the brush stages, each of shape ``(3, n_cells)`` (Eq. 8).
 
-    Stage ``i`` obeys σ + p₁σ̇ = q₀(ε − ε_s) + q₁ε̇; stage 2 holds while
-    σ > ``critical_stress_Pa`` (∞ for single-stage cells).
+    Stage index ``i`` (:data:`STAGE_1`, :data:`STAGE_2_COMPRESSION`,
+    :data:`STAGE_2_TENSION`) obeys σ + p₁σ̇ = q₀(ε − ε_s) + q₁ε̇. Stage 1 holds
+    while −σ_ct ≤ σ ≤ σ_c, stage 2 in compression while σ > σ_c
+    (``critical_stress_Pa``), stage 2 in tension while σ < −σ_ct
+    (``tensile_critical_stress_Pa``); ∞ for single-stage cells (and for the
+    tension side of a law without a tensile stage).
     """
 
     p1_s: FloatArray
@@ -344,11 +359,55 @@ class StageOperators:
     q1_Pa_s: FloatArray
     strain_shift: FloatArray
     critical_stress_Pa: FloatArray
+    tensile_critical_stress_Pa: FloatArray
     total_length_m: FloatArray
+
+    @property
+    def n_stages(self) -> int:
+        return int(self.p1_s.shape[0])
+
+    def select(self, stage: NDArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(p₁, q₀, q₁, ε_s) of each cell's stage index ``stage`` (n_cells,)."""
+        idx = np.arange(stage.shape[0])
+        return (
+            self.p1_s[stage, idx],
+            self.q0_Pa[stage, idx],
+            self.q1_Pa_s[stage, idx],
+            self.strain_shift[stage, idx],
+        )
+
+    def bounds(self, stage: NDArray, cells: NDArray | None = None) -> tuple[FloatArray, FloatArray]:
+        """Stress interval (lower, upper) in which each cell stays in stage ``stage``
+        (for the cells at index ``cells``, default all)."""
+        sc, st = self.critical_stress_Pa, self.tensile_critical_stress_Pa
+        if cells is not None:
+            sc, st = sc[cells], st[cells]
+        inf = np.full_like(sc, np.inf)
+        lower = np.where(stage == STAGE_1, -st, np.where(stage == STAGE_2_COMPRESSION, sc, -inf))
+        upper = np.where(stage == STAGE_1, sc, np.where(stage == STAGE_2_COMPRESSION, inf, -st))
+        return lower, upper
+
+    @staticmethod
+    def next_stage(stage: NDArray, upward: NDArray) -> NDArray:
+        """Stage entered when σ leaves ``stage`` through its upper (``upward``) or lower bound."""
+        return np.where(
+            stage == STAGE_1,
+            np.where(upward, STAGE_2_COMPRESSION, STAGE_2_TENSION),
+            STAGE_1,
+        )
+
+    def stage_of(self, sigma: FloatArray) -> NDArray:
+        """Stage index of stress ``sigma`` (n_cells,)."""
+        with np.errstate(invalid="ignore"):
+            return np.where(
+                sigma > self.critical_stress_Pa,
+                STAGE_2_COMPRESSION,
+                np.where(sigma < -self.tensile_critical_stress_Pa, STAGE_2_TENSION, STAGE_1),
+            ).astype(np.int64)
 
 
 def stage_operators(cell: CellParams) -> StageOperators:
-    """Operators of stages 1 and 2 with the continuity shift (Decision, MODEL.md §3)."""
+    """Operators of both brush stages with the continuity shift (Decision, MODEL.md §3)."""
     has = cell.has_brush
     lb = np.where(has, cell.brush_length_m, 0.0)
     K1 = cell.effective_brush_modulus_Pa
@@ -363,11 +422,14 @@ def stage_operators(cell: CellParams) -> StageOperators:
     two = cell.two_stage
     K2 = np.where(two, K2, K1)
     p1, q0, q1 = operators(
-        np.stack([K1, K2]), cell.e0_Pa, cell.e1_Pa, cell.alpha_per_s, lb, cell.cell_length_m
+        np.stack([K1, K2, K2]), cell.e0_Pa, cell.e1_Pa, cell.alpha_per_s, lb, cell.cell_length_m
     )
     L = lb + cell.cell_length_m
     with np.errstate(invalid="ignore", divide="ignore"):
         eps_off = np.where(two, cell.critical_brush_strain * (1.0 - K1 / K2), 0.0)
         sigma_c = np.where(two, K1 * cell.critical_brush_strain, np.inf)
-    shift = np.stack([np.zeros_like(L), cell.cell_length_m / L * eps_off])
-    return StageOperators(p1, q0, q1, shift, sigma_c, L)
+    zero = np.zeros_like(L)
+    shift = np.stack([zero, cell.cell_length_m / L * eps_off, zero])
+    # the tension side of the brush law stays in stage 1 (no tensile critical strain)
+    sigma_ct = np.full_like(sigma_c, np.inf)
+    return StageOperators(p1, q0, q1, shift, sigma_c, sigma_ct, L)

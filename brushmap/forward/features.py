@@ -25,8 +25,10 @@ the difference from exact LTI + FFT is measured in the tests and in
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ..scene import Protocol, Scene, protocol_features, sweep_feature_names
 from .cantilever import beam_properties
@@ -38,11 +40,18 @@ from .steady import harmonic_response, steady_setup
 from .steady import steady_features as _steady_features
 from .steady import wrap_phase as _wrap_phase
 from .system import Drive, RouteError, Signals
+from .validity import SteadyValidity, dither_stress_amplitude_Pa, steady_validity
 
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    "CHUNK_SIZE",
     "ROUTES",
+    "RoutePlan",
+    "plan_routes",
+    "resolve_route",
+    "route_chunks",
+    "scene_features_routed",
     "amplitude_spectrum",
     "drives",
     "scene_features",
@@ -51,7 +60,12 @@ __all__ = [
     "wrap_phase",
 ]
 
-ROUTES = ("steady", "exact", "reference")
+#: Solver routes of the dynamic features (MODEL.md §5); ``auto`` is steady where valid.
+ROUTES = ("auto", "steady", "exact", "reference")
+
+#: Cells per call of the feature computation, per route (memory bound of each route:
+#: exact holds (cells, 2, 2, n_samples) floats, ≈ 0.5 MB per cell on the default record).
+CHUNK_SIZE = {"steady": 100_000, "exact": 256, "reference": 1, "closed-form": 100_000}
 
 
 def wrap_phase(phi: FloatArray) -> FloatArray:
@@ -128,64 +142,6 @@ def drives(p: Protocol) -> list[Drive]:
     ]
 
 
-def _check_no_dithered_switch(
-    ops,
-    qs_stage: NDArray,
-    qs_force: FloatArray,
-    U,
-    omega: float,
-    amplitude_m: float,
-    contact_area_m2: float,
-) -> None:
-    """The steady route linearises about the stage at t = T; refuse cells whose stress
-    swings across the critical stress there (the two-stage law switches every period)."""
-    sc = ops.critical_stress_Pa
-    two = np.isfinite(sc)
-    if not two.any():
-        return
-    idx = np.arange(qs_stage.shape[0])
-    p1, q0, q1 = ops.p1_s[qs_stage, idx], ops.q0_Pa[qs_stage, idx], ops.q1_Pa_s[qs_stage, idx]
-    E = (q0 + 1j * omega * q1) / (1 + 1j * omega * p1)
-    sigma_amp = np.abs(E * (U + amplitude_m)) / ops.total_length_m
-    sigma_T = qs_force / contact_area_m2
-    bad = two & (np.abs(sigma_T - sc) <= sigma_amp)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise RouteError(
-            f"steady route: cell {i}'s stress ({sigma_T[i]:.4g} ± {sigma_amp[i]:.3g} Pa) dithers "
-            f"across its critical stress {sc[i]:.4g} Pa, so its brush switches stage every "
-            f"period ({int(bad.sum())} such cells); the steady route cannot represent that — "
-            "use --route exact"
-        )
-
-
-def _steady_spectral(
-    cell: CellParams, scene: Scene, qs_stage: NDArray, qs_force: FloatArray | None = None
-) -> list[dict]:
-    p = scene.protocol
-    bp = beam_properties(scene.cantilever)
-    ops = cell.stage_operators()
-    c = steady_setup(scene)
-    idx = np.arange(qs_stage.shape[0])
-    p1, q0, q1 = ops.p1_s[qs_stage, idx], ops.q0_Pa[qs_stage, idx], ops.q1_Pa_s[qs_stage, idx]
-    L = ops.total_length_m
-    names = [n for n in c.feature_names() if n != "qs_force_N"]
-    feats = _steady_features(p1, q0, q1, L, c, names=names)
-    out = []
-    for j, fd in enumerate(c.frequencies_Hz):
-        if qs_force is not None:
-            U, _, _ = harmonic_response(p1, q0, q1, L, c, j)
-            _check_no_dithered_switch(
-                ops, qs_stage, qs_force, U, 2 * np.pi * fd, p.dither_amplitude_m, bp.contact_area_m2
-            )
-        if p.kind == "force-clamp":
-            out.append(feats)
-        else:
-            na, nph = sweep_feature_names(fd)
-            out.append({"hf_amplitude_m": feats[na], "hf_phase_rad": feats[nph]})
-    return out
-
-
 def _assemble(p: Protocol, qs_force: FloatArray, spectral: list[dict]) -> dict[str, FloatArray]:
     feats: dict[str, FloatArray] = {"qs_force_N": qs_force}
     if p.kind == "force-clamp":
@@ -198,51 +154,192 @@ def _assemble(p: Protocol, qs_force: FloatArray, spectral: list[dict]) -> dict[s
     return feats
 
 
-def scene_features(
+# --------------------------------------------------------------------------- routes
+@dataclass(frozen=True)
+class RoutePlan:
+    """Which route serves each cell (``route``), and why the steady route refused where
+    it did (``reason``, "" elsewhere). ``requested`` is the route asked for."""
+
+    requested: str
+    route: NDArray[np.object_]
+    reason: NDArray[np.object_]
+
+    def split(self) -> dict[str, int]:
+        """Number of cells per route, e.g. ``{"steady": 998, "exact": 2}``."""
+        names, counts = np.unique(self.route.astype(str), return_counts=True)
+        return {str(k): int(v) for k, v in zip(names, counts, strict=True)}
+
+    def summary(self) -> str:
+        """One line: the split and, where steady refused, the reasons' counts."""
+        parts = [f"{n} {r}" for r, n in sorted(self.split().items(), key=lambda kv: -kv[1])]
+        line = f"route {self.requested}: " + ", ".join(parts) + " (cells)"
+        refused = self.reason[self.reason != ""]
+        if refused.size:
+            kinds = {}
+            for r in refused:
+                key = "ring-down" if "rings down" in r else "stage change"
+                kinds[key] = kinds.get(key, 0) + 1
+            why = ", ".join(f"{v} {k}" for k, v in kinds.items())
+            line += f"; steady refused {refused.size}: {why}"
+        return line
+
+
+def resolve_route(scene: Scene, route: str | None) -> str:
+    """``route`` or the scene's ``solver.route``, checked against :data:`ROUTES`."""
+    route = route or scene.solver.route
+    if route not in ROUTES:
+        raise ValueError(f"route = {route!r}; expected one of {', '.join(ROUTES)}")
+    return route
+
+
+def _closed_form_only(scene: Scene) -> bool:
+    """Relaxation scenes and dynamic scenes whose channels are quasi-static only."""
+    p = scene.protocol
+    return p.kind == "relaxation" or not any(k != "qs_force_N" for k in scene.features)
+
+
+def _steady_route(scene: Scene, cell: CellParams) -> tuple[dict[str, FloatArray], SteadyValidity]:
+    """Steady-route features of every cell and where they are valid (one vectorised pass).
+
+    The features use the operators of the stage each cell starts the record in
+    (the one it stays in wherever the route is valid); ``qs_force_N`` is the
+    closed form. See :mod:`brushmap.forward.validity`.
+    """
+    p = scene.protocol
+    bp = beam_properties(scene.cantilever)
+    ops = cell.stage_operators()
+    qs = quasistatic_response(
+        cell,
+        bp,
+        np.array([p.record_s]),
+        step_m=p.step_m,
+        velocity_m_per_s=p.velocity_m_per_s,
+        ops=ops,
+    )
+    stage = qs.initial_stage_index
+    p1, q0, q1, _ = ops.select(stage)
+    L = ops.total_length_m
+    c = steady_setup(scene)
+    extras: dict = {}
+    feats = _steady_features(
+        p1, q0, q1, L, c, qs_force=qs.final_force_N, names=list(scene.features), extras=extras
+    )
+    sd = []
+    if p.dither_amplitude_m > 0:
+        for j, f in enumerate(c.frequencies_Hz):
+            U = extras["U"].get(j)
+            if U is None:  # a frequency without a wanted channel still dithers the cell
+                U, _, _ = harmonic_response(p1, q0, q1, L, c, j)
+            sd.append(dither_stress_amplitude_Pa(p1, q0, q1, L, 2 * np.pi * f, c.amplitude_m, U))
+    return feats, steady_validity(ops, qs, sd, bp, p.record_s)
+
+
+def _refusal(validity: SteadyValidity, names: ArrayLike | None) -> RouteError:
+    i = validity.first_refused()
+    who = f"cell {np.asarray(names, dtype=object)[i]!r}" if names is not None else f"cell {i}"
+    n, k = validity.ok.size, validity.n_refused
+    return RouteError(
+        f"steady route: {who}: {validity.reason[i]}; {k} of {n} cells refused; use --route "
+        "auto (steady where valid, exact elsewhere) or --route exact"
+    )
+
+
+def plan_routes(
+    scene: Scene, cell: CellParams, route: str | None = None, names: ArrayLike | None = None
+) -> RoutePlan:
+    """Which route serves each cell for ``route`` (default: the scene's).
+
+    ``steady`` raises a :class:`RouteError` naming the first refused cell
+    (``names[i]``, default its index), the reason and the count; ``auto``
+    takes steady where it is valid and exact elsewhere; the closed forms serve
+    relaxation scenes and quasi-static channels on every route.
+    """
+    route = resolve_route(scene, route)
+    n = cell.n_cells
+    none = np.full(n, "", dtype=object)
+    if _closed_form_only(scene):
+        return RoutePlan(route, np.full(n, "closed-form", dtype=object), none)
+    if route in ("exact", "reference"):
+        return RoutePlan(route, np.full(n, route, dtype=object), none)
+    _, val = _steady_route(scene, cell)
+    if route == "steady" and val.n_refused:
+        raise _refusal(val, names)
+    return RoutePlan(route, np.where(val.ok, "steady", "exact").astype(object), val.reason)
+
+
+def route_chunks(plan: RoutePlan, chunk_size: int | None = None) -> list[tuple[str, NDArray]]:
+    """Chunks ``(route, cell indices)`` of a plan: the cells of one route together, at most
+    ``chunk_size`` (default :data:`CHUNK_SIZE` of the route) per chunk, in cell order.
+
+    ``route`` is what :func:`scene_features` takes for the chunk (closed-form cells keep
+    the requested route: every route gives them the closed form)."""
+    out = []
+    for r in dict.fromkeys(plan.route.tolist()):
+        idx = np.nonzero(plan.route == r)[0]
+        size = chunk_size or CHUNK_SIZE[r]
+        arg = plan.requested if r == "closed-form" else r
+        out += [(arg, idx[i : i + size]) for i in range(0, idx.size, size)]
+    return out
+
+
+def scene_features_routed(
     scene: Scene, cell: CellParams, route: str | None = None
-) -> dict[str, FloatArray]:
-    """The scene's features for every cell, computing only what the scene needs.
+) -> tuple[dict[str, FloatArray], RoutePlan]:
+    """The scene's features for every cell and the :class:`RoutePlan` that served them.
 
     A relaxation scene, or a dynamic scene whose channels are quasi-static only,
     uses the closed forms (no DQM system is built, no dynamic solve). For
     dynamic scenes ``route`` (default: the scene's ``solver.route``) selects
-    steady (no time series), exact or reference; ``qs_force_N`` comes from the
-    closed form on the steady route and from the quasi-static run otherwise.
-    Only the features listed in the scene's channels are returned (all when empty).
+    ``steady`` (no time series; refuses cells outside its validity, see
+    :mod:`brushmap.forward.validity`), ``exact``, ``reference`` or ``auto``
+    (steady where valid, exact for the others, batched by
+    ``CHUNK_SIZE["exact"]``); ``qs_force_N`` comes from the closed form on the
+    steady route and from the quasi-static run otherwise. Only the features
+    listed in the scene's channels are returned (all when empty).
     """
-    route = route or scene.solver.route
-    if route not in ROUTES:
-        raise ValueError(f"route = {route!r}; expected one of {', '.join(ROUTES)}")
+    route = resolve_route(scene, route)
     p = scene.protocol
     wanted = scene.features
-    bp = beam_properties(scene.cantilever)
-    if p.kind == "relaxation":
-        feats = relaxation_closed_form(cell, bp, p.step_m)
+    n = cell.n_cells
+    none = np.full(n, "", dtype=object)
+    if _closed_form_only(scene):
+        bp = beam_properties(scene.cantilever)
         qs = quasistatic_response(
             cell, bp, np.array([p.record_s]), step_m=p.step_m, velocity_m_per_s=p.velocity_m_per_s
         )
-        feats["qs_force_N"] = qs.final_force_N
-        return {k: feats[k] for k in wanted}
-    need_dynamic = any(k != "qs_force_N" for k in wanted)
-    if route == "steady":
-        qs = quasistatic_response(
-            cell, bp, np.array([p.record_s]), step_m=p.step_m, velocity_m_per_s=p.velocity_m_per_s
-        )
-        spectral = (
-            _steady_spectral(cell, scene, (qs.stage - 1).astype(np.int64), qs.final_force_N)
-            if need_dynamic
-            else []
-        )
-        if not need_dynamic:
-            return {"qs_force_N": qs.final_force_N}
-        feats = _assemble(p, qs.final_force_N, spectral)
-        return {k: feats[k] for k in wanted}
-    if not need_dynamic:
-        # quasi-static channels only: the closed form on every route (no dynamic solve)
-        qs = quasistatic_response(
-            cell, bp, np.array([p.record_s]), step_m=p.step_m, velocity_m_per_s=p.velocity_m_per_s
-        )
-        return {"qs_force_N": qs.final_force_N}
+        feats = {"qs_force_N": qs.final_force_N}
+        if p.kind == "relaxation":
+            feats = relaxation_closed_form(cell, bp, p.step_m) | feats
+        plan = RoutePlan(route, np.full(n, "closed-form", dtype=object), none)
+        return {k: feats[k] for k in wanted}, plan
+    if route in ("exact", "reference"):
+        plan = RoutePlan(route, np.full(n, route, dtype=object), none)
+        return _time_domain_features(scene, cell, route), plan
+    feats, val = _steady_route(scene, cell)
+    if route == "steady" and val.n_refused:
+        raise _refusal(val, None)
+    plan = RoutePlan(route, np.where(val.ok, "steady", "exact").astype(object), val.reason)
+    bad = np.nonzero(~val.ok)[0]
+    size = CHUNK_SIZE["exact"]
+    for i in range(0, bad.size, size):
+        idx = bad[i : i + size]
+        ex = _time_domain_features(scene, cell.take(idx), "exact")
+        for k in feats:
+            feats[k] = np.array(feats[k], dtype=np.float64, copy=True)
+            feats[k][idx] = ex[k]
+    return feats, plan
+
+
+def scene_features(
+    scene: Scene, cell: CellParams, route: str | None = None
+) -> dict[str, FloatArray]:
+    """The scene's features for every cell (:func:`scene_features_routed` without the plan)."""
+    return scene_features_routed(scene, cell, route)[0]
+
+
+def _time_domain_features(scene: Scene, cell: CellParams, route: str) -> dict[str, FloatArray]:
+    """Features from the exact or reference route's time series (FFT, MODEL.md §6)."""
+    p = scene.protocol
     spectral, qs_force = [], None
     for i, dr in enumerate(drives(p)):
         sig = _signals_for(scene, cell, route, dr, dynamic=True, quasistatic=(i == 0))
@@ -252,7 +349,7 @@ def scene_features(
             spectral_features(sig.u_dynamic_m - u_qs, dr.sample_rate_Hz, dr.frequency_Hz, p.band_Hz)
         )
     feats = _assemble(p, qs_force, spectral)
-    return {k: feats[k] for k in wanted}
+    return {k: feats[k] for k in scene.features}
 
 
 def _signals_for(

@@ -29,7 +29,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .cantilever import BeamProperties
-from .cell import CellParams, StageOperators
+from .cell import (
+    STAGE_1,
+    STAGE_2_COMPRESSION,
+    STAGE_2_TENSION,
+    STAGE_LABELS,
+    CellParams,
+    StageOperators,
+)
+from .system import RouteError
 
 FloatArray = NDArray[np.float64]
 
@@ -56,8 +64,14 @@ class QuasiStatic:
     """Quasi-static signals for a set of cells.
 
     ``force_N`` has shape ``(n_cells, n_times)``; ``final_force_N`` is F at the
-    end time; ``tip_deflection_m = force_N / k_c``; ``stage`` the stage (1, 2)
-    at the end time; ``n_switches`` the number of stage switches.
+    end time; ``tip_deflection_m = force_N / k_c``; ``stage`` the stage label
+    (1, 2 in compression, −2 in tension) at the end time and ``stage_index``
+    its index in :class:`~brushmap.forward.cell.StageOperators`;
+    ``n_switches`` the number of stage switches (a step into stage 2 at t = 0
+    counts as one). Over the record [0⁺, T]: ``initial_stage_index`` (just
+    after t = 0), ``switch_time_s`` (the first switch at t > 0, NaN without
+    one), and the exact range ``stress_min_Pa`` … ``stress_max_Pa`` of σ(t)
+    (each segment's ends and its stationary point).
     """
 
     t_s: FloatArray
@@ -66,6 +80,11 @@ class QuasiStatic:
     spring_constant_N_per_m: float
     stage: NDArray[np.int8]
     n_switches: NDArray[np.int64]
+    stage_index: NDArray[np.int64]
+    initial_stage_index: NDArray[np.int64]
+    switch_time_s: FloatArray
+    stress_min_Pa: FloatArray
+    stress_max_Pa: FloatArray
 
     @property
     def tip_deflection_m(self) -> FloatArray:
@@ -110,11 +129,9 @@ def ramp_force_N(p1, q0, q1, L, contact_area_m2, spring_constant_N_per_m, z0, v,
 
 
 def _coeffs(ops: StageOperators, s: NDArray, h: FloatArray, z0: float, v: float):
-    """Per-cell rate β and forcing c₀ + c₁t of stage ``s`` (0 or 1)."""
-    idx = np.arange(s.shape[0])
-    p1, q0, q1 = ops.p1_s[s, idx], ops.q0_Pa[s, idx], ops.q1_Pa_s[s, idx]
-    L, es = ops.total_length_m, ops.strain_shift[s, idx]
-    return stage_coefficients(p1, q0, q1, es, L, h, z0, v)
+    """Per-cell rate β and forcing c₀ + c₁t of stage index ``s``."""
+    p1, q0, q1, es = ops.select(s)
+    return stage_coefficients(p1, q0, q1, es, ops.total_length_m, h, z0, v)
 
 
 def _sigma(t, ta, sa, beta, c0, c1):
@@ -122,19 +139,40 @@ def _sigma(t, ta, sa, beta, c0, c1):
     return stage_stress(t, ta, sa, beta, c0, c1)
 
 
+def _stationary(ta, sa, beta, c0, c1):
+    """Time t* > tₐ where σ̇ = 0 in one stage (σ = A₀ + A₁t + C e^{−β(t−tₐ)}), or NaN."""
+    A1 = c1 / beta
+    A0 = (c0 - A1) / beta
+    C = sa - A0 - A1 * ta
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = A1 / (beta * C)  # e^{−β(t*−tₐ)}
+        ts = ta - np.log(u) / beta
+    return np.where((u > 0) & (u < 1) & np.isfinite(ts), ts, np.nan)
+
+
 def _jump(ops: StageOperators, h: FloatArray, z0: float) -> tuple[FloatArray, NDArray]:
-    """σ just after a step z₀ at t = 0 from rest, split at σ_c between the stages."""
+    """σ just after a step z₀ at t = 0 from rest, split at the critical stress between
+    the stages (compression: σ_c, tension: −σ_ct); returns (σ, stage index)."""
     L = ops.total_length_m
     # instantaneous law: (p1 + q1 h) dσ = q1 dz / L
     J1 = (ops.p1_s[0] + ops.q1_Pa_s[0] * h) * L / ops.q1_Pa_s[0]
     J2 = (ops.p1_s[1] + ops.q1_Pa_s[1] * h) * L / ops.q1_Pa_s[1]
     s1 = z0 / J1
     sc = ops.critical_stress_Pa
+    st = -ops.tensile_critical_stress_Pa
     over = s1 > sc
+    under = s1 < st
     with np.errstate(invalid="ignore"):
         s2 = sc + (z0 - J1 * sc) / J2
-    sigma = np.where(over, s2, s1)
-    return sigma, over.astype(np.int64)
+        s3 = st + (z0 - J1 * st) / J2
+    sigma = np.where(over, s2, np.where(under, s3, s1))
+    stage = np.where(over, STAGE_2_COMPRESSION, np.where(under, STAGE_2_TENSION, STAGE_1))
+    return sigma, stage.astype(np.int64)
+
+
+#: Bound on the stage switches of the closed form within one record (a ramp or a step
+#: crosses a critical stress a few times at most; more is refused, never truncated).
+MAX_CLOSED_FORM_SWITCHES = 64
 
 
 def quasistatic_response(
@@ -159,13 +197,18 @@ def quasistatic_response(
         z₀ (a step at t = 0) and v (the ramp; Eqs. 14–15 with A = 0).
     end_s
         Time of ``final_force_N`` (default: the last of ``t_s``).
+    ops
+        The cells' :class:`~brushmap.forward.cell.StageOperators` (default:
+        ``cell.stage_operators()``).
 
     Notes
     -----
     Exact (closed form per stage); stage switches are found on the output grid
-    refined with 64 extra points per record and located by bracketed Newton.
-    Within one stage σ(t) is a line plus one exponential, so it crosses σ_c at
-    most twice; two crossings inside one grid interval are not resolved.
+    refined with 64 extra points per record, plus each segment's stationary
+    point (within one stage σ(t) is a line plus one exponential, with at most
+    one extremum, so a crossing and return inside one grid interval is caught
+    there), and located by bracketed Newton. More than
+    :data:`MAX_CLOSED_FORM_SWITCHES` switches raise a :class:`RouteError`.
     """
     t = np.asarray(t_s, dtype=np.float64)
     T = float(t[-1] if end_s is None else end_s)
@@ -173,19 +216,26 @@ def quasistatic_response(
     n = cell.n_cells
     h = beam.contact_area_m2 / (beam.spring_constant_N_per_m * ops.total_length_m)
     sa, stage = _jump(ops, h, step_m)
+    initial = stage.copy()
     ta = np.zeros(n)
-    switches = np.zeros(n, dtype=np.int64) + stage
-    sc = ops.critical_stress_Pa
+    switches = (stage != STAGE_1).astype(np.int64)
+    first_switch = np.full(n, np.nan)
     grid = np.union1d(t, np.linspace(0.0, T, 65))
     grid = grid[grid <= T]
     # segment list per cell: (ta, sa, stage) pieces; at most a few switches
     seg_t: list[FloatArray] = [ta.copy()]
     seg_s: list[FloatArray] = [sa.copy()]
     seg_st: list[NDArray] = [stage.copy()]
-    active = np.isfinite(sc)
-    for _ in range(8):
+    active = np.isfinite(ops.critical_stress_Pa) | np.isfinite(ops.tensile_critical_stress_Pa)
+    for it in range(MAX_CLOSED_FORM_SWITCHES + 1):
         if not active.any():
             break
+        if it == MAX_CLOSED_FORM_SWITCHES:
+            i = int(np.argmax(active))
+            raise RouteError(
+                f"closed-form route: cell {i} switches stage more than "
+                f"{MAX_CLOSED_FORM_SWITCHES} times in the quasi-static record; use --route exact"
+            )
         act = np.nonzero(active)[0]
         beta, c0, c1 = _coeffs(ops, stage, h, step_m, velocity_m_per_s)
         sig = _sigma(
@@ -196,21 +246,37 @@ def quasistatic_response(
             c0[act, None],
             c1[act, None],
         )
-        # sign of the stage condition: stage 2 (index 1) while σ > σ_c
-        want_up = stage[act] == 0
-        sca = sc[act, None]
-        crossed = np.where(want_up[:, None], sig > sca, sig < sca)
+        lower, upper = ops.bounds(stage[act], act)
+        crossed = (sig > upper[:, None]) | (sig < lower[:, None])
         crossed &= grid[None, :] > ta[act, None]
-        has = crossed.any(axis=1)
+        has_grid = crossed.any(axis=1)
+        k = np.argmax(crossed, axis=1)
+        lo = np.maximum(grid[np.maximum(k - 1, 0)], ta[act])
+        hi = grid[k]
+        # the stationary point: a crossing and return between two grid points
+        ts = _stationary(ta[act], sa[act], beta[act], c0[act], c1[act])
+        s_star = _sigma(ts, ta[act], sa[act], beta[act], c0[act], c1[act])
+        star = np.isfinite(ts) & (ts <= T) & ((s_star > upper) | (s_star < lower))
+        use_star = star & (~has_grid | (lo >= ts))
+        if use_star.any():
+            below = np.searchsorted(grid, ts[use_star], side="left") - 1
+            lo[use_star] = np.maximum(grid[np.maximum(below, 0)], ta[act][use_star])
+            hi[use_star] = ts[use_star]
+        # a crossing back after the stationary point: σ leaves the level monotonically up
+        # to t* and returns monotonically after it, so [t*, hi] brackets the one root
+        back = has_grid & ~use_star & np.isfinite(ts) & (ts > lo) & (ts < hi)
+        lo[back] = ts[back]
+        has = has_grid | use_star
         active[act[~has]] = False
         if not has.any():
             break
-        k = np.argmax(crossed, axis=1)[has]
         rows = act[has]
-        hi = grid[k]
-        lo = np.maximum(grid[np.maximum(k - 1, 0)], ta[rows])
+        lo, hi = lo[has], hi[has]
+        s_hi = _sigma(hi, ta[rows], sa[rows], beta[rows], c0[rows], c1[rows])
+        upward = s_hi > upper[has]
+        level = np.where(upward, upper[has], lower[has])
         b_, c0_, c1_ = beta[rows], c0[rows], c1[rows]
-        ta_r, sa_r, sc_r = ta[rows], sa[rows], sc[rows]
+        ta_r, sa_r, sc_r = ta[rows], sa[rows], level
         x = 0.5 * (lo + hi)
 
         def f(tt, ta_r=ta_r, sa_r=sa_r, b_=b_, c0_=c0_, c1_=c1_, sc_r=sc_r):
@@ -236,7 +302,8 @@ def quasistatic_response(
             x = xn
         ta[rows] = x
         sa[rows] = sc_r
-        stage[rows] = 1 - stage[rows]
+        stage[rows] = ops.next_stage(stage[rows], upward)
+        first_switch[rows] = np.where(np.isnan(first_switch[rows]), x, first_switch[rows])
         switches[rows] += 1
         seg_t.append(ta.copy())
         seg_s.append(sa.copy())
@@ -265,12 +332,50 @@ def quasistatic_response(
                 out = np.where(use, val, out)
         return out
 
+    smin, smax = _stress_range(ops, h, step_m, velocity_m_per_s, seg_t, seg_s, seg_st, T)
     S = beam.contact_area_m2
     force = S * evaluate(t)
     final = S * evaluate(np.array([T]))[:, 0]
     return QuasiStatic(
-        t, force, final, beam.spring_constant_N_per_m, (stage + 1).astype(np.int8), switches
+        t,
+        force,
+        final,
+        beam.spring_constant_N_per_m,
+        STAGE_LABELS[stage],
+        switches,
+        stage,
+        initial,
+        first_switch,
+        smin,
+        smax,
     )
+
+
+def _stress_range(ops, h, z0, v, seg_t, seg_s, seg_st, T) -> tuple[FloatArray, FloatArray]:
+    """Exact min and max of σ(t) over [0⁺, T] from the segments (ends and stationary points)."""
+    n = seg_t[0].shape[0]
+    smin = np.full(n, np.inf)
+    smax = np.full(n, -np.inf)
+    for j in range(len(seg_t)):
+        if j > 0:
+            live = seg_t[j] != seg_t[j - 1]
+        else:
+            live = np.ones(n, dtype=bool)
+        # the segment ends at the next switch of this cell, or at T
+        end = np.full(n, T)
+        for k in range(j + 1, len(seg_t)):
+            nxt = (seg_t[k] != seg_t[k - 1]) & (end == T)
+            end = np.where(nxt & (seg_t[k] > seg_t[j]), seg_t[k], end)
+        beta, c0, c1 = _coeffs(ops, seg_st[j], h, z0, v)
+        ta, sa = seg_t[j], seg_s[j]
+        ts = _stationary(ta, sa, beta, c0, c1)
+        ts = np.where(np.isfinite(ts) & (ts < end), ts, end)
+        vals = [sa, _sigma(end, ta, sa, beta, c0, c1), _sigma(ts, ta, sa, beta, c0, c1)]
+        lo = np.minimum.reduce(vals)
+        hi = np.maximum.reduce(vals)
+        smin = np.where(live, np.minimum(smin, lo), smin)
+        smax = np.where(live, np.maximum(smax, hi), smax)
+    return smin, smax
 
 
 def relaxation_closed_form(
@@ -288,9 +393,12 @@ def relaxation_closed_form(
     s0, stage = _jump(ops, h, step_m)
     beta, c0, _ = _coeffs(ops, stage, h, step_m, 0.0)
     final = c0 / beta
-    # a cell that starts in stage 2 and relaxes below σ_c ends in stage 1
+    # a cell that starts in stage 2 and relaxes back across its critical stress ends in stage 1
     b1, c01, _ = _coeffs(ops, np.zeros_like(stage), h, step_m, 0.0)
-    back = (stage == 1) & (final <= ops.critical_stress_Pa)
+    with np.errstate(invalid="ignore"):
+        back = ((stage == STAGE_2_COMPRESSION) & (final <= ops.critical_stress_Pa)) | (
+            (stage == STAGE_2_TENSION) & (final >= -ops.tensile_critical_stress_Pa)
+        )
     final = np.where(back, c01 / b1, final)
     S = beam.contact_area_m2
     return {

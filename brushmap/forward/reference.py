@@ -24,7 +24,7 @@ from scipy.integrate import solve_ivp
 
 from ..scene import Cantilever
 from .cantilever import beam_properties, dqm_beam_stable
-from .cell import CellParams
+from .cell import CellParams, StageOperators
 from .system import (
     N_GEN,
     Drive,
@@ -144,8 +144,9 @@ def reference_steps_estimate(
     bp = beam_properties(cantilever)
     w_max = _beam_omega_max(cantilever, dqm_points)
     a0 = drive.amplitude_m * drive.omega / bp.omega1_rad_per_s
-    t_ring = bp.ringdown_s * math.log(max(a0 / atol_m, 1.0))
-    t_ring = min(t_ring, drive.record_s)
+    decades = math.log(max(a0 / atol_m, 1.0))
+    # γ = 0: τ = ∞, the ring lasts the whole record (unless it starts below atol)
+    t_ring = min(bp.ringdown_s * decades, drive.record_s) if decades > 0 else 0.0
     w_slow = max(drive.omega, 2 * math.pi / drive.record_s)
     ring = REF_STEPS_PER_RAD_RING * t_ring * w_max
     slow = REF_STEPS_PER_RAD_SLOW * (drive.record_s - t_ring) * w_slow
@@ -311,7 +312,7 @@ def _reference_adaptive(
             st = int(st0[ci])
             x = X0[ci, :nx].copy()
             t0 = 0.0
-            sc = float(sysm.sigma_c[ci])
+            bounds = sysm.bounds(ci)  # scaled (lower, upper) of each stage
             ys: list[FloatArray] = []
             ts: list[FloatArray] = []
             while True:
@@ -321,11 +322,20 @@ def _reference_adaptive(
                 def rhs(t, y, A=A, G=G):
                     return A @ y + G @ gen(t)
 
-                def event(t, y, sc=sc):
-                    return y[sysm.i_sigma] - sc
+                # terminal events where σ leaves the stage: upward through its upper
+                # bound, downward through its lower one (only finite bounds)
+                events, levels = [], []
+                for level, direction in ((bounds[st, 1], 1), (bounds[st, 0], -1)):
+                    if not np.isfinite(level):
+                        continue
 
-                event.terminal = True
-                event.direction = 1 if st == 0 else -1
+                    def event(t, y, level=float(level)):
+                        return y[sysm.i_sigma] - level
+
+                    event.terminal = True
+                    event.direction = direction
+                    events.append(event)
+                    levels.append((float(level), direction > 0))
                 te = t_eval[t_eval >= t0]
                 sol = solve_ivp(
                     rhs,
@@ -337,18 +347,21 @@ def _reference_adaptive(
                     atol=atol,
                     jac=A,
                     first_step=first_step,
-                    events=event if np.isfinite(sc) else None,
+                    events=events or None,
                 )
                 if sol.status == -1:
                     raise RouteError(f"reference route failed for cell {ci}: {sol.message}")
                 if sol.t.size:
                     ts.append(sol.t)
                     ys.append(sol.y)
-                if sol.status == 1 and sol.t_events[0].size:
-                    t0 = float(sol.t_events[0][0])
-                    x = sol.y_events[0][0].copy()
-                    x[sysm.i_sigma] = sc
-                    st = 1 - st
+                hit = [i for i in range(len(events)) if sol.status == 1 and sol.t_events[i].size]
+                if hit:
+                    i = hit[0]
+                    level, upward = levels[i]
+                    t0 = float(sol.t_events[i][0])
+                    x = sol.y_events[i][0].copy()
+                    x[sysm.i_sigma] = level
+                    st = int(StageOperators.next_stage(np.array(st), np.array(upward)))
                     n_sw[ci] += 1
                     if n_sw[ci] > max_switches:
                         raise RouteError(

@@ -304,7 +304,7 @@ def harmonic_response(p1, q0, q1, L, c: SteadySetup, j: int, xp=np):
 
 
 def _spectral(p1, q0, q1, L, c: SteadySetup, j: int, xp):
-    """(X_kf, a0, a1, k_f): the closed-form DFT bins of frequency j (module docstring)."""
+    """(X_kf, a0, a1, k_f, U): the closed-form DFT bins of frequency j (module docstring)."""
     U, sp, amp = harmonic_response(p1, q0, q1, L, c, j, xp)
     n = c.n_samples
     fs = c.sample_rate_Hz
@@ -319,10 +319,12 @@ def _spectral(p1, q0, q1, L, c: SteadySetup, j: int, xp):
     Xk = 0.5 * n * U * _expi(-0.5 * np.pi, xp) + X_exp(kf)
     a0 = _cabs(X_exp(0), xp) / n
     a1 = 2 * _cabs(X_exp(1), xp) / n
-    return Xk, a0, a1, kf
+    return Xk, a0, a1, kf, U
 
 
-def steady_features(p1, q0, q1, L, c: SteadySetup, qs_force=None, names=None, xp=np) -> dict:
+def steady_features(
+    p1, q0, q1, L, c: SteadySetup, qs_force=None, names=None, xp=np, extras=None
+) -> dict:
     """Named steady-route features from the cell operators (NumPy or PyTensor).
 
     Parameters
@@ -336,6 +338,9 @@ def steady_features(p1, q0, q1, L, c: SteadySetup, qs_force=None, names=None, xp
         asked for; :func:`brushmap.forward.quasistatic.ramp_force_N`).
     names
         Features wanted (default: all of :meth:`SteadySetup.feature_names`).
+    extras
+        A dict that receives ``extras["U"][j]``, the harmonic response U of each
+        frequency computed (for the validity check, without a second pass).
 
     Returns
     -------
@@ -355,7 +360,9 @@ def steady_features(p1, q0, q1, L, c: SteadySetup, qs_force=None, names=None, xp
             continue
         if j not in cache:
             cache[j] = _spectral(p1, q0, q1, L, c, j, xp)
-        X, a0, a1, kf = cache[j]
+            if extras is not None:
+                extras.setdefault("U", {})[j] = cache[j][4]
+        X, a0, a1, kf, _ = cache[j]
         if kind == "amp":
             out[nm] = 2 * _cabs(X, xp) / c.n_samples
         elif kind == "phase":

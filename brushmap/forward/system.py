@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 
 from ..scene import Cantilever
 from .cantilever import BeamProperties, StableBeam, beam_properties, dqm_beam_stable
-from .cell import CellParams, StageOperators
+from .cell import STAGE_1, STAGE_2_COMPRESSION, STAGE_2_TENSION, CellParams, StageOperators
 
 FloatArray = NDArray[np.float64]
 
@@ -108,20 +108,31 @@ class Signals:
 # --------------------------------------------------------------------------- system
 @dataclass(frozen=True)
 class StateSpace:
-    M: FloatArray  # (2, n_cells, d, d) scaled, per stage
+    """Scaled state matrices of every stage and what the samplers need around them."""
+
+    M: FloatArray  # (n_stages, n_cells, d, d) scaled, per stage
     scale: FloatArray  # (d,)
     out: FloatArray  # (2, d): rows for u and force (scaled state → SI)
     i_sigma: int
-    sigma_c: FloatArray  # (n_cells,) scaled critical stress
-    jump_comp: FloatArray  # (2, n_cells): Δz per Δσ (SI), instantaneous law
+    sigma_c: FloatArray  # (n_cells,) scaled critical stress (compression)
+    sigma_ct: FloatArray  # (n_cells,) scaled tensile critical stress (stage 2 below −σ_ct)
+    jump_comp: FloatArray  # (n_stages, n_cells): Δz per Δσ (SI), instantaneous law
     sigma_ref: float
     v0_per_A: FloatArray  # (d,) scaled initial state per unit dither amplitude
+    ops: StageOperators
+
+    def bounds(self, ci: int) -> FloatArray:
+        """Scaled stress interval (lower, upper) of every stage of cell ``ci``, (n_stages, 2)."""
+        n_st = self.M.shape[0]
+        stage = np.repeat(np.arange(n_st)[:, None], self.sigma_c.size, axis=1)
+        lo, hi = self.ops.bounds(stage)
+        return np.stack([lo[:, ci], hi[:, ci]], axis=1) / self.sigma_ref
 
 
 def state_space(
     cell: CellParams, ops: StageOperators, bp: BeamProperties, beam: StableBeam, omega: float
 ) -> StateSpace:
-    """Scaled state matrix of both stages (relative beam coordinates, see :class:`StableBeam`).
+    """Scaled state matrix of every stage (relative beam coordinates, see :class:`StableBeam`).
 
     State: y₁ (n₁ bending coordinates), ẏ₁, σ, then the generators A sin ωt,
     A cos ωt, z, v, 1. Base motion w₀ = A sin ωt enters as the inertial line load
@@ -155,7 +166,7 @@ def state_space(
     base[i_s, i_c] = omega
     base[i_c, i_s] = -omega
     base[i_z, i_e] = 1.0
-    M = np.broadcast_to(base, (2, nc, d, d)).copy()
+    M = np.broadcast_to(base, (ops.n_stages, nc, d, d)).copy()
     L = ops.total_length_m[None, :]
     p1, q0, q1, es = ops.p1_s, ops.q0_Pa, ops.q1_Pa_s, ops.strain_shift
     Ds = p1 + q1 * b * S / L
@@ -183,7 +194,18 @@ def state_space(
     jump = Ds * L / q1
     v0 = np.zeros(d)  # initial ẏ₁ per unit A: the beam at rest while the base moves at Aω
     v0[iv] = -omega * beam.one / scale[iv]
-    return StateSpace(Mx, scale, out, isg, ops.critical_stress_Pa / sig_ref, jump, sig_ref, v0)
+    return StateSpace(
+        Mx,
+        scale,
+        out,
+        isg,
+        ops.critical_stress_Pa / sig_ref,
+        ops.tensile_critical_stress_Pa / sig_ref,
+        jump,
+        sig_ref,
+        v0,
+        ops,
+    )
 
 
 def initial_states(sysm: StateSpace, drive: Drive, n_cells: int, dynamic: bool):
@@ -198,14 +220,17 @@ def initial_states(sysm: StateSpace, drive: Drive, n_cells: int, dynamic: bool):
     x[:, d - N_GEN :] = gen / sysm.scale[d - N_GEN :]
     x += amp * sysm.v0_per_A
     z0 = drive.step_m
-    J1, J2 = sysm.jump_comp
+    J1, J2 = sysm.jump_comp[0], sysm.jump_comp[1]
     s1 = z0 / J1
     sc = sysm.sigma_c * sysm.sigma_ref
+    st = -sysm.sigma_ct * sysm.sigma_ref
     over = s1 > sc
+    under = s1 < st
     with np.errstate(invalid="ignore"):
-        s = np.where(over, sc + (z0 - J1 * sc) / J2, s1)
+        s = np.where(over, sc + (z0 - J1 * sc) / J2, np.where(under, st + (z0 - J1 * st) / J2, s1))
     x[:, sysm.i_sigma] = s / sysm.sigma_ref
-    return x, over.astype(np.int64)
+    stage = np.where(over, STAGE_2_COMPRESSION, np.where(under, STAGE_2_TENSION, STAGE_1))
+    return x, stage.astype(np.int64)
 
 
 def block_outputs(Phi: FloatArray, X0: FloatArray, out: FloatArray, n_out_times: int) -> FloatArray:
@@ -267,11 +292,11 @@ def locate_switch(
 
 def step_with_switches(
     Ms: FloatArray,
-    props: list,
-    Phis: FloatArray,
+    props: Callable[[int], Callable[[float], FloatArray]],
+    Phis: Callable[[int], FloatArray],
     x0: FloatArray,
     stage0: int,
-    sigma_c: float,
+    bounds: FloatArray,
     i_sig: int,
     h: float,
     n_times: int,
@@ -279,10 +304,13 @@ def step_with_switches(
     max_switches: int,
     route: str,
 ) -> tuple[FloatArray, int]:
-    """Step one run through ``n_times`` samples, switching stage at σ = σ_c.
+    """Step one run through ``n_times`` samples, switching stage where σ leaves its stage.
 
-    ``Phis[s]`` is the one-sample propagator of stage s and ``props[s](τ)`` its
-    propagator over τ ≤ h (exact or the fixed-step integrator's).
+    ``Phis(s)`` is the one-sample propagator of stage s and ``props(s)(τ)`` its
+    propagator over τ ≤ h (exact or the fixed-step integrator's); ``bounds[s]``
+    the scaled stress interval (lower, upper) of stage s. From stage 1 the
+    upper bound leads to stage 2 in compression and the lower one to stage 2 in
+    tension; from either stage 2 back to stage 1.
     """
     y = np.empty((2, n_times))
     x = x0.copy()
@@ -292,14 +320,16 @@ def step_with_switches(
         y[:, k] = out @ x
         if k == n_times - 1:
             break
-        xn = Phis[st] @ x
+        xn = Phis(st) @ x
         remaining = h
         sub = 0
-        while (xn[i_sig] > sigma_c) != (st == 1):
-            tau = locate_switch(props[st], Ms[st], x, i_sig, sigma_c, remaining)
-            x = props[st](tau) @ x
-            x[i_sig] = sigma_c
-            st = 1 - st
+        while not (bounds[st, 0] <= xn[i_sig] <= bounds[st, 1]):
+            upward = bool(xn[i_sig] > bounds[st, 1])
+            level = float(bounds[st, 1] if upward else bounds[st, 0])
+            tau = locate_switch(props(st), Ms[st], x, i_sig, level, remaining)
+            x = props(st)(tau) @ x
+            x[i_sig] = level
+            st = int(StageOperators.next_stage(np.array(st), np.array(upward)))
             n_sw += 1
             remaining -= tau
             sub += 1
@@ -308,7 +338,7 @@ def step_with_switches(
                     f"{route} route: more than {max_switches} stage switches (or chattering "
                     f"at t = {k * h:.6g} s); the brush law sits on its critical stress"
                 )
-            xn = props[st](remaining) @ x if remaining > 0 else x.copy()
+            xn = props(st)(remaining) @ x if remaining > 0 else x.copy()
         x = xn
     return y, n_sw
 
@@ -351,35 +381,50 @@ def solve_piecewise(
         X0s.append(x0)
         stages.append(st)
     stage_mat = np.stack(stages, axis=1)  # (nc, r)
-    Phi = one_sample(sysm.M, h)  # (2, nc, d, d)
+    n_st = sysm.M.shape[0]
     Y = np.empty((nc, 2, len(runs), ns + 1))
-    # group cells by initial stage (usually all in stage 1); runs share Φ within a group
-    for s in (0, 1):
+    # one-sample propagators only of the stages that cells start in (usually all in
+    # stage 1); the runs share Φ within a group
+    Phi: dict[int, tuple[NDArray, FloatArray]] = {}
+    for s in range(n_st):
+        cells_s = np.nonzero((stage_mat == s).any(axis=1))[0]
+        if not cells_s.size:
+            continue
+        Phi[s] = (cells_s, one_sample(sysm.M[s, cells_s], h))
         for rr in range(len(runs)):
-            sel = stage_mat[:, rr] == s
-            if not sel.any():
+            sel = np.nonzero(stage_mat[:, rr] == s)[0]
+            if not sel.size:
                 continue
+            pos = np.searchsorted(cells_s, sel)
             X0 = X0s[rr][sel][:, :, None]
-            Y[sel, :, rr : rr + 1] = block_outputs(Phi[s, sel], X0, sysm.out, ns + 1)
-    # cells whose stress reaches the other stage: re-run by stepping with located switches
+            Y[sel, :, rr : rr + 1] = block_outputs(Phi[s][1][pos], X0, sysm.out, ns + 1)
+    # cells whose stress leaves its initial stage: re-run by stepping with located switches
     n_sw = np.zeros(nc, dtype=np.int64)
-    sc = sysm.sigma_c * sysm.sigma_ref
-    Fc = sc * bp.contact_area_m2
+    S = bp.contact_area_m2
     F = Y[:, 1]
-    with np.errstate(invalid="ignore"):
-        crosses = np.where(
-            stage_mat[:, :, None] == 0, F > Fc[:, None, None], F < Fc[:, None, None]
-        ).any(axis=2)
+    crosses = np.zeros((nc, len(runs)), dtype=bool)
+    for rr in range(len(runs)):
+        lo, hi = ops.bounds(stage_mat[:, rr])
+        with np.errstate(invalid="ignore"):
+            out_of_stage = (F[:, rr] > (hi * S)[:, None]) | (F[:, rr] < (lo * S)[:, None])
+        crosses[:, rr] = out_of_stage.any(axis=1)
     for ci, rr in zip(*np.nonzero(crosses), strict=True):
         Ms = sysm.M[:, ci]
-        props = [stage_propagator(Ms[s]) for s in (0, 1)]
+        phis = _StagePropagators(ci, Ms, Phi, one_sample, h)
+        cache_prop: dict[int, Callable[[float], FloatArray]] = {}
+
+        def props(s: int, Ms=Ms, cache_prop=cache_prop) -> Callable[[float], FloatArray]:
+            if s not in cache_prop:
+                cache_prop[s] = stage_propagator(Ms[s])
+            return cache_prop[s]
+
         y, k = step_with_switches(
             Ms,
             props,
-            Phi[:, ci],
+            phis,
             X0s[rr][ci],
             int(stage_mat[ci, rr]),
-            float(sysm.sigma_c[ci]),
+            sysm.bounds(ci),
             sysm.i_sigma,
             h,
             ns + 1,
@@ -415,3 +460,22 @@ def pack_signals(drive: Drive, Y: FloatArray, runs: list[str], n_sw, route: str)
         n_switches=np.asarray(n_sw, dtype=np.int64),
         route=route,
     )
+
+
+class _StagePropagators:
+    """One-sample propagators of one cell's stages: from the batch where computed, else on
+    first use (a cell that switches needs the stages it visits only)."""
+
+    def __init__(self, ci: int, Ms: FloatArray, batch: dict, one_sample: Callable, h: float):
+        self.ci, self.Ms, self.batch, self.one_sample, self.h = ci, Ms, batch, one_sample, h
+        self.cache: dict[int, FloatArray] = {}
+
+    def __call__(self, s: int) -> FloatArray:
+        if s not in self.cache:
+            cells, phi = self.batch.get(s, (np.empty(0, dtype=np.int64), None))
+            j = int(np.searchsorted(cells, self.ci))
+            if j < cells.size and cells[j] == self.ci:
+                self.cache[s] = phi[j]
+            else:
+                self.cache[s] = self.one_sample(self.Ms[s][None], self.h)[0]
+        return self.cache[s]

@@ -23,6 +23,15 @@ record
     Cost of the record length T on the spectral features: error of
     ``hf_amplitude_m``, ``lf_amplitude_m`` and ``peak_interval_Hz`` at T against
     a 32 s record, and the wall time.
+validity
+    Where the steady route stops being right (MODEL.md §5 validity Decision,
+    :mod:`brushmap.forward.validity`): steady vs exact (N = 9) over a sweep of
+    the quality factor Q (ring-down τ = 2Q/ω₁ against the record; also records
+    of 0.1–1 s at Q = 20) and of the critical brush strain ε_c of a two-stage
+    brush (k_b2 = 3k_b and k_b/3), each feature's error in units of its noise
+    sd (:func:`noise_sd`, MODEL.md §7 revised). Rows also give whether the steady
+    route refuses the case and how many stage switches the exact route makes;
+    :func:`validity_crossings` finds where the error crosses the noise floor.
 """
 
 from __future__ import annotations
@@ -44,10 +53,18 @@ from ..forward.features import drives, scene_features
 from ..forward.quasistatic import quasistatic_response
 from ..forward.reference import reference
 from ..forward.system import Drive, RouteError
-from ..scene import Scene
+from ..scene import Noise, Scene
 from .stability import case_by_name, signal_features
 
-__all__ = ["COLUMNS", "STUDIES", "register", "run_report", "write_report"]
+__all__ = [
+    "COLUMNS",
+    "STUDIES",
+    "noise_sd",
+    "register",
+    "run_report",
+    "validity_crossings",
+    "write_report",
+]
 
 COLUMNS = ["study", "method", "setting", "metric", "value", "wall_time_s"]
 FEATURES = ("qs_force_N", "hf_amplitude_m", "hf_phase_rad", "lf_amplitude_m", "peak_interval_Hz")
@@ -257,6 +274,150 @@ def study_record(quick: bool = False) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=COLUMNS)
 
 
+# --------------------------------------------------------------------------- validity
+def noise_sd(name: str, value: np.ndarray, hf_amplitude_m: np.ndarray, noise: Noise) -> np.ndarray:
+    """Noise sd of a feature, MODEL.md §7 revised (one noise model for amplitude and phase).
+
+    An HF component is A e^{iφ} plus complex Gaussian noise of sd σ_A per quadrature and a
+    2 % gain error: sd(A) = √(σ_A² + (0.02A)²), sd(φ) = √((σ_A/A)² + σ_φ0²); forces
+    √(floor² + (0.02F)²); a frequency one bin (the frequency floor).
+    """
+    v = np.abs(np.asarray(value, dtype=np.float64))
+    if name.endswith("_rad"):
+        return np.sqrt((noise.amplitude_m / hf_amplitude_m) ** 2 + noise.phase_rad**2)
+    if name.endswith("_Hz"):
+        return np.full_like(v, noise.frequency_Hz)
+    floor = noise.force_N if name.endswith("_N") else noise.amplitude_m
+    return np.sqrt(floor**2 + (noise.relative * v) ** 2)
+
+
+def _standardised(fs: dict, fe: dict, noise: Noise) -> dict[str, np.ndarray]:
+    """|steady − exact| / noise sd per feature (phase difference wrapped)."""
+    A = np.asarray(fe["hf_amplitude_m"])
+    out = {}
+    for k in FEATURES:
+        d = np.asarray(fs[k]) - np.asarray(fe[k])
+        if k == "hf_phase_rad":
+            d = np.angle(np.exp(1j * d))
+        out[k] = np.abs(d) / noise_sd(k, fe[k], A, noise)
+    return out
+
+
+def _validity_rows(setting, scene, cell, labels, noise) -> list[dict]:
+    from ..forward.features import _steady_route  # the route without its refusal
+
+    (fs, val), w_s = _timed(_steady_route, scene, cell)
+    dr = drives(scene.protocol)[0]
+    sig, w_e = _timed(exact_lti, cell, scene.cantilever, dr, dqm_points=scene.solver.dqm_points)
+    z = _standardised(fs, signal_features(scene, sig), noise)
+    n = cell.n_cells
+    rows = []
+
+    def row(method, metric, value, wall):
+        rows.append(
+            {
+                "study": "validity",
+                "method": method,
+                "setting": setting,
+                "metric": metric,
+                "value": float(value),
+                "wall_time_s": wall / n,
+            }
+        )
+
+    for i, lab in enumerate(labels):
+        for k, v in z.items():
+            row("steady", f"{k}|{lab}", v[i], w_s)
+        row("steady", f"refused|{lab}", not val.ok[i], w_s)
+        row("exact", f"switches|{lab}", sig.n_switches[i], w_e)
+    return rows
+
+
+#: Quality factors of the validity study (τ/T = 6.7e-6·Q on the 8 s record).
+VALIDITY_Q = (20, 50, 100, 200, 300, 500, 700, 850, 1000, 1500, 2000, 5000, 1e4, 3e4, 1e5, 1e6)
+#: Critical brush strains of the two-stage sweep (σ_c = 720 Pa · ε_c for the normal cell).
+VALIDITY_EPS = (0.002, 0.0038, 0.006, 0.0075, 0.0082, 0.0086, 0.009, 0.0095, 0.011)
+
+
+@register("validity")
+def study_validity(quick: bool = False) -> pd.DataFrame:
+    """Steady-vs-exact error in noise sd over Q, record length and ε_c (see module doc)."""
+    from ..scene import load_scene
+
+    scene = load_scene("force-clamp")
+    noise = load_scene("cervical").noise
+    parts = {label: _cells()[label][1].as_dict() for label in ("normal", "cancerous", "no-brush")}
+    cells = CellParams.from_arrays(
+        **{k: np.concatenate([p[k] for p in parts.values()]) for k in parts["normal"]}
+    )
+    labels = tuple(parts)
+    rows: list[dict] = []
+    for Q in (20, 100, 500, 1000, 1e4, 1e6) if quick else VALIDITY_Q:
+        sc = scene.with_cantilever(quality_factor=float(Q))
+        tau = beam_properties(sc.cantilever).ringdown_s
+        rows += _validity_rows(f"Q={Q:g},tau/T={tau / 8.0:.3g}", sc, cells, labels, noise)
+    sc = scene.with_cantilever(damping_N_s_per_m2=0.0)
+    rows += _validity_rows("gamma=0,tau/T=inf", sc, cells, labels, noise)
+    for T in (0.1, 1.0) if quick else (0.1, 0.2, 0.5, 1.0):
+        sc = scene.with_protocol(record_s=T)
+        tau = beam_properties(sc.cantilever).ringdown_s
+        rows += _validity_rows(f"Q=20,T={T:g}s,tau/T={tau / T:.3g}", sc, cells, labels, noise)
+    eps = (0.0038, 0.009) if quick else VALIDITY_EPS
+    normal = parts["normal"]
+    for kb2 in (0.03, 0.01 / 3):
+        two = CellParams.from_arrays(
+            **{k: np.repeat(v[:1], len(eps)) for k, v in normal.items()}
+            | {
+                "brush_stiffness_stage2_N_per_m": np.full(len(eps), kb2),
+                "critical_brush_strain": np.array(eps),
+            }
+        )
+        labs = tuple(f"eps_c={e:g};kb2={kb2 / 0.01:.3g}kb" for e in eps)
+        rows += _validity_rows("eps_c sweep", scene, two, labs, noise)
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def validity_crossings(df: pd.DataFrame) -> dict[str, float]:
+    """Where the steady route's error crosses the noise floor (its sd).
+
+    ``tau_over_T``: over the Q and record-length sweeps, the worst cell's worst
+    channel (qs_force_N, hf_amplitude_m, hf_phase_rad, lf_amplitude_m), log-log
+    interpolated between the last τ/T below 1 sd and the first at or above.
+    ``stage_change_min_sd``: over the ε_c sweep, the smallest worst-channel error
+    of the cells the exact route switches, and ``agree`` = 1 when the steady
+    route refuses exactly the cells the exact route switches.
+    """
+    v = df[df.study == "validity"].copy()
+    v["feature"] = v.metric.str.split("|").str[0]
+    v["cell"] = v.metric.str.split("|").str[1]
+    amp = v[v.feature.isin(["qs_force_N", "hf_amplitude_m", "hf_phase_rad", "lf_amplitude_m"])]
+    ring = amp[amp.setting.str.contains("tau/T=") & ~amp.setting.str.endswith("inf")]
+    worst = ring.groupby("setting").value.max()
+    x = np.array([float(s.split("tau/T=")[1]) for s in worst.index])
+    y = worst.to_numpy()
+    order = np.argsort(x)
+    x, y = x[order], y[order]
+    out: dict[str, float] = {}
+    above = np.nonzero(y >= 1)[0]
+    if above.size:
+        i = int(above[0])
+        if i == 0:
+            out["tau_over_T"] = float(x[0])
+        else:
+            f = -np.log(y[i - 1]) / (np.log(y[i]) - np.log(y[i - 1]))
+            out["tau_over_T"] = float(x[i - 1] * (x[i] / x[i - 1]) ** f)
+    sweep = v[v.setting == "eps_c sweep"]
+    switches = sweep[sweep.feature == "switches"].set_index("cell").value
+    refused = sweep[sweep.feature == "refused"].set_index("cell").value
+    err = amp[amp.setting == "eps_c sweep"].groupby("cell").value.max()
+    if len(switches):
+        sw = switches[switches > 0].index
+        if len(sw):
+            out["stage_change_min_sd"] = float(err[sw].min())
+        out["agree"] = float(((switches > 0) == (refused > 0)).all())
+    return out
+
+
 # --------------------------------------------------------------------------- report
 def _external(name: str, root: Path, out_dir: Path, quick: bool) -> pd.DataFrame:
     path = root / EXTERNAL[name]
@@ -304,9 +465,13 @@ def markdown(df: pd.DataFrame) -> str:
         wall = g.groupby(["method", "setting"], sort=False)["wall_time_s"].median()
         piv.insert(0, "wall_time_s_per_cell", wall)
         cols = list(piv.columns)
-        out.append(
-            f"### {study}\n\n(worst over cells; phase in rad, interval in Hz, else relative)\n"
+        units = (
+            "steady vs exact in units of the noise sd (MODEL.md §7); refused: 1 where the "
+            "steady route refuses; switches: stage switches of the exact route"
+            if study == "validity"
+            else "phase in rad, interval in Hz, else relative"
         )
+        out.append(f"### {study}\n\n(worst over cells; {units})\n")
         out.append("| method | setting | " + " | ".join(cols) + " |")
         out.append("|---|---|" + "---|" * len(cols))
         for (m, s), row in piv.iterrows():
@@ -357,6 +522,16 @@ def write_report(df: pd.DataFrame, out_dir: Path) -> dict[str, Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {k: out_dir / f"accuracy.{k}" for k in ("csv", "md", "png")}
     df.to_csv(paths["csv"], index=False, float_format="%.6g")
-    paths["md"].write_text("# Error against run time\n\n" + markdown(df) + "\n")
+    text = "# Error against run time\n\n" + markdown(df) + "\n"
+    if (df.study == "validity").any():
+        c = validity_crossings(df)
+        text += (
+            "\nValidity of the steady route: the worst channel crosses 1 noise sd at "
+            f"τ/T = {c.get('tau_over_T', float('nan')):.3g} (ring-down 2Q/ω₁ over the record); "
+            "over the ε_c sweep the steady route refuses exactly the cells the exact route "
+            f"switches: {'yes' if c.get('agree') == 1 else 'no'} (smallest error of a "
+            f"switching cell: {c.get('stage_change_min_sd', float('nan')):.2g} sd).\n"
+        )
+    paths["md"].write_text(text)
     plot(df, paths["png"])
     return paths

@@ -9,7 +9,12 @@ exact-LTI route (MODEL.md §5.2), which anchors the comparison:
 * ``steady`` — steady-state fast path (features only); compared on the features
   it models (``qs_force_N``, ``hf_amplitude_m``, ``hf_phase_rad``). Its LF peak
   and peak interval leave out the beam's ring-down by design (see
-  ``docs/accuracy.md``) and are only checked for finiteness.
+  ``docs/accuracy.md``) and are only checked for finiteness. Outside its
+  validity (a brush that changes stage during the record, a ring-down that is
+  not short against the record; :mod:`brushmap.forward.validity`) it must
+  refuse with a :class:`~brushmap.forward.system.RouteError` (exit 2 in the CLI).
+* ``auto`` — steady where valid, exact elsewhere: the steady tolerances on the
+  rows steady serves, exact's features to the last bit on the rows it refuses.
 * ``reference-fixed`` — fixed-step Radau IIA (A-stable, order 5) as a matrix
   recursion, full record, all features.
 * ``reference`` — adaptive Radau (``scipy``), on the first ``SHORT_RECORD_S`` of
@@ -30,7 +35,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -61,6 +66,9 @@ __all__ = [
     "run_case",
     "signal_features",
 ]
+
+#: Routes of the matrix, in column order.
+ROUTES = ("exact", "steady", "auto", "reference-fixed", "reference", "closed-form")
 
 #: Record of the adaptive-reference check (its cost is the beam ring-down after t = 0).
 SHORT_RECORD_S = 0.004
@@ -99,6 +107,11 @@ FIXED_TOL = Tol(
 )  # fmt: skip
 ADAPTIVE_TOL = Tol(signal=1e-3)
 CLOSED_TOL = Tol(qs_force_N=1e-5)
+#: Rows the steady route refuses: auto gives exact's features there, to the last bit.
+AUTO_EXACT = Tol(
+    qs_force_N=0.0, hf_amplitude_m=0.0, hf_phase_rad=0.0, lf_amplitude_m=0.0,
+    peak_interval_Hz=0.0,
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -129,10 +142,7 @@ class Case:
         )
 
     def cell_params(self) -> CellParams:
-        d = {k: v for k, v in CellDefaults().__dict__.items() if not k.startswith("short_")}
-        d.pop("brush_stiffness_stage2_N_per_m")
-        d.update(self.cell)
-        return CellParams.from_arrays(**d)
+        return CellParams.from_arrays(**(_default_cell() | self.cell))
 
     def tolerance(self, route: str) -> Any:
         base = {
@@ -141,7 +151,16 @@ class Case:
             "reference": ADAPTIVE_TOL,
             "closed-form": CLOSED_TOL,
         }
+        if route == "auto":
+            # auto is the steady route where that is valid and exact's features where not
+            return AUTO_EXACT if isinstance(self.tolerance("steady"), tuple) else STEADY_TOL
         return self.tol.get(route, base.get(route))
+
+
+def _default_cell() -> dict[str, Any]:
+    """The scene's default cell as :class:`CellParams` keywords (single stage)."""
+    names = {f.name for f in fields(CellParams)} - {"brush_stiffness_stage2_N_per_m"}
+    return {k: v for k, v in CellDefaults().__dict__.items() if k in names}
 
 
 def _cancer() -> dict[str, Any]:
@@ -157,10 +176,7 @@ def _dither_cell() -> dict[str, Any]:
     mean, so σ crosses σ_c twice per period for the whole record (≈ 1600 switches
     in 8 s). ε_c sets σ_c = λE_b1 ε_c to the record's mean quasi-static stress.
     """
-    cell = CellParams.from_arrays(
-        **{k: v for k, v in CellDefaults().__dict__.items() if not k.startswith("short_")}
-        | {"brush_stiffness_stage2_N_per_m": 0.01}
-    )
+    cell = CellParams.from_arrays(**_default_cell())
     bp = beam_properties(load_scene("force-clamp").cantilever)
     t = np.linspace(0.0, 8.0, 801)
     qs = quasistatic_response(cell, bp, t, step_m=DITHER_STEP_M)
@@ -173,6 +189,11 @@ def _dither_cell() -> dict[str, Any]:
 DITHER_STEP_M = 30e-9
 
 _REFUSE_STEPS = ("raises", RouteError, "use --route exact")
+#: The steady route's refusals (validity Decision, MODEL.md §5; brushmap.forward.validity).
+_REFUSE_RINGDOWN = ("raises", RouteError, "rings down over 2Q/ω₁")
+_REFUSE_STAGE = ("raises", RouteError, "changes stage")
+#: Fixed-step Radau on a long ring-down (measured on Q = 1e5: 5e-8 HF, 2e-5 LF).
+_FIXED_RING = Tol(qs_force_N=1e-6, hf_amplitude_m=1e-4, hf_phase_rad=1e-4, lf_amplitude_m=1e-2)
 
 CASES: tuple[Case, ...] = (
     Case("baseline", "normal cervical cell, default force-clamp record (8 s, 2 kHz)"),
@@ -193,14 +214,37 @@ CASES: tuple[Case, ...] = (
         "quality factor Q = 1e5 (ring-down τ = 2Q/ω₁ ≈ 5 s)",
         cantilever={"quality_factor": 1e5},
         tol={
-            # the steady route has no ring-down: its HF bin differs by the leakage of
-            # a 5 s ring (stated, not a defect); the reference needs far too many steps
-            # (measured: hf_amplitude 47 %, phase 2.9 rad): only qs_force is comparable
-            "steady": Tol(qs_force_N=1e-6),
+            # the steady route has no ring-down: before its refusal its HF peak was 47 %
+            # and 2.9 rad off; the reference needs far too many steps
+            "steady": _REFUSE_RINGDOWN,
             "reference": _REFUSE_STEPS,
-            "reference-fixed": Tol(
-                qs_force_N=1e-6, hf_amplitude_m=1e-4, hf_phase_rad=1e-4, lf_amplitude_m=1e-2
-            ),
+            "reference-fixed": _FIXED_RING,
+        },
+    ),
+    Case(
+        "Q-1e3",
+        "quality factor Q = 1e3 (τ = 2Q/ω₁ = 54 ms, 6.7e-3 of the record)",
+        cantilever={"quality_factor": 1e3},
+        tol={"steady": _REFUSE_RINGDOWN, "reference": _REFUSE_STEPS},
+    ),
+    Case(
+        "Q-1e6",
+        "quality factor Q = 1e6 (τ = 54 s, longer than the record)",
+        cantilever={"quality_factor": 1e6},
+        tol={
+            "steady": _REFUSE_RINGDOWN,
+            "reference": _REFUSE_STEPS,
+            "reference-fixed": _FIXED_RING,
+        },
+    ),
+    Case(
+        "gamma-0",
+        "no background dissipation, γ = 0 (the beam never rings down)",
+        cantilever={"damping_N_s_per_m2": 0.0},
+        tol={
+            "steady": _REFUSE_RINGDOWN,
+            "reference": _REFUSE_STEPS,
+            "reference-fixed": _FIXED_RING,
         },
     ),
     Case("N-5", "DQM N = 5 (1 mode)", solver={"dqm_points": 5}),
@@ -226,8 +270,8 @@ CASES: tuple[Case, ...] = (
         "record 0.1 s (10 periods)",
         protocol={"record_s": 0.1},
         tol={
-            # ring-down leakage into the HF bin is 1/80 of the record's: larger on 0.1 s
-            "steady": Tol(qs_force_N=1e-6, hf_amplitude_m=5e-2, hf_phase_rad=5e-2),
+            # τ/T = 1.1e-2: the ring-down leaks 2 % (1 sd) into the HF bin; steady refuses
+            "steady": _REFUSE_RINGDOWN,
             "reference-fixed": Tol(
                 qs_force_N=1e-6, hf_amplitude_m=1e-4, hf_phase_rad=1e-3, lf_amplitude_m=1e-2
             ),
@@ -252,12 +296,28 @@ CASES: tuple[Case, ...] = (
         protocol={"velocity_m_per_s": 0.0, "step_m": DITHER_STEP_M},
         cell=_dither_cell(),
         tol={
-            # the steady route linearises about the stage at t = T: it refuses this cell
-            "steady": ("raises", RouteError, "use --route exact"),
+            # the stress dithers across σ_c: the steady route refuses this cell
+            "steady": _REFUSE_STAGE,
             "reference-fixed": Tol(
                 qs_force_N=1e-6, hf_amplitude_m=1e-5, hf_phase_rad=1e-5, lf_amplitude_m=1e-3
             ),
             "reference": Tol(signal=1e-3),
+        },
+    ),
+)
+
+
+CASES += (
+    Case(
+        "stage-change",
+        "two-stage brush (k_b2 = 3k_b, ε_c = 0.0038) whose ramp crosses σ_c during the record",
+        cell={"brush_stiffness_stage2_N_per_m": 0.03, "critical_brush_strain": 0.0038},
+        tol={
+            # before the refusal: HF amplitude +13 %, phase 0.02 rad off (review, issue 14)
+            "steady": _REFUSE_STAGE,
+            "reference-fixed": Tol(
+                qs_force_N=1e-6, hf_amplitude_m=1e-5, hf_phase_rad=1e-5, lf_amplitude_m=1e-3
+            ),
         },
     ),
 )
@@ -326,7 +386,7 @@ def _expect_error(case: Case, route: str, exc: BaseException, wall: float) -> Ro
 
 def run_case(case: Case, routes: tuple[str, ...] | None = None) -> dict[str, RouteResult]:
     """Run every route on ``case`` and check it against the exact route (see module doc)."""
-    routes = routes or ("exact", "steady", "reference-fixed", "reference", "closed-form")
+    routes = routes or ROUTES
     scene = case.scene()
     cell = case.cell_params()
     p = scene.protocol
@@ -354,8 +414,8 @@ def run_case(case: Case, routes: tuple[str, ...] | None = None) -> dict[str, Rou
             continue
         t0 = time.perf_counter()
         try:
-            if route == "steady":
-                feats = scene_features(scene, cell, "steady")
+            if route in ("steady", "auto"):
+                feats = scene_features(scene, cell, route)
             elif route == "reference-fixed":
                 s = reference(cell, scene.cantilever, dr, dqm_points=N, method="fixed")
                 feats = signal_features(scene, s)
@@ -438,7 +498,7 @@ def dqm_conditioning(points: tuple[int, ...] = (5, 7, 9, 13, 21, 31, 41, 51)) ->
 
 def matrix_table(results: dict[str, dict[str, RouteResult]]) -> str:
     """Markdown table: row → what each route does."""
-    routes = ("exact", "steady", "reference-fixed", "reference", "closed-form")
+    routes = ROUTES
     head = "| case | what | " + " | ".join(routes) + " |"
     sep = "|" + "---|" * (len(routes) + 2)
     lines = [head, sep]

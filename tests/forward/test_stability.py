@@ -18,7 +18,7 @@ from brushmap.forward.cantilever import clamped_free_roots, natural_frequencies
 from brushmap.scene import Cantilever
 from brushmap.studies.stability import CASES, dqm_conditioning, run_case
 
-FAST_ROUTES = ("exact", "steady", "reference-fixed", "closed-form")
+FAST_ROUTES = ("exact", "steady", "auto", "reference-fixed", "closed-form")
 
 
 def _ids(c):
