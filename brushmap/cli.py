@@ -121,6 +121,7 @@ def cmd_features(args: argparse.Namespace) -> int:
 
     from .batch import finish_run_dir, map_chunks, run_dir_for, write_run_log
     from .data.io import write_table
+    from .forward.features import plan_routes, route_chunks
     from .scene import load_scene, scene_to_toml
     from .tasks import features_chunk
 
@@ -131,10 +132,13 @@ def cmd_features(args: argparse.Namespace) -> int:
     if args.dqm_points:
         scene = scene.with_solver(dqm_points=args.dqm_points)
     df, cell = _load_params(args.params, scene)
-    size = args.chunk_size or {"steady": 100_000, "exact": 256, "reference": 1}[route]
-    if size < 1:
+    size = args.chunk_size
+    if size is not None and size < 1:
         raise CLIError(f"--chunk-size = {size}: must be ≥ 1")
-    chunks = [(scene, cell.take(idx), route) for idx in _chunks(cell.n_cells, size)]
+    names = df["cell_id"].to_numpy() if "cell_id" in df else None
+    plan = plan_routes(scene, cell, route, names=names)
+    parts_idx = route_chunks(plan, size)
+    chunks = [(scene, cell.take(idx), r) for r, idx in parts_idx]
     run_dir = args.run_dir or run_dir_for(args.out)
     manifest = {
         "command": "features",
@@ -142,6 +146,7 @@ def cmd_features(args: argparse.Namespace) -> int:
         "route": route,
         "params": str(Path(args.params).resolve()),
         "chunk_size": size,
+        "chunks": [[r, int(idx[0]), int(idx.size)] for r, idx in parts_idx],
         "checksum": _checksum(args.params),
     }
     parts = map_chunks(
@@ -153,20 +158,29 @@ def cmd_features(args: argparse.Namespace) -> int:
         desc=f"features ({route})",
         progress=lambda it, **kw: progress(it, args=args, **kw),
     )
-    feats = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     out = df.copy()
-    for k, v in feats.items():
-        out[k] = v
+    for k in parts[0]:
+        col = np.empty(cell.n_cells)
+        for (_, idx), part in zip(parts_idx, parts, strict=True):
+            col[idx] = part[k]
+        out[k] = col
     write_table(out, args.out)
     write_run_log(
         args.out,
         command=sys.argv,
         inputs=[args.params],
         scene_toml=scene_to_toml(scene),
-        extra={"route": route},
+        extra={
+            "route": route,
+            "route_split": plan.split(),
+            "series_strain": scene.cell.series_strain,
+        },
         started=started,
     )
     finish_run_dir(run_dir, args.keep_run)
+    # the split is in the run log; on stderr unless --quiet, and always when steady refused
+    if not args.quiet or (plan.reason != "").any():
+        print(f"brushmap features: {plan.summary()}", file=sys.stderr)
     return 0
 
 
@@ -308,8 +322,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output table (.csv or .parquet)")
     p.add_argument(
         "--route",
-        choices=("steady", "exact", "reference"),
-        help="solver route for dynamic features (default: the scene's)",
+        choices=("auto", "steady", "exact", "reference"),
+        help="solver route for dynamic features (default: the scene's, normally auto: "
+        "steady where it is valid, exact for the other cells; steady alone refuses "
+        "cells outside its validity, exit 2)",
     )
     p.add_argument("--dqm-points", type=int, help="DQM points N (default: the scene's)")
     add_batch(p)

@@ -62,7 +62,18 @@ def cmd_population(args: argparse.Namespace) -> int:
     validate_table(df, args.out, kind="population")
     write_table(df, args.out)
     _log(args, scene, [])
+    _print_split("population", args.route, df.attrs.get("route_split", {}))
     return 0
+
+
+def _print_split(command: str, route: str, split: dict[str, int]) -> None:
+    """One line on stderr, how many cells each route served — when the steady route did not
+    serve them all (``auto`` fell back to exact for some; the split is also in the file)."""
+    import sys
+
+    if split and set(split) - {"steady"}:
+        parts = ", ".join(f"{n} {r}" for r, n in split.items())
+        print(f"brushmap {command}: route {route}: {parts} (cells)", file=sys.stderr)
 
 
 def _log(args: argparse.Namespace, scene, inputs) -> None:
@@ -110,6 +121,8 @@ def cmd_simulate_map(args: argparse.Namespace) -> int:
     validate_map(ds, args.out)
     write_netcdf(ds, args.out)
     _log(args, scene, [])
+    split = dict(kv.split("=") for kv in ds.attrs.get("route_split", "").split(",") if kv)
+    _print_split("simulate-map", args.route, {k: int(v) for k, v in split.items()})
     return 0
 
 
@@ -155,7 +168,7 @@ def cmd_read(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the data commands to the ``brushmap`` parser."""
-    routes = ("steady", "exact", "reference")
+    routes = ("auto", "steady", "exact", "reference")
 
     p = sub.add_parser(
         "population",
@@ -169,7 +182,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--n", type=int, required=True, help="number of cells")
     p.add_argument("--seed", type=int, default=0, help="random seed ≥ 0 (default 0)")
     p.add_argument("--out", required=True, help="output table (.csv or .parquet)")
-    p.add_argument("--route", choices=routes, default="steady", help="solver route (steady)")
+    p.add_argument(
+        "--route",
+        choices=routes,
+        default="auto",
+        help="solver route (auto: steady where valid, exact for the other cells)",
+    )
     p.add_argument("--noise-free", action="store_true", help="features without measurement noise")
     add_common(p)
     p.set_defaults(func=cmd_population)
@@ -187,7 +205,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed ≥ 0 (default 0)")
     p.add_argument("--out", required=True, help="output NetCDF (.nc)")
     p.add_argument("--pixel-size-um", type=float, help="pixel spacing in µm (adds x_m, y_m)")
-    p.add_argument("--route", choices=routes, default="steady", help="solver route (steady)")
+    p.add_argument(
+        "--route",
+        choices=routes,
+        default="auto",
+        help="solver route (auto: steady where valid, exact for the other cells)",
+    )
     p.add_argument("--noise-free", action="store_true", help="features without measurement noise")
     add_scheduler(p)
     add_common(p)

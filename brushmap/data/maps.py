@@ -17,7 +17,8 @@ streams for the field, the cell parameters and the feature noise):
    quantile, exact in count).
 3. Cell parameters per pixel from the scene's populations with the label fixed
    (:func:`brushmap.data.population.sample_parameters`), features by the scene's
-   route (default: steady), then the scene's feature noise.
+   route (default: auto — steady where valid, exact elsewhere), then the scene's
+   feature noise.
 
 The map (:func:`simulate_map`) is an ``xarray.Dataset`` on dims ``(y, x)``:
 
@@ -30,7 +31,8 @@ The map (:func:`simulate_map`) is an ``xarray.Dataset`` on dims ``(y, x)``:
   (2-D, as in measured maps);
 * global attributes ``kind = "simulated"``, ``scene`` (TOML text,
   :func:`brushmap.scene.scene_to_toml`), ``seed``, ``brushmap_version``,
-  ``channels`` (comma-separated feature names), ``route``, ``noisy``,
+  ``channels`` (comma-separated feature names), ``route``, ``route_split``
+  (cells per route, ``steady=…,exact=…``), ``noisy``,
   ``cancer_fraction``, ``correlation_px``.
 
 Loading the ``scene`` attribute as a scene and simulating with the same shape and
@@ -156,7 +158,7 @@ def simulate_map(
     seed: int,
     *,
     noisy: bool = True,
-    route: str = "steady",
+    route: str = "auto",
     pixel_size_m: float | None = None,
     progress=None,
     runner=None,
@@ -175,7 +177,8 @@ def simulate_map(
     noisy : bool
         Add the scene's feature noise.
     route : str
-        Solver route of the dynamic features.
+        Solver route of the dynamic features (``auto``: steady where valid, exact
+        elsewhere; the split is in the ``route_split`` attribute).
     pixel_size_m : float, optional
         Pixel spacing; adds ``x_m``/``y_m`` coordinates.
     progress : callable, optional
@@ -249,6 +252,7 @@ def simulate_map(
         "brushmap_version": __version__,
         "channels": ",".join(features),
         "route": route,
+        "route_split": ",".join(f"{k}={v}" for k, v in table.attrs["route_split"].items()),
         "noisy": int(bool(noisy)),
         "cancer_fraction": float(scene.map_cancer_fraction),
         "correlation_px": float(scene.map_correlation_px),

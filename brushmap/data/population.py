@@ -44,7 +44,7 @@ from collections.abc import Callable, Iterable
 import numpy as np
 import pandas as pd
 
-from ..forward.features import scene_features, wrap_phase
+from ..forward.features import CHUNK_SIZE, plan_routes, route_chunks, scene_features, wrap_phase
 from ..scene import Noise, Scene, SceneError
 from .params import PARAM_COLUMNS, cell_params_from_table, derived_columns
 
@@ -57,8 +57,9 @@ __all__ = [
     "sample_parameters",
 ]
 
-#: Cells per call of the feature computation, per route (memory bound of each route).
-CHUNK_SIZE = {"steady": 100_000, "exact": 256, "reference": 1}
+#: Cells per call of the feature computation, per route (memory bound of each route;
+#: :data:`brushmap.forward.features.CHUNK_SIZE`).
+CHUNK_SIZE = CHUNK_SIZE
 
 
 def _floor_and_relative(name: str, noise: Noise) -> tuple[float, float]:
@@ -191,37 +192,46 @@ def features_with_noise(
     rng_noise: np.random.Generator,
     *,
     noisy: bool = True,
-    route: str = "steady",
+    route: str = "auto",
     progress: Callable[[Iterable, int], Iterable] | None = None,
     src: str = "population",
     runner: Callable | None = None,
 ) -> pd.DataFrame:
     """Add derived moduli and the scene's (noisy) features to a parameter table.
 
-    Features are computed in chunks of :data:`CHUNK_SIZE` cells (``progress`` wraps
-    the chunk iterable, e.g. a progress bar: ``progress(chunks, total)``); noise is
+    The route plan (:func:`brushmap.forward.features.plan_routes`; ``auto``: the
+    steady route where it is valid, exact for the other cells) splits the cells
+    into chunks of :data:`CHUNK_SIZE` cells of one route (``progress`` wraps the
+    chunk iterable, e.g. a progress bar: ``progress(chunks, total)``); noise is
     drawn once for the whole table, so the result does not depend on the chunking.
     ``runner(fn, tasks) -> results`` runs the chunks elsewhere (a Dask scheduler).
+    The split is in ``out.attrs["route_split"]`` (cells per route).
     """
     cell = cell_params_from_table(df.drop(columns=["label"]), scene.cell, src=src)
     out = df.copy()
     for k, v in derived_columns(cell).items():
         out[k] = v
-    size = CHUNK_SIZE.get(route, 1)
-    chunks = [np.arange(i, min(cell.n_cells, i + size)) for i in range(0, cell.n_cells, size)]
+    names = df["cell_id"].to_numpy() if "cell_id" in df else None
+    plan = plan_routes(scene, cell, route, names=names)
+    chunks = route_chunks(plan)
     if runner is not None:
         # chunks on a scheduler (brushmap.batch.map_chunks): same numbers, in order
         from ..tasks import features_chunk
 
-        parts = runner(features_chunk, [(scene, cell.take(idx), route) for idx in chunks])
+        parts = runner(features_chunk, [(scene, cell.take(idx), r) for r, idx in chunks])
     else:
         it = progress(chunks, len(chunks)) if progress is not None else chunks
-        parts = [scene_features(scene, cell.take(idx), route) for idx in it]
-    feats = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        parts = [scene_features(scene, cell.take(idx), r) for r, idx in it]
+    feats = {}
+    for k in parts[0]:
+        feats[k] = np.empty(cell.n_cells)
+        for (_, idx), part in zip(chunks, parts, strict=True):
+            feats[k][idx] = part[k]
     if noisy:
         feats = add_feature_noise(feats, scene.noise, rng_noise)
     for k, v in feats.items():
         out[k] = v
+    out.attrs["route_split"] = plan.split()
     return out
 
 
@@ -231,7 +241,7 @@ def make_population(
     seed: int,
     *,
     noisy: bool = True,
-    route: str = "steady",
+    route: str = "auto",
     progress: Callable[[Iterable, int], Iterable] | None = None,
 ) -> pd.DataFrame:
     """A synthetic population: truth, derived moduli and (noisy) features per cell.
@@ -247,7 +257,8 @@ def make_population(
     noisy : bool
         Add the scene's feature noise (``False``: the forward model's values).
     route : str
-        Solver route of the dynamic features (``steady``, ``exact``, ``reference``).
+        Solver route of the dynamic features (``auto``: steady where valid, exact
+        elsewhere; ``steady``, ``exact``, ``reference``).
     progress : callable, optional
         ``progress(chunks, total)`` wraps the feature chunks (a progress bar).
 
