@@ -32,10 +32,11 @@ from brushmap.batch import (
 from brushmap.cli import main
 
 #: A force-clamp scene with a short record (the exact route's cost is per cell,
-#: the record only needs whole dithering periods).
+#: the record only needs whole dithering periods; 250 ms keeps the ring-down within
+#: the steady route's validity, 2Q/ω₁ ≤ 5e-3 T).
 SHORT_SCENE = """\
 name = "short-exact"
-description = "force-clamp, 50 ms record, for batch tests"
+description = "force-clamp, 250 ms record, for batch tests"
 stages = ["forward"]
 
 [protocol]
@@ -43,7 +44,7 @@ kind = "force-clamp"
 velocity_m_per_s = 25e-9
 dither_amplitude_m = 10e-9
 dither_frequency_Hz = [100.0]
-record_s = 0.05
+record_s = 0.25
 sample_rate_Hz = 2000.0
 band_Hz = 200.0
 
