@@ -34,14 +34,30 @@ Decisions (MODEL.md §3)
 * No brush is the SLS alone: the limit λE_b → ∞, l_b → 0 of Eq. 8, so that
   p₁ = 1/α, q₀ = e₀, q₁ = (e₀ + e₁)/α with the strain over l_v. A cell has no
   brush when its density or its brush length is zero.
-* Two stages: the brush stress is continuous at the critical brush strain
-  ε_c. Stage 1 has modulus E_b1 = C k_b1 l_b up to ε_c, stage 2 the tangent
-  E_b2 = C k_b2 l_b beyond it (compression positive; tension stays in
-  stage 1). Following Eq. 6 the brush strain is ε_b = σ/(λE_b1) in stage 1, so
-  the stage is a function of the stress alone: stage 2 when
-  σ > σ_c = λE_b1 ε_c. In stage 2, ε_b = σ/(λE_b2) + ε_c(1 − E_b1/E_b2), and
-  Eq. 6 becomes the affine law σ + p₁σ̇ = q₀(ε − ε_s) + q₁ε̇ with the operators
-  of E_b2 and the strain shift ε_s = (l_v/(l_b+l_v))·ε_c(1 − E_b1/E_b2).
+* Two stages, tensile/compressive (revised Decision): the brush stress is
+  continuous at the critical brush strain. Stage 1 has modulus
+  E_b1 = C k_b1 l_b for −ε_ct ≤ ε_b ≤ ε_c, stage 2 the tangent
+  E_b2 = C k_b2 l_b beyond either end (compression positive). The law is
+  symmetric, ε_ct = ε_c, unless the scene gives ``[cell]
+  critical_brush_strain_tensile`` (one value for every cell; ∞ keeps tension
+  in stage 1, the law before the revision). The brush strain is
+  ε_b = σ/(λE_b1) in stage 1, so the stage is a function of the stress alone:
+  stage 2 in compression when σ > σ_c = λE_b1 ε_c, in tension when
+  σ < −σ_ct = −λE_b1 ε_ct. Beyond them ε_b = σ/(λE_b2) ± ε_c(1 − E_b1/E_b2)
+  (ε_ct in tension, sign of the side), and Eq. 6 becomes the affine law
+  σ + p₁σ̇ = q₀(ε − ε_s) + q₁ε̇ with the operators of E_b2 and the strain shift
+  ε_s = ±(l_v/(l_b+l_v))·ε_c(1 − E_b1/E_b2) (printed; l_b in place of l_v when
+  consistent, below).
+* Eq. 5 → 6, series strain (``[cell] series_strain``): Eq. 5 gives
+  ε_v = ((l_b+l_v)/l_v)ε − (l_b/l_v)ε_b; the printed Eq. 6 (and so Eq. 8)
+  drops the factor l_b/l_v. ``"printed"`` (default) uses Eq. 8 as printed,
+  i.e. the brush modulus K = λE_b in the operators; ``"consistent"`` carries
+  Eq. 5 through: with E_b = C k_b l_b the brush compliance seen over l_v is
+  1/(λ C k_b l_v), i.e. the operators of Eq. 8 with the series modulus
+  K_s = K l_v/l_b = λ C k_b l_v (:func:`series_brush_modulus`), and the stage
+  shift scales with l_b/(l_b+l_v). The brush length then acts only through the
+  strain normalisation and the critical strain. The stage condition (the brush's
+  own law, σ_c = λE_b1 ε_c) is the same in both.
 * Double brush (§4.2, Sokolov): long (C_long, l_long) and short
   (C_short, l_short) brushes share k_b; l_b = l_long, E_b1 = C_long k_b l_long,
   E_b2 = (C_long + C_short) k_b l_long, ε_c = 1 − l_short/l_long.
@@ -57,6 +73,7 @@ from numpy.typing import ArrayLike, NDArray
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    "CellLaw",
     "CellParams",
     "STAGE_1",
     "STAGE_2_COMPRESSION",
@@ -69,6 +86,7 @@ __all__ = [
     "operators",
     "relaxation_function_Pa",
     "relaxation_parameters",
+    "series_brush_modulus",
     "sls_from_spring_dashpot",
     "spring_dashpot_from_sls",
     "stage_operators",
@@ -254,6 +272,53 @@ def storage_loss_modulus_Pa(
     return (q0 + p1 * q1 * w**2) / den, (q1 - p1 * q0) * w / den
 
 
+def series_brush_modulus(
+    effective_brush_modulus_Pa, brush_length_m, cell_length_m, series_strain: str = "printed"
+):
+    """The brush modulus that enters Eq. 8 (Decision Eq. 5 → 6, MODEL.md §3).
+
+    ``"printed"``: K = λE_b itself. ``"consistent"``: K l_v/l_b = λ C k_b l_v, the
+    brush spring (stiffness λ C k_b per unit area) seen over the strain length
+    l_v. Any array namespace (plain arithmetic); K = ∞ (no brush) stays ∞.
+    """
+    if series_strain == "printed":
+        return effective_brush_modulus_Pa
+    if series_strain == "consistent":
+        return effective_brush_modulus_Pa * cell_length_m / brush_length_m
+    raise ValueError(f"series_strain = {series_strain!r}; expected 'printed' or 'consistent'")
+
+
+@dataclass(frozen=True)
+class CellLaw:
+    """Scene-wide choices of the cell law (MODEL.md §3; scene ``[cell]``).
+
+    ``series_strain``: ``"printed"`` (Eq. 8 as printed) or ``"consistent"``
+    (Eq. 5 carried through). ``critical_brush_strain_tensile``: the brush strain
+    beyond which a stretched brush enters stage 2 (``None``: each cell's own
+    ε_c, the symmetric law; ``inf``: tension stays in stage 1).
+    """
+
+    series_strain: str = "printed"
+    critical_brush_strain_tensile: float | None = None
+
+    def __post_init__(self):
+        if self.series_strain not in ("printed", "consistent"):
+            raise ValueError(
+                f"series_strain = {self.series_strain!r}; expected 'printed' or 'consistent'"
+            )
+        t = self.critical_brush_strain_tensile
+        if t is not None and not t > 0:
+            raise ValueError(f"critical_brush_strain_tensile = {t!r}; expected a value > 0")
+
+    @classmethod
+    def of(cls, cell_defaults) -> CellLaw:
+        """The law of a scene's ``[cell]`` table (:class:`brushmap.scene.CellDefaults`)."""
+        return cls(
+            series_strain=cell_defaults.series_strain,
+            critical_brush_strain_tensile=cell_defaults.critical_brush_strain_tensile,
+        )
+
+
 # --------------------------------------------------------------------------- parameter set
 @dataclass(frozen=True)
 class CellParams:
@@ -308,7 +373,7 @@ class CellParams:
 
     @property
     def two_stage(self) -> NDArray[np.bool_]:
-        """Cells whose brush law has a reachable second stage."""
+        """Cells whose brush law has a reachable second stage in compression."""
         return (
             self.has_brush
             & np.isfinite(self.critical_brush_strain)
@@ -331,8 +396,8 @@ class CellParams:
         """λE_b1 (Eqs. 1, 4), stage 1; ∞ without brush (the SLS limit)."""
         return np.where(self.has_brush, self.area_ratio * self.brush_modulus_Pa, np.inf)
 
-    def stage_operators(self) -> StageOperators:
-        return stage_operators(self)
+    def stage_operators(self, law: CellLaw | None = None) -> StageOperators:
+        return stage_operators(self, law)
 
 
 #: Stage indices of :class:`StageOperators`: stage 1, stage 2 in compression
@@ -406,10 +471,12 @@ class StageOperators:
             ).astype(np.int64)
 
 
-def stage_operators(cell: CellParams) -> StageOperators:
-    """Operators of both brush stages with the continuity shift (Decision, MODEL.md §3)."""
+def stage_operators(cell: CellParams, law: CellLaw | None = None) -> StageOperators:
+    """Operators of the brush stages with the continuity shifts (Decisions, MODEL.md §3)."""
+    law = law or CellLaw()
     has = cell.has_brush
     lb = np.where(has, cell.brush_length_m, 0.0)
+    lv = cell.cell_length_m
     K1 = cell.effective_brush_modulus_Pa
     K2 = np.where(
         has,
@@ -419,17 +486,28 @@ def stage_operators(cell: CellParams) -> StageOperators:
         ),
         np.inf,
     )
+    differs = has & (cell.brush_stiffness_stage2_N_per_m != cell.brush_stiffness_N_per_m)
+    eps_t = cell.critical_brush_strain
+    if law.critical_brush_strain_tensile is not None:
+        eps_t = np.full_like(eps_t, law.critical_brush_strain_tensile)
     two = cell.two_stage
-    K2 = np.where(two, K2, K1)
-    p1, q0, q1 = operators(
-        np.stack([K1, K2, K2]), cell.e0_Pa, cell.e1_Pa, cell.alpha_per_s, lb, cell.cell_length_m
-    )
-    L = lb + cell.cell_length_m
+    two_t = differs & np.isfinite(eps_t)
+    K2 = np.where(two | two_t, K2, K1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Ks = [
+            np.where(has, series_brush_modulus(K, lb, lv, law.series_strain), np.inf)
+            for K in (K1, K2)
+        ]
+    p1, q0, q1 = operators(np.stack([Ks[0], Ks[1], Ks[1]]), cell.e0_Pa, cell.e1_Pa,
+                           cell.alpha_per_s, lb, lv)  # fmt: skip
+    L = lb + lv
+    # the shift of ε_v by the brush's offset in stage 2, as a total strain: printed Eq. 6
+    # subtracts ε_b itself from ε_v (l_v/L), Eq. 5 subtracts (l_b/l_v) ε_b (l_b/L)
+    share = lv / L if law.series_strain == "printed" else lb / L
     with np.errstate(invalid="ignore", divide="ignore"):
         eps_off = np.where(two, cell.critical_brush_strain * (1.0 - K1 / K2), 0.0)
+        eps_off_t = np.where(two_t, eps_t * (1.0 - K1 / K2), 0.0)
         sigma_c = np.where(two, K1 * cell.critical_brush_strain, np.inf)
-    zero = np.zeros_like(L)
-    shift = np.stack([zero, cell.cell_length_m / L * eps_off, zero])
-    # the tension side of the brush law stays in stage 1 (no tensile critical strain)
-    sigma_ct = np.full_like(sigma_c, np.inf)
+        sigma_ct = np.where(two_t, K1 * eps_t, np.inf)
+    shift = np.stack([np.zeros_like(L), share * eps_off, -share * eps_off_t])
     return StageOperators(p1, q0, q1, shift, sigma_c, sigma_ct, L)

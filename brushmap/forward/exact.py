@@ -14,7 +14,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from ..scene import Cantilever
-from .cell import CellParams
+from .cell import CellLaw, CellParams
 from .system import Drive, Signals, solve_piecewise
 
 FloatArray = NDArray[np.float64]
@@ -54,6 +54,7 @@ def exact_lti(
     dynamic: bool = True,
     quasistatic: bool = True,
     max_switches: int = 1_000_000,
+    law: CellLaw | None = None,
 ) -> Signals:
     """Exact-LTI route: DQM + matrix exponential with forcing generators (MODEL.md §5.2).
 
@@ -69,6 +70,9 @@ def exact_lti(
         Which of the two runs to compute (the other's arrays are NaN-free zeros).
     max_switches
         Bound on the stage switches of one run (a :class:`RouteError` beyond it).
+    law
+        The scene's :class:`~brushmap.forward.cell.CellLaw` (series strain, tensile
+        ε_c; default: printed Eq. 6, symmetric law).
 
     Returns
     -------
@@ -87,4 +91,5 @@ def exact_lti(
         route="exact",
         one_sample=_one_sample,
         stage_propagator=expm_propagator,
+        law=law,
     )

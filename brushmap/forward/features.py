@@ -14,6 +14,14 @@ whole number of dithering periods), restricted to the band.
 * ``peak_interval_Hz`` — frequency of the HF peak minus that of the LF peak.
 * ``qs_force_N`` — interaction force of the quasi-static run at t = T.
 
+Routes (MODEL.md §5): ``steady`` (closed forms, no time series; refuses the cells
+outside its validity, :mod:`brushmap.forward.validity`), ``exact``, ``reference``
+and ``auto`` — steady for the cells where it is valid, exact for the others, per
+cell (:func:`plan_routes`, :func:`route_chunks`; the split is returned in a
+:class:`RoutePlan`). **Decision:** ``auto`` is the default (``Solver.route``);
+the built-in scenes name no route, so they use it, and every population, map
+and feature table is computed by it unless a command says otherwise.
+
 Steady-state route (features only, no time series): Δu over the record is the
 steady sinusoid Im(U e^{iωt}) plus the slow transient c e^{s_p t}; both have
 closed-form DFTs (:mod:`brushmap.forward.steady`, written once for NumPy and
@@ -32,7 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..scene import Protocol, Scene, protocol_features, sweep_feature_names
 from .cantilever import beam_properties
-from .cell import CellParams
+from .cell import CellLaw, CellParams
 from .exact import exact_lti
 from .quasistatic import quasistatic_response, relaxation_closed_form
 from .reference import reference
@@ -207,7 +215,7 @@ def _steady_route(scene: Scene, cell: CellParams) -> tuple[dict[str, FloatArray]
     """
     p = scene.protocol
     bp = beam_properties(scene.cantilever)
-    ops = cell.stage_operators()
+    ops = cell.stage_operators(CellLaw.of(scene.cell))
     qs = quasistatic_response(
         cell,
         bp,
@@ -304,12 +312,18 @@ def scene_features_routed(
     none = np.full(n, "", dtype=object)
     if _closed_form_only(scene):
         bp = beam_properties(scene.cantilever)
+        law = CellLaw.of(scene.cell)
         qs = quasistatic_response(
-            cell, bp, np.array([p.record_s]), step_m=p.step_m, velocity_m_per_s=p.velocity_m_per_s
+            cell,
+            bp,
+            np.array([p.record_s]),
+            step_m=p.step_m,
+            velocity_m_per_s=p.velocity_m_per_s,
+            law=law,
         )
         feats = {"qs_force_N": qs.final_force_N}
         if p.kind == "relaxation":
-            feats = relaxation_closed_form(cell, bp, p.step_m) | feats
+            feats = relaxation_closed_form(cell, bp, p.step_m, law=law) | feats
         plan = RoutePlan(route, np.full(n, "closed-form", dtype=object), none)
         return {k: feats[k] for k in wanted}, plan
     if route in ("exact", "reference"):
@@ -370,6 +384,7 @@ def _signals_for(
             dqm_points=s.dqm_points,
             dynamic=dynamic,
             quasistatic=quasistatic,
+            law=CellLaw.of(scene.cell),
         )
     if route == "reference":
         return reference(
@@ -382,6 +397,7 @@ def _signals_for(
             max_steps=s.max_steps,
             dynamic=dynamic,
             quasistatic=quasistatic,
+            law=CellLaw.of(scene.cell),
         )
     raise ValueError(f"route {route!r} gives no time series; use exact or reference")
 
@@ -393,7 +409,13 @@ def scene_signals(scene: Scene, cell: CellParams, route: str = "exact") -> list[
         bp = beam_properties(scene.cantilever)
         t = np.arange(p.n_samples) / p.sample_rate_Hz
         qs = quasistatic_response(
-            cell, bp, t, step_m=p.step_m, velocity_m_per_s=p.velocity_m_per_s, end_s=p.record_s
+            cell,
+            bp,
+            t,
+            step_m=p.step_m,
+            velocity_m_per_s=p.velocity_m_per_s,
+            end_s=p.record_s,
+            law=CellLaw.of(scene.cell),
         )
         z = np.zeros_like(qs.force_N)
         return [

@@ -34,6 +34,7 @@ from .cell import (
     STAGE_2_COMPRESSION,
     STAGE_2_TENSION,
     STAGE_LABELS,
+    CellLaw,
     CellParams,
     StageOperators,
 )
@@ -48,6 +49,7 @@ __all__ = [
     "relaxation_closed_form",
     "stage_coefficients",
     "stage_stress",
+    "stationary_time",
     "step_stress",
     "tip_shape",
 ]
@@ -139,7 +141,7 @@ def _sigma(t, ta, sa, beta, c0, c1):
     return stage_stress(t, ta, sa, beta, c0, c1)
 
 
-def _stationary(ta, sa, beta, c0, c1):
+def stationary_time(ta, sa, beta, c0, c1):
     """Time t* > tₐ where σ̇ = 0 in one stage (σ = A₀ + A₁t + C e^{−β(t−tₐ)}), or NaN."""
     A1 = c1 / beta
     A0 = (c0 - A1) / beta
@@ -184,6 +186,7 @@ def quasistatic_response(
     velocity_m_per_s: float = 0.0,
     end_s: float | None = None,
     ops: StageOperators | None = None,
+    law: CellLaw | None = None,
 ) -> QuasiStatic:
     """Interaction force F(t) = Sσ(t) for z(t) = z₀ + vt applied from rest at t = 0.
 
@@ -199,7 +202,10 @@ def quasistatic_response(
         Time of ``final_force_N`` (default: the last of ``t_s``).
     ops
         The cells' :class:`~brushmap.forward.cell.StageOperators` (default:
-        ``cell.stage_operators()``).
+        ``cell.stage_operators(law)``).
+    law
+        The scene's :class:`~brushmap.forward.cell.CellLaw` (default: printed
+        Eq. 6, symmetric two-stage law).
 
     Notes
     -----
@@ -212,7 +218,7 @@ def quasistatic_response(
     """
     t = np.asarray(t_s, dtype=np.float64)
     T = float(t[-1] if end_s is None else end_s)
-    ops = cell.stage_operators() if ops is None else ops
+    ops = cell.stage_operators(law) if ops is None else ops
     n = cell.n_cells
     h = beam.contact_area_m2 / (beam.spring_constant_N_per_m * ops.total_length_m)
     sa, stage = _jump(ops, h, step_m)
@@ -254,7 +260,7 @@ def quasistatic_response(
         lo = np.maximum(grid[np.maximum(k - 1, 0)], ta[act])
         hi = grid[k]
         # the stationary point: a crossing and return between two grid points
-        ts = _stationary(ta[act], sa[act], beta[act], c0[act], c1[act])
+        ts = stationary_time(ta[act], sa[act], beta[act], c0[act], c1[act])
         s_star = _sigma(ts, ta[act], sa[act], beta[act], c0[act], c1[act])
         star = np.isfinite(ts) & (ts <= T) & ((s_star > upper) | (s_star < lower))
         use_star = star & (~has_grid | (lo >= ts))
@@ -368,7 +374,7 @@ def _stress_range(ops, h, z0, v, seg_t, seg_s, seg_st, T) -> tuple[FloatArray, F
             end = np.where(nxt & (seg_t[k] > seg_t[j]), seg_t[k], end)
         beta, c0, c1 = _coeffs(ops, seg_st[j], h, z0, v)
         ta, sa = seg_t[j], seg_s[j]
-        ts = _stationary(ta, sa, beta, c0, c1)
+        ts = stationary_time(ta, sa, beta, c0, c1)
         ts = np.where(np.isfinite(ts) & (ts < end), ts, end)
         vals = [sa, _sigma(end, ta, sa, beta, c0, c1), _sigma(ts, ta, sa, beta, c0, c1)]
         lo = np.minimum.reduce(vals)
@@ -379,7 +385,12 @@ def _stress_range(ops, h, z0, v, seg_t, seg_s, seg_st, T) -> tuple[FloatArray, F
 
 
 def relaxation_closed_form(
-    cell: CellParams, beam: BeamProperties, step_m: float, *, ops: StageOperators | None = None
+    cell: CellParams,
+    beam: BeamProperties,
+    step_m: float,
+    *,
+    ops: StageOperators | None = None,
+    law: CellLaw | None = None,
 ) -> dict[str, FloatArray]:
     """Relaxation features of a single-stage step response (Eqs. 17–18).
 
@@ -388,7 +399,7 @@ def relaxation_closed_form(
     just after the step (for a two-stage cell whose step ends in stage 2 the
     rate and F(∞) are those of stage 2, i.e. of the first relaxation segment).
     """
-    ops = cell.stage_operators() if ops is None else ops
+    ops = cell.stage_operators(law) if ops is None else ops
     h = beam.contact_area_m2 / (beam.spring_constant_N_per_m * ops.total_length_m)
     s0, stage = _jump(ops, h, step_m)
     beta, c0, _ = _coeffs(ops, stage, h, step_m, 0.0)

@@ -24,7 +24,7 @@ from scipy.integrate import solve_ivp
 
 from ..scene import Cantilever
 from .cantilever import beam_properties, dqm_beam_stable
-from .cell import CellParams, StageOperators
+from .cell import CellLaw, CellParams, StageOperators
 from .system import (
     N_GEN,
     Drive,
@@ -188,6 +188,7 @@ def reference(
     max_switches: int = 100_000,
     method: str = "adaptive",
     steps_per_sample: int | None = None,
+    law: CellLaw | None = None,
 ) -> Signals:
     """Reference route: DQM + an implicit, A-stable Radau IIA integrator (MODEL.md §5.1).
 
@@ -210,6 +211,9 @@ def reference(
         switch is located by shortening the step onto σ = σ_c. The step size is
         the resolution knob; beam modes with hω ≫ 1 are damped by L-stability
         instead of ringing down (the error that the knob controls).
+    law
+        The scene's :class:`~brushmap.forward.cell.CellLaw` (default: printed Eq. 6,
+        symmetric two-stage law).
     """
     if method == "fixed":
         m = steps_per_sample or fixed_steps_per_sample(drive, cantilever, rtol)
@@ -236,6 +240,7 @@ def reference(
             route="reference-fixed",
             one_sample=one_sample,
             stage_propagator=lambda Ms: _RadauPropagator(Ms, h / m, levels),
+            law=law,
         )
     if method != "adaptive":
         raise ValueError(f"method = {method!r}; expected 'adaptive' or 'fixed'")
@@ -250,6 +255,7 @@ def reference(
         dynamic=dynamic,
         quasistatic=quasistatic,
         max_switches=max_switches,
+        law=law,
     )
 
 
@@ -265,6 +271,7 @@ def _reference_adaptive(
     dynamic: bool,
     quasistatic: bool,
     max_switches: int,
+    law: CellLaw | None = None,
 ) -> Signals:
     est = 0
     for r in (("dyn",) if dynamic else ()) + (("qs",) if quasistatic else ()):
@@ -278,7 +285,7 @@ def _reference_adaptive(
         )
     bp = beam_properties(cantilever)
     beam = dqm_beam_stable(dqm_points)
-    ops = cell.stage_operators()
+    ops = cell.stage_operators(law)
     sysm = state_space(cell, ops, bp, beam, drive.omega)
     nc = cell.n_cells
     ns = drive.n_samples

@@ -35,7 +35,14 @@ from numpy.typing import NDArray
 
 from ..scene import Cantilever
 from .cantilever import BeamProperties, StableBeam, beam_properties, dqm_beam_stable
-from .cell import STAGE_1, STAGE_2_COMPRESSION, STAGE_2_TENSION, CellParams, StageOperators
+from .cell import (
+    STAGE_1,
+    STAGE_2_COMPRESSION,
+    STAGE_2_TENSION,
+    CellLaw,
+    CellParams,
+    StageOperators,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -355,6 +362,7 @@ def solve_piecewise(
     route: str,
     one_sample: Callable[[FloatArray, float], FloatArray],
     stage_propagator: Callable[[FloatArray], Callable[[float], FloatArray]],
+    law: CellLaw | None = None,
 ) -> Signals:
     """Sampled solution of the piecewise-LTI system with a route's propagators.
 
@@ -366,10 +374,12 @@ def solve_piecewise(
     stage_propagator
         ``stage_propagator(M_s)`` → P with ``P(τ)`` the propagator of one stage
         over 0 < τ ≤ h (to locate a stage switch inside a sample).
+    law
+        The scene's :class:`~brushmap.forward.cell.CellLaw` (default: printed).
     """
     bp = beam_properties(cantilever)
     beam = dqm_beam_stable(dqm_points)
-    ops = cell.stage_operators()
+    ops = cell.stage_operators(law)
     sysm = state_space(cell, ops, bp, beam, drive.omega)
     nc = cell.n_cells
     h = 1.0 / drive.sample_rate_Hz

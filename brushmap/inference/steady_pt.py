@@ -19,6 +19,16 @@ Entry points
     From the series moduli (a, g, αᵢ) of :func:`series_moduli` — the
     likelihood's forward map, in which the brush length has cancelled.
 
+Series strain (MODEL.md §3, Eq. 5 → 6)
+--------------------------------------
+:func:`steady_constants` carries the scene's ``[cell] series_strain``;
+:func:`steady_features` (raw parameters) applies it through
+:func:`brushmap.forward.cell.series_brush_modulus`. :func:`series_moduli` and
+:func:`series_features` take the modulus that enters Eq. 8: λE_b when printed,
+λ C k_b l_v when consistent — a likelihood parametrised by "log λE_b" must
+build that modulus's prior accordingly (l_v in place of l_b) under
+``consistent``, where l_b leaves the single-stage features altogether.
+
 Assumption (stage 1 only)
 -------------------------
 The cells stay in stage 1 of the brush law for the whole record, i.e. the
@@ -70,10 +80,13 @@ class StageTwoError(ValueError):
 @dataclass(frozen=True)
 class SteadyConstants(SteadySetup):
     """Per-scene constants of the steady route (beam coefficients at each frequency),
-    plus the scene's known cell constants l_v and λ."""
+    plus the scene's known cell constants l_v and λ and its cell law (``[cell]
+    series_strain``, ``critical_brush_strain_tensile``; MODEL.md §3)."""
 
     cell_length_m: float
     area_ratio: float
+    series_strain: str = "printed"
+    critical_strain_tensile: float | None = None
 
 
 def steady_constants(scene: Scene) -> SteadyConstants:
@@ -90,10 +103,13 @@ def steady_constants(scene: Scene) -> SteadyConstants:
             f"scene {scene.name!r}: inference supports force-clamp and sweep protocols, "
             f"not {p.kind!r}"
         )
+    t = scene.cell.critical_brush_strain_tensile
     return SteadyConstants(
         **setup_fields(scene),
         cell_length_m=float(scene.cell.cell_length_m),
         area_ratio=float(scene.cell.area_ratio),
+        series_strain=scene.cell.series_strain,
+        critical_strain_tensile=None if t is None else float(t),
     )
 
 
@@ -145,6 +161,8 @@ def steady_features(K, lb, e0, e1, alpha, c: SteadyConstants, names=None, xp=np)
     ----------
     K, lb, e0, e1, alpha
         λE_b [Pa], l_b [m], e₀, e₁ [Pa], α [1/s] (broadcasting arrays or tensors).
+        The scene's ``series_strain`` decides the modulus that enters Eq. 8
+        (:func:`brushmap.forward.cell.series_brush_modulus`).
     c
         :func:`steady_constants` of the scene.
     names
@@ -158,12 +176,17 @@ def steady_features(K, lb, e0, e1, alpha, c: SteadyConstants, names=None, xp=np)
         Feature name → array/tensor. ``hf_phase*`` is wrapped to (−π, π].
     """
     lv = c.cell_length_m
-    p1, q0, q1 = operators(K, lb, e0, e1, alpha, lv, xp)
+    Ks = _cell.series_brush_modulus(K, lb, lv, c.series_strain)
+    p1, q0, q1 = operators(Ks, lb, e0, e1, alpha, lv, xp)
     return _features(p1, q0, q1, lb + lv, c, names, xp)
 
 
 def series_moduli(K, e0, e1, alpha, xp=np):
     """(a, g, αᵢ): the three combinations of (K, e₀, e₁, α) that the features see.
+
+    K is the brush modulus that enters Eq. 8: λE_b for ``series_strain =
+    "printed"``, λ C k_b l_v for ``"consistent"``
+    (:func:`brushmap.forward.cell.series_brush_modulus`).
 
     a = K e₀/(K + e₀) (relaxed), g = K E₂/(K + E₂) (glassy; E₂ = e₀ + e₁) are the
     brush and the SLS in series over the length l_v, and αᵢ = α(K + e₀)/(K + E₂)
@@ -195,16 +218,27 @@ def series_features(a, g, ai, c: SteadyConstants, names=None, xp=np) -> dict:
 
 
 def check_stage_one(K, lb, e0, e1, alpha, critical_strain, c: SteadyConstants) -> np.ndarray:
-    """Boolean mask of cells whose quasi-static stress would reach stage 2 (σ(T) ≥ Kε_c).
+    """Boolean mask of cells whose quasi-static stress would leave stage 1 in the record.
 
-    Within stage 1, σ(t) is a line plus one exponential (convex or concave), so
-    its maximum over [0, T] is at an end: σ(0⁺) or σ(T).
+    Stage 1 holds while −Kε_ct ≤ σ ≤ Kε_c (K = λE_b1; ε_ct = the scene's tensile
+    critical strain, or ε_c: the symmetric law). Within stage 1, σ(t) is a line
+    plus one exponential with at most one stationary point, so its range over
+    [0, T] is that of σ(0⁺), σ(T) and σ(t*) (:mod:`brushmap.forward.quasistatic`).
     """
-    p1, q0, q1 = operators(K, lb, e0, e1, alpha, c.cell_length_m)
-    L = lb + c.cell_length_m
-    _, sigma = quasistatic_force(p1, q0, q1, L, c, np)
+    lv = c.cell_length_m
+    Ks = _cell.series_brush_modulus(K, lb, lv, c.series_strain)
+    p1, q0, q1 = operators(Ks, lb, e0, e1, alpha, lv)
+    L = lb + lv
     h = c.contact_area_m2 / (c.spring_constant_N_per_m * L)
-    s0 = c.step_m * q1 / ((p1 + q1 * h) * L)
-    peak = np.maximum(sigma, s0)
+    z0, v, T = c.step_m, c.velocity_m_per_s, c.record_s
+    beta, c0, c1 = _quasistatic.stage_coefficients(p1, q0, q1, 0.0, L, h, z0, v)
+    s0 = _quasistatic.step_stress(p1, q1, L, h, z0)
+    ts = _quasistatic.stationary_time(0.0, s0, beta, c0, c1)
+    ts = np.where(np.isfinite(ts) & (ts < T), ts, T)
+    vals = [s0] + [_quasistatic.stage_stress(t, 0.0, s0, beta, c0, c1) for t in (T, ts)]
+    eps_c = np.asarray(critical_strain, dtype=np.float64)
+    eps_t = eps_c if c.critical_strain_tensile is None else c.critical_strain_tensile
     with np.errstate(invalid="ignore"):
-        return np.asarray(peak >= K * np.asarray(critical_strain, dtype=np.float64))
+        return np.asarray(
+            (np.maximum.reduce(vals) >= K * eps_c) | (np.minimum.reduce(vals) <= -K * eps_t)
+        )

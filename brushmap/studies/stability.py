@@ -47,7 +47,7 @@ from ..forward.cantilever import (
     dqm_beam_stable,
     natural_frequencies,
 )
-from ..forward.cell import CellParams, double_brush
+from ..forward.cell import CellLaw, CellParams, double_brush
 from ..forward.exact import exact_lti
 from ..forward.features import drives, scene_features, spectral_features
 from ..forward.quasistatic import quasistatic_response
@@ -119,7 +119,9 @@ class Case:
     """One row of the stability matrix.
 
     ``protocol``/``cantilever``/``solver`` override the force-clamp scene,
-    ``cell`` overrides the normal cervical cell (MODEL.md §7). ``tol`` maps a
+    ``law`` its ``[cell]`` law keys (``series_strain``,
+    ``critical_brush_strain_tensile``), ``cell`` overrides the normal cervical
+    cell (MODEL.md §7). ``tol`` maps a
     route to its :class:`Tol`, or to ``("raises", ErrorType, message fragment)``.
     """
 
@@ -131,9 +133,11 @@ class Case:
     cell: dict[str, Any] = field(default_factory=dict)
     tol: dict[str, Any] = field(default_factory=dict)
     slow: bool = False
+    law: dict[str, Any] = field(default_factory=dict)
 
     def scene(self) -> Scene:
         sc = load_scene("force-clamp")
+        sc = replace(sc, cell=replace(sc.cell, **self.law))
         return replace(
             sc.with_protocol(**self.protocol)
             .with_cantilever(**self.cantilever)
@@ -192,6 +196,8 @@ _REFUSE_STEPS = ("raises", RouteError, "use --route exact")
 #: The steady route's refusals (validity Decision, MODEL.md §5; brushmap.forward.validity).
 _REFUSE_RINGDOWN = ("raises", RouteError, "rings down over 2Q/ω₁")
 _REFUSE_STAGE = ("raises", RouteError, "changes stage")
+#: Fixed-step Radau on switching cells (measured on two-stage-dither: 3e-7 HF, 7e-6 LF).
+_FIXED_SWITCHING = Tol(qs_force_N=1e-6, hf_amplitude_m=1e-5, hf_phase_rad=1e-5, lf_amplitude_m=1e-3)
 #: Fixed-step Radau on a long ring-down (measured on Q = 1e5: 5e-8 HF, 2e-5 LF).
 _FIXED_RING = Tol(qs_force_N=1e-6, hf_amplitude_m=1e-4, hf_phase_rad=1e-4, lf_amplitude_m=1e-2)
 
@@ -315,10 +321,35 @@ CASES += (
         tol={
             # before the refusal: HF amplitude +13 %, phase 0.02 rad off (review, issue 14)
             "steady": _REFUSE_STAGE,
-            "reference-fixed": Tol(
-                qs_force_N=1e-6, hf_amplitude_m=1e-5, hf_phase_rad=1e-5, lf_amplitude_m=1e-3
-            ),
+            "reference-fixed": _FIXED_SWITCHING,
         },
+    ),
+    Case(
+        "tensile-ramp",
+        "pulling at v = −25 nm/s: the stress goes into tension and crosses −σ_ct "
+        "(symmetric law, ε_c = 0.003)",
+        protocol={"velocity_m_per_s": -25e-9},
+        cell={"brush_stiffness_stage2_N_per_m": 0.03, "critical_brush_strain": 0.003},
+        tol={"steady": _REFUSE_STAGE, "reference-fixed": _FIXED_SWITCHING},
+    ),
+    Case(
+        "tensile-held",
+        "step z₀ = −100 nm, v = 0: held in the tensile stage 2 for the whole record",
+        protocol={"velocity_m_per_s": 0.0, "step_m": -100e-9},
+        cell={"brush_stiffness_stage2_N_per_m": 0.03, "critical_brush_strain": 0.001},
+    ),
+    Case(
+        "consistent",
+        "series_strain = consistent (Eq. 5 carried through), two-stage ramp (ε_c = 0.0038)",
+        law={"series_strain": "consistent"},
+        cell={"brush_stiffness_stage2_N_per_m": 0.03, "critical_brush_strain": 0.0038},
+        tol={"steady": _REFUSE_STAGE, "reference-fixed": _FIXED_SWITCHING},
+    ),
+    Case(
+        "consistent-lb-1nm",
+        "series_strain = consistent with a 1 nm brush (K_s = λ C k_b l_v, r → 1)",
+        law={"series_strain": "consistent"},
+        cell={"brush_length_m": 1e-9},
     ),
 )
 
@@ -394,7 +425,8 @@ def run_case(case: Case, routes: tuple[str, ...] | None = None) -> dict[str, Rou
     dr = drives(p)[0]
     res: dict[str, RouteResult] = {}
     t0 = time.perf_counter()
-    sig = exact_lti(cell, scene.cantilever, dr, dqm_points=N)
+    law = CellLaw.of(scene.cell)
+    sig = exact_lti(cell, scene.cantilever, dr, dqm_points=N, law=law)
     wall = time.perf_counter() - t0
     anchor_f = signal_features(scene, sig)
     anchor = {k: float(v[0]) for k, v in anchor_f.items()}
@@ -417,13 +449,13 @@ def run_case(case: Case, routes: tuple[str, ...] | None = None) -> dict[str, Rou
             if route in ("steady", "auto"):
                 feats = scene_features(scene, cell, route)
             elif route == "reference-fixed":
-                s = reference(cell, scene.cantilever, dr, dqm_points=N, method="fixed")
+                s = reference(cell, scene.cantilever, dr, dqm_points=N, method="fixed", law=law)
                 feats = signal_features(scene, s)
             elif route == "closed-form":
                 bp = beam_properties(scene.cantilever)
                 qs = quasistatic_response(
                     cell, bp, np.array([p.record_s]), step_m=p.step_m,
-                    velocity_m_per_s=p.velocity_m_per_s,
+                    velocity_m_per_s=p.velocity_m_per_s, law=law,
                 )  # fmt: skip
                 feats = {"qs_force_N": qs.final_force_N}
             elif route == "reference":
@@ -453,18 +485,18 @@ def run_case(case: Case, routes: tuple[str, ...] | None = None) -> dict[str, Rou
 def _adaptive_short(case: Case, scene: Scene, cell: CellParams, dr: Drive, N: int) -> dict:
     """Adaptive Radau against exact on the first SHORT_RECORD_S (or its refusal)."""
     s = scene.solver
+    law = CellLaw.of(scene.cell)
     # the full record is what a user would ask for: refuse it first if it is beyond the bound
-    reference_check = reference  # the estimate is checked inside reference()
     short = replace(dr, record_s=SHORT_RECORD_S)
-    full_est_drive = dr
-    est_full = reference_steps_estimate(full_est_drive, scene.cantilever, N, 1e-6, s.atol_m)
+    est_full = reference_steps_estimate(dr, scene.cantilever, N, 1e-6, s.atol_m)
     if est_full > s.max_steps:
-        # what a user asking for this record gets: the RouteError
-        reference_check(cell, scene.cantilever, dr, dqm_points=N, rtol=1e-6, atol_m=s.atol_m)
-    ex = exact_lti(cell, scene.cantilever, short, dqm_points=N, quasistatic=False)
-    ref = reference_check(
+        # what a user asking for this record gets: the RouteError (the estimate is checked
+        # inside reference())
+        reference(cell, scene.cantilever, dr, dqm_points=N, rtol=1e-6, atol_m=s.atol_m, law=law)
+    ex = exact_lti(cell, scene.cantilever, short, dqm_points=N, quasistatic=False, law=law)
+    ref = reference(
         cell, scene.cantilever, short, dqm_points=N, rtol=1e-6, atol_m=s.atol_m,
-        max_steps=200_000, quasistatic=False,
+        max_steps=200_000, quasistatic=False, law=law,
     )  # fmt: skip
     scale = max(float(np.max(np.abs(ex.u_dynamic_m))), 1e-18)
     return {"signal": float(np.max(np.abs(ref.u_dynamic_m - ex.u_dynamic_m)) / scale)}

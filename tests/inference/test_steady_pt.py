@@ -119,3 +119,49 @@ def test_gradient_matches_finite_difference():
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-8)
     # the brush length cancels at fixed K = λE_b (identifiability finding)
     assert abs(g[1]) < 1e-8 * np.abs(g).max()
+
+
+def test_consistent_series_strain_graph_equals_project_route(population):
+    """``[cell] series_strain = "consistent"`` reaches the PyTensor route (NumPy and graph
+    equal the project's route to 1e-10), and its features differ from the printed ones."""
+    import dataclasses
+
+    import pytensor
+    import pytensor.tensor as pt
+
+    scene, cell = population
+    cons = dataclasses.replace(
+        scene, cell=dataclasses.replace(scene.cell, series_strain="consistent")
+    )
+    ref = scene_features(cons, cell, "steady")
+    c = steady_constants(cons)
+    assert c.series_strain == "consistent"
+    got = steady_features(*_args(cell), c)
+    vs = [pt.dvector(n) for n in ("K", "lb", "e0", "e1", "a")]
+    g = steady_features(*vs, c, xp=pt)
+    f = pytensor.function(vs, list(g.values()))
+    for k, v in zip(g, f(*_args(cell)), strict=True):
+        for arr in (got[k], v):
+            rel = np.max(np.abs(arr - ref[k]) / np.abs(ref[k]))
+            assert rel <= 1e-10, (k, rel)
+    printed = scene_features(scene, cell, "steady")
+    assert np.max(np.abs(ref["qs_force_N"] / printed["qs_force_N"] - 1)) > 0.01
+
+
+def test_check_stage_one_sees_tension():
+    """A pulling ramp leaves stage 1 through −σ_ct (symmetric law; a scene's tensile ε_c
+    of ∞ keeps it in stage 1), as the closed form's own stage history says."""
+    import dataclasses
+    import math
+
+    base = load_scene("cervical")
+    pull = base.with_protocol(velocity_m_per_s=-25e-9)
+    K, lb, e0, e1, a = (np.array([v]) for v in (720.0, 2.4e-6, 230.0, 210.0, 0.125))
+    eps, wide = np.array([0.003]), np.array([0.02])  # σ_c = 2.2 and 14 Pa; |σ| ≤ 6 Pa
+    for sc in (pull, base):
+        assert check_stage_one(K, lb, e0, e1, a, eps, steady_constants(sc)).all()
+        assert not check_stage_one(K, lb, e0, e1, a, wide, steady_constants(sc)).any()
+    asym = dataclasses.replace(
+        pull, cell=dataclasses.replace(pull.cell, critical_brush_strain_tensile=math.inf)
+    )
+    assert not check_stage_one(K, lb, e0, e1, a, eps, steady_constants(asym)).any()
