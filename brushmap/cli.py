@@ -260,7 +260,7 @@ def cmd_cantilever(args: argparse.Namespace) -> int:
 
 def cmd_modulus(args: argparse.Namespace) -> int:
     from .data.io import write_table
-    from .forward.cell import relaxation_parameters, storage_loss_modulus_Pa
+    from .forward.cell import CellLaw, relaxation_parameters, storage_loss_modulus_Pa
     from .scene import load_scene
 
     scene = load_scene(args.scene)
@@ -268,7 +268,8 @@ def cmd_modulus(args: argparse.Namespace) -> int:
     freqs = np.asarray(args.freq_Hz, dtype=float)
     if not np.all(np.isfinite(freqs)) or np.any(freqs < 0):
         raise CLIError(f"--freq-Hz {args.freq_Hz}: frequencies must be finite and ≥ 0")
-    ops = cell.stage_operators()
+    law = CellLaw.of(scene.cell)
+    ops = cell.stage_operators(law)
     p1, q0, q1 = ops.p1_s[0], ops.q0_Pa[0], ops.q1_Pa_s[0]
     e0i, e1i, ai = relaxation_parameters(p1, q0, q1)
     rows = []
@@ -285,6 +286,7 @@ def cmd_modulus(args: argparse.Namespace) -> int:
                     "e0i_Pa": e0i,
                     "e1i_Pa": e1i,
                     "alphai_per_s": ai,
+                    "series_strain": law.series_strain,
                 }
             )
         )
@@ -360,7 +362,8 @@ def build_parser() -> argparse.ArgumentParser:
         "modulus",
         help="storage and loss modulus table (Eq. 12)",
         description="Storage and loss modulus (Eq. 12b) and the cell relaxation "
-        "parameters (Eq. 10) of every cell at the given frequencies.",
+        "parameters (Eq. 10) of every cell at the given frequencies (stage 1), with the "
+        "scene's [cell] series_strain (printed Eq. 6 or Eq. 5 carried through) in a column.",
     )
     p.add_argument("--params", required=True)
     p.add_argument("--freq-Hz", type=float, nargs="+", required=True)
