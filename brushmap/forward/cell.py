@@ -433,6 +433,8 @@ class StageOperators:
 
     def select(self, stage: NDArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """(p₁, q₀, q₁, ε_s) of each cell's stage index ``stage`` (n_cells,)."""
+        if not np.any(stage):  # all in stage 1 (the common case): rows, no gather
+            return self.p1_s[0], self.q0_Pa[0], self.q1_Pa_s[0], self.strain_shift[0]
         idx = np.arange(stage.shape[0])
         return (
             self.p1_s[stage, idx],
@@ -498,8 +500,12 @@ def stage_operators(cell: CellParams, law: CellLaw | None = None) -> StageOperat
             np.where(has, series_brush_modulus(K, lb, lv, law.series_strain), np.inf)
             for K in (K1, K2)
         ]
-    p1, q0, q1 = operators(np.stack([Ks[0], Ks[1], Ks[1]]), cell.e0_Pa, cell.e1_Pa,
-                           cell.alpha_per_s, lb, lv)  # fmt: skip
+    # stage 2 has one modulus on both sides; without any two-stage cell it is stage 1's
+    rows = [Ks[0], Ks[1]] if (two | two_t).any() else [Ks[0]]
+    p1, q0, q1 = (
+        x[[0, -1, -1]]
+        for x in operators(np.stack(rows), cell.e0_Pa, cell.e1_Pa, cell.alpha_per_s, lb, lv)
+    )
     L = lb + lv
     # the shift of ε_v by the brush's offset in stage 2, as a total strain: printed Eq. 6
     # subtracts ε_b itself from ε_v (l_v/L), Eq. 5 subtracts (l_b/l_v) ε_b (l_b/L)

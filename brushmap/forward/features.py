@@ -306,10 +306,29 @@ def scene_features_routed(
     listed in the scene's channels are returned (all when empty).
     """
     route = resolve_route(scene, route)
+    feats, served, validity = _features(scene, cell, route)
+    n = cell.n_cells
+    if validity is None:
+        plan = RoutePlan(route, np.full(n, served, dtype=object), np.full(n, "", dtype=object))
+    else:
+        served_by = np.where(validity.ok, "steady", "exact").astype(object)
+        plan = RoutePlan(route, served_by, validity.reason)
+    return feats, plan
+
+
+def scene_features(
+    scene: Scene, cell: CellParams, route: str | None = None
+) -> dict[str, FloatArray]:
+    """The scene's features for every cell (:func:`scene_features_routed` without the plan)."""
+    return _features(scene, cell, resolve_route(scene, route))[0]
+
+
+def _features(
+    scene: Scene, cell: CellParams, route: str
+) -> tuple[dict[str, FloatArray], str, SteadyValidity | None]:
+    """Features, the route that served every cell (or ``steady|exact`` per the validity)."""
     p = scene.protocol
     wanted = scene.features
-    n = cell.n_cells
-    none = np.full(n, "", dtype=object)
     if _closed_form_only(scene):
         bp = beam_properties(scene.cantilever)
         law = CellLaw.of(scene.cell)
@@ -324,15 +343,12 @@ def scene_features_routed(
         feats = {"qs_force_N": qs.final_force_N}
         if p.kind == "relaxation":
             feats = relaxation_closed_form(cell, bp, p.step_m, law=law) | feats
-        plan = RoutePlan(route, np.full(n, "closed-form", dtype=object), none)
-        return {k: feats[k] for k in wanted}, plan
+        return {k: feats[k] for k in wanted}, "closed-form", None
     if route in ("exact", "reference"):
-        plan = RoutePlan(route, np.full(n, route, dtype=object), none)
-        return _time_domain_features(scene, cell, route), plan
+        return _time_domain_features(scene, cell, route), route, None
     feats, val = _steady_route(scene, cell)
     if route == "steady" and val.n_refused:
         raise _refusal(val, None)
-    plan = RoutePlan(route, np.where(val.ok, "steady", "exact").astype(object), val.reason)
     bad = np.nonzero(~val.ok)[0]
     size = CHUNK_SIZE["exact"]
     for i in range(0, bad.size, size):
@@ -341,14 +357,7 @@ def scene_features_routed(
         for k in feats:
             feats[k] = np.array(feats[k], dtype=np.float64, copy=True)
             feats[k][idx] = ex[k]
-    return feats, plan
-
-
-def scene_features(
-    scene: Scene, cell: CellParams, route: str | None = None
-) -> dict[str, FloatArray]:
-    """The scene's features for every cell (:func:`scene_features_routed` without the plan)."""
-    return scene_features_routed(scene, cell, route)[0]
+    return feats, "steady", val
 
 
 def _time_domain_features(scene: Scene, cell: CellParams, route: str) -> dict[str, FloatArray]:

@@ -338,10 +338,12 @@ def quasistatic_response(
                 out = np.where(use, val, out)
         return out
 
-    smin, smax = _stress_range(ops, h, step_m, velocity_m_per_s, seg_t, seg_s, seg_st, T)
     S = beam.contact_area_m2
-    force = S * evaluate(t)
-    final = S * evaluate(np.array([T]))[:, 0]
+    sig_t = evaluate(t)
+    sig_T = sig_t[:, -1] if t.size and t[-1] == T else evaluate(np.array([T]))[:, 0]
+    force = S * sig_t
+    final = S * sig_T
+    smin, smax = _stress_range(ops, h, step_m, velocity_m_per_s, seg_t, seg_s, seg_st, T, sig_T)
     return QuasiStatic(
         t,
         force,
@@ -357,8 +359,9 @@ def quasistatic_response(
     )
 
 
-def _stress_range(ops, h, z0, v, seg_t, seg_s, seg_st, T) -> tuple[FloatArray, FloatArray]:
-    """Exact min and max of σ(t) over [0⁺, T] from the segments (ends and stationary points)."""
+def _stress_range(ops, h, z0, v, seg_t, seg_s, seg_st, T, sig_T) -> tuple[FloatArray, FloatArray]:
+    """Exact min and max of σ(t) over [0⁺, T] from the segments (ends and stationary points);
+    ``sig_T`` is σ(T), the end of every cell's last segment."""
     n = seg_t[0].shape[0]
     smin = np.full(n, np.inf)
     smax = np.full(n, -np.inf)
@@ -376,7 +379,8 @@ def _stress_range(ops, h, z0, v, seg_t, seg_s, seg_st, T) -> tuple[FloatArray, F
         ta, sa = seg_t[j], seg_s[j]
         ts = stationary_time(ta, sa, beta, c0, c1)
         ts = np.where(np.isfinite(ts) & (ts < end), ts, end)
-        vals = [sa, _sigma(end, ta, sa, beta, c0, c1), _sigma(ts, ta, sa, beta, c0, c1)]
+        s_end = sig_T if len(seg_t) == 1 else _sigma(end, ta, sa, beta, c0, c1)
+        vals = [sa, s_end, _sigma(ts, ta, sa, beta, c0, c1)]
         lo = np.minimum.reduce(vals)
         hi = np.maximum.reduce(vals)
         smin = np.where(live, np.minimum(smin, lo), smin)
