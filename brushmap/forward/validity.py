@@ -31,7 +31,7 @@ feature's error in units of its noise sd (MODEL.md §7 revised: amplitude floor
   ``lf_amplitude_m`` (ring-down leakage ≈ 1e-12 m against the cell's
   ≈ 3e-15 m); it crosses 1 sd at τ/T ≈ 5.8e-3 both in the Q sweep on the 8 s
   record (Q ≈ 860) and in the record-length sweep at Q = 20 (T ≈ 0.19 s; there
-  the HF amplitude is also at 0.7 sd by τ/T = 1.1e-2). On the 8 s record the
+  the HF amplitude is also at 0.4–0.8 sd by τ/T = 5e-3–1e-2). On the 8 s record the
   HF amplitude and phase stay below 0.07 sd up to τ/T = 0.2 (Q = 3e4) and are
   20–480 sd off from τ/T = 0.67 (Q = 1e5, 1e6, γ = 0). The default Q = 20 is
   τ/T = 1.3e-4 (worst channel 0.017 sd).

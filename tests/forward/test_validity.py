@@ -232,3 +232,21 @@ def test_population_uses_auto_and_records_the_split():
     assert d2.attrs["route_split"] == {"exact": 3}
     with pytest.raises(RouteError, match="rings down"):
         make_population(hq, 3, 3, noisy=False, route="steady")
+
+
+@pytest.mark.parametrize(
+    ("cantilever", "reason"),
+    [("quality_factor = 1000.0", "rings down over 2Q/ω₁ = 0.0537 s"),
+     ("damping_N_s_per_m2 = 0.0", "no dissipation, γ = 0")],
+)  # fmt: skip
+def test_cli_steady_refuses_a_high_q_cantilever(tmp_path, capsys, cantilever, reason):
+    scene = tmp_path / "hq.toml"
+    scene.write_text(f"[cantilever]\n{cantilever}\n")
+    params = tmp_path / "p.csv"
+    pd.DataFrame({"cell_id": ["a", "b"], "e0_Pa": [230.0, 300.0]}).to_csv(params, index=False)
+    out = tmp_path / "f.csv"
+    args = ["features", "--scene", str(scene), "--params", str(params), "--out", str(out)]
+    assert main([*args, "--route", "steady", "--quiet", "--scheduler", "sync"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "steady route: cell 'a'" in err[0] and reason in err[0]
+    assert "2 of 2 cells refused" in err[0] and not out.exists()
