@@ -1,4 +1,4 @@
-"""Forward-model throughput: steady route, exact LTI and its speed-up over the reference.
+"""Forward-model throughput: steady and auto routes, exact LTI and its speed-up over the reference.
 
 Run as ``python benchmarks/bench_forward.py`` (prints Markdown); :func:`run` returns
 the figures as a DataFrame (columns figure, value, unit, note).
@@ -30,6 +30,12 @@ def _cells(n: int, seed: int = 0):
     )
 
 
+def _timed(fn, *args):
+    t0 = time.perf_counter()
+    out = fn(*args)
+    return out, time.perf_counter() - t0
+
+
 def _best(fn, repeats: int = 3) -> float:
     best = np.inf
     for _ in range(repeats):
@@ -40,9 +46,10 @@ def _best(fn, repeats: int = 3) -> float:
 
 
 def run(quick: bool = False) -> pd.DataFrame:
-    """Steady cells/s (1e5 cells), exact cells/s (default record) and speed-up over reference."""
+    """Steady and auto cells/s (1e5 cells), exact cells/s, speed-up over the reference."""
+    from brushmap.forward.cell import CellParams
     from brushmap.forward.exact import exact_lti
-    from brushmap.forward.features import drives, scene_features
+    from brushmap.forward.features import drives, scene_features, scene_features_routed
     from brushmap.forward.reference import reference
     from brushmap.scene import load_scene
 
@@ -53,6 +60,26 @@ def run(quick: bool = False) -> pd.DataFrame:
     scene_features(scene, cells.take(np.arange(10)), "steady")
     t = _best(lambda: scene_features(scene, cells, "steady"))
     rows.append(("steady cells/s (1e5 cells, one call)", n / t, "cells/s", f"{t:.3f} s"))
+    # auto: the same cells with every 1000th given a brush that changes stage in the
+    # record (steady refuses those 100; exact serves them in chunks of 256)
+    mixed = cells.as_dict()
+    kb2 = mixed["brush_stiffness_N_per_m"].copy()
+    eps = mixed["critical_brush_strain"].copy()
+    kb2[::1000] *= 3.0
+    eps[::1000] = 0.0038
+    mixed = CellParams.from_arrays(
+        **mixed | {"brush_stiffness_stage2_N_per_m": kb2, "critical_brush_strain": eps}
+    )
+    (_, plan), t = _timed(scene_features_routed, scene, mixed, "auto")
+    split = plan.split()
+    rows.append(
+        (
+            "auto cells/s (1e5 cells, 0.1 % switching stage → exact)",
+            n / t,
+            "cells/s",
+            f"{t:.2f} s; {split.get('steady', 0)} steady, {split.get('exact', 0)} exact",
+        )
+    )
     m = 64 if quick else 256
     c = _cells(m, 1)
     scene_features(scene, c.take(np.arange(2)), "exact")
