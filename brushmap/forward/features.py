@@ -14,40 +14,52 @@ whole number of dithering periods), restricted to the band.
 * ``peak_interval_Hz`` — frequency of the HF peak minus that of the LF peak.
 * ``qs_force_N`` — interaction force of the quasi-static run at t = T.
 
+Routes (MODEL.md §5): ``steady`` (closed forms, no time series; refuses the cells
+outside its validity, :mod:`brushmap.forward.validity`), ``exact``, ``reference``
+and ``auto`` — steady for the cells where it is valid, exact for the others, per
+cell (:func:`plan_routes`, :func:`route_chunks`; the split is returned in a
+:class:`RoutePlan`). **Decision:** ``auto`` is the default (``Solver.route``);
+the built-in scenes name no route, so they use it, and every population, map
+and feature table is computed by it unless a command says otherwise.
+
 Steady-state route (features only, no time series): Δu over the record is the
-steady sinusoid Im(U e^{iωt}) plus the slow transient c e^{s_p t} of
-:func:`brushmap.forward.dynamic.steady_state`. Both have closed-form DFTs —
-the sinusoid fills bin k_f = fT only, the exponential gives
-X_k = c (1 − rⁿ)/(1 − r e^{−2πik/n}), r = e^{s_p/f_s}, whose magnitude falls
-monotonically with k — so the features need bins 0, 1 and k_f only. What the
-steady route leaves out is the beam's own ring-down (τ = 2Q/ω₁ ≈ 1 ms) and the
-beam inertia in the slow transient (O(s_p²/ω₁²)); the difference from exact LTI
-+ FFT is measured in the tests and in ``brushmap bench accuracy``.
+steady sinusoid Im(U e^{iωt}) plus the slow transient c e^{s_p t}; both have
+closed-form DFTs (:mod:`brushmap.forward.steady`, written once for NumPy and
+PyTensor). What the steady route leaves out is the beam's own ring-down
+(τ = 2Q/ω₁ ≈ 1 ms) and the beam inertia in the slow transient (O(s_p²/ω₁²));
+the difference from exact LTI + FFT is measured in the tests and in
+``brushmap bench accuracy``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ..scene import Protocol, Scene, protocol_features, sweep_feature_names
 from .cantilever import beam_properties
-from .cell import CellParams
-from .dynamic import (
-    Drive,
-    RouteError,
-    Signals,
-    beam_coefficients,
-    exact_lti,
-    reference,
-    steady_state,
-)
+from .cell import CellLaw, CellParams
+from .exact import exact_lti
 from .quasistatic import quasistatic_response, relaxation_closed_form
+from .reference import reference
+from .steady import harmonic_response, steady_setup
+from .steady import steady_features as _steady_features
+from .steady import wrap_phase as _wrap_phase
+from .system import Drive, RouteError, Signals
+from .validity import SteadyValidity, dither_stress_amplitude_Pa, steady_validity
 
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    "CHUNK_SIZE",
     "ROUTES",
+    "RoutePlan",
+    "plan_routes",
+    "resolve_route",
+    "route_chunks",
+    "scene_features_routed",
     "amplitude_spectrum",
     "drives",
     "scene_features",
@@ -56,12 +68,17 @@ __all__ = [
     "wrap_phase",
 ]
 
-ROUTES = ("steady", "exact", "reference")
+#: Solver routes of the dynamic features (MODEL.md §5); ``auto`` is steady where valid.
+ROUTES = ("auto", "steady", "exact", "reference")
+
+#: Cells per call of the feature computation, per route (memory bound of each route:
+#: exact holds (cells, 2, 2, n_samples) floats, ≈ 0.5 MB per cell on the default record).
+CHUNK_SIZE = {"steady": 100_000, "exact": 256, "reference": 1, "closed-form": 100_000}
 
 
 def wrap_phase(phi: FloatArray) -> FloatArray:
-    """Wrap to (−π, π]."""
-    return np.pi - np.mod(np.pi - np.asarray(phi), 2 * np.pi)
+    """Wrap to (−π, π] (:func:`brushmap.forward.steady.wrap_phase`)."""
+    return _wrap_phase(phi)
 
 
 def amplitude_spectrum(
@@ -133,79 +150,6 @@ def drives(p: Protocol) -> list[Drive]:
     ]
 
 
-def _check_no_dithered_switch(
-    ops,
-    qs_stage: NDArray,
-    qs_force: FloatArray,
-    U,
-    omega: float,
-    amplitude_m: float,
-    contact_area_m2: float,
-) -> None:
-    """The steady route linearises about the stage at t = T; refuse cells whose stress
-    swings across the critical stress there (the two-stage law switches every period)."""
-    sc = ops.critical_stress_Pa
-    two = np.isfinite(sc)
-    if not two.any():
-        return
-    idx = np.arange(qs_stage.shape[0])
-    p1, q0, q1 = ops.p1_s[qs_stage, idx], ops.q0_Pa[qs_stage, idx], ops.q1_Pa_s[qs_stage, idx]
-    E = (q0 + 1j * omega * q1) / (1 + 1j * omega * p1)
-    sigma_amp = np.abs(E * (U + amplitude_m)) / ops.total_length_m
-    sigma_T = qs_force / contact_area_m2
-    bad = two & (np.abs(sigma_T - sc) <= sigma_amp)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise RouteError(
-            f"steady route: cell {i}'s stress ({sigma_T[i]:.4g} ± {sigma_amp[i]:.3g} Pa) dithers "
-            f"across its critical stress {sc[i]:.4g} Pa, so its brush switches stage every "
-            f"period ({int(bad.sum())} such cells); the steady route cannot represent that — "
-            "use --route exact"
-        )
-
-
-def _steady_spectral(
-    cell: CellParams, scene: Scene, qs_stage: NDArray, qs_force: FloatArray | None = None
-) -> list[dict]:
-    p = scene.protocol
-    bp = beam_properties(scene.cantilever)
-    ops = cell.stage_operators()
-    freqs = np.asarray(p.dither_frequency_Hz)
-    coeffs = beam_coefficients(scene.cantilever, 2 * np.pi * freqs, scene.solver.dqm_points)
-    n = p.n_samples
-    fs = p.sample_rate_Hz
-    out = []
-    for j, fd in enumerate(freqs):
-        ss = steady_state(ops, qs_stage, coeffs, j, bp.contact_area_m2, p.dither_amplitude_m)
-        U, sp, c = ss["U"], ss["pole_per_s"], ss["transient_m"]
-        if qs_force is not None:
-            _check_no_dithered_switch(
-                ops, qs_stage, qs_force, U, 2 * np.pi * fd, p.dither_amplitude_m, bp.contact_area_m2
-            )
-        kf = int(round(fd * p.record_s))
-        r = np.exp(sp / fs)
-        rn = np.exp(sp * n / fs)
-
-        def X_exp(k: int, r=r, rn=rn, c=c):
-            return c * (1 - rn) / (1 - r * np.exp(-2j * np.pi * k / n))
-
-        # Im(U e^{iωt}) = |U| sin(ωt + arg U) → DFT bin k_f = (n/2)|U| e^{i(arg U − π/2)}
-        Xk = 0.5 * n * U * np.exp(-0.5j * np.pi) + X_exp(kf)
-        a0 = np.abs(X_exp(0)) / n
-        a1 = 2 * np.abs(X_exp(1)) / n
-        df = 1.0 / p.record_s
-        lf_is_dc = a0 > a1
-        out.append(
-            {
-                "hf_amplitude_m": 2 * np.abs(Xk) / n,
-                "hf_phase_rad": wrap_phase(np.angle(Xk) + np.pi / 2),
-                "lf_amplitude_m": np.where(lf_is_dc, a0, a1),
-                "peak_interval_Hz": kf * df - np.where(lf_is_dc, 0.0, df),
-            }
-        )
-    return out
-
-
 def _assemble(p: Protocol, qs_force: FloatArray, spectral: list[dict]) -> dict[str, FloatArray]:
     feats: dict[str, FloatArray] = {"qs_force_N": qs_force}
     if p.kind == "force-clamp":
@@ -218,51 +162,207 @@ def _assemble(p: Protocol, qs_force: FloatArray, spectral: list[dict]) -> dict[s
     return feats
 
 
-def scene_features(
+# --------------------------------------------------------------------------- routes
+@dataclass(frozen=True)
+class RoutePlan:
+    """Which route serves each cell (``route``), and why the steady route refused where
+    it did (``reason``, "" elsewhere). ``requested`` is the route asked for."""
+
+    requested: str
+    route: NDArray[np.object_]
+    reason: NDArray[np.object_]
+
+    def split(self) -> dict[str, int]:
+        """Number of cells per route, e.g. ``{"steady": 998, "exact": 2}``."""
+        names, counts = np.unique(self.route.astype(str), return_counts=True)
+        return {str(k): int(v) for k, v in zip(names, counts, strict=True)}
+
+    def summary(self) -> str:
+        """One line: the split and, where steady refused, the reasons' counts."""
+        parts = [f"{n} {r}" for r, n in sorted(self.split().items(), key=lambda kv: -kv[1])]
+        line = f"route {self.requested}: " + ", ".join(parts) + " (cells)"
+        refused = self.reason[self.reason != ""]
+        if refused.size:
+            kinds = {}
+            for r in refused:
+                key = "ring-down" if "rings down" in r else "stage change"
+                kinds[key] = kinds.get(key, 0) + 1
+            why = ", ".join(f"{v} {k}" for k, v in kinds.items())
+            line += f"; steady refused {refused.size}: {why}"
+        return line
+
+
+def resolve_route(scene: Scene, route: str | None) -> str:
+    """``route`` or the scene's ``solver.route``, checked against :data:`ROUTES`."""
+    route = route or scene.solver.route
+    if route not in ROUTES:
+        raise ValueError(f"route = {route!r}; expected one of {', '.join(ROUTES)}")
+    return route
+
+
+def _closed_form_only(scene: Scene) -> bool:
+    """Relaxation scenes and dynamic scenes whose channels are quasi-static only."""
+    p = scene.protocol
+    return p.kind == "relaxation" or not any(k != "qs_force_N" for k in scene.features)
+
+
+def _steady_route(scene: Scene, cell: CellParams) -> tuple[dict[str, FloatArray], SteadyValidity]:
+    """Steady-route features of every cell and where they are valid (one vectorised pass).
+
+    The features use the operators of the stage each cell starts the record in
+    (the one it stays in wherever the route is valid); ``qs_force_N`` is the
+    closed form. See :mod:`brushmap.forward.validity`.
+    """
+    p = scene.protocol
+    bp = beam_properties(scene.cantilever)
+    ops = cell.stage_operators(CellLaw.of(scene.cell))
+    qs = quasistatic_response(
+        cell,
+        bp,
+        np.array([p.record_s]),
+        step_m=p.step_m,
+        velocity_m_per_s=p.velocity_m_per_s,
+        ops=ops,
+    )
+    stage = qs.initial_stage_index
+    p1, q0, q1, _ = ops.select(stage)
+    L = ops.total_length_m
+    c = steady_setup(scene)
+    extras: dict = {}
+    feats = _steady_features(
+        p1, q0, q1, L, c, qs_force=qs.final_force_N, names=list(scene.features), extras=extras
+    )
+    sd = []
+    if p.dither_amplitude_m > 0:
+        for j, f in enumerate(c.frequencies_Hz):
+            U = extras["U"].get(j)
+            if U is None:  # a frequency without a wanted channel still dithers the cell
+                U, _, _ = harmonic_response(p1, q0, q1, L, c, j)
+            sd.append(dither_stress_amplitude_Pa(p1, q0, q1, L, 2 * np.pi * f, c.amplitude_m, U))
+    return feats, steady_validity(ops, qs, sd, bp, p.record_s)
+
+
+def _refusal(validity: SteadyValidity, names: ArrayLike | None) -> RouteError:
+    i = validity.first_refused()
+    who = f"cell {np.asarray(names, dtype=object)[i]!r}" if names is not None else f"cell {i}"
+    n, k = validity.ok.size, validity.n_refused
+    return RouteError(
+        f"steady route: {who}: {validity.reason[i]}; {k} of {n} cells refused; use --route "
+        "auto (steady where valid, exact elsewhere) or --route exact"
+    )
+
+
+def plan_routes(
+    scene: Scene, cell: CellParams, route: str | None = None, names: ArrayLike | None = None
+) -> RoutePlan:
+    """Which route serves each cell for ``route`` (default: the scene's).
+
+    ``steady`` raises a :class:`RouteError` naming the first refused cell
+    (``names[i]``, default its index), the reason and the count; ``auto``
+    takes steady where it is valid and exact elsewhere; the closed forms serve
+    relaxation scenes and quasi-static channels on every route.
+    """
+    route = resolve_route(scene, route)
+    n = cell.n_cells
+    none = np.full(n, "", dtype=object)
+    if _closed_form_only(scene):
+        return RoutePlan(route, np.full(n, "closed-form", dtype=object), none)
+    if route in ("exact", "reference"):
+        return RoutePlan(route, np.full(n, route, dtype=object), none)
+    _, val = _steady_route(scene, cell)
+    if route == "steady" and val.n_refused:
+        raise _refusal(val, names)
+    return RoutePlan(route, np.where(val.ok, "steady", "exact").astype(object), val.reason)
+
+
+def route_chunks(plan: RoutePlan, chunk_size: int | None = None) -> list[tuple[str, NDArray]]:
+    """Chunks ``(route, cell indices)`` of a plan: the cells of one route together, at most
+    ``chunk_size`` (default :data:`CHUNK_SIZE` of the route) per chunk, in cell order.
+
+    ``route`` is what :func:`scene_features` takes for the chunk (closed-form cells keep
+    the requested route: every route gives them the closed form)."""
+    out = []
+    for r in dict.fromkeys(plan.route.tolist()):
+        idx = np.nonzero(plan.route == r)[0]
+        size = chunk_size or CHUNK_SIZE[r]
+        arg = plan.requested if r == "closed-form" else r
+        out += [(arg, idx[i : i + size]) for i in range(0, idx.size, size)]
+    return out
+
+
+def scene_features_routed(
     scene: Scene, cell: CellParams, route: str | None = None
-) -> dict[str, FloatArray]:
-    """The scene's features for every cell, computing only what the scene needs.
+) -> tuple[dict[str, FloatArray], RoutePlan]:
+    """The scene's features for every cell and the :class:`RoutePlan` that served them.
 
     A relaxation scene, or a dynamic scene whose channels are quasi-static only,
     uses the closed forms (no DQM system is built, no dynamic solve). For
     dynamic scenes ``route`` (default: the scene's ``solver.route``) selects
-    steady (no time series), exact or reference; ``qs_force_N`` comes from the
-    closed form on the steady route and from the quasi-static run otherwise.
-    Only the features listed in the scene's channels are returned (all when empty).
+    ``steady`` (no time series; refuses cells outside its validity, see
+    :mod:`brushmap.forward.validity`), ``exact``, ``reference`` or ``auto``
+    (steady where valid, exact for the others, batched by
+    ``CHUNK_SIZE["exact"]``); ``qs_force_N`` comes from the closed form on the
+    steady route and from the quasi-static run otherwise. Only the features
+    listed in the scene's channels are returned (all when empty).
     """
-    route = route or scene.solver.route
-    if route not in ROUTES:
-        raise ValueError(f"route = {route!r}; expected one of {', '.join(ROUTES)}")
+    route = resolve_route(scene, route)
+    feats, served, validity = _features(scene, cell, route)
+    n = cell.n_cells
+    if validity is None:
+        plan = RoutePlan(route, np.full(n, served, dtype=object), np.full(n, "", dtype=object))
+    else:
+        served_by = np.where(validity.ok, "steady", "exact").astype(object)
+        plan = RoutePlan(route, served_by, validity.reason)
+    return feats, plan
+
+
+def scene_features(
+    scene: Scene, cell: CellParams, route: str | None = None
+) -> dict[str, FloatArray]:
+    """The scene's features for every cell (:func:`scene_features_routed` without the plan)."""
+    return _features(scene, cell, resolve_route(scene, route))[0]
+
+
+def _features(
+    scene: Scene, cell: CellParams, route: str
+) -> tuple[dict[str, FloatArray], str, SteadyValidity | None]:
+    """Features, the route that served every cell (or ``steady|exact`` per the validity)."""
     p = scene.protocol
     wanted = scene.features
-    bp = beam_properties(scene.cantilever)
-    if p.kind == "relaxation":
-        feats = relaxation_closed_form(cell, bp, p.step_m)
+    if _closed_form_only(scene):
+        bp = beam_properties(scene.cantilever)
+        law = CellLaw.of(scene.cell)
         qs = quasistatic_response(
-            cell, bp, np.array([p.record_s]), step_m=p.step_m, velocity_m_per_s=p.velocity_m_per_s
+            cell,
+            bp,
+            np.array([p.record_s]),
+            step_m=p.step_m,
+            velocity_m_per_s=p.velocity_m_per_s,
+            law=law,
         )
-        feats["qs_force_N"] = qs.final_force_N
-        return {k: feats[k] for k in wanted}
-    need_dynamic = any(k != "qs_force_N" for k in wanted)
-    if route == "steady":
-        qs = quasistatic_response(
-            cell, bp, np.array([p.record_s]), step_m=p.step_m, velocity_m_per_s=p.velocity_m_per_s
-        )
-        spectral = (
-            _steady_spectral(cell, scene, (qs.stage - 1).astype(np.int64), qs.final_force_N)
-            if need_dynamic
-            else []
-        )
-        if not need_dynamic:
-            return {"qs_force_N": qs.final_force_N}
-        feats = _assemble(p, qs.final_force_N, spectral)
-        return {k: feats[k] for k in wanted}
-    if not need_dynamic:
-        # quasi-static channels only: the closed form on every route (no dynamic solve)
-        qs = quasistatic_response(
-            cell, bp, np.array([p.record_s]), step_m=p.step_m, velocity_m_per_s=p.velocity_m_per_s
-        )
-        return {"qs_force_N": qs.final_force_N}
+        feats = {"qs_force_N": qs.final_force_N}
+        if p.kind == "relaxation":
+            feats = relaxation_closed_form(cell, bp, p.step_m, law=law) | feats
+        return {k: feats[k] for k in wanted}, "closed-form", None
+    if route in ("exact", "reference"):
+        return _time_domain_features(scene, cell, route), route, None
+    feats, val = _steady_route(scene, cell)
+    if route == "steady" and val.n_refused:
+        raise _refusal(val, None)
+    bad = np.nonzero(~val.ok)[0]
+    size = CHUNK_SIZE["exact"]
+    for i in range(0, bad.size, size):
+        idx = bad[i : i + size]
+        ex = _time_domain_features(scene, cell.take(idx), "exact")
+        for k in feats:
+            feats[k] = np.array(feats[k], dtype=np.float64, copy=True)
+            feats[k][idx] = ex[k]
+    return feats, "steady", val
+
+
+def _time_domain_features(scene: Scene, cell: CellParams, route: str) -> dict[str, FloatArray]:
+    """Features from the exact or reference route's time series (FFT, MODEL.md §6)."""
+    p = scene.protocol
     spectral, qs_force = [], None
     for i, dr in enumerate(drives(p)):
         sig = _signals_for(scene, cell, route, dr, dynamic=True, quasistatic=(i == 0))
@@ -272,7 +372,7 @@ def scene_features(
             spectral_features(sig.u_dynamic_m - u_qs, dr.sample_rate_Hz, dr.frequency_Hz, p.band_Hz)
         )
     feats = _assemble(p, qs_force, spectral)
-    return {k: feats[k] for k in wanted}
+    return {k: feats[k] for k in scene.features}
 
 
 def _signals_for(
@@ -293,6 +393,7 @@ def _signals_for(
             dqm_points=s.dqm_points,
             dynamic=dynamic,
             quasistatic=quasistatic,
+            law=CellLaw.of(scene.cell),
         )
     if route == "reference":
         return reference(
@@ -305,6 +406,7 @@ def _signals_for(
             max_steps=s.max_steps,
             dynamic=dynamic,
             quasistatic=quasistatic,
+            law=CellLaw.of(scene.cell),
         )
     raise ValueError(f"route {route!r} gives no time series; use exact or reference")
 
@@ -316,7 +418,13 @@ def scene_signals(scene: Scene, cell: CellParams, route: str = "exact") -> list[
         bp = beam_properties(scene.cantilever)
         t = np.arange(p.n_samples) / p.sample_rate_Hz
         qs = quasistatic_response(
-            cell, bp, t, step_m=p.step_m, velocity_m_per_s=p.velocity_m_per_s, end_s=p.record_s
+            cell,
+            bp,
+            t,
+            step_m=p.step_m,
+            velocity_m_per_s=p.velocity_m_per_s,
+            end_s=p.record_s,
+            law=CellLaw.of(scene.cell),
         )
         z = np.zeros_like(qs.force_N)
         return [

@@ -9,12 +9,17 @@ exact-LTI route (MODEL.md §5.2), which anchors the comparison:
 * ``steady`` — steady-state fast path (features only); compared on the features
   it models (``qs_force_N``, ``hf_amplitude_m``, ``hf_phase_rad``). Its LF peak
   and peak interval leave out the beam's ring-down by design (see
-  ``docs/accuracy.md``) and are only checked for finiteness.
+  ``docs/accuracy.md``) and are only checked for finiteness. Outside its
+  validity (a brush that changes stage during the record, a ring-down that is
+  not short against the record; :mod:`brushmap.forward.validity`) it must
+  refuse with a :class:`~brushmap.forward.system.RouteError` (exit 2 in the CLI).
+* ``auto`` — steady where valid, exact elsewhere: the steady tolerances on the
+  rows steady serves, exact's features to the last bit on the rows it refuses.
 * ``reference-fixed`` — fixed-step Radau IIA (A-stable, order 5) as a matrix
   recursion, full record, all features.
 * ``reference`` — adaptive Radau (``scipy``), on the first ``SHORT_RECORD_S`` of
   the record (the ring-down phase, its costliest), signal against signal; or a
-  :class:`~brushmap.forward.dynamic.RouteError` when its step estimate exceeds
+  :class:`~brushmap.forward.system.RouteError` when its step estimate exceeds
   the bound.
 * ``closed-form`` — quasi-static closed form (Eqs. 15–18 with the ramp) against
   the exact route's A = 0 run at t = T.
@@ -30,7 +35,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -42,10 +47,12 @@ from ..forward.cantilever import (
     dqm_beam_stable,
     natural_frequencies,
 )
-from ..forward.cell import CellParams, double_brush
-from ..forward.dynamic import Drive, RouteError, Signals, exact_lti, reference
+from ..forward.cell import CellLaw, CellParams, double_brush
+from ..forward.exact import exact_lti
 from ..forward.features import drives, scene_features, spectral_features
 from ..forward.quasistatic import quasistatic_response
+from ..forward.reference import reference, reference_steps_estimate
+from ..forward.system import Drive, RouteError, Signals
 from ..scene import CellDefaults, Scene, load_scene
 
 __all__ = [
@@ -59,6 +66,9 @@ __all__ = [
     "run_case",
     "signal_features",
 ]
+
+#: Routes of the matrix, in column order.
+ROUTES = ("exact", "steady", "auto", "reference-fixed", "reference", "closed-form")
 
 #: Record of the adaptive-reference check (its cost is the beam ring-down after t = 0).
 SHORT_RECORD_S = 0.004
@@ -97,6 +107,11 @@ FIXED_TOL = Tol(
 )  # fmt: skip
 ADAPTIVE_TOL = Tol(signal=1e-3)
 CLOSED_TOL = Tol(qs_force_N=1e-5)
+#: Rows the steady route refuses: auto gives exact's features there, to the last bit.
+AUTO_EXACT = Tol(
+    qs_force_N=0.0, hf_amplitude_m=0.0, hf_phase_rad=0.0, lf_amplitude_m=0.0,
+    peak_interval_Hz=0.0,
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -104,7 +119,9 @@ class Case:
     """One row of the stability matrix.
 
     ``protocol``/``cantilever``/``solver`` override the force-clamp scene,
-    ``cell`` overrides the normal cervical cell (MODEL.md §7). ``tol`` maps a
+    ``law`` its ``[cell]`` law keys (``series_strain``,
+    ``critical_brush_strain_tensile``), ``cell`` overrides the normal cervical
+    cell (MODEL.md §7). ``tol`` maps a
     route to its :class:`Tol`, or to ``("raises", ErrorType, message fragment)``.
     """
 
@@ -116,9 +133,11 @@ class Case:
     cell: dict[str, Any] = field(default_factory=dict)
     tol: dict[str, Any] = field(default_factory=dict)
     slow: bool = False
+    law: dict[str, Any] = field(default_factory=dict)
 
     def scene(self) -> Scene:
         sc = load_scene("force-clamp")
+        sc = replace(sc, cell=replace(sc.cell, **self.law))
         return replace(
             sc.with_protocol(**self.protocol)
             .with_cantilever(**self.cantilever)
@@ -127,10 +146,7 @@ class Case:
         )
 
     def cell_params(self) -> CellParams:
-        d = {k: v for k, v in CellDefaults().__dict__.items() if not k.startswith("short_")}
-        d.pop("brush_stiffness_stage2_N_per_m")
-        d.update(self.cell)
-        return CellParams.from_arrays(**d)
+        return CellParams.from_arrays(**(_default_cell() | self.cell))
 
     def tolerance(self, route: str) -> Any:
         base = {
@@ -139,7 +155,16 @@ class Case:
             "reference": ADAPTIVE_TOL,
             "closed-form": CLOSED_TOL,
         }
+        if route == "auto":
+            # auto is the steady route where that is valid and exact's features where not
+            return AUTO_EXACT if isinstance(self.tolerance("steady"), tuple) else STEADY_TOL
         return self.tol.get(route, base.get(route))
+
+
+def _default_cell() -> dict[str, Any]:
+    """The scene's default cell as :class:`CellParams` keywords (single stage)."""
+    names = {f.name for f in fields(CellParams)} - {"brush_stiffness_stage2_N_per_m"}
+    return {k: v for k, v in CellDefaults().__dict__.items() if k in names}
 
 
 def _cancer() -> dict[str, Any]:
@@ -155,10 +180,7 @@ def _dither_cell() -> dict[str, Any]:
     mean, so σ crosses σ_c twice per period for the whole record (≈ 1600 switches
     in 8 s). ε_c sets σ_c = λE_b1 ε_c to the record's mean quasi-static stress.
     """
-    cell = CellParams.from_arrays(
-        **{k: v for k, v in CellDefaults().__dict__.items() if not k.startswith("short_")}
-        | {"brush_stiffness_stage2_N_per_m": 0.01}
-    )
+    cell = CellParams.from_arrays(**_default_cell())
     bp = beam_properties(load_scene("force-clamp").cantilever)
     t = np.linspace(0.0, 8.0, 801)
     qs = quasistatic_response(cell, bp, t, step_m=DITHER_STEP_M)
@@ -171,6 +193,13 @@ def _dither_cell() -> dict[str, Any]:
 DITHER_STEP_M = 30e-9
 
 _REFUSE_STEPS = ("raises", RouteError, "use --route exact")
+#: The steady route's refusals (validity Decision, MODEL.md §5; brushmap.forward.validity).
+_REFUSE_RINGDOWN = ("raises", RouteError, "rings down over 2Q/ω₁")
+_REFUSE_STAGE = ("raises", RouteError, "changes stage")
+#: Fixed-step Radau on switching cells (measured on two-stage-dither: 3e-7 HF, 7e-6 LF).
+_FIXED_SWITCHING = Tol(qs_force_N=1e-6, hf_amplitude_m=1e-5, hf_phase_rad=1e-5, lf_amplitude_m=1e-3)
+#: Fixed-step Radau on a long ring-down (measured on Q = 1e5: 5e-8 HF, 2e-5 LF).
+_FIXED_RING = Tol(qs_force_N=1e-6, hf_amplitude_m=1e-4, hf_phase_rad=1e-4, lf_amplitude_m=1e-2)
 
 CASES: tuple[Case, ...] = (
     Case("baseline", "normal cervical cell, default force-clamp record (8 s, 2 kHz)"),
@@ -191,14 +220,37 @@ CASES: tuple[Case, ...] = (
         "quality factor Q = 1e5 (ring-down τ = 2Q/ω₁ ≈ 5 s)",
         cantilever={"quality_factor": 1e5},
         tol={
-            # the steady route has no ring-down: its HF bin differs by the leakage of
-            # a 5 s ring (stated, not a defect); the reference needs far too many steps
-            # (measured: hf_amplitude 47 %, phase 2.9 rad): only qs_force is comparable
-            "steady": Tol(qs_force_N=1e-6),
+            # the steady route has no ring-down: before its refusal its HF peak was 47 %
+            # and 2.9 rad off; the reference needs far too many steps
+            "steady": _REFUSE_RINGDOWN,
             "reference": _REFUSE_STEPS,
-            "reference-fixed": Tol(
-                qs_force_N=1e-6, hf_amplitude_m=1e-4, hf_phase_rad=1e-4, lf_amplitude_m=1e-2
-            ),
+            "reference-fixed": _FIXED_RING,
+        },
+    ),
+    Case(
+        "Q-1e3",
+        "quality factor Q = 1e3 (τ = 2Q/ω₁ = 54 ms, 6.7e-3 of the record)",
+        cantilever={"quality_factor": 1e3},
+        tol={"steady": _REFUSE_RINGDOWN, "reference": _REFUSE_STEPS},
+    ),
+    Case(
+        "Q-1e6",
+        "quality factor Q = 1e6 (τ = 54 s, longer than the record)",
+        cantilever={"quality_factor": 1e6},
+        tol={
+            "steady": _REFUSE_RINGDOWN,
+            "reference": _REFUSE_STEPS,
+            "reference-fixed": _FIXED_RING,
+        },
+    ),
+    Case(
+        "gamma-0",
+        "no background dissipation, γ = 0 (the beam never rings down)",
+        cantilever={"damping_N_s_per_m2": 0.0},
+        tol={
+            "steady": _REFUSE_RINGDOWN,
+            "reference": _REFUSE_STEPS,
+            "reference-fixed": _FIXED_RING,
         },
     ),
     Case("N-5", "DQM N = 5 (1 mode)", solver={"dqm_points": 5}),
@@ -224,8 +276,8 @@ CASES: tuple[Case, ...] = (
         "record 0.1 s (10 periods)",
         protocol={"record_s": 0.1},
         tol={
-            # ring-down leakage into the HF bin is 1/80 of the record's: larger on 0.1 s
-            "steady": Tol(qs_force_N=1e-6, hf_amplitude_m=5e-2, hf_phase_rad=5e-2),
+            # τ/T = 1.1e-2: the ring-down leaks 2 % (1 sd) into the HF bin; steady refuses
+            "steady": _REFUSE_RINGDOWN,
             "reference-fixed": Tol(
                 qs_force_N=1e-6, hf_amplitude_m=1e-4, hf_phase_rad=1e-3, lf_amplitude_m=1e-2
             ),
@@ -250,13 +302,54 @@ CASES: tuple[Case, ...] = (
         protocol={"velocity_m_per_s": 0.0, "step_m": DITHER_STEP_M},
         cell=_dither_cell(),
         tol={
-            # the steady route linearises about the stage at t = T: it refuses this cell
-            "steady": ("raises", RouteError, "use --route exact"),
+            # the stress dithers across σ_c: the steady route refuses this cell
+            "steady": _REFUSE_STAGE,
             "reference-fixed": Tol(
                 qs_force_N=1e-6, hf_amplitude_m=1e-5, hf_phase_rad=1e-5, lf_amplitude_m=1e-3
             ),
             "reference": Tol(signal=1e-3),
         },
+    ),
+)
+
+
+CASES += (
+    Case(
+        "stage-change",
+        "two-stage brush (k_b2 = 3k_b, ε_c = 0.0038) whose ramp crosses σ_c during the record",
+        cell={"brush_stiffness_stage2_N_per_m": 0.03, "critical_brush_strain": 0.0038},
+        tol={
+            # before the refusal: HF amplitude +13 %, phase 0.02 rad off (review, issue 14)
+            "steady": _REFUSE_STAGE,
+            "reference-fixed": _FIXED_SWITCHING,
+        },
+    ),
+    Case(
+        "tensile-ramp",
+        "pulling at v = −25 nm/s: the stress goes into tension and crosses −σ_ct "
+        "(symmetric law, ε_c = 0.003)",
+        protocol={"velocity_m_per_s": -25e-9},
+        cell={"brush_stiffness_stage2_N_per_m": 0.03, "critical_brush_strain": 0.003},
+        tol={"steady": _REFUSE_STAGE, "reference-fixed": _FIXED_SWITCHING},
+    ),
+    Case(
+        "tensile-held",
+        "step z₀ = −100 nm, v = 0: held in the tensile stage 2 for the whole record",
+        protocol={"velocity_m_per_s": 0.0, "step_m": -100e-9},
+        cell={"brush_stiffness_stage2_N_per_m": 0.03, "critical_brush_strain": 0.001},
+    ),
+    Case(
+        "consistent",
+        "series_strain = consistent (Eq. 5 carried through), two-stage ramp (ε_c = 0.0038)",
+        law={"series_strain": "consistent"},
+        cell={"brush_stiffness_stage2_N_per_m": 0.03, "critical_brush_strain": 0.0038},
+        tol={"steady": _REFUSE_STAGE, "reference-fixed": _FIXED_SWITCHING},
+    ),
+    Case(
+        "consistent-lb-1nm",
+        "series_strain = consistent with a 1 nm brush (K_s = λ C k_b l_v, r → 1)",
+        law={"series_strain": "consistent"},
+        cell={"brush_length_m": 1e-9},
     ),
 )
 
@@ -324,7 +417,7 @@ def _expect_error(case: Case, route: str, exc: BaseException, wall: float) -> Ro
 
 def run_case(case: Case, routes: tuple[str, ...] | None = None) -> dict[str, RouteResult]:
     """Run every route on ``case`` and check it against the exact route (see module doc)."""
-    routes = routes or ("exact", "steady", "reference-fixed", "reference", "closed-form")
+    routes = routes or ROUTES
     scene = case.scene()
     cell = case.cell_params()
     p = scene.protocol
@@ -332,7 +425,8 @@ def run_case(case: Case, routes: tuple[str, ...] | None = None) -> dict[str, Rou
     dr = drives(p)[0]
     res: dict[str, RouteResult] = {}
     t0 = time.perf_counter()
-    sig = exact_lti(cell, scene.cantilever, dr, dqm_points=N)
+    law = CellLaw.of(scene.cell)
+    sig = exact_lti(cell, scene.cantilever, dr, dqm_points=N, law=law)
     wall = time.perf_counter() - t0
     anchor_f = signal_features(scene, sig)
     anchor = {k: float(v[0]) for k, v in anchor_f.items()}
@@ -352,16 +446,16 @@ def run_case(case: Case, routes: tuple[str, ...] | None = None) -> dict[str, Rou
             continue
         t0 = time.perf_counter()
         try:
-            if route == "steady":
-                feats = scene_features(scene, cell, "steady")
+            if route in ("steady", "auto"):
+                feats = scene_features(scene, cell, route)
             elif route == "reference-fixed":
-                s = reference(cell, scene.cantilever, dr, dqm_points=N, method="fixed")
+                s = reference(cell, scene.cantilever, dr, dqm_points=N, method="fixed", law=law)
                 feats = signal_features(scene, s)
             elif route == "closed-form":
                 bp = beam_properties(scene.cantilever)
                 qs = quasistatic_response(
                     cell, bp, np.array([p.record_s]), step_m=p.step_m,
-                    velocity_m_per_s=p.velocity_m_per_s,
+                    velocity_m_per_s=p.velocity_m_per_s, law=law,
                 )  # fmt: skip
                 feats = {"qs_force_N": qs.final_force_N}
             elif route == "reference":
@@ -391,20 +485,18 @@ def run_case(case: Case, routes: tuple[str, ...] | None = None) -> dict[str, Rou
 def _adaptive_short(case: Case, scene: Scene, cell: CellParams, dr: Drive, N: int) -> dict:
     """Adaptive Radau against exact on the first SHORT_RECORD_S (or its refusal)."""
     s = scene.solver
+    law = CellLaw.of(scene.cell)
     # the full record is what a user would ask for: refuse it first if it is beyond the bound
-    reference_check = reference  # the estimate is checked inside reference()
     short = replace(dr, record_s=SHORT_RECORD_S)
-    full_est_drive = dr
-    from ..forward.dynamic import reference_steps_estimate
-
-    est_full = reference_steps_estimate(full_est_drive, scene.cantilever, N, 1e-6, s.atol_m)
+    est_full = reference_steps_estimate(dr, scene.cantilever, N, 1e-6, s.atol_m)
     if est_full > s.max_steps:
-        # what a user asking for this record gets: the RouteError
-        reference_check(cell, scene.cantilever, dr, dqm_points=N, rtol=1e-6, atol_m=s.atol_m)
-    ex = exact_lti(cell, scene.cantilever, short, dqm_points=N, quasistatic=False)
-    ref = reference_check(
+        # what a user asking for this record gets: the RouteError (the estimate is checked
+        # inside reference())
+        reference(cell, scene.cantilever, dr, dqm_points=N, rtol=1e-6, atol_m=s.atol_m, law=law)
+    ex = exact_lti(cell, scene.cantilever, short, dqm_points=N, quasistatic=False, law=law)
+    ref = reference(
         cell, scene.cantilever, short, dqm_points=N, rtol=1e-6, atol_m=s.atol_m,
-        max_steps=200_000, quasistatic=False,
+        max_steps=200_000, quasistatic=False, law=law,
     )  # fmt: skip
     scale = max(float(np.max(np.abs(ex.u_dynamic_m))), 1e-18)
     return {"signal": float(np.max(np.abs(ref.u_dynamic_m - ex.u_dynamic_m)) / scale)}
@@ -438,7 +530,7 @@ def dqm_conditioning(points: tuple[int, ...] = (5, 7, 9, 13, 21, 31, 41, 51)) ->
 
 def matrix_table(results: dict[str, dict[str, RouteResult]]) -> str:
     """Markdown table: row → what each route does."""
-    routes = ("exact", "steady", "reference-fixed", "reference", "closed-form")
+    routes = ROUTES
     head = "| case | what | " + " | ".join(routes) + " |"
     sep = "|" + "---|" * (len(routes) + 2)
     lines = [head, sep]

@@ -109,7 +109,7 @@ def test_cli_writes_the_scene_and_refuses_bad_input(tmp_path, capsys):
 
 def test_microrheology_scene_has_the_measured_modulations_drag_and_noise(tmp_path):
     from brushmap.data.microrheology import read_microrheology
-    from brushmap.forward.dynamic import beam_coefficients
+    from brushmap.forward.steady import beam_coefficients
 
     d = derive_scene([MR], tip_radius_m=5e-6, base_dir=tmp_path)
     sc = d.scene
