@@ -234,6 +234,11 @@ def scene_features(
     if route not in ROUTES:
         raise ValueError(f"route = {route!r}; expected one of {', '.join(ROUTES)}")
     p = scene.protocol
+    if p.kind == "segmented":
+        # measured protocols (MODEL.md §9): a FlaggedFeatures dict (flags/notes of NaNs)
+        from .segmented import segmented_features
+
+        return segmented_features(scene, cell, route)
     wanted = scene.features
     bp = beam_properties(scene.cantilever)
     if p.kind == "relaxation":
@@ -310,8 +315,16 @@ def _signals_for(
 
 
 def scene_signals(scene: Scene, cell: CellParams, route: str = "exact") -> list[Signals]:
-    """Time series of every drive of the scene (relaxation: the closed form sampled)."""
+    """Time series of every drive of the scene (relaxation: the closed form sampled).
+
+    A ``segmented`` scene returns one :class:`~brushmap.forward.segmented.SegmentedSignals`
+    (its segments, like a measured curve's) instead of a list of :class:`Signals`.
+    """
     p = scene.protocol
+    if p.kind == "segmented":
+        from .segmented import segmented_signals
+
+        return segmented_signals(scene, cell, route)
     if p.kind == "relaxation":
         bp = beam_properties(scene.cantilever)
         t = np.arange(p.n_samples) / p.sample_rate_Hz
