@@ -724,3 +724,17 @@ def test_unsupported_protocols_raise_clear_errors():
         segmented_features(sc, cell, "exact")
     with pytest.raises(ValueError, match="routes exact and steady"):
         segmented_features(sc, cell, "reference")
+
+
+def test_young_on_grid_response_is_exact_lti_and_equals_the_closed_form(monkeypatch):
+    """A response started one segment earlier on the next segment's grid: exact_lti over the
+    longer record; where its ring-down has died out it equals the steady closed form."""
+    from brushmap.forward import segmented as sm
+
+    sc = seg_scene(pause("constant-force", 0.1), mod(100.0, 10, 10000), mod(10.0, 4, 1000))
+    cells = make_cells(NORMAL, cancer_params())
+    closed = segmented_signals(sc, cells).segments[3]
+    monkeypatch.setattr(sm, "ringdown_age_s", lambda bp, f: math.inf)  # force exact_lti
+    exact = segmented_signals(sc, cells).segments[3]
+    assert np.abs(exact.deflection_m - closed.deflection_m).max() <= 1e-9 * 1.1e-8
+    assert np.abs(exact.force_N - closed.force_N).max() <= 1e-9 * np.abs(closed.force_N).max()
