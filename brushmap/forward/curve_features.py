@@ -43,7 +43,7 @@ Decisions
   fitted jointly with the sine. The default, :data:`DEFAULT_DRIFT_ORDER` = 5, is chosen
   from the measured leakage of the slow relaxation into the lock-in: on the 6-frequency
   microrheology protocol (cervical cells, 1 Hz × 10 periods after a 13 nN hold, 57 nm of
-  drift) the leak is 13 noise sd at degree 1, 0.33 at degree 3 and 0.003 at degree 5,
+  drift) the leak is 12 noise sd at degree 1, 0.28 at degree 3 and 0.006 at degree 5,
   while the variance of the sine coefficients grows by ≤ 4 % at ≥ 10 periods
   (``benchmarks/bench_segmented.py``). The degree is capped at 2·(whole periods) − 1
   (one period: a line; two: a cubic), beyond which the sine is no longer separable from

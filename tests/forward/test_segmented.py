@@ -605,8 +605,8 @@ def test_unreached_indentation_is_nan_and_flagged():
 def test_steady_within_its_bound_and_the_noise_floor(tmp_path, freqs):
     """Measured: on the derived scene (k = 9.73 mN/m, 13 nN trigger, 0.5 s constant-force
     pause) the steady route's largest error against exact + lock-in, in noise sd, is
-    0.33 (amplitude) / 0.16 (phase) at 300 Hz, 0.09 / 0.15 at 3 Hz, 0.02 / 0.02 at 100 Hz,
-    0.13 / 0.17 at 30 Hz, 0.002 / 0.006 at 1 Hz, 0.001 / 0.008 at 10 Hz (40 cervical cells;
+    0.32 (amplitude) / 0.15 (phase) at 300 Hz, 0.09 / 0.15 at 3 Hz, 0.02 / 0.02 at 100 Hz,
+    0.11 / 0.17 at 30 Hz, 0.002 / 0.009 at 1 Hz, 0.001 / 0.008 at 10 Hz (64 cervical cells,
     benchmarks/bench_segmented.py). The error is the start/stop ring-down of the beam."""
     from brushmap.data.params import cell_params_from_table
     from brushmap.data.population import sample_parameters
