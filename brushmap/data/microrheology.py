@@ -123,13 +123,18 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
-from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares
 from threadpoolctl import threadpool_limits
 
 from brushmap.data import afm_curves as ac
 from brushmap.data.jpk_archive import ArchiveCurve, Segment, read_archive
 from brushmap.data.measured import BASELINE_FRACTION, MeasuredFileError, _layout, _version
+from brushmap.forward.curve_features import (
+    DEFAULT_DRIFT_ORDER,
+    SIDE_BINS,
+    Demodulation,
+    demodulate,
+)
 from brushmap.scene import sweep_feature_names
 
 __all__ = [
@@ -150,10 +155,11 @@ __all__ = [
     "se_names",
 ]
 
-#: Degree of the Legendre drift polynomial fitted with the sine (measured, see above).
-DRIFT_ORDER = 3
-#: Whole-period frequency bins on each side of ``f`` that estimate the noise at ``f``.
-SIDE_BINS = 4
+#: Degree of the Legendre drift polynomial fitted with the sine: the forward model's
+#: (:data:`brushmap.forward.curve_features.DEFAULT_DRIFT_ORDER`), so that simulated and
+#: measured segments are featurised alike (orders 0-2 bias the 1 and 3 Hz amplitudes of
+#: the shared map by 3-14 white-noise SE; from order 3 on the changes stay ~1 SE).
+DRIFT_ORDER = DEFAULT_DRIFT_ORDER
 #: Share of the pause (from its end) averaged for ``qs_force_N``.
 PAUSE_END_FRACTION = 0.05
 #: Height-sensor channels, in order of preference (afmformats' "height (measured)").
@@ -175,203 +181,6 @@ def se_names(freq_Hz: float) -> tuple[str, str]:
 
 
 # --------------------------------------------------------------------------- demodulation
-@dataclass(frozen=True)
-class Demodulation:
-    """Amplitude and phase at one frequency (arrays over the leading axes of the input).
-
-    Attributes
-    ----------
-    frequency_Hz : float
-        Demodulation frequency.
-    n_periods : int
-        Whole periods used.
-    n_samples : int
-        Samples used.
-    excitation_amplitude_m, excitation_se_m : ndarray
-        Amplitude of the height at ``f`` and its standard error.
-    amplitude_m, amplitude_se_m : ndarray
-        Amplitude of the deflection at ``f`` and its standard error.
-    phase_rad, phase_se_rad : ndarray
-        Deflection phase against the excitation, in ``(-pi, pi]``, and its standard error.
-    excitation_phase_rad : ndarray
-        Phase of the height against ``sin(2 pi f (t - t[0]))``.
-    residual_rms_m : ndarray
-        Rms of the deflection residual (the per-sample noise).
-    amplitude_se_white_m : ndarray
-        Least-squares standard error of the deflection amplitude for white noise.
-    """
-
-    frequency_Hz: float
-    n_periods: int
-    n_samples: int
-    excitation_amplitude_m: np.ndarray
-    excitation_se_m: np.ndarray
-    excitation_phase_rad: np.ndarray
-    amplitude_m: np.ndarray
-    amplitude_se_m: np.ndarray
-    phase_rad: np.ndarray
-    phase_se_rad: np.ndarray
-    residual_rms_m: np.ndarray
-    amplitude_se_white_m: np.ndarray
-    #: the least-squares fit of the deflection (sine + drift) on the samples used,
-    #: shape (..., n_samples): for plots of the fit and its residual
-    fitted_deflection_m: np.ndarray | None = None
-
-    @property
-    def ratio(self) -> np.ndarray:
-        """Complex ratio ``Z_deflection / Z_height``."""
-        return self.amplitude_m / self.excitation_amplitude_m * np.exp(1j * self.phase_rad)
-
-
-def _lsq(design: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares coefficients of ``y ~ design @ coef`` (all columns of ``y``) and R.
-
-    Householder QR (the designs are well conditioned: sines over whole periods and
-    Legendre polynomials on [-1, 1]); much cheaper than an SVD for many right-hand sides.
-    """
-    q, r = np.linalg.qr(design)
-    return solve_triangular(r, q.T @ y), r
-
-
-def _wrap(phi: np.ndarray) -> np.ndarray:
-    """Angles wrapped to ``(-pi, pi]``."""
-    out = np.angle(np.exp(1j * np.asarray(phi, dtype=float)))
-    return np.where(out <= -np.pi, np.pi, out)
-
-
-def demodulate(
-    time_s: np.ndarray,
-    height_m: np.ndarray,
-    deflection_m: np.ndarray,
-    frequency_Hz: float,
-    *,
-    drift_order: int = DRIFT_ORDER,
-    side_bins: int = SIDE_BINS,
-) -> Demodulation:
-    """Amplitude and phase of the deflection at ``f`` against the height (MODEL.md §6).
-
-    Linear least squares of ``s sin + c cos`` at ``f`` plus a Legendre drift polynomial,
-    over whole periods (see the module docstring for the decisions).
-
-    Parameters
-    ----------
-    time_s : ndarray, shape (n,)
-        Sample times, increasing, equally spaced.
-    height_m, deflection_m : ndarray, shape (..., n)
-        Excitation (base height, positive away from the sample) and bending deflection
-        (positive for a repulsive force); leading axes are independent records (cells,
-        pixels) sharing ``time_s``.
-    frequency_Hz : float
-        Modulation frequency (> 0).
-    drift_order : int
-        Degree of the drift polynomial (>= 0).
-    side_bins : int
-        Frequency bins on each side of ``f`` for the noise estimate (>= 1).
-
-    Returns
-    -------
-    Demodulation
-
-    Raises
-    ------
-    ValueError
-        Non-finite or badly shaped input, a record shorter than one period or with too
-        few samples for the fit, a frequency at or above Nyquist, or an excitation whose
-        amplitude at ``f`` is below 10x its standard error (no phase reference).
-    """
-    t = np.asarray(time_s, dtype=float)
-    h = np.asarray(height_m, dtype=float)
-    d = np.asarray(deflection_m, dtype=float)
-    f = float(frequency_Hz)
-    if t.ndim != 1 or t.size < 2:
-        raise ValueError(f"time_s must be 1-D with >= 2 samples, got shape {t.shape}")
-    if h.shape != d.shape or h.shape[-1:] != t.shape:
-        raise ValueError(
-            f"height {h.shape} and deflection {d.shape} must share the shape (..., {t.size})"
-        )
-    if not (np.isfinite(f) and f > 0):
-        raise ValueError(f"frequency_Hz must be a positive finite number, got {frequency_Hz!r}")
-    if drift_order < 0 or side_bins < 1:
-        raise ValueError(
-            f"drift_order >= 0 and side_bins >= 1 required, got {drift_order}, {side_bins}"
-        )
-    for name, arr in (("time_s", t), ("height_m", h), ("deflection_m", d)):
-        if not np.isfinite(arr).all():
-            raise ValueError(f"{name} holds non-finite values")
-    dt = np.diff(t)
-    step = float(np.median(dt))
-    if not (step > 0 and np.allclose(dt, step, rtol=1e-6, atol=0)):
-        raise ValueError("time_s must be increasing and equally spaced")
-    periods = f * t.size * step
-    m = int(np.floor(periods + 1e-6))
-    if m < 1:
-        raise ValueError(f"the record ({t.size * step:g} s) is shorter than one period at {f:g} Hz")
-    if 2 * f * step >= 1 - 1e-9:
-        raise ValueError(f"{f:g} Hz is at or above the Nyquist frequency {0.5 / step:g} Hz")
-    n = t.size if periods - m < 1e-6 else int(np.floor(m / (f * step) + 1e-6))
-    t, h, d = t[:n] - t[0], h[..., :n], d[..., :n]
-    n_par = 2 + drift_order + 1
-    if n < n_par + 2:
-        raise ValueError(f"{n} samples cannot fit {n_par} parameters")
-    tau = 2 * t / (n * step) - 1  # [-1, 1) over the whole periods
-    w = 2 * np.pi * f
-    design = np.column_stack(
-        [np.sin(w * t), np.cos(w * t), np.polynomial.legendre.legvander(tau, drift_order)]
-    )
-    lead = h.shape[:-1]
-    y = np.concatenate([h.reshape(-1, n), d.reshape(-1, n)]).T  # (n, 2B)
-    coef, r_fac = _lsq(design, y)
-    resid = y - design @ coef
-    z = coef[0] + 1j * coef[1]
-    s_white = np.sqrt(np.sum(resid**2, axis=0) / (n - n_par))
-    # noise next to f: projections of the residual on whole-period side bins
-    bins = [
-        (m + j) * f / m
-        for j in (*range(-side_bins, 0), *range(1, side_bins + 1))
-        if m + j > 0 and (m + j) % m != 0 and (m + j) * f / m < 0.5 / step
-    ]
-    if bins:
-        side = np.column_stack([g(2 * np.pi * fb * t) for fb in bins for g in (np.sin, np.cos)])
-        side_coef, _ = _lsq(side, resid)
-        s_q = np.sqrt(np.mean(side_coef**2, axis=0))
-    else:  # one period: every neighbouring bin is a harmonic; white-noise error instead
-        s_q = s_white * np.sqrt(2.0 / n)
-    r_inv = solve_triangular(r_fac, np.eye(n_par))
-    cov = r_inv @ r_inv.T  # (X^T X)^-1
-    b = y.shape[1] // 2
-    zh, zd = z[:b], z[b:]
-    amp_h, amp_d = np.abs(zh), np.abs(zd)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # white-noise SE of |z| along z's direction
-        u = np.stack([coef[0], coef[1]]) / np.abs(z)
-        var_dir = np.einsum("ik,ij,jk->k", u, cov[:2, :2], u)
-        se_white = s_white * np.sqrt(var_dir)
-        phase_se = np.hypot(s_q[b:] / amp_d, s_q[:b] / amp_h)
-    weak = ~(amp_h > 0) | (amp_h < 10 * s_q[:b])
-    if weak.any():
-        raise ValueError(
-            f"the height has no component at {f:g} Hz above 10x its noise in "
-            f"{int(weak.sum())} of {b} record(s) (zero excitation: no phase reference)"
-        )
-
-    def shaped(a: np.ndarray) -> np.ndarray:
-        return np.asarray(a, dtype=float).reshape(lead)
-
-    return Demodulation(
-        frequency_Hz=f,
-        n_periods=m,
-        n_samples=n,
-        excitation_amplitude_m=shaped(amp_h),
-        excitation_se_m=shaped(s_q[:b]),
-        excitation_phase_rad=shaped(np.angle(zh)),
-        amplitude_m=shaped(amp_d),
-        amplitude_se_m=shaped(s_q[b:]),
-        phase_rad=shaped(_wrap(np.angle(zd) - np.angle(zh))),
-        phase_se_rad=shaped(np.where(amp_d > 0, phase_se, np.inf)),
-        residual_rms_m=shaped(s_white[b:]),
-        amplitude_se_white_m=shaped(se_white[b:]),
-        fitted_deflection_m=(design @ coef[:, b:]).T.reshape(*lead, n),
-    )
 
 
 # --------------------------------------------------------------------------- protocol

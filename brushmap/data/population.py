@@ -170,10 +170,22 @@ def features_with_noise(
         it = progress(chunks, len(chunks)) if progress is not None else chunks
         parts = [scene_features(scene, cell.take(idx), r) for r, idx in it]
     feats = {}
-    for k in parts[0]:
-        feats[k] = np.empty(cell.n_cells)
+    for k in parts[0] if parts else scene.features:
+        feats[k] = np.full(cell.n_cells, np.nan)  # cells no route serves stay NaN
         for (_, idx), part in zip(chunks, parts, strict=True):
             feats[k][idx] = part[k]
+    lost = int((plan.route == "none").sum())
+    if lost:
+        out.attrs["notes"] = [
+            f"{lost} of {cell.n_cells} cells change brush stage during the modulation "
+            "segments, which no route represents: their features are NaN"
+        ]
+    nan_qs = np.isnan(feats.get("qs_force_N", np.zeros(0))) & (plan.route != "none")
+    if nan_qs.any():
+        out.attrs.setdefault("notes", []).append(
+            f"{int(nan_qs.sum())} of {cell.n_cells} cells do not reach the scene's "
+            "qs_indentation_m before the end of the approach: their qs_force_N is NaN"
+        )
     if noisy:
         feats = add_feature_noise(feats, scene.noise, rng_noise)
     for k, v in feats.items():

@@ -265,6 +265,19 @@ def plan_routes(
     route = resolve_route(scene, route)
     n = cell.n_cells
     none = np.full(n, "", dtype=object)
+    if scene.protocol.kind == "segmented":
+        if route in ("exact", "reference"):
+            return RoutePlan(route, np.full(n, route, dtype=object), none)
+        from .segmented import stage_change_after_modulation
+
+        val = _segmented_validity(scene, cell)
+        if route == "steady" and val.n_refused:
+            raise _refusal(val, names)
+        served = np.where(val.ok, "steady", "exact").astype(object)
+        # neither route represents a stage change during the modulations: no features
+        lost = ~val.ok & stage_change_after_modulation(scene, cell)
+        served[lost] = "none"
+        return RoutePlan(route, served, val.reason)
     if _closed_form_only(scene):
         return RoutePlan(route, np.full(n, "closed-form", dtype=object), none)
     if route in ("exact", "reference"):
@@ -283,6 +296,8 @@ def route_chunks(plan: RoutePlan, chunk_size: int | None = None) -> list[tuple[s
     the requested route: every route gives them the closed form)."""
     out = []
     for r in dict.fromkeys(plan.route.tolist()):
+        if r == "none":  # cells no route serves (their features stay NaN, flagged)
+            continue
         idx = np.nonzero(plan.route == r)[0]
         size = chunk_size or CHUNK_SIZE[r]
         arg = plan.requested if r == "closed-form" else r
@@ -323,11 +338,73 @@ def scene_features(
     return _features(scene, cell, resolve_route(scene, route))[0]
 
 
+def _segmented_validity(scene: Scene, cell: CellParams) -> SteadyValidity:
+    """Where the steady route of a measured (segmented) protocol is within the noise."""
+    from .segmented import segmented_steady_valid
+
+    ok, reason = segmented_steady_valid(scene, cell)
+    return SteadyValidity(np.asarray(ok, dtype=bool), np.asarray(reason, dtype=object))
+
+
+def _segmented(scene: Scene, cell: CellParams, route: str):
+    """Features of a measured protocol (MODEL.md §9) on steady, exact or auto.
+
+    The result is a :class:`~brushmap.forward.segmented.FlaggedFeatures` (its ``flags``
+    and ``notes`` say where and why ``qs_force_N`` is NaN: the indentation not reached).
+    """
+    from .segmented import FlaggedFeatures, segmented_features
+
+    if route == "reference":
+        raise RouteError(
+            "reference route: not available for a segmented (measured) protocol; use "
+            "--route exact (the time-domain route) or auto"
+        )
+    if route == "exact":
+        return segmented_features(scene, cell, "exact"), "exact", None
+    val = _segmented_validity(scene, cell)
+    if route == "steady":
+        if val.n_refused:
+            raise _refusal(val, None)
+        return segmented_features(scene, cell, "steady"), "steady", val
+    from .segmented import stage_change_after_modulation
+
+    lost = ~val.ok & stage_change_after_modulation(scene, cell)
+    parts = {}
+    for r, sel in (("steady", val.ok), ("exact", ~val.ok & ~lost)):
+        if sel.any():
+            parts[r] = (np.nonzero(sel)[0], segmented_features(scene, cell.take(sel), r))
+    names = scene.features
+    feats = {}
+    for k in names:
+        v = np.full(cell.n_cells, np.nan)
+        for idx, f in parts.values():
+            v[idx] = f[k]
+        feats[k] = v
+    flags, notes = {}, {}
+    for idx, f in parts.values():
+        for k, m in f.flags.items():
+            flags.setdefault(k, np.zeros(cell.n_cells, dtype=bool))[idx] = m
+        notes.update(f.notes)
+    if lost.any():
+        for k in names:
+            flags[k] = flags.get(k, np.zeros(cell.n_cells, dtype=bool)) | lost
+        notes["stage_change"] = (
+            f"{int(lost.sum())} of {cell.n_cells} cells change brush stage during the "
+            "modulation segments, which neither route represents: all their features are NaN"
+        )
+    served = "steady" if len(parts) == 1 and "steady" in parts else "steady|exact"
+    if len(parts) == 1 and "exact" in parts:
+        served = "exact"
+    return FlaggedFeatures(feats, flags, notes), served, val
+
+
 def _features(
     scene: Scene, cell: CellParams, route: str
 ) -> tuple[dict[str, FloatArray], str, SteadyValidity | None]:
     """Features, the route that served every cell (or ``steady|exact`` per the validity)."""
     p = scene.protocol
+    if p.kind == "segmented":
+        return _segmented(scene, cell, route)
     wanted = scene.features
     if _closed_form_only(scene):
         bp = beam_properties(scene.cantilever)
@@ -412,8 +489,16 @@ def _signals_for(
 
 
 def scene_signals(scene: Scene, cell: CellParams, route: str = "exact") -> list[Signals]:
-    """Time series of every drive of the scene (relaxation: the closed form sampled)."""
+    """Time series of every drive of the scene (relaxation: the closed form sampled).
+
+    A ``segmented`` scene returns one :class:`~brushmap.forward.segmented.SegmentedSignals`
+    (its segments, like a measured curve's) instead of a list of :class:`Signals`.
+    """
     p = scene.protocol
+    if p.kind == "segmented":
+        from .segmented import segmented_signals
+
+        return segmented_signals(scene, cell, route)
     if p.kind == "relaxation":
         bp = beam_properties(scene.cantilever)
         t = np.arange(p.n_samples) / p.sample_rate_Hz
