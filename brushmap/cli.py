@@ -31,7 +31,7 @@ from .cli_common import (  # noqa: F401  (re-exported for the command modules)
 __all__ = ["main"]
 
 #: Modules that add subcommands: each has ``register(subparsers)``.
-COMMAND_MODULES = ("cli_data", "cli_classify", "cli_infer", "cli_bench", "cli_demo")
+COMMAND_MODULES = ("cli_data", "cli_classify", "cli_infer", "cli_bench", "cli_demo", "cli_design")
 
 
 # --------------------------------------------------------------------------- forward commands

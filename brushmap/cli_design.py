@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .cli import CLIError, add_common, add_scheduler, scheduler_runner
+from .cli_common import CLIError, add_common, add_scheduler, scheduler_runner
 
 __all__ = ["register"]
 
@@ -21,6 +21,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         influence,
         parse_vary,
         plot_design,
+        protocol_variant,
         run_design,
     )
 
@@ -34,6 +35,8 @@ def cmd_design(args: argparse.Namespace) -> int:
         settings = DesignSettings(n_cells=args.n_cells, seed=args.seed)
         scene = load_scene(args.scene)
         grid = design_grid(scene, vary or None)
+        for g in grid:  # every protocol valid before any work
+            protocol_variant(scene, g)
         if len(grid) > 10_000 and not args.yes:
             raise DesignError(f"the grid has {len(grid)} protocols (> 10000); pass --yes to run it")
     except DesignError as e:

@@ -144,7 +144,7 @@ def importance_population(
         sv = sweep_variant(scene, sweep)
         params = df.drop(columns=["label"] + [c for c in df.columns if c in chans])
         cell = cell_params_from_table(params, scene.cell, src="population", allow_extra=True)
-        f = scene_features(sv, cell, "steady")
+        f = scene_features(sv, cell, "auto")
         f = {k: v for k, v in f.items() if k != "qs_force_N"}
         rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
         f = add_feature_noise(f, scene.noise, rng)

@@ -2,7 +2,7 @@
 
 Generative model of a scene (MODEL.md §7): class c with prior π_c → parameters
 θ ~ p(θ | c) (independent log-normals, ``[population.c]``) → noiseless features
-f(θ) on the steady route (:func:`brushmap.forward.features.scene_features`) →
+f(θ) on the auto route (steady where valid, :func:`brushmap.forward.features.scene_features`) →
 measured features x = f(θ) + ε, ε ~ N(0, diag sd(f(θ))²) with the scene's noise
 model (:func:`brushmap.data.noise.feature_noise_sd`). The class likelihood
 
@@ -182,7 +182,7 @@ def _scene_features_of_z(scene: Scene, label: str, channels: Sequence[str], chun
             rows = idx[i : i + chunk]
             part = table.iloc[rows]
             cell = cell_params_from_table(part, scene.cell, src=f"ceiling draws ({label})")
-            f = scene_features(scene, cell, "steady")
+            f = scene_features(scene, cell, "auto")  # steady where valid (MODEL.md §5)
             missing = [c for c in channels if c not in f]
             if missing:
                 raise SceneError(

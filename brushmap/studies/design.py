@@ -75,7 +75,7 @@ __all__ = [
 MAX_PROTOCOLS = 10_000
 
 #: Route of the design's forward features (the steady route where it is valid).
-ROUTE = "steady"
+ROUTE = "auto"
 
 
 class DesignError(ValueError):
