@@ -73,11 +73,11 @@ def add_batch(p: argparse.ArgumentParser, chunk: int | None = None) -> None:
 def cmd_features(args: argparse.Namespace) -> int:
     import time
 
-    from .batch import finish_run_dir, map_chunks, run_dir_for, write_run_log
+    from .batch import finish_run_dir, run_dir_for, write_run_log
     from .data.io import write_table
+    from .data.population import features_table
     from .forward.features import plan_routes, route_chunks
     from .scene import load_scene, scene_to_toml
-    from .tasks import features_chunk
 
     started = time.time()
     check_output(args.out, (".csv", ".parquet"))
@@ -90,34 +90,31 @@ def cmd_features(args: argparse.Namespace) -> int:
     if size is not None and size < 1:
         raise CLIError(f"--chunk-size = {size}: must be ≥ 1")
     names = df["cell_id"].to_numpy() if "cell_id" in df else None
-    plan = plan_routes(scene, cell, route, names=names)
-    parts_idx = route_chunks(plan, size)
-    chunks = [(scene, cell.take(idx), r) for r, idx in parts_idx]
     run_dir = args.run_dir or run_dir_for(args.out)
+    plan = plan_routes(scene, cell, route, names=names)  # refuses before any work
     manifest = {
         "command": "features",
         "scene": scene_to_toml(scene),
         "route": route,
         "params": str(Path(args.params).resolve()),
         "chunk_size": size,
-        "chunks": [[r, int(idx[0]), int(idx.size)] for r, idx in parts_idx],
+        "chunks": [[r, int(idx[0]), int(idx.size)] for r, idx in route_chunks(plan, size)],
         "checksum": _checksum(args.params),
     }
-    parts = map_chunks(
-        features_chunk,
-        chunks,
-        scheduler=args.scheduler,
+    ft = features_table(
+        scene,
+        cell,
+        route=route,
+        names=names,
+        chunk_size=size,
+        runner=scheduler_runner(args, f"features ({route})"),
         run_dir=run_dir,
         manifest=manifest,
-        desc=f"features ({route})",
-        progress=lambda it, **kw: progress(it, args=args, **kw),
     )
+    plan = ft.plan
     out = df.copy()
-    for k in parts[0]:
-        col = np.empty(cell.n_cells)
-        for (_, idx), part in zip(parts_idx, parts, strict=True):
-            col[idx] = part[k]
-        out[k] = col
+    for k, v in ft.features.items():
+        out[k] = v
     write_table(out, args.out)
     write_run_log(
         args.out,
@@ -135,6 +132,8 @@ def cmd_features(args: argparse.Namespace) -> int:
     # the split is in the run log; on stderr unless --quiet, and always when steady refused
     if not args.quiet or (plan.reason != "").any():
         print(f"brushmap features: {plan.summary()}", file=sys.stderr)
+    for note in ft.notes:  # NaN channels are never silent
+        print(f"brushmap features: note: {note}", file=sys.stderr)
     return 0
 
 

@@ -426,6 +426,9 @@ def indentation(
 def force_at_indentation(delta: np.ndarray, force_corr: np.ndarray, target: float) -> float:
     """Force where the indentation first reaches ``target`` (linear interpolation).
 
+    The forward model's :func:`brushmap.forward.curve_features.force_at_indentation`
+    (one featurisation for simulated and measured curves, MODEL.md §6) for one curve.
+
     Parameters
     ----------
     delta, force_corr : ndarray
@@ -438,15 +441,10 @@ def force_at_indentation(delta: np.ndarray, force_corr: np.ndarray, target: floa
     float
         Force [N], NaN if ``target`` is never reached.
     """
-    above = np.flatnonzero(delta >= target)
-    if above.size == 0:
-        return float("nan")
-    j = int(above[0])
-    if j == 0:
-        return float(force_corr[0])
-    d0, d1 = delta[j - 1], delta[j]
-    w = (target - d0) / (d1 - d0) if d1 != d0 else 1.0
-    return float(force_corr[j - 1] + w * (force_corr[j] - force_corr[j - 1]))
+    from brushmap.forward.curve_features import force_at_indentation as _fai
+
+    force, reached = _fai(delta, force_corr, target)
+    return float(force) if bool(reached) else float("nan")
 
 
 def r_squared(y: np.ndarray, y_fit: np.ndarray) -> float:

@@ -27,17 +27,21 @@ so equal values give a byte-identical file.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from ..forward.features import CHUNK_SIZE, plan_routes, route_chunks, scene_features
+from ..forward.cell import CellParams
+from ..forward.features import CHUNK_SIZE, RoutePlan, plan_routes, route_chunks, scene_features
 from ..scene import Scene, SceneError
 from .noise import add_feature_noise
 from .params import PARAM_COLUMNS, cell_params_from_table, derived_columns
 
 __all__ = [
     "CHUNK_SIZE",
+    "FeatureTable",
+    "features_table",
     "features_with_noise",
     "make_population",
     "sample_parameters",
@@ -133,6 +137,76 @@ def sample_parameters(
     return df
 
 
+@dataclass(frozen=True)
+class FeatureTable:
+    """Features of a parameter table: ``features`` (name → array per row), the route
+    ``plan`` that served every row, and ``notes`` (why some rows have NaN channels:
+    never a silent NaN)."""
+
+    features: dict[str, np.ndarray]
+    plan: RoutePlan
+    notes: tuple[str, ...]
+
+
+def features_table(
+    scene: Scene,
+    cell: CellParams,
+    *,
+    route: str | None = None,
+    names=None,
+    chunk_size: int | None = None,
+    runner: Callable | None = None,
+    progress: Callable[[Iterable, int], Iterable] | None = None,
+    run_dir=None,
+    manifest: dict | None = None,
+) -> FeatureTable:
+    """The scene's noise-free features of every cell, computed in chunks of one route.
+
+    The library function behind ``brushmap features`` and the populations. The route
+    plan (:func:`brushmap.forward.features.plan_routes`; ``auto``: steady where valid,
+    exact elsewhere, none for cells no route represents) splits the cells into chunks
+    of at most ``chunk_size`` (default :data:`CHUNK_SIZE` of the route). ``runner(fn,
+    tasks, run_dir=, manifest=)`` runs them elsewhere (the batch runner; a run folder
+    makes the run resumable); ``progress`` wraps the chunks of an in-process run.
+
+    Raises
+    ------
+    RouteError
+        ``--route steady`` on a cell outside its validity (naming the cell, ``names[i]``).
+    """
+    plan = plan_routes(scene, cell, route, names=names)
+    chunks = route_chunks(plan, chunk_size)
+    if runner is not None:
+        # chunks on a scheduler (brushmap.batch): same numbers, in order
+        from ..tasks import features_chunk
+
+        tasks = [(scene, cell.take(idx), r) for r, idx in chunks]
+        kw = {} if run_dir is None else {"run_dir": run_dir, "manifest": manifest}
+        parts = runner(features_chunk, tasks, **kw)
+    else:
+        it = progress(chunks, len(chunks)) if progress is not None else chunks
+        parts = [scene_features(scene, cell.take(idx), r) for r, idx in it]
+    feats = {}
+    for k in parts[0] if parts else scene.features:
+        feats[k] = np.full(cell.n_cells, np.nan)  # cells no route serves stay NaN
+        for (_, idx), part in zip(chunks, parts, strict=True):
+            feats[k][idx] = part[k]
+    notes = []
+    lost = int((plan.route == "none").sum())
+    if lost:
+        notes.append(
+            f"{lost} of {cell.n_cells} cells change brush stage during the modulation "
+            "segments, which no route represents: their features are NaN"
+        )
+    nan_qs = np.isnan(feats.get("qs_force_N", np.zeros(0))) & (plan.route != "none")
+    if nan_qs.any():
+        notes.append(
+            f"{int(nan_qs.sum())} of {cell.n_cells} cells do not reach the scene's "
+            "qs_indentation_m before the end of the approach: their qs_force_N is NaN"
+        )
+    return FeatureTable(feats, plan, tuple(notes))
+
+
 def features_with_noise(
     scene: Scene,
     df: pd.DataFrame,
@@ -146,51 +220,24 @@ def features_with_noise(
 ) -> pd.DataFrame:
     """Add derived moduli and the scene's (noisy) features to a parameter table.
 
-    The route plan (:func:`brushmap.forward.features.plan_routes`; ``auto``: the
-    steady route where it is valid, exact for the other cells) splits the cells
-    into chunks of :data:`CHUNK_SIZE` cells of one route (``progress`` wraps the
-    chunk iterable, e.g. a progress bar: ``progress(chunks, total)``); noise is
-    drawn once for the whole table, so the result does not depend on the chunking.
-    ``runner(fn, tasks) -> results`` runs the chunks elsewhere (a Dask scheduler).
-    The split is in ``out.attrs["route_split"]`` (cells per route).
+    Features by :func:`features_table`; noise is drawn once for the whole table, so the
+    result does not depend on the chunking. The split is in ``out.attrs["route_split"]``
+    (cells per route), the notes on NaN channels in ``out.attrs["notes"]``.
     """
     cell = cell_params_from_table(df.drop(columns=["label"]), scene.cell, src=src)
     out = df.copy()
     for k, v in derived_columns(cell).items():
         out[k] = v
     names = df["cell_id"].to_numpy() if "cell_id" in df else None
-    plan = plan_routes(scene, cell, route, names=names)
-    chunks = route_chunks(plan)
-    if runner is not None:
-        # chunks on a scheduler (brushmap.batch.map_chunks): same numbers, in order
-        from ..tasks import features_chunk
-
-        parts = runner(features_chunk, [(scene, cell.take(idx), r) for r, idx in chunks])
-    else:
-        it = progress(chunks, len(chunks)) if progress is not None else chunks
-        parts = [scene_features(scene, cell.take(idx), r) for r, idx in it]
-    feats = {}
-    for k in parts[0] if parts else scene.features:
-        feats[k] = np.full(cell.n_cells, np.nan)  # cells no route serves stay NaN
-        for (_, idx), part in zip(chunks, parts, strict=True):
-            feats[k][idx] = part[k]
-    lost = int((plan.route == "none").sum())
-    if lost:
-        out.attrs["notes"] = [
-            f"{lost} of {cell.n_cells} cells change brush stage during the modulation "
-            "segments, which no route represents: their features are NaN"
-        ]
-    nan_qs = np.isnan(feats.get("qs_force_N", np.zeros(0))) & (plan.route != "none")
-    if nan_qs.any():
-        out.attrs.setdefault("notes", []).append(
-            f"{int(nan_qs.sum())} of {cell.n_cells} cells do not reach the scene's "
-            "qs_indentation_m before the end of the approach: their qs_force_N is NaN"
-        )
+    ft = features_table(scene, cell, route=route, names=names, runner=runner, progress=progress)
+    feats = ft.features
+    if ft.notes:
+        out.attrs["notes"] = list(ft.notes)
     if noisy:
         feats = add_feature_noise(feats, scene.noise, rng_noise)
     for k, v in feats.items():
         out[k] = v
-    out.attrs["route_split"] = plan.split()
+    out.attrs["route_split"] = ft.plan.split()
     return out
 
 

@@ -144,3 +144,49 @@ def test_microrheology_scene_has_the_measured_modulations_drag_and_noise(tmp_pat
     q.write_text(d.toml.replace("frequency_Hz = 3.0", "frequency_Hz = 4.0"))
     with pytest.raises(MeasuredFileError, match="modulation frequencies"):
         read_measured_map([MR], scene=load_scene(q))
+
+
+def test_round_trip_simulated_curves_through_the_readers_featurisation(tmp_path):
+    """Issue 13 §1: the derived scene's simulated signals, featurised by the reader's code,
+    give `brushmap features --scene SCENE.toml --route exact` back (≤ 1e-6)."""
+    import pandas as pd
+
+    from brushmap.data.afm_curves import force_at_indentation
+    from brushmap.data.io import read_table
+    from brushmap.data.microrheology import demodulate
+    from brushmap.data.params import cell_params_from_table
+    from brushmap.forward.features import scene_signals
+
+    scene_path = tmp_path / "mr.toml"
+    argv = ["scene", str(MR), "--out", str(scene_path), "--tip-radius-m", "5e-6", "--quiet"]
+    assert main(argv) == 0
+    params = pd.DataFrame({"cell_id": [0, 1, 2], "e0_Pa": [230.0, 600.0, 120.0]})
+    params.to_csv(tmp_path / "p.csv", index=False)
+    out = tmp_path / "f.csv"
+    argv = ["features", "--scene", str(scene_path), "--params", str(tmp_path / "p.csv")]
+    assert main([*argv, "--out", str(out), "--route", "exact", "--scheduler", "sync"]) == 0
+    feats = read_table(out)
+    scene = load_scene(scene_path)
+    cells = cell_params_from_table(params, scene.cell, src="p.csv")
+    sig = scene_signals(scene, cells, "exact")
+    app = sig.segments[0]
+    delta = scene.measured.qs_indentation_m
+    for i in range(3):
+        n = int(app.n_valid[i])
+        qs = force_at_indentation(app.indentation_m[i, :n], app.force_N[i, :n], delta)
+        assert qs == pytest.approx(feats["qs_force_N"][i], rel=1e-6)
+    for s in sig.segments:
+        if s.type != "modulation":
+            continue
+        d = demodulate(s.t_s, s.fixed_end_height_m, s.deflection_m, s.frequency_Hz)
+        tag = f"{s.frequency_Hz:g}Hz"
+        np.testing.assert_allclose(feats[f"hf_amplitude_{tag}_m"], d.amplitude_m, rtol=1e-6)
+        np.testing.assert_allclose(feats[f"hf_phase_{tag}_rad"], d.phase_rad, atol=1e-6)
+        # the excitation the reader sees is the scene's measured amplitude
+        np.testing.assert_allclose(
+            d.excitation_amplitude_m, s_amp(scene, s.frequency_Hz), rtol=1e-6
+        )
+
+
+def s_amp(scene, f: float) -> float:
+    return next(m.amplitude_m for m in scene.protocol.modulations if m.frequency_Hz == f)
