@@ -154,6 +154,9 @@ def cmd_signals(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     df, cell = _load_params(args.params, scene)
     route = args.route
+    if scene.protocol.kind == "segmented":
+        write_netcdf(_segmented_signals_dataset(scene, df, cell, route, args), args.out)
+        return 0
     sigs = []
     for idx in progress(_chunks(cell.n_cells, 64), desc=f"signals ({route})", args=args):
         sigs.append(scene_signals(scene, cell.take(idx), route))
@@ -196,6 +199,57 @@ def cmd_signals(args: argparse.Namespace) -> int:
         ds = ds.drop_vars(["u_dynamic_m", "force_dynamic_N"]).squeeze("frequency", drop=True)
     write_netcdf(ds, args.out)
     return 0
+
+
+def _segmented_signals_dataset(scene, df, cell, route: str, args):
+    """Signals of a measured (segmented) protocol: one block of variables per segment.
+
+    Segments have their own sample rates and lengths, so each gets its own time
+    dimension ``time_<k>``; the approach ends at a different time per cell (samples past
+    a cell's trigger are NaN). Heights are the fixed end's, positive away from the sample
+    (as an instrument records them); deflection and force as in MODEL.md §4.
+    """
+    import xarray as xr
+
+    from .forward.features import scene_signals
+    from .scene import scene_to_toml
+
+    if route not in ("exact",):
+        raise CLIError(
+            f"--route {route}: a segmented (measured) protocol's time series come from the "
+            "exact route (--route exact)"
+        )
+    parts = [
+        scene_signals(scene, cell.take(idx), "exact")
+        for idx in progress(_chunks(cell.n_cells, 16), desc="signals (exact)", args=args)
+    ]
+    cell_id = df["cell_id"].to_numpy() if "cell_id" in df else np.arange(len(df))
+    data = {}
+    coords = {"cell": ("cell", cell_id)}
+    for k, seg in enumerate(parts[0].segments):
+        dim = f"time_{k}"
+        coords[dim] = (dim, seg.t_s, {"units": "s", "long_name": f"time in segment {k}"})
+        for name, attr, units in (
+            ("height", "fixed_end_height_m", "m"),
+            ("deflection", "deflection_m", "m"),
+            ("force", "force_N", "N"),
+        ):
+            arr = np.concatenate([getattr(p.segments[k], attr) for p in parts])
+            data[f"{name}_{k}_{units}"] = (
+                ("cell", dim),
+                arr,
+                {"units": units, "segment_type": seg.type, "frequency_Hz": seg.frequency_Hz or 0},
+            )
+    data["approach_end_s"] = (
+        ("cell",),
+        np.concatenate([p.approach_end_s for p in parts]),
+        {"units": "s"},
+    )
+    return xr.Dataset(
+        data,
+        coords=coords,
+        attrs={"scene": scene_to_toml(scene), "route": "exact", "brushmap_version": __version__},
+    )
 
 
 def cmd_cantilever(args: argparse.Namespace) -> int:

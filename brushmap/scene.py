@@ -524,6 +524,15 @@ def _segments(src: str, data: Any) -> tuple[Segment, ...]:
                     "need a whole number ≥ 8",
                 )
         out.append(seg)
+    freqs = [sg.frequency_Hz for sg in out if sg.type == "modulation"]
+    dup = sorted({f for f in freqs if freqs.count(f) > 1})
+    if dup:
+        i = [k for k, sg in enumerate(out) if sg.frequency_Hz == dup[0]][1]
+        raise _err(
+            src,
+            f"protocol.segment[{i}].frequency_Hz",
+            f"= {dup[0]:g} Hz repeats an earlier modulation (their channels would share a name)",
+        )
     if out[0].type != "approach":
         raise _err(src, "protocol.segment[0].type", "a measured protocol starts with an approach")
     if any(s.type == "approach" for s in out[1:]):
