@@ -166,16 +166,6 @@ def test_segmented_protocol_parses_and_round_trips(tmp_path):
         (("setpoint_N = 1.3e-8\n", ""), r"segment\[0\]\.setpoint_N"),
         (("sample_rate_Hz = 2048\n", "sample_rate_Hz = 2048\nspeed = 1\n"), r"segment\[1\]\.speed"),
         (
-            (
-                "sample_rate_Hz = 30000\n",
-                "sample_rate_Hz = 30000\n"
-                + SEGMENTED.split("[[protocol.segment]]")[-1].replace(
-                    "sample_rate_Hz = 30000\n", ""
-                )
-                + "sample_rate_Hz = 30000\n",
-            ),
-            r"segment\[3\]\.frequency_Hz.*repeats",
-        ),
     ],
 )
 def test_bad_segments_name_the_key(tmp_path, edit, key):
@@ -185,3 +175,14 @@ def test_bad_segments_name_the_key(tmp_path, edit, key):
     assert text != SEGMENTED
     with pytest.raises(SceneError, match=key):
         load_scene(_write(tmp_path, "bad.toml", text))
+
+
+def test_two_modulations_at_one_frequency_are_refused(tmp_path):
+    from brushmap.scene import load_scene
+
+    dup = SEGMENTED + (
+        '[[protocol.segment]]\ntype = "modulation"\nfrequency_Hz = 300.0\n'
+        "amplitude_m = 1e-8\nperiods = 10\nsample_rate_Hz = 30000\n"
+    )
+    with pytest.raises(SceneError, match=r"segment\[3\]\.frequency_Hz.*repeats"):
+        load_scene(_write(tmp_path, "dup.toml", dup))
