@@ -165,7 +165,6 @@ def test_segmented_protocol_parses_and_round_trips(tmp_path):
         (('mode = "constant-force"', 'mode = "sideways"'), r"segment\[1\]\.mode"),
         (("setpoint_N = 1.3e-8\n", ""), r"segment\[0\]\.setpoint_N"),
         (("sample_rate_Hz = 2048\n", "sample_rate_Hz = 2048\nspeed = 1\n"), r"segment\[1\]\.speed"),
-        (
     ],
 )
 def test_bad_segments_name_the_key(tmp_path, edit, key):
