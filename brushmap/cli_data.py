@@ -12,7 +12,7 @@ import math
 import sys
 from pathlib import Path
 
-from .cli import CLIError, add_common, add_scheduler, progress, scheduler_runner
+from .cli_common import CLIError, add_common, add_scheduler, progress, scheduler_runner
 
 __all__ = ["register"]
 
