@@ -674,6 +674,17 @@ def _drop_unwanted(seg: Segment, wanted: list[str]) -> Segment:
     )
 
 
+def segment_styles(path: Path | str) -> set[str]:
+    """The styles of every segment of a JPK archive (headers only; unknown ones included)."""
+    pattern = re.compile(r"^(index/\d+/)?segments/\d+/segment-header\.properties$")
+    out = set()
+    with _Archive(Path(path)) as arc:
+        for name in sorted(n for n in arc.names if pattern.match(n)):
+            props = arc.expand(_props(arc.read(name)), f"{arc.path}: {name}")
+            out.add(props.get(_SEG + "settings.style", ""))
+    return out
+
+
 def has_modulation_segments(path: Path | str) -> bool:
     """Whether any segment of a JPK archive is a ``modulation`` segment (headers only).
 

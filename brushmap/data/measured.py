@@ -531,12 +531,16 @@ def read_measured_map(
         raise ValueError(
             f"qs_indentation_m must be a positive finite length in m, got {qs_indentation_m!r}"
         )
-    from .jpk_archive import has_modulation_segments
+    from .jpk_archive import segment_styles
 
+    # afmformats reads extend/retract/pause segments; anything else (modulation, or a
+    # style nobody knows) goes to our archive reader, which names what it cannot read
     modulated = [
         p
         for p in paths
-        if p.suffix.lower() in JPK_SUFFIXES and p.is_file() and has_modulation_segments(p)
+        if p.suffix.lower() in JPK_SUFFIXES
+        and p.is_file()
+        and segment_styles(p) - {"extend", "retract", "pause"}
     ]
     if modulated:
         if len(paths) > 1:

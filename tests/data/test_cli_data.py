@@ -172,3 +172,63 @@ def test_read_errors_name_the_file_or_flag(tmp_path: Path, capsys) -> None:
     assert "--qs-indentation-nm" in err
     assert "--out" in _error(capsys, ["read", str(MAP), "--out", str(tmp_path / "m.csv")])
     assert not Path(out).exists()
+
+
+def test_read_refuses_broken_measured_files_in_one_line(tmp_path: Path, capsys) -> None:
+    """Issue 13 'bad input': a truncated archive, a segment of an unknown type, a segment
+    without a channel, a zero spring constant, a scene that contradicts the file → exit 2,
+    one line naming the file (and the curve and key where there is one), nothing written."""
+    import zipfile
+
+    src = AFM_DIR / "microrheology_map4x4_2021-11-05.jpk-force-map"
+    _need(src)
+    raw = src.read_bytes()
+    cases = {}
+    trunc = tmp_path / "trunc.jpk-force-map"
+    trunc.write_bytes(raw[: len(raw) // 2])
+    cases[trunc] = ()
+
+    def rewrite(name: str, edit) -> Path:
+        out = tmp_path / name
+        with zipfile.ZipFile(src) as zin, zipfile.ZipFile(out, "w") as zout:
+            for item in zin.infolist():
+                data = edit(item.filename, zin.read(item.filename))
+                if data is not None:
+                    zout.writestr(item, data)
+        return out
+
+    def style(fn, data):  # segment styles live in the shared header
+        if fn == "shared-data/header.properties":
+            return data.replace(b"settings.style=modulation", b"settings.style=wobble")
+        return data
+
+    def no_channel(fn, data):
+        return None if fn == "index/2/segments/4/channels/vDeflection.dat" else data
+
+    def zero_k(fn, data):
+        if fn.endswith("header.properties"):
+            lines = data.decode("latin-1").split("\n")
+            lines = [
+                (ln.split("=")[0] + "=0.0")
+                if ln.split("=")[0].endswith("conversion.force.scaling.multiplier")
+                else ln
+                for ln in lines
+            ]
+            return "\n".join(lines).encode("latin-1")
+        return data
+
+    cases[rewrite("style.jpk-force-map", style)] = ("curve", "segment", "style")
+    cases[rewrite("channel.jpk-force-map", no_channel)] = ("curve 2", "segment 4", "vDeflection")
+    cases[rewrite("k0.jpk-force-map", zero_k)] = ("spring",)
+    for path, words in cases.items():
+        out = tmp_path / f"{path.stem}.nc"
+        err = _error(capsys, ["read", str(path), "--out", str(out)])
+        assert str(path) in err, err
+        for w in words:
+            assert w in err, (w, err)
+        assert not out.exists()
+    scene = tmp_path / "wrong.toml"
+    scene.write_text('base = "cervical"\n[cantilever]\nspring_constant_N_per_m = 0.05\n')
+    out = tmp_path / "w.nc"
+    err = _error(capsys, ["read", str(src), "--scene", str(scene), "--out", str(out)])
+    assert "spring_constant_N_per_m" in err and str(src) in err and not out.exists()
