@@ -163,21 +163,13 @@ def run_demo(
     for step in bar:
         t0 = time.time()
         if step == "map":
-            _call(
-                cli_main,
-                [
-                    "simulate-map",
-                    "--scene",
-                    "cervical",
-                    "--shape",
-                    s.shape,
-                    "--seed",
-                    str(seed),
-                    "--out",
-                    str(work / "map.nc"),
-                    *q,
-                ],
-            )
+            from ..data.io import write_netcdf
+            from ..data.maps import parse_shape, simulate_map
+            from ..data.schema import validate_map
+
+            ds_map = simulate_map(load_scene("cervical"), parse_shape(s.shape), seed)
+            validate_map(ds_map, str(work / "map.nc"))
+            write_netcdf(ds_map, work / "map.nc")
         elif step == "train":
             from ..classify.model import TrainSettings
             from ..classify.train import train_model
@@ -223,9 +215,10 @@ def run_demo(
             if quick:
                 _mini_accuracy(work / "map.nc", work / "accuracy")
             else:
-                _call(
-                    cli_main, ["bench", "accuracy", "--quick", "--out", str(work / "accuracy"), *q]
-                )
+                from .accuracy import run_report
+                from .accuracy import write_report as write_accuracy
+
+                write_accuracy(run_report(quick=True), work / "accuracy")
         times[step] = time.time() - t0
     ds = read_netcdf(work / "classified.nc")
     auc = _roc(ds, out / "roc.png")

@@ -1,0 +1,141 @@
+"""Self-contained HTML reports: ``DIR/index.html`` with its PNGs beside it.
+
+A report is a list of :class:`Section` (title, paragraphs, figures, tables).
+The page has no external resources (no scripts or styles from the network),
+so it opens from a lab's file share. A small inline script checks, once the
+page has loaded, that every image decoded, and writes the result into the
+element ``#image-check`` (``data-ok`` = true/false, ``data-images`` = count):
+the browser test reads it back from the DOM.
+
+The one HTML writer of the project: the map reports and the demo
+(:mod:`brushmap.studies`) and the posterior report (:mod:`brushmap.inference.report`)
+all write through :func:`write_report`, which escapes every text it is given except
+the paragraphs a module writes itself (which may hold ``<b>`` and the like).
+"""
+
+from __future__ import annotations
+
+import html
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from .io import write_text
+
+__all__ = ["Figure", "Section", "write_report"]
+
+
+@dataclass(frozen=True)
+class Figure:
+    """A PNG (path relative to the report folder) and its caption."""
+
+    path: str
+    caption: str = ""
+
+
+@dataclass(frozen=True)
+class Section:
+    """One section of a report; ``key`` is its HTML id (tests look sections up by it)."""
+
+    key: str
+    title: str
+    paragraphs: tuple[str, ...] = ()
+    figures: tuple[Figure, ...] = ()
+    tables: tuple[tuple[str, pd.DataFrame], ...] = field(default_factory=tuple)
+    #: plain text shown as is (escaped, in a <pre> block), e.g. a scene file
+    preformatted: str = ""
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;
+max-width:1100px;color:#222;line-height:1.45;padding:0 1em}
+h1{font-size:1.6em} h2{font-size:1.25em;border-bottom:1px solid #ddd;padding-bottom:.2em;
+margin-top:2em} figure{display:inline-block;margin:.5em 1em .5em 0;vertical-align:top}
+figure img{max-width:520px;border:1px solid #eee} figcaption{font-size:.85em;color:#555;
+max-width:520px} table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
+td,th{border:1px solid #ddd;padding:.25em .5em;text-align:right} th{background:#f6f6f6}
+nav a{margin-right:1em} .meta{color:#666;font-size:.85em}
+.pre{background:#f7f7f7;border:1px solid #ddd;padding:.6em;font-size:.78em;overflow-x:auto;
+white-space:pre-wrap}
+.banner{background:#fdecea;border:2px solid #c62828;color:#8e1c1c;padding:.7em 1em;
+margin:1em 0;font-weight:600}
+"""
+
+_CHECK = """
+<script>
+window.addEventListener('load', function () {
+  var imgs = Array.prototype.slice.call(document.images);
+  var ok = imgs.every(function (i) { return i.complete && i.naturalWidth > 0; });
+  var el = document.getElementById('image-check');
+  el.setAttribute('data-ok', ok ? 'true' : 'false');
+  el.setAttribute('data-images', String(imgs.length));
+  el.textContent = (ok ? 'all ' : 'NOT all ') + imgs.length + ' images loaded';
+});
+</script>
+"""
+
+
+def _table_html(df: pd.DataFrame) -> str:
+    return df.to_html(
+        index=False, float_format=lambda x: f"{x:.4g}", border=0, classes="data", escape=True
+    )
+
+
+def write_report(
+    out_dir: str | Path,
+    title: str,
+    sections: list[Section],
+    *,
+    meta: str = "",
+    banners: tuple[str, ...] = (),
+) -> Path:
+    """Write ``out_dir/index.html`` (atomically); figures must already be in ``out_dir``.
+
+    ``banners`` are warnings shown at the top of the page, above every section, in
+    an element ``#warnings`` (one ``p.banner`` each; plain text, escaped).
+
+    Raises
+    ------
+    FileNotFoundError
+        A figure named by a section is missing (a report never links a broken image).
+    """
+    out = Path(out_dir)
+    for s in sections:
+        for f in s.figures:
+            if not (out / f.path).is_file():
+                raise FileNotFoundError(f"{out / f.path}: figure for section {s.key!r} missing")
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+        f"<p class='meta'>{html.escape(meta)}</p>" if meta else "",
+        (
+            "<div id='warnings'>"
+            + "".join(f"<p class='banner'>{html.escape(b)}</p>" for b in banners)
+            + "</div>"
+        )
+        if banners
+        else "",
+        "<nav>"
+        + "".join(f"<a href='#{s.key}'>{html.escape(s.title)}</a>" for s in sections)
+        + "</nav>",
+    ]
+    for s in sections:
+        parts.append(f"<section id='{html.escape(s.key)}'><h2>{html.escape(s.title)}</h2>")
+        parts += [f"<p>{p}</p>" for p in s.paragraphs]  # paragraphs are trusted, own text
+        for f in s.figures:
+            parts.append(
+                f"<figure><img src='{html.escape(f.path)}' alt='{html.escape(f.caption)}'>"
+                f"<figcaption>{html.escape(f.caption)}</figcaption></figure>"
+            )
+        for cap, df in s.tables:
+            parts.append(f"<h3>{html.escape(cap)}</h3>{_table_html(df)}")
+        if s.preformatted:
+            parts.append(f"<pre class='pre'>{html.escape(s.preformatted)}</pre>")
+        parts.append("</section>")
+    parts.append("<p id='image-check' data-ok='pending'>checking images…</p>")
+    parts.append(_CHECK + "</body></html>")
+    path = out / "index.html"
+    write_text("\n".join(parts), path)
+    return path
