@@ -1,4 +1,5 @@
-"""Forward-model throughput: steady and auto routes, exact LTI and its speed-up over the reference.
+"""Forward-model throughput: steady and auto routes, exact LTI and its speed-up over the reference,
+and the exact route on cells whose brush switches stage (batched vs the per-cell loop).
 
 Run as ``python benchmarks/bench_forward.py`` (prints Markdown); :func:`run` returns
 the figures as a DataFrame (columns figure, value, unit, note).
@@ -43,6 +44,92 @@ def _best(fn, repeats: int = 3) -> float:
         fn()
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+def _switching_populations(quick: bool):
+    """Two populations of cells that switch stage: the cervical scene pulled at 2.5 µm/s
+    (the cells ``auto`` sends to exact, ≈ 3 switches each: the ramp crosses the short
+    brush) and the review's stage-change cell spread by 10 % (≈ 180 switches each: the
+    dithering carries σ back and forth across σ_c while the ramp passes it)."""
+    from brushmap.data.params import cell_params_from_table
+    from brushmap.data.population import sample_parameters
+    from brushmap.forward.cell import CellLaw, CellParams
+    from brushmap.forward.features import drives, plan_routes
+    from brushmap.scene import load_scene
+
+    s = load_scene("cervical").with_protocol(step_m=0, velocity_m_per_s=2.5e-6)
+    df = sample_parameters(s, 160 if quick else 400, np.random.default_rng(1))
+    cell = cell_params_from_table(df.drop(columns=["label"]), s.cell, src="x", allow_extra=True)
+    idx = np.nonzero(plan_routes(s, cell, "auto").route == "exact")[0]
+    yield (
+        "cervical, v = 2.5 µm/s",
+        cell.take(idx),
+        s.cantilever,
+        drives(s.protocol)[0],
+        (CellLaw.of(s.cell)),
+    )
+    fc = load_scene("force-clamp")
+    n = 32 if quick else 128
+    rng = np.random.default_rng(0)
+    base = dict(
+        brush_density_per_m2=300e12, brush_stiffness_N_per_m=0.01, brush_length_m=2.4e-6,
+        area_ratio=1e-4, cell_length_m=8e-6, e0_Pa=230.0, e1_Pa=210.0, alpha_per_s=0.125,
+        brush_stiffness_stage2_N_per_m=0.03, critical_brush_strain=0.0038,
+    )  # fmt: skip
+    cols = {k: np.full(n, v) for k, v in base.items()}
+    for k in ("e0_Pa", "e1_Pa", "brush_density_per_m2"):
+        cols[k] = cols[k] * np.exp(0.1 * rng.standard_normal(n))
+    yield (
+        "stage-change cell ± 10 %",
+        CellParams.from_arrays(**cols),
+        fc.cantilever,
+        (drives(fc.protocol)[0]),
+        None,
+    )
+
+
+def switching_rows(quick: bool = False) -> list[tuple]:
+    """Seconds per switching cell on the exact route: the batched stepping of
+    :func:`brushmap.forward.system.solve_piecewise` on every cell of a population, the
+    per-cell loop it replaced (``system._solve_piecewise_loop``) on the first of them,
+    in the same run; the signals of those agree to 1e-12 (tests/forward/test_switching.py)."""
+    from brushmap.forward import exact, system
+
+    rows = []
+    n_old = 4 if quick else 16
+    for name, cells, cant, dr, law in _switching_populations(quick):
+        new_sig = None
+
+        def new(cells=cells, cant=cant, dr=dr, law=law):
+            nonlocal new_sig
+            new_sig = exact.exact_lti(cells, cant, dr, law=law)
+
+        t_new = _best(new, 1 if quick else 2) / cells.n_cells
+        sub = cells.take(np.arange(n_old))
+        t0 = time.perf_counter()
+        old = system._solve_piecewise_loop(
+            sub, cant, dr, dqm_points=9, dynamic=True, quasistatic=True, max_switches=10**6,
+            route="exact", one_sample=exact._one_sample, stage_propagator=exact.expm_propagator,
+            law=law,
+        )  # fmt: skip
+        t_old = (time.perf_counter() - t0) / n_old
+        dev = float(
+            (
+                np.abs(new_sig.force_dynamic_N[:n_old] - old.force_dynamic_N).max(axis=1)
+                / np.abs(old.force_dynamic_N).max(axis=1)
+            ).max()
+        )
+        rows.append(
+            (
+                f"exact route, switching cells ({name}, {new_sig.n_switches.mean():.0f} "
+                "switches per cell): per-cell loop → batched",
+                t_old / t_new,
+                "x fewer s/cell",
+                f"{t_old:.3f} s/cell ({n_old} cells) → {t_new:.4f} s/cell ({cells.n_cells} "
+                f"cells); signals within {dev:.1e}",
+            )
+        )
+    return rows
 
 
 def run(quick: bool = False) -> pd.DataFrame:
@@ -113,7 +200,11 @@ def run(quick: bool = False) -> pd.DataFrame:
             f"{t_fx * 1e3:.0f} ms vs {t_e8 * 1e3:.0f} ms",
         )
     )
+    rows += switching_rows(quick)
     return pd.DataFrame(rows, columns=["figure", "value", "unit", "note"])
+
+
+COLUMNS = ["figure", "value", "unit", "note"]
 
 
 def markdown(df: pd.DataFrame) -> str:
@@ -124,4 +215,9 @@ def markdown(df: pd.DataFrame) -> str:
 
 
 if __name__ == "__main__":
-    print(markdown(run()))
+    import sys
+
+    if "--switching" in sys.argv:  # only the rows of the switching cells
+        print(markdown(pd.DataFrame(switching_rows("--quick" in sys.argv), columns=COLUMNS)))
+    else:
+        print(markdown(run("--quick" in sys.argv)))

@@ -78,7 +78,9 @@ def radau_increment(Z: FloatArray) -> FloatArray:
 
 
 class _RadauPropagator:
-    """Fixed-step Radau IIA propagator of one stage: R(hM)^q R(rM) for τ = qh + r.
+    """Fixed-step Radau IIA propagator of one stage: R(hM)^q R(rM) for τ = qh + r (one
+    matrix; the per-cell loop of ``system._solve_piecewise_loop``, kept as the tests'
+    reference — the route uses :class:`_RadauBatch`).
 
     ``h`` is the step; ``E[i]`` holds R(hM)^{2^i} − I (by E ← 2E + E², exact
     doubling of the increment), so that any whole number of steps costs
@@ -111,6 +113,52 @@ class _RadauPropagator:
         P = self.power(q)
         if r > 1e-14 * self.h:
             P = P + radau_increment(self.M * r) @ P
+        return P
+
+
+class _RadauBatch:
+    """:class:`_RadauPropagator` of every switching cell's stages, evaluated for many
+    (stage, cell, τ) at once (a :class:`~brushmap.forward.system.BatchPropagator`).
+
+    The doubled increments R(hM)^{2^i} − I of a stage are computed on its first use,
+    for all the cells that need them in one batched call.
+    """
+
+    semigroup = False  # R(aM)R(bM) ≠ R((a + b)M): every τ from the start of the step
+
+    def __init__(self, M: FloatArray, h: float, n_levels: int):
+        self.M, self.h, self.n_levels = M, h, n_levels
+        n_st, nc, d, _ = M.shape
+        self.E = np.empty((n_st, nc, n_levels + 1, d, d))
+        self.have = np.zeros((n_st, nc), dtype=bool)
+        self.eye = np.eye(d)
+
+    def _levels(self, stage: NDArray, cell: NDArray) -> None:
+        miss = ~self.have[stage, cell]
+        if not miss.any():
+            return
+        s, c = np.unique(np.stack([stage[miss], cell[miss]]), axis=1)
+        E = radau_increment(self.M[s, c] * self.h)
+        self.E[s, c, 0] = E
+        for i in range(self.n_levels):
+            E = 2.0 * E + E @ E
+            self.E[s, c, i + 1] = E
+        self.have[s, c] = True
+
+    def __call__(self, stage: NDArray, cell: NDArray, tau: FloatArray) -> FloatArray:
+        self._levels(stage, cell)
+        tau = np.asarray(tau, dtype=float)
+        q = np.floor(tau / self.h * (1 + 1e-14)).astype(np.int64)
+        r = tau - q * self.h
+        P = np.broadcast_to(self.eye, (tau.size,) + self.eye.shape).copy()
+        for i in range(self.n_levels + 1):
+            sel = np.nonzero((q >> i) & 1)[0]
+            if sel.size:
+                P[sel] = P[sel] + self.E[stage[sel], cell[sel], i] @ P[sel]
+        part = np.nonzero(r > 1e-14 * self.h)[0]
+        if part.size:
+            Z = self.M[stage[part], cell[part]] * r[part, None, None]
+            P[part] = P[part] + radau_increment(Z) @ P[part]
         return P
 
 
@@ -174,6 +222,23 @@ def fixed_steps_per_sample(
     return 1 << min(max_levels, math.ceil(math.log2(m)))
 
 
+def _fixed_step(drive: Drive, cantilever: Cantilever, rtol: float, steps_per_sample: int | None):
+    """The fixed-step scheme's one-sample propagator R(hM/m)ᵐ, its step h/m and log₂ m."""
+    m = steps_per_sample or fixed_steps_per_sample(drive, cantilever, rtol)
+    if m < 1 or m & (m - 1):
+        raise ValueError(f"steps_per_sample = {m}: must be a power of 2 (1, 2, 4, …)")
+    levels = int(round(math.log2(m)))
+
+    def one_sample(M: FloatArray, h: float) -> FloatArray:
+        # R(hM/m)^m by exact doubling of the increment E ← 2E + E²
+        E = radau_increment(M * (h / m))
+        for _ in range(levels):
+            E = 2.0 * E + E @ E
+        return np.eye(E.shape[-1]) + E
+
+    return one_sample, 1.0 / (m * drive.sample_rate_Hz), levels
+
+
 def reference(
     cell: CellParams,
     cantilever: Cantilever,
@@ -216,19 +281,7 @@ def reference(
         symmetric two-stage law).
     """
     if method == "fixed":
-        m = steps_per_sample or fixed_steps_per_sample(drive, cantilever, rtol)
-        if m < 1 or m & (m - 1):
-            raise ValueError(f"steps_per_sample = {m}: must be a power of 2 (1, 2, 4, …)")
-        levels = int(round(math.log2(m)))
-        h = 1.0 / drive.sample_rate_Hz
-
-        def one_sample(M: FloatArray, h: float) -> FloatArray:
-            # R(hM/m)^m by exact doubling of the increment E ← 2E + E²
-            E = radau_increment(M * (h / m))
-            for _ in range(levels):
-                E = 2.0 * E + E @ E
-            return np.eye(E.shape[-1]) + E
-
+        one_sample, h_step, levels = _fixed_step(drive, cantilever, rtol, steps_per_sample)
         return solve_piecewise(
             cell,
             cantilever,
@@ -239,7 +292,7 @@ def reference(
             max_switches=max_switches,
             route="reference-fixed",
             one_sample=one_sample,
-            stage_propagator=lambda Ms: _RadauPropagator(Ms, h / m, levels),
+            stage_propagator=lambda Ms: _RadauBatch(Ms, h_step, levels),
             law=law,
         )
     if method != "adaptive":

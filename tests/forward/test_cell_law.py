@@ -225,7 +225,10 @@ PRINTED_BEFORE = {
         "0x1.fd111bcbf8551p-4",
     ),
     "relax|qs_force_N": ("0x1.623d716eedc0fp-40", "0x1.3991aa2a579d5p-40", "0x1.d0955c88b4619p-40"),
-    "two|exact|final_qs": ("0x1.14d9f1ca1967bp-39", "0x1.2c622a31183ecp-40"),
+    # re-recorded when the switching cells' stepping was batched (system._rerun_switching):
+    # 1.4e-14 and 1.8e-13 from the per-cell loop's, both 1.1e-10 from a 30-digit mpmath
+    # stepping of the same system (the one-sample e^{Mh} of scipy limits both)
+    "two|exact|final_qs": ("0x1.14d9f1ca196bep-39", "0x1.2c622a3118791p-40"),
     "two|closed|final": ("0x1.14d9f1c33cc68p-39", "0x1.2c622a306a245p-40"),
     "ref-fixed|u_dyn": (
         "0x0.0p+0",
