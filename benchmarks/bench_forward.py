@@ -66,7 +66,7 @@ def _switching_populations(quick: bool):
         cell.take(idx),
         s.cantilever,
         drives(s.protocol)[0],
-        (CellLaw.of(s.cell)),
+        CellLaw.of(s.cell),
     )
     fc = load_scene("force-clamp")
     n = 32 if quick else 128
@@ -83,7 +83,7 @@ def _switching_populations(quick: bool):
         "stage-change cell ± 10 %",
         CellParams.from_arrays(**cols),
         fc.cantilever,
-        (drives(fc.protocol)[0]),
+        drives(fc.protocol)[0],
         None,
     )
 
@@ -126,14 +126,15 @@ def switching_rows(quick: bool = False) -> list[tuple]:
                 t_old / t_new,
                 "x fewer s/cell",
                 f"{t_old:.3f} s/cell ({n_old} cells) → {t_new:.4f} s/cell ({cells.n_cells} "
-                f"cells); signals within {dev:.1e}",
+                f"cells); dynamic force within {dev:.1e} of the loop's",
             )
         )
     return rows
 
 
 def run(quick: bool = False) -> pd.DataFrame:
-    """Steady and auto cells/s (1e5 cells), exact cells/s, speed-up over the reference."""
+    """Steady and auto cells/s (1e5 cells), exact cells/s, speed-up over the reference, and
+    the exact route's seconds per switching cell before/after batching (:func:`switching_rows`)."""
     from brushmap.forward.cell import CellParams
     from brushmap.forward.exact import exact_lti
     from brushmap.forward.features import drives, scene_features, scene_features_routed

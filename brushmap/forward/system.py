@@ -39,8 +39,11 @@ batched P(τ). The per-cell loop it replaces is kept as
 :func:`_solve_piecewise_loop` (the reference of tests/forward/test_switching.py
 and of benchmarks/bench_forward.py): signals agree to ≤ 6e-13 of their range, the
 same switches, on a dithered ramp across ε_c, a tensile ramp, a switch back during
-a hold and the stability matrix's chattering cell; measured 11–25× fewer seconds
-per switching cell on 128–131 cells (``benchmarks/bench_forward.py``). Guards as
+a hold and the stability matrix's chattering cell (at N = 21 the loop's own scipy
+e^{Mτ} moves it by 2e-12). Measured in one run (``benchmarks/bench_forward.py``):
+0.068 → 0.0038 s per switching cell (18×) on the 131 cells that ``auto`` sends to
+exact in the cervical scene pulled at 2.5 µm/s (≈ 3 switches each), 0.147 →
+0.0093 s (16×) on 128 stage-change cells (≈ 180 switches each). Guards as
 before, each naming the cell and run: more than ``max_switches`` switches, more
 than :data:`MAX_SWITCHES_PER_SAMPLE` within one sample (chattering), a non-finite
 state. Where Φ^{i−1}x and the σ-rows disagree by rounding on the side of the
@@ -48,6 +51,16 @@ critical stress, the one-sample step Φx decides (as in the per-cell loop); a
 state found on the wrong side by rounding after a pass is switched at once with σ
 on the bound. A cell's signals do not depend on the other cells of the call
 beyond rounding (≤ 1e-16 measured, 1e-15 tested).
+
+**Decision (switches at the sampling's resolution, open).** As in the per-cell
+loop, a run is searched for a switch where a sample's end lies outside its stage:
+two crossings within one sample are not seen, and of several the search finds one,
+not necessarily the first. Against the same route sampled 16–64× finer the signals
+agree to 3e-12 up to Q = 1e4 (τ = 2Q/ω₁ = 0.54 s); on a barely damped beam (Q = 1e5,
+γ = 0) the ringing carries σ across σ_c several times within a sample and the
+dithered deflection is 1e-3 off (the per-cell loop likewise; it refused one such
+cell only because its search hit its chattering bound). Not refused yet: a
+threshold needs the measured error over cells and protocols.
 """
 
 from __future__ import annotations
@@ -348,7 +361,14 @@ class _SwitchLocator:
     σ is not scaled (D_σ = 1).
     """
 
-    def __init__(self, stage_propagator, M: FloatArray, n_beam: int, i_sig: int, h: float):
+    def __init__(
+        self,
+        stage_propagator: Callable[[FloatArray], BatchPropagator],
+        M: FloatArray,
+        n_beam: int,
+        i_sig: int,
+        h: float,
+    ):
         d = M.shape[-1]
         D = np.ones(d)
         if n_beam:
@@ -571,7 +591,7 @@ def _rerun_switching(
     n_times: int,
     max_switches: int,
     route: str,
-) -> tuple[FloatArray, NDArray[np.int64]]:
+) -> NDArray[np.int64]:
     """Step every run through ``n_times`` samples together, switching stage where σ leaves
     its stage (all runs of cells that switch; the runs' cells index ``Phi_sw``).
 
