@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .forward.cell import CellParams
-from .forward.features import scene_features
+from .forward.features import exact_lenient, scene_features
 from .scene import Scene
 
 __all__ = ["features_chunk"]
@@ -16,6 +16,8 @@ def features_chunk(task: tuple[Scene, CellParams, str]) -> dict[str, np.ndarray]
 
     The chunks of a run come from :func:`brushmap.forward.features.route_chunks`, so
     ``route`` is the one route that serves all cells of the chunk (steady or exact
-    under ``auto``)."""
+    under ``auto``; ``exact-lenient``: auto's exact cells, NaN for any it refuses)."""
     scene, cells, route = task
+    if route == "exact-lenient":  # auto's fallback: NaN for the cells exact refuses
+        return exact_lenient(scene, cells)[0]
     return scene_features(scene, cells, route)

@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from ..forward.cell import CellParams
-from ..forward.features import CHUNK_SIZE, RoutePlan, plan_routes, route_chunks, scene_features
+from ..forward.features import CHUNK_SIZE, RoutePlan, plan_routes, route_chunks
 from ..scene import Scene, SceneError
 from .noise import add_feature_noise
 from .params import PARAM_COLUMNS, cell_params_from_table, derived_columns
@@ -174,18 +174,21 @@ def features_table(
     RouteError
         ``--route steady`` on a cell outside its validity (naming the cell, ``names[i]``).
     """
+    from ..tasks import features_chunk
+
     plan = plan_routes(scene, cell, route, names=names)
     chunks = route_chunks(plan, chunk_size)
+    # under auto the exact route is the fallback: a cell it refuses too gets NaN, noted
+    lenient = plan.requested == "auto" and scene.protocol.kind != "segmented"
+    routes = ["exact-lenient" if lenient and r == "exact" else r for r, _ in chunks]
+    tasks = [(scene, cell.take(idx), r) for r, (_, idx) in zip(routes, chunks, strict=True)]
     if runner is not None:
         # chunks on a scheduler (brushmap.batch): same numbers, in order
-        from ..tasks import features_chunk
-
-        tasks = [(scene, cell.take(idx), r) for r, idx in chunks]
         kw = {} if run_dir is None else {"run_dir": run_dir, "manifest": manifest}
         parts = runner(features_chunk, tasks, **kw)
     else:
-        it = progress(chunks, len(chunks)) if progress is not None else chunks
-        parts = [scene_features(scene, cell.take(idx), r) for r, idx in it]
+        it = progress(tasks, len(tasks)) if progress is not None else tasks
+        parts = [features_chunk(t) for t in it]
     feats = {}
     for k in parts[0] if parts else scene.features:
         feats[k] = np.full(cell.n_cells, np.nan)  # cells no route serves stay NaN
@@ -198,6 +201,14 @@ def features_table(
             f"{lost} of {cell.n_cells} cells change brush stage during the modulation "
             "segments, which no route represents: their features are NaN"
         )
+    if lenient and feats:
+        first = next(iter(feats.values()))
+        refused = np.isnan(first) & (plan.route == "exact")
+        if refused.any():
+            notes.append(
+                f"{int(refused.sum())} of {cell.n_cells} cells are refused by the exact route "
+                "too (e.g. a brush chattering on its critical stress): their features are NaN"
+            )
     nan_qs = np.isnan(feats.get("qs_force_N", np.zeros(0))) & (plan.route != "none")
     if nan_qs.any():
         notes.append(

@@ -55,6 +55,7 @@ FloatArray = NDArray[np.float64]
 __all__ = [
     "CHUNK_SIZE",
     "ROUTES",
+    "exact_lenient",
     "RoutePlan",
     "plan_routes",
     "resolve_route",
@@ -430,11 +431,38 @@ def _features(
     size = CHUNK_SIZE["exact"]
     for i in range(0, bad.size, size):
         idx = bad[i : i + size]
-        ex = _time_domain_features(scene, cell.take(idx), "exact")
+        ex, _ = exact_lenient(scene, cell.take(idx))
         for k in feats:
             feats[k] = np.array(feats[k], dtype=np.float64, copy=True)
             feats[k][idx] = ex[k]
     return feats, "steady", val
+
+
+def exact_lenient(scene: Scene, cell: CellParams) -> tuple[dict[str, FloatArray], list[str]]:
+    """The exact route's features, with NaN (and the reason) for cells it refuses.
+
+    ``auto`` uses it for the cells the steady route does not serve: a cell the exact
+    route cannot serve either (e.g. a brush chattering on its critical stress, more
+    than 16 switches within one sample; a switching cell on a barely damped beam) gets
+    NaN features instead of failing the whole batch. The batch is tried at once; on a
+    :class:`RouteError` its cells are run one by one, so only the refused ones are lost.
+    Returns the features and one reason per cell ("" where served).
+    """
+    try:
+        return _time_domain_features(scene, cell, "exact"), [""] * cell.n_cells
+    except RouteError:
+        pass
+    rows, reasons = [], []
+    for i in range(cell.n_cells):
+        try:
+            rows.append(_time_domain_features(scene, cell.take([i]), "exact"))
+            reasons.append("")
+        except RouteError as err:
+            rows.append(None)
+            reasons.append(str(err))
+    names = next((list(r) for r in rows if r is not None), list(scene.features))
+    feats = {k: np.array([r[k][0] if r is not None else np.nan for r in rows]) for k in names}
+    return feats, reasons
 
 
 def _time_domain_features(scene: Scene, cell: CellParams, route: str) -> dict[str, FloatArray]:

@@ -19,7 +19,9 @@ its noise model (MODEL.md §6–7):
     model, and log λE_b = const + gᵀz. It says how well the protocol pins the brush
     down, which the AUC alone does not.
 
-Every protocol also reports ``stage2_fraction_cancer`` / ``_normal``: the share of cells
+Cells that no route serves under a protocol (the exact route refuses a brush chattering
+on its critical stress) leave its held-out set and its Fisher cells; ``n_unserved`` counts
+them. Every protocol also reports ``stage2_fraction_cancer`` / ``_normal``: the share of cells
 whose brush reaches its second stage during the record (quasi-static closed form):
 the short brush of the cancerous cells (Sokolov's double brush, MODEL.md §3) engages
 only at ≈ 390 Pa, far above the few Pa of the default record, so under the default
@@ -115,7 +117,7 @@ class DesignSettings:
     """
 
     n_cells: int = 2000
-    n_draws: int = 2**15
+    n_draws: int = 2**14
     repeats: int = 2
     n_fisher: int = 200
     seed: int = 2026
@@ -285,6 +287,10 @@ def _contraction(scene: Scene, label: str, channels: list[str], n: int, seed: in
                 d = np.angle(np.exp(1j * d))  # a phase difference, wrapped
             J[:, i, j] = d / (2 * h)
     Jw = J / sd[:, :, None]
+    ok = np.isfinite(Jw).all(axis=(1, 2))  # cells no route serves carry NaN
+    if not ok.any():
+        return float("nan")
+    Jw = Jw[ok]
     P = np.eye(len(var))[None] + np.einsum("nci,ncj->nij", Jw, Jw)
     v_post = np.einsum("i,nij,j->n", g, np.linalg.inv(P), g)
     return float(np.mean(1.0 - v_post / (g @ g)))
@@ -320,6 +326,10 @@ def evaluate_protocol(task: ProtocolTask) -> dict:
     channels = list(task.channels) or [c for c in sc.features if c != "peak_interval_Hz"]
     channels = [c for c in channels if c in sc.features]
     test = make_population(sc, s.n_cells, s.seed, route=ROUTE)
+    # cells no route serves (NaN channels, noted by the population) leave the test set
+    served = test[channels].notna().all(axis=1).to_numpy()
+    n_unserved = int((~served).sum())
+    test = test[served].reset_index(drop=True)
     y = (test["label"] == "cancer").to_numpy().astype(np.int64)
     posts, aucs = [], []
     for r in range(s.repeats):
@@ -350,6 +360,7 @@ def evaluate_protocol(task: ProtocolTask) -> dict:
         "stage2_fraction_cancer": _stage2_fraction(sc, cancer.drop(columns=["label"])),
         "stage2_fraction_normal": _stage2_fraction(sc, normal.drop(columns=["label"])),
         "channels": ",".join(channels),
+        "n_unserved": n_unserved,
         "is_default": not task.overrides,
     }
     return row

@@ -299,3 +299,35 @@ def test_switching_on_a_barely_damped_beam_is_refused_not_answered_wrong():
     with pytest.raises(RouteError, match=r"cell 0 switches brush stage.*Q = 1e\+05"):
         scene_features(scene.with_cantilever(quality_factor=1e5), cell, "exact")
     assert 1e4 < SWITCHING_MAX_Q < 1e5
+
+
+def test_auto_gives_nan_and_a_note_for_a_cell_no_route_serves():
+    """Under auto a cell refused by steady *and* exact gets NaN features, noted; the other
+    cells of its batch keep their exact features (never a silent NaN, never a lost batch)."""
+    from brushmap.data.population import features_table
+    from brushmap.forward.cell import CellParams
+    from brushmap.forward.features import scene_features
+    from brushmap.scene import load_scene
+
+    kw = dict(
+        brush_density_per_m2=300e12,
+        brush_stiffness_N_per_m=0.01,
+        brush_length_m=2.4e-6,
+        area_ratio=1e-4,
+        cell_length_m=8e-6,
+        e0_Pa=230.0,
+        e1_Pa=210.0,
+        alpha_per_s=0.125,
+    )
+    cells = CellParams.from_arrays(
+        **kw,
+        brush_stiffness_stage2_N_per_m=np.array([0.01, 0.03]),
+        critical_brush_strain=np.array([np.inf, 0.0038]),
+    )
+    scene = load_scene("force-clamp").with_cantilever(quality_factor=1e5)
+    ft = features_table(scene, cells, route="auto")
+    assert ft.plan.split() == {"exact": 2}
+    alone = scene_features(scene, cells.take([0]), "exact")
+    for k, v in ft.features.items():
+        assert v[0] == alone[k][0] and np.isnan(v[1]), k
+    assert any("refused by the exact route" in n for n in ft.notes)
