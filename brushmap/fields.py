@@ -186,7 +186,30 @@ _FIELD_LIST: tuple[Field, ...] = (
         posinf_ok=True,
         description="lambda E_b, stage 1 (Eq. 4); inf without brush (SLS limit)",
     ),
-    # derived quantities of a posterior (brushmap.inference.posterior; Eqs. 10, 12b)
+    # derived quantities of a posterior (brushmap.inference.posterior; Eqs. 8, 10, 12b)
+    Field(
+        "series_brush_modulus_Pa",
+        "derived",
+        "Pa",
+        lo=0.0,
+        posinf_ok=True,
+        description="brush modulus K in Eq. 8: lambda E_b (series_strain printed) or "
+        "lambda C k_b l_v (consistent), MODEL.md section 3",
+    ),
+    Field(
+        "relaxed_series_modulus_Pa",
+        "derived",
+        "Pa",
+        lo=0.0,
+        description="a = K e0/(K + e0): brush and intracellular SLS in series, relaxed",
+    ),
+    Field(
+        "glassy_series_modulus_Pa",
+        "derived",
+        "Pa",
+        lo=0.0,
+        description="g = K E2/(K + E2), E2 = e0 + e1: brush and SLS in series, glassy",
+    ),
     Field("e0i_Pa", "derived", "Pa", lo=0.0, description="cell relaxed modulus e0i (Eq. 10)"),
     Field("e1i_Pa", "derived", "Pa", lo=0.0, description="cell relaxing modulus e1i (Eq. 10)"),
     Field(
@@ -393,6 +416,25 @@ _TAG = r"[0-9]+(?:p[0-9]+)?(?:e[-+]?[0-9]+)?Hz"
 FREQUENCY_FAMILIES: tuple[tuple[re.Pattern, Field], ...] = (
     (re.compile(rf"^hf_amplitude_{_TAG}_m$"), FIELDS["hf_amplitude_m"]),
     (re.compile(rf"^hf_phase_{_TAG}_rad$"), FIELDS["hf_phase_rad"]),
+    # posterior quantities per frequency (brushmap.inference.posterior; Eq. 12b)
+    (
+        re.compile(rf"^storage_modulus_{_TAG}_Pa$"),
+        Field(
+            "storage_modulus_<f>Hz_Pa",
+            "derived",
+            "Pa",
+            description="storage modulus E' at frequency f (Eq. 12b)",
+        ),
+    ),
+    (
+        re.compile(rf"^loss_modulus_{_TAG}_Pa$"),
+        Field(
+            "loss_modulus_<f>Hz_Pa",
+            "derived",
+            "Pa",
+            description="loss modulus E'' at frequency f (Eq. 12b)",
+        ),
+    ),
     # per-frequency metadata of measured sweeps (brushmap.data.microrheology)
     (
         re.compile(rf"^excitation_amplitude_{_TAG}_m$"),
@@ -442,7 +484,7 @@ def lookup(name: str) -> Field | None:
         if pattern.match(name):
             return replace(template, name=name)
     if name.startswith(TRUTH_PREFIX):
-        base = FIELDS.get(name[len(TRUTH_PREFIX) :])
+        base = lookup(name[len(TRUTH_PREFIX) :])
         if base is not None and base.kind in ("parameter", "derived"):
             return replace(base, name=name, kind="truth", description="true " + base.description)
     return None
