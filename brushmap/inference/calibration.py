@@ -28,7 +28,7 @@ from ..data.population import make_population
 from ..forward.features import scene_features
 from ..scene import Scene
 from .model import likelihood_features
-from .posterior import QUANTITIES, derived_quantities
+from .posterior import QUANTITIES, quantity_names, scene_derived_quantities
 from .priors import make_prior
 from .run import infer_cells
 from .sampling import SamplerSettings
@@ -51,8 +51,7 @@ def synthetic_cells(scene: Scene, prior_kind: str, n: int, seed: int) -> pd.Data
         for k, v in feats.items():
             df[k] = v
     truth = {k: df[k].to_numpy(dtype=np.float64) for k in QUANTITIES[:6]}
-    omega = 2 * np.pi * scene.protocol.dither_frequency_Hz[0]
-    der = derived_quantities(truth, scene.cell.area_ratio, scene.cell.cell_length_m, omega)
+    der = scene_derived_quantities(truth, scene)
     for k, v in der.items():
         df[f"true_{k}"] = v
     return df
@@ -63,11 +62,11 @@ def _truth(table: pd.DataFrame, q: str) -> np.ndarray:
     return (table[f"true_{q}"] if f"true_{q}" in table else table[q]).to_numpy(dtype=np.float64)
 
 
-def coverage(summary: pd.DataFrame, truth: pd.DataFrame) -> dict[str, float]:
+def coverage(summary: pd.DataFrame, truth: pd.DataFrame, quantities=QUANTITIES) -> dict[str, float]:
     """Fraction of (sampled) cells whose HDI holds the truth, per quantity."""
     ok = ~summary["skipped"].to_numpy(dtype=bool)
     out = {}
-    for q in QUANTITIES:
+    for q in quantities:
         t = _truth(truth, q)[ok]
         lo = summary[f"{q}_hdi_low"].to_numpy(dtype=np.float64)[ok]
         hi = summary[f"{q}_hdi_high"].to_numpy(dtype=np.float64)[ok]
@@ -94,7 +93,7 @@ def calibrate(
     _, res, wall = _infer_synthetic(
         scene, prior_kind, n, seed, settings, carry=True, hdi_prob=hdi_prob, runner=runner
     )
-    return res.summary, coverage(res.summary, res.summary), wall
+    return res.summary, coverage(res.summary, res.summary, quantity_names(scene)), wall
 
 
 def _infer_synthetic(
@@ -139,7 +138,7 @@ def sbc_ranks(
     df, res, wall = _infer_synthetic(scene, prior_kind, n, seed, settings, runner=runner, thin=1)
     post = res.idata.posterior
     out = {}
-    for q in QUANTITIES:
+    for q in quantity_names(scene):
         t = _truth(df, q)
         d = post[q].transpose("cell", "chain", "draw").to_numpy().reshape(n, -1)
         pick = np.linspace(0, d.shape[1] - 1, n_ranks).round().astype(int)

@@ -2,11 +2,13 @@
 
 Generative model (per cell)
 ---------------------------
-* parameters: z = (log λE_b, log e₀, log e₁, log α) with the scene's prior
+* parameters: z = (log K, log e₀, log e₁, log α) with the scene's prior
   (a mixture of diagonal Gaussians, one per class, the class marginalised by
-  log-sum-exp; :mod:`brushmap.inference.priors`). C, k_b, l_b do not enter:
-  the features see them only through λE_b, and their conditional given λE_b
-  is drawn exactly after sampling (:func:`~brushmap.inference.priors.raw_from_z`).
+  log-sum-exp; :mod:`brushmap.inference.priors`); K is the brush modulus of Eq. 8,
+  λE_b under the scene's ``series_strain = "printed"`` and λ C k_b l_v under
+  ``"consistent"`` (MODEL.md §3). C, k_b, l_b do not enter: the features see them
+  only through K, and their conditional given K is drawn exactly after sampling
+  (:func:`~brushmap.inference.priors.raw_from_z`).
   λ, l_v, the cantilever and the protocol are known scene constants.
 * sampler coordinates: ξ ∈ ℝ⁴ (``pm.Flat``), ψ = m + Lξ with the per-cell
   whitening ``centre`` m and ``chol`` L passed as data, z = z(ψ)
@@ -14,7 +16,9 @@ Generative model (per cell)
   prior density of z is the density of ψ).
 * forward map: the steady-state route, stage 1, in the series moduli (a, g, αᵢ)
   (:func:`brushmap.inference.steady_pt.series_features`; real arithmetic for the
-  complex terms).
+  complex terms). For a measured (``segmented``) scene: ``qs_force_N`` at the
+  approach's indentation δ* and the steady response of every modulation segment
+  (:mod:`brushmap.forward.segmented_steady`).
 * likelihood: the scene's feature-noise model (MODEL.md §7 revised,
   :func:`brushmap.data.noise.feature_noise_sd`, the same function the populations
   draw from), obs ~ N(f(θ), sd(f(θ))²): sd(A)² = σ_A² + (r A)² for amplitudes,

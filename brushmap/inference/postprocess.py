@@ -24,9 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..data.noise import add_feature_noise, with_partners
+from ..forward.segmented_steady import SegmentedSetup, reaches_indentation
 from ..scene import Scene
 from .nuts import ChainStreams
-from .posterior import QUANTITIES, derived_quantities, prior_spread, quantity_columns
+from .posterior import QUANTITIES, prior_spread, quantity_columns, scene_derived_quantities
 from .priors import Prior, class_log_prob, raw_from_z, z_from_psi
 from .steady_pt import steady_constants, steady_features
 
@@ -94,8 +95,7 @@ def quantities_from_psi(
             z = z_from_psi(np.where(bad[..., None], 0.0, psi))[0]
     raw = raw_from_z(z, prior, rng)
     cls = raw.pop("class_index")
-    omega = 2 * np.pi * scene.protocol.dither_frequency_Hz[0]
-    der = derived_quantities(raw, scene.cell.area_ratio, scene.cell.cell_length_m, omega)
+    der = scene_derived_quantities(raw, scene)
     out = {**raw, **der}
     if bad.any():
         for k in out:
@@ -107,7 +107,14 @@ def quantities_from_psi(
 
 
 def predict(q: dict[str, np.ndarray], scene: Scene, channels, rng) -> dict[str, np.ndarray]:
-    """Posterior (or prior) predictive features with the scene's noise, from quantities."""
+    """Posterior (or prior) predictive features with the scene's noise, from quantities.
+
+    For a measured (segmented) protocol, ``qs_force_N`` is NaN in a draw whose approach
+    stops at the trigger before the indentation δ* (the instrument would read nothing
+    there: :func:`brushmap.forward.segmented_steady.reaches_indentation`); the
+    likelihood's closed form continues past the trigger, which matters only where the
+    observed force is within noise of the setpoint (never for a curve that reached δ*).
+    """
     c = steady_constants(scene)
     f = steady_features(
         q["effective_brush_modulus_Pa"],
@@ -118,6 +125,9 @@ def predict(q: dict[str, np.ndarray], scene: Scene, channels, rng) -> dict[str, 
         c,
         names=with_partners(channels),
     )
+    if isinstance(c, SegmentedSetup) and "qs_force_N" in f:
+        F = f["qs_force_N"]
+        f["qs_force_N"] = np.where(reaches_indentation(F, c), F, np.nan)
     noisy = add_feature_noise(f, scene.noise, rng)
     return {k: noisy[k] for k in channels}
 
@@ -127,8 +137,10 @@ class PostSpec:
     """What a chunk computes from its draws.
 
     ``thin`` (keep every k-th draw in the file), ``hdi_prob``, ``spread`` (from
-    :func:`prior_spread` of the prior draws), ``predict_channels`` (features of the
-    posterior predictive), ``seed`` (the run's seed: names the streams).
+    :func:`prior_spread` of the prior draws, one entry per reported quantity, in
+    order: the quantities of :func:`brushmap.inference.posterior.quantity_names`),
+    ``predict_channels`` (features of the posterior predictive), ``seed`` (the run's
+    seed: names the streams).
     """
 
     thin: int
@@ -137,9 +149,17 @@ class PostSpec:
     predict_channels: tuple[str, ...]
     seed: int
 
+    @property
+    def quantities(self) -> tuple[str, ...]:
+        """The reported quantities, in order."""
+        return tuple(k for k, _, _ in self.spread)
+
     @classmethod
-    def make(cls, thin, hdi_prob, prior_draws, predict_channels, seed) -> PostSpec:
-        sp = prior_spread({k: prior_draws[k] for k in QUANTITIES})
+    def make(cls, thin, hdi_prob, prior_draws, predict_channels, seed, quantities=None) -> PostSpec:
+        """``quantities``: the scene's (:func:`~brushmap.inference.posterior.quantity_names`;
+        default :data:`~brushmap.inference.posterior.QUANTITIES`)."""
+        quantities = QUANTITIES if quantities is None else quantities
+        sp = prior_spread({k: prior_draws[k] for k in quantities})
         return cls(
             int(thin),
             float(hdi_prob),
@@ -170,7 +190,7 @@ class PostSpec:
 
 def _summary_block(q: dict, spec: PostSpec, prior: Prior) -> dict[str, np.ndarray]:
     spread = {k: (u, v) for k, u, v in spec.spread}
-    cols = quantity_columns({k: q[k] for k in QUANTITIES}, spread, spec.hdi_prob)
+    cols = quantity_columns({k: q[k] for k in spec.quantities}, spread, spec.hdi_prob)
     if prior.n_components > 1:
         lp = class_log_prob(q["z"], prior)
         for k, lab in enumerate(prior.labels):
@@ -207,7 +227,7 @@ def posterior_chunk(
         gen_q = StreamGenerator(ChainStreams.from_seed(spec.seed, idx, chains), PHASE_QUANTITIES)
         q = quantities_from_psi(psi[a:b], scene, prior, gen_q, None if z is None else z[a:b])
         res = {f"sum__{k}": v for k, v in _summary_block(q, spec, prior).items()}
-        for k in QUANTITIES:
+        for k in spec.quantities:
             res[f"q__{k}"] = q[k][:, :, sl].astype(np.float32)
         res["z"] = q["z"][:, :, sl].astype(np.float32)
         res["psi"] = psi[a:b, :, sl].astype(np.float32)
@@ -215,7 +235,7 @@ def posterior_chunk(
             gen_p = StreamGenerator(
                 ChainStreams.from_seed(spec.seed, idx, chains), PHASE_PREDICTIVE
             )
-            qt = {k: q[k][:, :, sl] for k in QUANTITIES}
+            qt = {k: q[k][:, :, sl] for k in spec.quantities}
             with np.errstate(all="ignore"):  # NaN rows (skipped cells) stay NaN
                 pred = predict(qt, scene, spec.predict_channels, gen_p)
             for c in spec.predict_channels:

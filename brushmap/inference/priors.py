@@ -17,10 +17,23 @@ the Gaussian (per class) prior
 
 and the raw brush parameters are drawn *after* sampling, for every posterior
 draw, from their exact conditional x | log K (a Gaussian: Matheron's rule
-x = x′ + σₓ²(s − 1ᵀx′)/Σσₓ², x′ from the class prior, s = log K − log λ). With
-the population (mixture) prior the class is marginalised in the model
-(log-sum-exp) and drawn afterwards from p(class | z); then x | log K, class.
-This is the exact posterior of the raw parameters, not an approximation.
+x = x′ + Σw(s − wᵀx′)/(wᵀΣw), x′ from the class prior, Σ = diag(σₓ²), s = log K −
+log λ and w = (1, 1, 1)). With the population (mixture) prior the class is
+marginalised in the model (log-sum-exp) and drawn afterwards from p(class | z); then
+x | log K, class. This is the exact posterior of the raw parameters, not an
+approximation.
+
+Series strain (MODEL.md §3, Eq. 5 → 6; scene ``[cell] series_strain``)
+-----------------------------------------------------------------------
+K is the brush modulus that enters Eq. 8
+(:func:`brushmap.forward.cell.series_brush_modulus`). ``"printed"`` (default):
+K = λE_b = λ C k_b l_b, as above. ``"consistent"``: the brush compliance is
+1/(λ C k_b l_v), so K = λ C k_b l_v: log K = log λ + log l_v + log C + log k_b,
+w = (1, 1, 0) — the brush length leaves the single-stage features altogether, its
+posterior is its prior (drawn independently of K), and λE_b = K l_b/l_v is informed
+only through K. The prior of z₀ = log K follows from the same log-normals
+(mean log λ [+ log l_v] + wᵀμₓ, variance wᵀΣw); :attr:`Prior.series_strain` says
+which, and the reports say which law was used.
 
 Sampler coordinates ψ (decision, from the measured geometry)
 ------------------------------------------------------------
@@ -48,10 +61,18 @@ Prior choices (decision)
 ``broad`` (default)
     C, k_b, l_b independent log-normal around the scene's ``[cell]`` values with
     σ_log = 1 (a factor e ≈ 2.7 at one σ; the cervical classes differ by less).
-    e₀, e₁, α: the scene's priors — the log-space moment-matched mixture of the
-    scene's populations (for ``cervical`` both classes have the same JJ012
-    priors, so this is exactly them), or the ``[cell]`` values with σ_log = 0.5
-    when the scene has no populations.
+    e₀, e₁, α: centred on the scene's priors — the log-space moment-matched mixture
+    of the scene's populations (for ``cervical`` both classes have the same JJ012
+    priors), or the ``[cell]`` values when the scene has no populations — with
+    σ_log = max(the scene's σ_log, :data:`BROAD_SLS_SIGMA_LOG` = ln 10): one decade
+    at one σ. **Revised** (measured maps): the scene's own spread (JJ012: 0.6 for
+    e₀, e₁ and 0.25 for α) made ``broad`` as narrow as the populations in the
+    intracellular parameters, and the derived scene of the shared microrheology
+    map (base ``cervical``) then could not produce its data — moduli of a few kPa
+    and relaxation above 10 s⁻¹, 4σ and 24σ from the JJ012 centres: every pixel
+    out of the prior predictive. The floor is the same for every scene (a
+    weakly informative prior: two decades either way at 2σ), never narrower than
+    the scene's own.
 ``population``
     The scene's population mixture itself: one Gaussian component per class
     with its prior weight. A cancerous class's short brush (C_short, l_short)
@@ -71,6 +92,8 @@ import numpy as np
 from ..scene import Scene
 
 __all__ = [
+    "BROAD_SLS_SIGMA_LOG",
+    "BRUSH_WEIGHTS",
     "MODEL_COORDS",
     "PRIOR_KINDS",
     "RAW",
@@ -98,8 +121,9 @@ RAW = (
     "e1_Pa",
     "alpha_per_s",
 )
-#: Model parameters z (what the likelihood sees), in order.
-MODEL_COORDS = ("log_effective_brush_modulus", "log_e0", "log_e1", "log_alpha")
+#: Model parameters z (what the likelihood sees), in order. The first is the log of the
+#: brush modulus K that enters Eq. 8: λE_b (printed) or λ C k_b l_v (consistent).
+MODEL_COORDS = ("log_series_brush_modulus", "log_e0", "log_e1", "log_alpha")
 #: Sampler coordinates ψ (before per-cell whitening), in order.
 SAMPLED = (
     "log_glassy_modulus",
@@ -109,6 +133,10 @@ SAMPLED = (
 )
 PRIOR_KINDS = ("broad", "population")
 MIN_SIGMA_LOG = 0.01
+#: Smallest σ_log of e₀, e₁, α in the ``broad`` prior (one decade; module docstring).
+BROAD_SLS_SIGMA_LOG = math.log(10.0)
+#: Coefficients w of (log C, log k_b, log l_b) in log K per ``series_strain``.
+BRUSH_WEIGHTS = {"printed": (1.0, 1.0, 1.0), "consistent": (1.0, 1.0, 0.0)}
 
 
 @dataclass(frozen=True)
@@ -117,7 +145,9 @@ class Prior:
 
     ``weights`` (k,); ``means``, ``sds`` (k, 4) of z = (log K, log e₀, log e₁, log α);
     ``brush_means``, ``brush_sds`` (k, 3) of x = (log C, log k_b, log l_b);
-    ``log_area_ratio`` = log λ (so ``means[:, 0]`` = log λ + Σ ``brush_means``).
+    ``log_area_ratio`` = log λ; ``series_strain`` the scene's law and
+    ``log_cell_length`` = log l_v, so that ``means[:, 0]`` = :attr:`log_offset` +
+    w · ``brush_means`` with w = :attr:`brush_weights` (module docstring).
     """
 
     kind: str
@@ -128,10 +158,24 @@ class Prior:
     brush_sds: np.ndarray
     log_area_ratio: float
     labels: tuple[str, ...]
+    series_strain: str = "printed"
+    log_cell_length: float = math.nan
 
     @property
     def n_components(self) -> int:
         return int(self.weights.size)
+
+    @property
+    def brush_weights(self) -> np.ndarray:
+        """w: the coefficients of (log C, log k_b, log l_b) in log K."""
+        return np.asarray(BRUSH_WEIGHTS[self.series_strain], dtype=np.float64)
+
+    @property
+    def log_offset(self) -> float:
+        """log K − wᵀx: log λ (printed) or log λ + log l_v (consistent)."""
+        if self.series_strain == "printed":
+            return float(self.log_area_ratio)
+        return float(self.log_area_ratio + self.log_cell_length)
 
     def sample_z(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """Draw ``n`` model-parameter vectors z (n, 4) from the prior."""
@@ -172,31 +216,49 @@ def _nuisance(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     return mu, sd
 
 
-def _component(mu_x, sd_x, mu_n, sd_n, log_area_ratio):
+def _law(scene: Scene) -> tuple[str, float, float]:
+    """(series_strain, log λ, log l_v) of the scene."""
+    c = scene.cell
+    if c.series_strain not in BRUSH_WEIGHTS:
+        raise ValueError(f"series_strain = {c.series_strain!r}; expected one of {BRUSH_WEIGHTS}")
+    return c.series_strain, math.log(c.area_ratio), math.log(c.cell_length_m)
+
+
+def _component(mu_x, sd_x, mu_n, sd_n, law):
+    strain, la, llv = law
+    w = np.asarray(BRUSH_WEIGHTS[strain], dtype=np.float64)
+    offset = la if strain == "printed" else la + llv
     sd_x = np.maximum(np.asarray(sd_x, dtype=np.float64), MIN_SIGMA_LOG)
     sd_n = np.maximum(np.asarray(sd_n, dtype=np.float64), MIN_SIGMA_LOG)
-    mean = np.concatenate([[log_area_ratio + np.sum(mu_x)], mu_n])
-    sd = np.concatenate([[math.sqrt(float(np.sum(sd_x**2)))], sd_n])
+    mean = np.concatenate([[offset + float(w @ np.asarray(mu_x, dtype=np.float64))], mu_n])
+    sd = np.concatenate([[math.sqrt(float(np.sum((w * sd_x) ** 2)))], sd_n])
     return mean, sd, np.asarray(mu_x, dtype=np.float64), sd_x
 
 
-def broad_prior(scene: Scene, sigma_log: float = 1.0) -> Prior:
-    """Default prior: broad log-normals on C, k_b, l_b; the scene's priors on e₀, e₁, α."""
-    if not (sigma_log > 0 and math.isfinite(sigma_log)):
-        raise ValueError(f"sigma_log = {sigma_log!r}: must be a positive finite number")
+def broad_prior(
+    scene: Scene, sigma_log: float = 1.0, sls_sigma_log: float = BROAD_SLS_SIGMA_LOG
+) -> Prior:
+    """Default prior: broad log-normals on C, k_b, l_b (σ_log ``sigma_log``) and on e₀,
+    e₁, α (centred on the scene's priors, σ_log at least ``sls_sigma_log``)."""
+    for name, v in (("sigma_log", sigma_log), ("sls_sigma_log", sls_sigma_log)):
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"{name} = {v!r}: must be a positive finite number")
     c = scene.cell
     mu_b = np.log([c.brush_density_per_m2, c.brush_stiffness_N_per_m, c.brush_length_m])
     mu_n, sd_n = _nuisance(scene)
-    la = math.log(c.area_ratio)
-    m, s, bm, bs = _component(mu_b, np.full(3, sigma_log), mu_n, sd_n, la)
-    return Prior("broad", np.ones(1), m[None], s[None], bm[None], bs[None], la, ("all",))
+    sd_n = np.maximum(sd_n, sls_sigma_log)
+    law = _law(scene)
+    m, s, bm, bs = _component(mu_b, np.full(3, sigma_log), mu_n, sd_n, law)
+    return Prior(
+        "broad", np.ones(1), m[None], s[None], bm[None], bs[None], law[1], ("all",), law[0], law[2]
+    )
 
 
 def population_prior(scene: Scene) -> Prior:
     """The scene's population mixture as the prior (one Gaussian per class)."""
     if not scene.populations:
         raise ValueError(f"scene {scene.name!r} has no [population.*] tables; use the broad prior")
-    la = math.log(scene.cell.area_ratio)
+    law = _law(scene)
     parts = []
     for p in scene.populations:
         if "area_ratio" in p.params or "cell_length_m" in p.params:
@@ -205,11 +267,20 @@ def population_prior(scene: Scene) -> Prior:
                 "known constants of the inference model; they must not vary by class"
             )
         ms = np.array([_class_log_normal(scene, p, n) for n in RAW])
-        parts.append(_component(ms[:3, 0], ms[:3, 1], ms[3:, 0], ms[3:, 1], la))
+        parts.append(_component(ms[:3, 0], ms[:3, 1], ms[3:, 0], ms[3:, 1], law))
     w = np.array([p.prior for p in scene.populations], dtype=np.float64)
     m, s, bm, bs = (np.array([q[i] for q in parts]) for i in range(4))
     return Prior(
-        "population", w / w.sum(), m, s, bm, bs, la, tuple(p.label for p in scene.populations)
+        "population",
+        w / w.sum(),
+        m,
+        s,
+        bm,
+        bs,
+        law[1],
+        tuple(p.label for p in scene.populations),
+        law[0],
+        law[2],
     )
 
 
@@ -325,15 +396,17 @@ def raw_from_z(
     z: np.ndarray, prior: Prior, rng: np.random.Generator, classes: np.ndarray | None = None
 ) -> dict[str, np.ndarray]:
     """Raw parameters for every z: class from p(class | z), then (log C, log k_b, log l_b) |
-    log K exactly (Matheron's rule); e₀, e₁, α are z's. Adds ``class_index``."""
+    log K exactly (Matheron's rule with the law's weights w; under ``consistent`` l_b
+    is its prior draw); e₀, e₁, α are z's. Adds ``class_index``."""
     z = np.asarray(z, dtype=np.float64)
     k = draw_class(z, prior, rng) if classes is None else np.asarray(classes)
     mu = prior.brush_means[k]  # (..., 3)
     sd = prior.brush_sds[k]
     xp_ = mu + sd * rng.standard_normal(mu.shape)
-    s = z[..., 0] - prior.log_area_ratio
-    var = sd**2
-    x = xp_ + var * ((s - xp_.sum(axis=-1)) / var.sum(axis=-1))[..., None]
+    w = prior.brush_weights
+    s = z[..., 0] - prior.log_offset
+    wvar = w * sd**2
+    x = xp_ + wvar * ((s - xp_ @ w) / (wvar @ w))[..., None]
     return {
         "brush_density_per_m2": np.exp(x[..., 0]),
         "brush_stiffness_N_per_m": np.exp(x[..., 1]),
@@ -345,14 +418,18 @@ def raw_from_z(
     }
 
 
-def z_from_raw(raw: dict[str, np.ndarray], log_area_ratio: float) -> np.ndarray:
-    """z = (log K, log e₀, log e₁, log α) from raw parameters."""
-    logK = (
-        log_area_ratio
-        + np.log(np.asarray(raw["brush_density_per_m2"], dtype=np.float64))
-        + np.log(np.asarray(raw["brush_stiffness_N_per_m"], dtype=np.float64))
-        + np.log(np.asarray(raw["brush_length_m"], dtype=np.float64))
-    )
+def z_from_raw(raw: dict[str, np.ndarray], prior_or_log_area_ratio) -> np.ndarray:
+    """z = (log K, log e₀, log e₁, log α) from raw parameters.
+
+    The second argument is the :class:`Prior` (its series-strain law decides K), or a
+    plain log λ for the printed law (K = λ C k_b l_b).
+    """
+    if isinstance(prior_or_log_area_ratio, Prior):
+        w, offset = prior_or_log_area_ratio.brush_weights, prior_or_log_area_ratio.log_offset
+    else:
+        w, offset = np.ones(3), float(prior_or_log_area_ratio)
+    logs = [np.log(np.asarray(raw[n], dtype=np.float64)) for n in RAW[:3]]
+    logK = offset + sum(wi * li for wi, li in zip(w, logs, strict=True))
     rest = [np.log(np.asarray(raw[n], dtype=np.float64)) for n in RAW[3:]]
     return np.stack([logK, *rest], axis=-1)
 
@@ -361,7 +438,7 @@ def prior_key(prior: Prior) -> str:
     """A short hash of a prior (kind, weights, means, sds): the cache key of compiled models."""
     import hashlib
 
-    h = hashlib.sha256(prior.kind.encode())
+    h = hashlib.sha256(f"{prior.kind}/{prior.series_strain}".encode())
     for a in (prior.weights, prior.means, prior.sds):
         h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
     return h.hexdigest()[:16]

@@ -219,12 +219,12 @@ def _sample_cells(compiled, spec, cs, obs_rows, modes, chols, seeds, settings, p
 
 def cell_diagnostics(psi: np.ndarray, z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(max R-hat, min bulk ESS) per cell over the sampler coordinates ψ and the
-    model parameters z = (log λE_b, log e₀, log e₁, log α); psi (m, chains, draws, 4),
+    model parameters z = (log K, log e₀, log e₁, log α); psi (m, chains, draws, 4),
     ``z`` the same shape if already computed (else from ψ).
 
     Decision: these 8 are the diagnosed quantities. Every other reported quantity
     is a deterministic function of them or, for C, k_b, l_b, an exact conditional
-    draw given λE_b (independent across draws); ArviZ's per-variable loop over 17
+    draw given K (independent across draws); ArviZ's per-variable loop over 17
     quantities cost ~5 min on a 64×64 map, the vectorised rank statistics
     (:mod:`brushmap.inference.diagnostics`) on these 8 cost seconds.
     """
