@@ -29,6 +29,17 @@ Series strain (MODEL.md §3, Eq. 5 → 6)
 build that modulus's prior accordingly (l_v in place of l_b) under
 ``consistent``, where l_b leaves the single-stage features altogether.
 
+Measured protocols (``segmented`` scenes)
+-----------------------------------------
+:func:`steady_constants` of a segmented scene is a :class:`SegmentedConstants`, and the
+same entry points give its features — ``qs_force_N`` at the indentation δ* of the
+approach (cantilever compliance included; a fixed number of Newton steps) and the HF
+pair of every modulation with that segment's excitation and frequency and the scene's
+beam damping — from :mod:`brushmap.forward.segmented_steady` (NumPy and PyTensor, the
+same code). The excitation amplitudes are scene constants (the derived scene of a
+measured map holds the median over its pixels), so the compiled density is keyed by the
+scene hash as for any scene.
+
 Assumption (stage 1 only)
 -------------------------
 The cells stay in stage 1 of the brush law for the whole record, i.e. the
@@ -47,7 +58,9 @@ import numpy as np
 
 from ..forward import cell as _cell
 from ..forward import quasistatic as _quasistatic
+from ..forward import segmented_steady as _segmented
 from ..forward import steady as _steady
+from ..forward.segmented_steady import SegmentedSetup, segmented_setup_fields
 from ..forward.steady import SteadySetup, setup_fields
 from ..forward.steady import wrap_phase as _wrap_phase
 from ..scene import Scene
@@ -56,6 +69,7 @@ __all__ = [
     "GRAPH_MODULES",
     "LIKELIHOOD_FEATURES",
     "LIKELIHOOD_FEATURES_FORCE_CLAMP",
+    "SegmentedConstants",
     "SteadyConstants",
     "StageTwoError",
     "check_stage_one",
@@ -70,7 +84,7 @@ __all__ = [
 
 #: Modules whose source the likelihood graph is built from (a compiled-density cache
 #: keyed on the model's source must include them).
-GRAPH_MODULES = (_cell, _quasistatic, _steady)
+GRAPH_MODULES = (_cell, _quasistatic, _steady, _segmented)
 
 
 class StageTwoError(ValueError):
@@ -89,8 +103,24 @@ class SteadyConstants(SteadySetup):
     critical_strain_tensile: float | None = None
 
 
-def steady_constants(scene: Scene) -> SteadyConstants:
+@dataclass(frozen=True)
+class SegmentedConstants(SegmentedSetup):
+    """Per-scene constants of a measured (``segmented``) protocol's steady route
+    (:class:`brushmap.forward.segmented_steady.SegmentedSetup`: the approach, the
+    indentation δ* of ``qs_force_N``, each modulation's frequency, *scene* excitation
+    amplitude and beam coefficients with the scene's damping), plus the same cell
+    constants as :class:`SteadyConstants`."""
+
+    cell_length_m: float = 0.0
+    area_ratio: float = 0.0
+    series_strain: str = "printed"
+    critical_strain_tensile: float | None = None
+
+
+def steady_constants(scene: Scene) -> SteadyConstants | SegmentedConstants:
     """Beam coefficients and protocol constants of ``scene`` (computed once per scene).
+
+    A ``segmented`` scene (a measured protocol) gets :class:`SegmentedConstants`.
 
     Raises
     ------
@@ -98,19 +128,21 @@ def steady_constants(scene: Scene) -> SteadyConstants:
         For a relaxation scene (no dithering; not covered by the inference model).
     """
     p = scene.protocol
-    if p.kind not in ("force-clamp", "sweep"):
-        raise ValueError(
-            f"scene {scene.name!r}: inference supports force-clamp and sweep protocols, "
-            f"not {p.kind!r}"
-        )
     t = scene.cell.critical_brush_strain_tensile
-    return SteadyConstants(
-        **setup_fields(scene),
+    cell = dict(
         cell_length_m=float(scene.cell.cell_length_m),
         area_ratio=float(scene.cell.area_ratio),
         series_strain=scene.cell.series_strain,
         critical_strain_tensile=None if t is None else float(t),
     )
+    if p.kind == "segmented":
+        return SegmentedConstants(**segmented_setup_fields(scene), **cell)
+    if p.kind not in ("force-clamp", "sweep"):
+        raise ValueError(
+            f"scene {scene.name!r}: inference supports force-clamp, sweep and segmented "
+            f"protocols, not {p.kind!r}"
+        )
+    return SteadyConstants(**setup_fields(scene), **cell)
 
 
 #: Features the likelihood may use. ``peak_interval_Hz`` is left out: on the steady
@@ -147,7 +179,15 @@ def quasistatic_force(p1, q0, q1, L, c: SteadyConstants, xp=np):
     return F, F / c.contact_area_m2
 
 
-def _features(p1, q0, q1, L, c: SteadyConstants, names, xp) -> dict:
+def _features(p1, q0, q1, L, c, names, xp) -> dict:
+    if isinstance(c, SegmentedSetup):
+        sg = None
+        if xp is not np:  # PyTensor: the root's derivative from one Newton step
+            from pytensor.gradient import disconnected_grad as sg
+        return _segmented.segmented_steady_features(
+            p1, q0, q1, L, c, names=names, xp=xp, stop_gradient=sg
+        )
+
     def qs():
         return quasistatic_force(p1, q0, q1, L, c, xp)[0]
 
@@ -224,7 +264,18 @@ def check_stage_one(K, lb, e0, e1, alpha, critical_strain, c: SteadyConstants) -
     critical strain, or ε_c: the symmetric law). Within stage 1, σ(t) is a line
     plus one exponential with at most one stationary point, so its range over
     [0, T] is that of σ(0⁺), σ(T) and σ(t*) (:mod:`brushmap.forward.quasistatic`).
+
+    Raises
+    ------
+    ValueError
+        For a segmented (measured) scene: its stages are the forward's business
+        (:func:`brushmap.forward.segmented.segmented_steady_valid`).
     """
+    if isinstance(c, SegmentedSetup):
+        raise ValueError(
+            "check_stage_one covers the force-clamp ramp; for a segmented scene use "
+            "brushmap.forward.segmented.segmented_steady_valid"
+        )
     lv = c.cell_length_m
     Ks = _cell.series_brush_modulus(K, lb, lv, c.series_strain)
     p1, q0, q1 = operators(Ks, lb, e0, e1, alpha, lv)
