@@ -32,18 +32,22 @@ def cmd_infer(args: argparse.Namespace) -> int:
 
     scene = load_scene(args.scene)
     prior = make_prior(scene, args.prior)
-    channels = list(likelihood_features(scene))
+    allowed = list(likelihood_features(scene))
+    channels = allowed
     if args.channels:
         want = [c.strip() for c in args.channels.split(",") if c.strip()]
-        bad = [c for c in want if c not in channels]
+        bad = [c for c in want if c not in allowed]
         if bad:
             raise ValueError(
                 f"--channels: {bad[0]!r} is not a likelihood channel of scene "
-                f"{scene.name!r}; allowed: {', '.join(channels)}"
+                f"{scene.name!r}; allowed: {', '.join(allowed)}"
             )
         channels = want
-    inp = read_input(args.input, channels)
-    feats = inp.features[[c for c in channels if inp.features[c].notna().any()]]
+    # every channel of the scene is read and checked by posterior prediction; only
+    # `channels` enter the likelihood
+    inp = read_input(args.input, allowed)
+    feats = inp.features[[c for c in allowed if inp.features[c].notna().any()]]
+    lik = [c for c in channels if c in feats.columns]
     settings = SamplerSettings.make(
         method=args.method,
         draws=args.draws,
@@ -93,6 +97,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
             progress=advance,
             run_dir=run_dir if args.method in ("nuts", "nutpie") else None,
             manifest=manifest,
+            channels=lik,
         )
     except (OutOfDomainError, NothingToInferError) as e:
         raise type(e)(f"{args.input}: {e}") from None
@@ -148,6 +153,19 @@ def cmd_infer(args: argparse.Namespace) -> int:
         print(
             f"brushmap infer: {flagged} cell(s) fail the diagnostics (R-hat > 1.01, bulk "
             "ESS < 100 or divergences); they are flagged in diagnostics_ok",
+            file=sys.stderr,
+        )
+    from .inference.ppc import PPC_PROB
+
+    summ = res.summary
+    if "ppc_coverage" in summ:
+        done = ~summ["skipped"].to_numpy(bool)
+        cov = float(np.nanmean(summ["ppc_coverage"].to_numpy(float)[done])) if done.any() else 0
+        left = [c for c in feats.columns if c not in lik]
+        extra = f"; not in the likelihood, predicted only: {', '.join(left)}" if left else ""
+        print(
+            f"brushmap infer: posterior predictive check — {cov:.1%} of the observed channels "
+            f"lie inside their {PPC_PROB:.0%} predictive interval (ppc_* columns){extra}",
             file=sys.stderr,
         )
     if args.report:
@@ -222,7 +240,9 @@ def register(sub) -> None:
         "--prior",
         choices=("broad", "population"),
         default="broad",
-        help="broad log-normal brush priors (default) or the scene's population mixture",
+        help="broad (default: log-normal brush parameters at sigma_log 1 about the scene's "
+        "[cell], the intracellular moduli and rate a decade at one sigma about the scene's) "
+        "or the scene's population mixture",
     )
     p.add_argument(
         "--method",
@@ -241,7 +261,11 @@ def register(sub) -> None:
         "divergence) again up to this many times, with twice the draws (thinned back), "
         "a longer warm-up and target acceptance ≥ 0.9 (default 1; 0 = off)",
     )
-    p.add_argument("--channels", help="comma-separated subset of likelihood channels")
+    p.add_argument(
+        "--channels",
+        help="comma-separated subset of likelihood channels (the others are still predicted "
+        "and checked against the data: ppc_* columns)",
+    )
     p.add_argument(
         "--compress",
         action="store_true",

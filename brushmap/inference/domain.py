@@ -41,6 +41,22 @@ domain the scene does not describe the data at all, and
 line naming the channel, the value and the prior-predictive range) before any
 sampling — never a map of confident posteriors of the wrong model. Cells without any
 channel (skipped) are not in domain and have ``domain_tail_prob`` NaN.
+
+Decision (what a refusal says): the message names the worst cell's channel and also the
+channels that lie outside the prior predictive in *every* cell that has them (with the
+other half of their HF component; :func:`channels_outside`) and, when the remaining
+channels would put cells in domain, the ``--channels`` that would. Leaving a channel out
+is the user's modelling choice, never made silently. Measured on the shared
+microrheology map (derived scene, broad prior): the 300 Hz pair is outside in all 16
+pixels — the scene's lever drag (beam damping) makes the measured 300 Hz response imply
+a negative storage modulus, which no cell produces — and ``qs_force_N`` (read at δ* on
+the approach) is jointly inconsistent with the HF channels (measured at the setpoint
+indentation, 2–8× deeper, with the scene's one contact area πRδ*); the 1–100 Hz channels
+alone are in domain in every pixel under ``broad`` and in none under ``population``.
+
+Draws without a value (NaN: e.g. a prior draw whose approach triggers before the
+indentation of ``qs_force_N``) are left out of a channel's reference, and of the joint
+reference of every set of channels they belong to.
 """
 
 from __future__ import annotations
@@ -59,6 +75,7 @@ __all__ = [
     "N_REFERENCE",
     "DomainCheck",
     "OutOfDomainError",
+    "channels_outside",
     "check_domain",
     "prior_predictive_reference",
 ]
@@ -112,6 +129,7 @@ def _transforms(reference: dict[str, np.ndarray]):
     out = {}
     for c, t in reference.items():
         t = np.asarray(t, dtype=np.float64)
+        t = t[np.isfinite(t)]
         if c.endswith("_rad"):
             centre = float(np.angle(np.mean(np.exp(1j * t))))
             out[c] = lambda x, c0=centre: _wrap(np.asarray(x, dtype=np.float64) - c0)
@@ -134,8 +152,8 @@ def check_domain(
     chans = [c for c in reference if c in features.columns]
     n = len(features)
     tr = _transforms({c: reference[c] for c in chans})
-    ref = {c: tr[c](reference[c]) for c in chans}
-    N = len(next(iter(ref.values()))) if ref else 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ref = {c: tr[c](np.asarray(reference[c], dtype=np.float64)) for c in chans}
     p = np.full(n, np.nan)
     worst = np.full(n, "", dtype=object)
     X = np.full((n, len(chans)), np.nan)
@@ -148,7 +166,8 @@ def check_domain(
             u = tr[c](np.where(have, x, 1.0))
         u = np.where(have, u, np.nan)
         X[:, j] = u
-        s = np.sort(ref[c])
+        s = np.sort(ref[c][np.isfinite(ref[c])])
+        N = s.size
         below = np.searchsorted(s, u, side="right") + 1.0
         above = N - np.searchsorted(s, u, side="left") + 1.0
         pc = np.minimum(1.0, 2.0 * np.minimum(below, above) / (N + 1.0))
@@ -167,6 +186,8 @@ def check_domain(
         cols_ = list(cols)
         rows_ = np.asarray(rows)
         Rs = R[:, cols_]
+        Rs = Rs[np.isfinite(Rs).all(axis=1)]
+        N = len(Rs)
         mu = Rs.mean(axis=0)
         L = np.linalg.cholesky(np.cov(Rs, rowvar=False))
         d2_ref = np.sort((np.linalg.solve(L, (Rs - mu).T) ** 2).sum(axis=0))
@@ -185,7 +206,43 @@ def check_domain(
     return DomainCheck(p, ok, worst)
 
 
+def channels_outside(
+    features: pd.DataFrame, reference: dict[str, np.ndarray], alpha: float = DOMAIN_ALPHA
+) -> tuple[list[str], int]:
+    """Channels whose value lies outside the prior predictive (per-channel tail
+    probability < ``alpha``) in every cell that has it, with the other half of their HF
+    component (amplitude and phase), and the number of cells in domain
+    (:func:`check_domain`) on the remaining channels (0 when none remain).
+
+    What :func:`brushmap.inference.run.infer_cells` names when it refuses an input: a
+    channel no cell of the scene's model can produce (e.g. a modulation frequency at
+    which the scene's cantilever and drag model do not describe the instrument), as
+    opposed to cells that are each unusual.
+    """
+    from ..data.noise import amplitude_partner, phase_partner
+
+    chans = [c for c in reference if c in features.columns]
+    out = []
+    for c in chans:
+        d = check_domain(features[[c]], {c: reference[c]}, alpha)
+        has = np.isfinite(d.tail_prob)
+        if has.any() and not d.in_domain[has].any():
+            out.append(c)
+    # an HF component is measured as one complex amplitude: its amplitude and phase go
+    # together (the phase's noise depends on the amplitude, MODEL.md §7)
+    for c in list(out):
+        for partner in (amplitude_partner(c), phase_partner(c)):
+            if partner in chans and partner not in out:
+                out.append(partner)
+    out = [c for c in chans if c in out]
+    keep = [c for c in chans if c not in out]
+    if not out or not keep:
+        return out, 0
+    d = check_domain(features[keep], {c: reference[c] for c in keep}, alpha)
+    return out, int(d.in_domain.sum())
+
+
 def range_text(reference: dict[str, np.ndarray], channel: str, alpha: float = DOMAIN_ALPHA) -> str:
     """The central 1 − alpha range of a channel's reference draws, as text."""
-    lo, hi = np.quantile(reference[channel], [alpha / 2, 1 - alpha / 2])
+    lo, hi = np.nanquantile(reference[channel], [alpha / 2, 1 - alpha / 2])
     return f"[{lo:.3g}, {hi:.3g}]"

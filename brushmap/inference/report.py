@@ -1,22 +1,30 @@
 """Posterior report: per-cell PNG figures and one HTML index page.
 
 Per cell: posterior pairs of the brush parameters (log λE_b, log l_b, log C,
-log k_b), prior versus posterior of every quantity, and a posterior predictive
-check of each observed feature. For a map: PNG maps of the posterior mean and
-the HDI width of ``effective_brush_modulus_Pa``. The index page has a table
-of the median contraction per quantity (which quantities the data inform),
-the diagnostics, and links to every cell's figures.
+log k_b), prior versus posterior of every quantity, and the posterior predictive
+check of every observed channel — its 90 % predictive band against the measured
+value (:mod:`brushmap.inference.ppc`): for a scene with several frequencies (a sweep,
+a measured microrheology protocol) amplitude and phase against frequency with their
+bands, and for every channel its PIT (the fraction of predictive draws below the
+measurement) against the 5–95 % band. For a map: PNG maps of the posterior mean and
+the HDI width of ``effective_brush_modulus_Pa`` and of the glassy series modulus. The
+index page says which series-strain law the scene used and what the data inform
+(the median contraction per quantity), which channels entered the likelihood, the
+posterior predictive check per channel, the diagnostics, and links to every cell's
+figures.
 """
 
 from __future__ import annotations
 
 import html
+import re
 from pathlib import Path
 
 import numpy as np
 
 from ..data.io import atomic_path, write_text
-from .posterior import INFORMED_CONTRACTION, QUANTITIES
+from .posterior import INFORMED_CONTRACTION
+from .ppc import PPC_PROB, circular_offsets, ppc_table
 
 __all__ = ["write_report"]
 
@@ -27,6 +35,7 @@ _PAIRS = (
     "brush_density_per_m2",
     "brush_stiffness_N_per_m",
 )
+_FREQ = re.compile(r"^hf_(amplitude|phase)_([0-9p.e+-]+)Hz_(m|rad)$")
 
 
 def _save(fig, path: Path) -> None:
@@ -34,7 +43,7 @@ def _save(fig, path: Path) -> None:
         fig.savefig(tmp, format="png", dpi=80)
 
 
-def _cell_figures(idata, i: int, cid, out: Path) -> list[str]:
+def _cell_figures(idata, i: int, cid, out: Path, likelihood=()) -> list[str]:
     import matplotlib.pyplot as plt
 
     post, prior = idata.posterior, idata.prior
@@ -66,8 +75,11 @@ def _cell_figures(idata, i: int, cid, out: Path) -> list[str]:
     plt.close(fig)
     names.append(n1)
     # prior vs posterior
-    fig, ax = plt.subplots(3, 5, figsize=(14, 8))
-    for axx, q in zip(ax.ravel(), QUANTITIES, strict=False):
+    names_q = [q for q in post.data_vars if q not in ("psi", "z") and q in prior]
+    ncol = 6
+    nrow = -(-len(names_q) // ncol)
+    fig, ax = plt.subplots(nrow, ncol, figsize=(2.6 * ncol, 2.3 * nrow), squeeze=False)
+    for axx, q in zip(ax.ravel(), names_q, strict=False):
         pv = prior[q].values.ravel()
         qv = post[q].isel(cell=i).values.ravel()
         lg = np.all(pv > 0) and np.all(qv > 0)
@@ -76,58 +88,155 @@ def _cell_figures(idata, i: int, cid, out: Path) -> list[str]:
         axx.hist(tr(qv), 40, density=True, alpha=0.7, label="posterior")
         axx.set_title(("log10 " if lg else "") + q, fontsize=7)
         axx.tick_params(labelsize=6)
-    for axx in ax.ravel()[len(QUANTITIES) :]:
+    for axx in ax.ravel()[len(names_q) :]:
         axx.axis("off")
     fig.suptitle(f"cell {cid}: prior vs posterior")
+    fig.tight_layout()
     n2 = f"cell_{i:05d}_prior_posterior.png"
     _save(fig, out / n2)
     plt.close(fig)
     names.append(n2)
-    # posterior predictive
-    feats = list(idata.observed_data.data_vars)
-    fig, ax = plt.subplots(1, max(len(feats), 1), figsize=(4 * max(len(feats), 1), 3))
-    ax = np.atleast_1d(ax)
-    for axx, f in zip(ax, feats, strict=True):
-        pp = idata.posterior_predictive[f].isel(cell=i).values.ravel()
-        obs = float(idata.observed_data[f].isel(cell=i))
-        axx.hist(pp[np.isfinite(pp)], 40, density=True, alpha=0.7)
-        if np.isfinite(obs):
-            axx.axvline(obs, color="k", lw=2, label="observed")
-        else:
-            axx.set_title("(not observed)", fontsize=7)
-        axx.set_xlabel(f, fontsize=7)
-        axx.tick_params(labelsize=6)
-    fig.suptitle(f"cell {cid}: posterior predictive check")
-    fig.tight_layout()
-    n3 = f"cell_{i:05d}_ppc.png"
-    _save(fig, out / n3)
-    plt.close(fig)
+    n3 = _ppc_figure(idata, i, cid, out, likelihood)
     names.append(n3)
     return names
+
+
+def _band(pp: np.ndarray, obs: float, circular: bool) -> tuple[float, float, float]:
+    """(low, median, high) of the central PPC_PROB band; circular ones unwrapped about
+    the predictive mean and returned next to the observed value (no jump at ±π)."""
+    lo_q, hi_q = 0.5 * (1 - PPC_PROB), 0.5 * (1 + PPC_PROB)
+    pp = pp[np.isfinite(pp)]
+    if pp.size == 0:
+        return np.nan, np.nan, np.nan
+    if not circular:
+        lo, md, hi = np.quantile(pp, [lo_q, 0.5, hi_q])
+        return float(lo), float(md), float(hi)
+    mu, d, o = circular_offsets(pp[None, :], np.array([obs if np.isfinite(obs) else 0.0]))
+    lo, md, hi = np.quantile(d[0], [lo_q, 0.5, hi_q])
+    # place the band next to the observation: obs − (o − band)
+    base = (obs - o[0]) if np.isfinite(obs) else mu[0]
+    return float(base + lo), float(base + md), float(base + hi)
+
+
+def _ppc_figure(idata, i: int, cid, out: Path, likelihood) -> str:
+    """Posterior predictive band of every channel against its measured value."""
+    import matplotlib.pyplot as plt
+
+    feats = list(idata.observed_data.data_vars)
+    obs = {f: float(idata.observed_data[f].isel(cell=i)) for f in feats}
+    pp = {f: idata.posterior_predictive[f].isel(cell=i).values.ravel() for f in feats}
+    spec: dict[str, dict[float, str]] = {"amplitude": {}, "phase": {}}
+    for f in feats:
+        m = _FREQ.match(f)
+        if m:
+            spec[m.group(1)][float(m.group(2).replace("p", "."))] = f
+    multi = len(spec["amplitude"]) > 1
+    in_spec = {f for d in spec.values() for f in d.values()} if multi else set()
+    others = [f for f in feats if f not in in_spec and np.isfinite(obs[f])]
+    ncols = (2 if multi else 0) + len(others) + 1
+    widths = ([3] * 2 if multi else []) + [1] * len(others) + [2.5]
+    fig, ax = plt.subplots(
+        1, ncols, figsize=(1.6 * sum(widths), 3.8), squeeze=False, width_ratios=widths
+    )
+    ax = ax[0]
+    k = 0
+    if multi:
+        for kind, unit, scale in (("amplitude", "nm", 1e9), ("phase", "rad", 1.0)):
+            axx = ax[k]
+            k += 1
+            fr = sorted(spec[kind])
+            b = np.array(
+                [_band(pp[spec[kind][f]], obs[spec[kind][f]], kind == "phase") for f in fr]
+            )
+            y = np.array([obs[spec[kind][f]] for f in fr])
+            axx.fill_between(
+                fr, b[:, 0] * scale, b[:, 2] * scale, alpha=0.3, label=f"{PPC_PROB:.0%} predictive"
+            )
+            axx.plot(fr, b[:, 1] * scale, "-", lw=1, label="predictive median")
+            inl = np.array([spec[kind][f] in likelihood for f in fr])
+            axx.plot(
+                np.array(fr)[inl], y[inl] * scale, "ko", ms=5, label="measured (in likelihood)"
+            )
+            if (~inl).any():
+                axx.plot(np.array(fr)[~inl], y[~inl] * scale, "o", mfc="none", mec="r", ms=6,
+                         label="measured (predicted only)")  # fmt: skip
+            axx.set_xscale("log")
+            if kind == "amplitude":
+                axx.set_yscale("log")
+            axx.set_xlabel("frequency [Hz]", fontsize=8)
+            axx.set_ylabel(f"HF {kind} [{unit}]", fontsize=8)
+            axx.tick_params(labelsize=7)
+            axx.legend(fontsize=6)
+    for f in others:
+        # every other channel: its band and the measurement, in its own units
+        axx = ax[k]
+        k += 1
+        lo, md, hi = _band(pp[f], obs[f], f.endswith("_rad"))
+        col = "k" if f in likelihood else "r"
+        axx.plot([0, 0], [lo, hi], "-", color="C0", lw=10, alpha=0.4, label=f"{PPC_PROB:.0%}")
+        axx.plot([-0.2, 0.2], [md, md], "-", color="C0", lw=1)
+        axx.plot(0, obs[f], "o", color=col, ms=7, label="measured")
+        axx.set_xlim(-1, 1)
+        axx.set_xticks([])
+        axx.set_title(f, fontsize=7)
+        axx.tick_params(labelsize=6)
+        axx.legend(fontsize=6)
+    axx = ax[k]
+    pits, labels, colors = [], [], []
+    for f in feats:
+        x = pp[f]
+        o = obs[f]
+        if not np.isfinite(o):
+            continue
+        if f.endswith("_rad"):
+            _, d, oo = circular_offsets(x[None, :], np.array([o]))
+            x, o = d[0], oo[0]
+        x = x[np.isfinite(x)]
+        pits.append(float(np.mean(x < o) + 0.5 * np.mean(x == o)) if x.size else np.nan)
+        labels.append(f.replace("hf_", "").replace("amplitude", "amp"))
+        colors.append("k" if f in likelihood else "r")
+    yy = np.arange(len(pits))
+    lo_q, hi_q = 0.5 * (1 - PPC_PROB), 0.5 * (1 + PPC_PROB)
+    axx.axvspan(lo_q, hi_q, color="C0", alpha=0.2)
+    axx.scatter(pits, yy, c=colors, s=18, zorder=3)
+    axx.set_yticks(yy, labels, fontsize=6)
+    axx.set_xlim(-0.02, 1.02)
+    axx.set_xlabel("PIT: predictive draws below the measurement (band: 5-95 %)", fontsize=7)
+    axx.tick_params(labelsize=6)
+    fig.suptitle(
+        f"cell {cid}: posterior predictive check (black: in the likelihood, red: predicted only)",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    name = f"cell_{i:05d}_ppc.png"
+    _save(fig, out / name)
+    plt.close(fig)
+    return name
 
 
 def _map_figures(summary, shape, out: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
-    q = "effective_brush_modulus_Pa"
-    mean = summary[f"{q}_mean"].to_numpy(dtype=float).reshape(shape)
-    width = (summary[f"{q}_hdi_high"] - summary[f"{q}_hdi_low"]).to_numpy(dtype=float)
     names = []
-    for arr, nm, title in (
-        (mean, "map_effective_brush_modulus_mean.png", "posterior mean of λE_b [Pa]"),
-        (
-            width.reshape(shape),
-            "map_effective_brush_modulus_hdi_width.png",
-            "HDI width of λE_b [Pa]",
-        ),
+    for q, short, label in (
+        ("effective_brush_modulus_Pa", "effective_brush_modulus", "λE_b"),
+        ("glassy_series_modulus_Pa", "glassy_series_modulus", "glassy series modulus g"),
     ):
-        fig, ax = plt.subplots(figsize=(5, 4))
-        im = ax.imshow(arr, origin="lower")
-        fig.colorbar(im, ax=ax)
-        ax.set_title(title)
-        _save(fig, out / nm)
-        plt.close(fig)
-        names.append(nm)
+        if f"{q}_mean" not in summary:
+            continue
+        mean = summary[f"{q}_mean"].to_numpy(dtype=float).reshape(shape)
+        width = (summary[f"{q}_hdi_high"] - summary[f"{q}_hdi_low"]).to_numpy(dtype=float)
+        for arr, nm, title in (
+            (mean, f"map_{short}_mean.png", f"posterior mean of {label} [Pa]"),
+            (width.reshape(shape), f"map_{short}_hdi_width.png", f"HDI width of {label} [Pa]"),
+        ):
+            fig, ax = plt.subplots(figsize=(5, 4))
+            im = ax.imshow(arr, origin="lower")
+            fig.colorbar(im, ax=ax)
+            ax.set_title(title)
+            _save(fig, out / nm)
+            plt.close(fig)
+            names.append(nm)
     return names
 
 
@@ -151,6 +260,35 @@ def _domain_note(s, scene) -> str:
     )
 
 
+def _law_note(idata) -> str:
+    """Which series-strain law (MODEL.md §3) the scene used and what it means here."""
+    law = str(idata.posterior.attrs.get("series_strain", "printed"))
+    text = str(idata.posterior.attrs.get("identifiability", ""))
+    return (
+        f"<p><b>Cell law: <code>series_strain = {html.escape(law)}</code></b> "
+        f"(MODEL.md §3, Eq. 5 → 6). {html.escape(text)}.</p>"
+    )
+
+
+def _identifiability(q: str, law: str) -> str:
+    """What the features say about quantity ``q`` (beside its measured contraction)."""
+    if q in ("relaxed_series_modulus_Pa", "glassy_series_modulus_Pa", "alphai_per_s"):
+        return "a series modulus: every feature is a function of (a, g, αᵢ)"
+    if q == "series_brush_modulus_Pa":
+        return "K of Eq. 8; informed through g up to the SLS's share"
+    if q == "effective_brush_modulus_Pa" and law == "consistent":
+        return "= K·l_b/l_v: informed only through K (l_b prior-only)"
+    if q == "brush_length_m":
+        return "prior-only given K" if law == "printed" else "absent from the features: prior"
+    if q == "brush_modulus_Pa":
+        return "= λE_b/λ (λ known)"
+    if q in ("brush_density_per_m2", "brush_stiffness_N_per_m"):
+        return "its exact prior conditional given K"
+    if q.startswith(("storage_modulus", "loss_modulus", "e0i", "e1i")):
+        return "series modulus × (l_b + l_v)/l_v: l_b from its prior"
+    return ""
+
+
 def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.94) -> Path:
     """Write the report into ``out_dir`` (created if needed); returns the index path.
 
@@ -165,34 +303,65 @@ def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.
     s = result.summary
     idata = result.idata
     cells = idata.posterior["cell"].values
+    lik = tuple(s.attrs.get("likelihood_channels") or ())
+    if not lik:
+        lik = tuple(str(idata.posterior.attrs.get("likelihood_channels", "")).split(","))
+    observed = list(idata.observed_data.data_vars)
     rows = []
     done = 0
     for i, cid in enumerate(cells):
         if bool(s["skipped"].iloc[i]):
             rows.append(
-                f"<tr><td>{html.escape(str(cid))}</td><td colspan=4>skipped (no channel)</td></tr>"
+                f"<tr><td>{html.escape(str(cid))}</td><td colspan=5>skipped (no channel)</td></tr>"
             )
             continue
         links = ""
         if done < MAX_CELL_FIGURES:
-            figs = _cell_figures(idata, i, cid, out)
+            figs = _cell_figures(idata, i, cid, out, lik)
             links = " ".join(f'<a href="{f}">{f.split("_", 2)[2][:-4]}</a>' for f in figs)
             done += 1
         ok = "ok" if bool(s["diagnostics_ok"].iloc[i]) else "<b>FLAGGED</b>"
         if "in_domain" in s and not bool(s["in_domain"].iloc[i]):
             ok += " <b>OUT OF DOMAIN</b>"
+        cov = s["ppc_coverage"].iloc[i] if "ppc_coverage" in s else np.nan
         rows.append(
             f"<tr><td>{html.escape(str(cid))}</td><td>{s['channels'].iloc[i]}</td>"
             f"<td>{s['r_hat_max'].iloc[i]:.4f}</td><td>{int(s['divergences'].iloc[i])}</td>"
-            f"<td>{ok}</td><td>{links}</td></tr>"
+            f"<td>{cov:.2f}</td><td>{ok}</td><td>{links}</td></tr>"
         )
     maps = _map_figures(s, map_shape, out) if map_shape is not None else []
+    law = str(idata.posterior.attrs.get("series_strain", "printed"))
     con = []
-    for q in QUANTITIES:
+    quantities = [q for q in idata.posterior.data_vars if q not in ("psi", "z")]
+    for q in quantities:
         c = s.get(f"{q}_contraction")
-        med = float(np.nanmedian(c)) if c is not None else float("nan")
+        med = float(np.nanmedian(c)) if c is not None and np.isfinite(c).any() else float("nan")
         inf = "informed" if med >= INFORMED_CONTRACTION else "mostly prior"
-        con.append(f"<tr><td>{q}</td><td>{med:.3f}</td><td>{inf}</td></tr>")
+        con.append(
+            f"<tr><td>{q}</td><td>{med:.3f}</td><td>{inf}</td>"
+            f"<td>{html.escape(_identifiability(q, law))}</td></tr>"
+        )
+    ppc_rows = []
+    tab = ppc_table(s[~s["skipped"].to_numpy(bool)], observed, lik)
+    for r in tab.itertuples():
+        flag = "" if r.inside_interval >= 0.5 else " <b>misfit</b>"
+        ppc_rows.append(
+            f"<tr><td>{r.channel}</td><td>{'yes' if r.in_likelihood else 'no (predicted)'}</td>"
+            f"<td>{r.cells}</td><td>{r.inside_interval:.2f}{flag}</td>"
+            f"<td>{r.median_pit:.3f}</td></tr>"
+        )
+    left = [c for c in observed if c not in lik]
+    left_note = (
+        f"<p>Channels measured but left out of the likelihood (predicted and checked only): "
+        f"{html.escape(', '.join(left))}.</p>"
+        if left
+        else ""
+    )
+    cov_all = (
+        float(np.nanmean(s.loc[~s["skipped"].to_numpy(bool), "ppc_coverage"]))
+        if "ppc_coverage" in s
+        else float("nan")
+    )
     page = f"""<!doctype html><html><head><meta charset="utf-8">
 <title>brushmap posterior report: {html.escape(scene.name)}</title></head><body>
 <h1>Posterior report — scene {html.escape(scene.name)}</h1>
@@ -202,22 +371,34 @@ def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.
 {html.escape(str(idata.posterior.attrs.get("prior")))}, HDI {hdi_prob:g}.
 Cells failing diagnostics (R-hat &gt; 1.01, bulk ESS &lt; 100 or divergences): {
         int((~s["diagnostics_ok"] & ~s["skipped"]).sum())
-    }.</p>
+    }. Likelihood channels: {html.escape(", ".join(lik))}.</p>
+{left_note}
+{_law_note(idata)}
 <h2>What the data inform</h2>
-<p>The model has four parameters, z = (log λE_b, log e₀, log e₁, log α): the brush
-enters the features only through λE_b = λ C k_b l_b (at fixed λE_b the brush length
-cancels from every feature), so <b>C, k_b and l_b are individually prior-only given
-λE_b</b> — each posterior draw carries them from their exact prior conditional given
-λE_b. Of z the features measure mostly the glassy series modulus
-g = λE_b·E₂/(λE_b + E₂) (HF amplitude and phase; ≈ E′ at the dithering frequency)
-and e₁ᵢαᵢ (quasi-static force); the split of g into λE_b and the SLS is set by the
-prior. Contraction = 1 − Var(posterior)/Var(prior) of the log of each quantity,
+<p>The model has four parameters, z = (log K, log e₀, log e₁, log α), K the brush
+modulus of Eq. 8: the brush enters the features only through K, so <b>C, k_b and l_b
+are individually prior-only given K</b> — each posterior draw carries them from their
+exact prior conditional given K. Every feature is a function of the series moduli
+(a, g, αᵢ): the glassy series modulus g = K·E₂/(K + E₂) (HF amplitude and phase),
+the relaxed a = K·e₀/(K + e₀) and the rate αᵢ; the split of g into K and the SLS is set
+by the prior. Contraction = 1 − Var(posterior)/Var(prior) of the log of each quantity,
 median over cells (informed: ≥ {INFORMED_CONTRACTION:g}).</p>
-<table border=1><tr><th>quantity</th><th>median contraction</th><th></th></tr>
+<table border=1><tr><th>quantity</th><th>median contraction</th><th></th>
+<th>identifiability</th></tr>
 {"".join(con)}</table>
+<h2>Posterior predictive check</h2>
+<p>Per channel, the fraction of cells whose measured value lies inside its
+{PPC_PROB:.0%} posterior predictive interval (the model's features plus the scene's
+noise; phases compared on the circle) and the median PIT; {cov_all:.1%} of all
+(cell, channel) pairs lie inside. A well-specified model puts about
+{PPC_PROB:.0%} inside and PITs near 0.5.</p>
+<table border=1><tr><th>channel</th><th>in likelihood</th><th>cells</th>
+<th>inside {PPC_PROB:.0%} interval</th><th>median PIT</th></tr>{"".join(ppc_rows)}</table>
 {"".join(f'<p><img src="{m}"></p>' for m in maps)}
 <h2>Cells</h2><table border=1><tr><th>cell</th><th>channels</th><th>max R-hat</th>
-<th>divergences</th><th>diagnostics</th><th>figures</th></tr>{"".join(rows)}</table>
+<th>divergences</th><th>PPC coverage</th><th>diagnostics</th><th>figures</th></tr>{
+        "".join(rows)
+    }</table>
 </body></html>"""
     idx = out / "index.html"
     write_text(page, idx)

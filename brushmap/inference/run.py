@@ -22,6 +22,19 @@ every cell's channels are checked against the scene's prior predictive
 (:mod:`brushmap.inference.domain`): ``in_domain`` and ``domain_tail_prob`` go into
 the summary and onto the file's ``cell`` coordinate; out-of-domain cells are
 sampled and flagged, and an input with no cell in domain is refused.
+
+Every observed channel of the input gets a posterior predictive check
+(:mod:`brushmap.inference.ppc`: ``ppc_<channel>_pit``/``_low``/``_high`` and
+``ppc_coverage`` in the summary), whether it entered the likelihood or not
+(``channels``: the likelihood's subset; the others are predicted only), and the posterior
+file says which (``likelihood_channels``) and which series-strain law the scene used
+(``series_strain``, with the matching ``identifiability`` statement). Reported
+quantities are :func:`brushmap.inference.posterior.quantity_names` of the scene: E′ and
+E″ at every frequency of a sweep or a measured (segmented) protocol.
+
+Decision (stage check of a measured protocol): the stress a segmented protocol imposes
+by itself (its trigger setpoint F_sp/S) is checked as well as the observed forces, against
+the critical stresses of the prior's cells (:func:`critical_stress_floor_Pa`).
 """
 
 from __future__ import annotations
@@ -45,8 +58,9 @@ from .domain import (
     range_text,
 )
 from .model import likelihood_features
-from .posterior import QUANTITIES, diagnostic_columns
+from .posterior import QUANTITIES, diagnostic_columns, quantity_names
 from .postprocess import PostSpec, posterior_chunk, predict, quantities_from_psi
+from .ppc import ppc_columns
 from .priors import MODEL_COORDS, RAW, SAMPLED, Prior, psi_from_z
 from .sampling import Fit, SamplerSettings, fit_cells
 from .steady_pt import StageTwoError, steady_constants
@@ -100,25 +114,41 @@ def _post_in_process(fit: Fit, scene: Scene, prior: Prior, spec: PostSpec) -> No
     fit.stats = {k: np.ascontiguousarray(v[:, :, sl]) for k, v in fit.stats.items()}
 
 
-def critical_stress_floor_Pa(scene: Scene, n: int = 4000, seed: int = 0) -> float:
-    """0.1 % quantile of the critical stress σ_c over the scene's cells (∞: single stage).
+def critical_stress_floor_Pa(
+    scene: Scene, n: int = 4000, seed: int = 0, prior: Prior | None = None
+) -> float:
+    """0.1 % quantile of the critical stress σ_c over the cells the prior describes
+    (∞: single stage).
 
-    Drawn from the scene's populations (or its ``[cell]`` default) with the data
-    code (:func:`brushmap.data.population.sample_parameters`).
+    Decision: the ``population`` prior's cells are the scene's populations (drawn with
+    the data code, :func:`brushmap.data.population.sample_parameters`, double brushes
+    included); the ``broad`` prior's are single-brush cells with the scene's ``[cell]``
+    law — one stage unless ``[cell] critical_brush_strain`` is finite, then σ_c of the
+    broad prior's draws of C, k_b, l_b. (``prior=None``: the populations, or ``[cell]``
+    without them — the rule before the broad prior had its own.)
     """
     from ..data.params import cell_params_from_table
     from ..data.population import sample_parameters
     from ..forward.cell import CellParams
 
-    if scene.populations:
+    cd = scene.cell
+    if scene.populations and (prior is None or prior.kind == "population"):
         df = sample_parameters(scene, n, np.random.default_rng(seed))
         cell = cell_params_from_table(df.drop(columns=["label"]), scene.cell, src="scene")
     else:
-        cd = scene.cell
-        kb2 = cd.brush_stiffness_stage2_N_per_m or cd.brush_stiffness_N_per_m
+        if not np.isfinite(cd.critical_brush_strain):
+            return float("inf")
+        raw = {k: getattr(cd, k) for k in RAW}
+        if prior is not None:
+            draw = prior.sample_raw(n, np.random.default_rng(seed))
+            raw = {k: draw[k] for k in RAW}
+        kb = np.asarray(raw["brush_stiffness_N_per_m"], dtype=np.float64)
+        ratio = (cd.brush_stiffness_stage2_N_per_m or cd.brush_stiffness_N_per_m) / (
+            cd.brush_stiffness_N_per_m
+        )
         cell = CellParams.from_arrays(
-            **{k: getattr(cd, k) for k in RAW},
-            brush_stiffness_stage2_N_per_m=kb2,
+            **raw,
+            brush_stiffness_stage2_N_per_m=kb * ratio,
             critical_brush_strain=cd.critical_brush_strain,
             area_ratio=cd.area_ratio,
             cell_length_m=cd.cell_length_m,
@@ -127,13 +157,37 @@ def critical_stress_floor_Pa(scene: Scene, n: int = 4000, seed: int = 0) -> floa
     return float(np.quantile(sc, 1e-3)) if np.isfinite(sc).any() else float("inf")
 
 
-def _stage_check(features: pd.DataFrame, cell_coord: np.ndarray, scene: Scene) -> None:
-    """Stage-1 assumption at run time: every observed quasi-static stress F/S must lie
-    below the 0.1 % quantile of the scene's critical stress (else StageTwoError)."""
-    if "qs_force_N" not in features:
+def protocol_stress_Pa(scene: Scene) -> float:
+    """The largest stress a measured (segmented) protocol imposes by itself: its trigger
+    setpoint F_sp/S (the approach ends there and a constant-force pause holds it; the
+    modulations add their few-Pa stress amplitude). 0 for other protocols."""
+    p = scene.protocol
+    if p.kind != "segmented" or not p.segments or p.segments[0].setpoint_N is None:
+        return 0.0
+    return float(p.segments[0].setpoint_N) / steady_constants(scene).contact_area_m2
+
+
+def _stage_check(
+    features: pd.DataFrame, cell_coord: np.ndarray, scene: Scene, prior: Prior | None = None
+) -> None:
+    """Stage-1 assumption at run time: every observed quasi-static stress F/S, and the
+    setpoint stress of a measured protocol, must lie below the 0.1 % quantile of the
+    critical stress of the prior's cells (:func:`critical_stress_floor_Pa`; else
+    StageTwoError)."""
+    sig_p = protocol_stress_Pa(scene)
+    if "qs_force_N" not in features and sig_p <= 0:
         return
-    floor = critical_stress_floor_Pa(scene)
-    if not np.isfinite(floor):
+    floor = critical_stress_floor_Pa(scene, prior=prior)
+    if not np.isfinite(floor) or len(features) == 0:
+        return
+    if sig_p >= floor:
+        raise StageTwoError(
+            f"scene {scene.name!r}: the protocol's setpoint stress F_sp/S = {sig_p:.3g} Pa "
+            f"reaches the critical stress of the {prior.kind if prior else 'scene'!s} "
+            f"prior's cells (0.1 % quantile {floor:.3g} Pa); the inference model covers "
+            "stage 1 of the brush law only"
+        )
+    if "qs_force_N" not in features:
         return
     S = steady_constants(scene).contact_area_m2
     sig = features["qs_force_N"].to_numpy(dtype=np.float64) / S
@@ -154,11 +208,11 @@ DRAWS_OUT_MAX = 1000
 FILE_BUDGET_BYTES = 100e6
 
 
-def bytes_per_draw(method: str, n_channels: int) -> int:
+def bytes_per_draw(method: str, n_channels: int, n_quantities: int = len(QUANTITIES)) -> int:
     """Bytes one draw of one cell takes in a posterior file: float32 quantities, ψ, z
     and posterior predictive channels, plus the sample statistics (NUTS methods: four
     float32 and the divergence flag; Laplace: the flag)."""
-    floats = len(QUANTITIES) + 2 * len(SAMPLED) + n_channels
+    floats = n_quantities + 2 * len(SAMPLED) + n_channels
     stats = 4 * 4 + 1 if method in ("nuts", "nutpie") else 1
     return 4 * floats + stats
 
@@ -169,6 +223,7 @@ def file_thin(
     n_channels: int,
     thin: int | None = None,
     draws_out: int | None = None,
+    n_quantities: int = len(QUANTITIES),
 ) -> int:
     """The thinning of the posterior file.
 
@@ -194,7 +249,7 @@ def file_thin(
             )
         target = int(draws_out)
     else:
-        per_cell = bytes_per_draw(settings.method, n_channels) * max(int(n_cells), 1)
+        per_cell = bytes_per_draw(settings.method, n_channels, n_quantities) * max(int(n_cells), 1)
         target = min(DRAWS_OUT_MAX, max(settings.chains, int(FILE_BUDGET_BYTES // per_cell)))
     return max(1, min(settings.draws, -(-total // target)))
 
@@ -221,6 +276,7 @@ def infer_cells(
     progress: Callable[[float], None] | None = None,
     run_dir=None,
     manifest: dict | None = None,
+    channels=None,
 ) -> InferenceResult:
     """Infer every cell (row of ``features``) and build the posterior and the summary.
 
@@ -229,7 +285,11 @@ def infer_cells(
     scene, prior
         Model (see :mod:`brushmap.inference.model`).
     features
-        Observed features (columns: likelihood channels; NaN = missing).
+        Observed features (columns: the scene's channels; NaN = missing). Every column
+        gets a posterior predictive check (:mod:`brushmap.inference.ppc`).
+    channels
+        The likelihood channels among them (default: every likelihood feature of the
+        scene in ``features``); the others are predicted and checked, not fitted.
     cell_coord
         Coordinate of the ``cell`` dimension (``cell_id`` or pixel index).
     settings
@@ -253,9 +313,19 @@ def infer_cells(
         (:func:`brushmap.inference.sampling.fit_cells`).
     """
     settings = SamplerSettings() if settings is None else settings
-    thin = file_thin(settings, len(features), len(features.columns), thin, draws_out)
+    names = quantity_names(scene)
+    thin = file_thin(
+        settings, len(features), len(features.columns), thin, draws_out, n_quantities=len(names)
+    )
     seed = settings.seed
-    channels = [c for c in likelihood_features(scene) if c in features.columns]
+    allowed = likelihood_features(scene)
+    if channels is None:
+        channels = [c for c in allowed if c in features.columns]
+    else:
+        channels = [c for c in channels if c in features.columns]
+        bad = [c for c in channels if c not in allowed]
+        if bad:
+            raise ValueError(f"channel {bad[0]!r} is not a likelihood channel of {scene.name!r}")
     coord = np.asarray(cell_coord)
     if not channels or not np.isfinite(features[channels].to_numpy(np.float64)).any():
         raise NothingToInferError(
@@ -264,15 +334,15 @@ def infer_cells(
         )
     reference = prior_predictive_reference(scene, prior, channels, seed=seed)
     dom = check_domain(features[channels], reference)
-    _refuse_out_of_domain(dom, features, coord, reference, scene)
-    _stage_check(features[dom.in_domain], coord[dom.in_domain], scene)
+    _refuse_out_of_domain(dom, features, coord, reference, scene, prior)
+    _stage_check(features[dom.in_domain], coord[dom.in_domain], scene, prior)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     qp = quantities_from_psi(psi_from_z(prior.sample_z(n_prior, rng)), scene, prior, rng)
-    spec = PostSpec.make(thin, hdi_prob, qp, list(features.columns), seed)
+    spec = PostSpec.make(thin, hdi_prob, qp, list(features.columns), seed, names)
     fit = fit_cells(
         scene,
         prior,
-        features,
+        features[channels],
         channels,
         settings,
         runner=runner,
@@ -297,6 +367,9 @@ def infer_cells(
         summ["diagnostics_ok"] = False
     for k, v in classes.items():
         summ[k] = v
+    pp = {c: fit.post[f"pp__{c}"] for c in features.columns if f"pp__{c}" in fit.post}
+    for k, v in ppc_columns(pp, features.reset_index(drop=True)).items():
+        summ[k] = v
     summ.insert(0, "channels", ["+".join(s) for s in fit.channels])
     summ.insert(1, "skipped", fit.skipped)
     summ.insert(2, "in_domain", dom.in_domain)
@@ -310,13 +383,24 @@ def infer_cells(
         summ = pd.concat([carried[keep].reset_index(drop=True), summ], axis=1)
     summ.attrs["compile_s"] = fit.compile_time_s
     summ.attrs["wall_time_s"] = fit.wall_time_s
+    summ.attrs["likelihood_channels"] = list(channels)
     idata = _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng, dom)
     idata.posterior.attrs["hdi_prob"] = hdi_prob
+    idata.posterior.attrs["likelihood_channels"] = ",".join(channels)
     return InferenceResult(idata, summ, fit, np.asarray(cell_coord)[fit.skipped], dom)
 
 
-def _refuse_out_of_domain(dom, features, coord, reference, scene) -> None:
-    """Refuse (OutOfDomainError) when cells have channels but none is in domain."""
+def _refuse_out_of_domain(dom, features, coord, reference, scene, prior=None) -> None:
+    """Refuse (OutOfDomainError) when cells have channels but none is in domain.
+
+    The message names the worst cell's channel and its range, and the channels that lie
+    outside the prior predictive in every cell that has them
+    (:func:`brushmap.inference.domain.channels_outside`): when the other channels would
+    put cells in domain, it says which ``--channels`` would (a modelling choice the
+    user makes, never made silently).
+    """
+    from .domain import channels_outside
+
     has = np.isfinite(dom.tail_prob)
     if not has.any() or dom.in_domain.any():
         return
@@ -329,10 +413,22 @@ def _refuse_out_of_domain(dom, features, coord, reference, scene) -> None:
             f"{c} = {features[c].iloc[i]:.3g} {lookup(c).unit if lookup(c) else ''} against "
             f"the prior-predictive {1 - DOMAIN_ALPHA:.1%} range {range_text(reference, c)}"
         )
+    chans = [c for c in reference if c in features.columns]
+    out, rest_in = channels_outside(features[chans], reference)
+    hint = ""
+    if out:
+        hint = f"; outside in every cell: {', '.join(out)}"
+        keep = [c for c in chans if c not in out]
+        if keep and rest_in > 0:
+            hint += (
+                f" — without them {rest_in} of {int(has.sum())} cells are in domain "
+                f"(--channels {','.join(keep)})"
+            )
+    pk = f" under the {prior.kind} prior" if prior is not None else ""
     raise OutOfDomainError(
-        f"all {int(has.sum())} cells lie outside the domain of scene {scene.name!r} "
+        f"all {int(has.sum())} cells lie outside the domain of scene {scene.name!r}{pk} "
         f"(prior-predictive tail probability < {DOMAIN_ALPHA:g}; e.g. cell {coord[i]}: "
-        f"{what}); the scene does not describe these data, nothing was sampled"
+        f"{what}{hint}); the scene does not describe these data, nothing was sampled"
     )
 
 
@@ -346,7 +442,8 @@ def _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng,
     def cdc(v, dtype=np.float32):  # (cell, chain, draw, …) → (chain, draw, cell, …), C order
         return np.ascontiguousarray(np.moveaxis(v, 0, 2), dtype=dtype)
 
-    post = {k: (("chain", "draw", "cell"), cdc(P[f"q__{k}"])) for k in QUANTITIES}
+    names = fit.post_spec.quantities
+    post = {k: (("chain", "draw", "cell"), cdc(P[f"q__{k}"])) for k in names}
     post["psi"] = (("chain", "draw", "cell", "sampled"), cdc(fit.psi))
     post["z"] = (("chain", "draw", "cell", "model_coord"), cdc(P["z"]))
     nd = fit.psi.shape[2]
@@ -365,12 +462,8 @@ def _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng,
         "sampler_coordinates": ",".join(SAMPLED),
         "model_coordinates": ",".join(MODEL_COORDS),
         "thin": int(fit.post_spec.thin),
-        "identifiability": (
-            "C, k_b and l_b enter the features only through lambda*E_b = lambda*C*k_b*l_b "
-            "(l_b cancels at fixed lambda*E_b); given it they are drawn from their exact "
-            "prior conditional. The features inform mostly the glassy series modulus g and "
-            "e1i*alphai (see *_contraction in the summary)"
-        ),
+        "series_strain": scene.cell.series_strain,
+        "identifiability": identifiability_text(scene.cell.series_strain),
     }
     ds_post = xr.Dataset(
         post,
@@ -399,7 +492,7 @@ def _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng,
         {c: (("chain", "draw", "cell"), cdc(P[f"pp__{c}"])) for c in chans},
         coords={**base, **extra},
     )
-    qp = {k: v for k, v in qp.items() if k in QUANTITIES}
+    qp = {k: v for k, v in qp.items() if k in names}
     pri = {k: (("chain", "draw"), v[None].astype(np.float32, order="C")) for k, v in qp.items()}
     pcoords = {"chain": [0], "draw": np.arange(qp["e0_Pa"].size)}
     ds_prior = xr.Dataset(pri, coords=pcoords, attrs={"prior": prior.kind})
@@ -419,6 +512,26 @@ def _inference_data(scene, prior, fit, qp, features, cell_coord, map_shape, rng,
     for ds in groups.values():
         set_units(ds)
     return az.InferenceData(**groups)
+
+
+def identifiability_text(series_strain: str) -> str:
+    """What the features inform under the scene's series-strain law (MODEL.md §3)."""
+    if series_strain == "consistent":
+        return (
+            "series_strain = consistent (Eq. 5 carried through): the brush compliance is "
+            "1/(lambda*C*k_b*l_v), so the features see the brush only through "
+            "K = series_brush_modulus_Pa = lambda*C*k_b*l_v; l_b leaves the single-stage "
+            "features (its posterior is its prior) and lambda*E_b = K*l_b/l_v is informed "
+            "only through K. C and k_b are drawn from their exact prior conditional given K. "
+            "The features inform mostly the glassy series modulus g and e1i*alphai (see "
+            "*_contraction in the summary)"
+        )
+    return (
+        "series_strain = printed (Eq. 8 as printed): C, k_b and l_b enter the features only "
+        "through K = lambda*E_b = lambda*C*k_b*l_b (l_b cancels at fixed lambda*E_b); given it "
+        "they are drawn from their exact prior conditional. The features inform mostly the "
+        "glassy series modulus g and e1i*alphai (see *_contraction in the summary)"
+    )
 
 
 #: Variables of a posterior file that are not in the field registry, with their units:
