@@ -61,18 +61,25 @@ Prior choices (decision)
 ``broad`` (default)
     C, k_b, l_b independent log-normal around the scene's ``[cell]`` values with
     σ_log = 1 (a factor e ≈ 2.7 at one σ; the cervical classes differ by less).
-    e₀, e₁, α: centred on the scene's priors — the log-space moment-matched mixture
-    of the scene's populations (for ``cervical`` both classes have the same JJ012
-    priors), or the ``[cell]`` values when the scene has no populations — with
-    σ_log = max(the scene's σ_log, :data:`BROAD_SLS_SIGMA_LOG` = ln 10): one decade
-    at one σ. **Revised** (measured maps): the scene's own spread (JJ012: 0.6 for
-    e₀, e₁ and 0.25 for α) made ``broad`` as narrow as the populations in the
-    intracellular parameters, and the derived scene of the shared microrheology
-    map (base ``cervical``) then could not produce its data — moduli of a few kPa
-    and relaxation above 10 s⁻¹, 4σ and 24σ from the JJ012 centres: every pixel
-    out of the prior predictive. The floor is the same for every scene (a
-    weakly informative prior: two decades either way at 2σ), never narrower than
-    the scene's own.
+    e₀, e₁, α: the scene's priors — the log-space moment-matched mixture of the
+    scene's populations (for ``cervical`` both classes have the same JJ012
+    priors, so this is exactly them), or the ``[cell]`` values with σ_log = 0.5
+    when the scene has no populations.
+    **Measured protocols** (``segmented`` scenes, MODEL.md §9): the same centres, but
+    σ_log of e₀, e₁, α at least :data:`BROAD_SLS_SIGMA_LOG` = ln 10 (one decade at one
+    σ). Decision, and why by protocol kind: a derived scene's populations come from
+    its base scene, not from the file (``brushmap scene`` says so in the TOML), so their
+    spread is a placeholder, not knowledge of the measured cell. With the JJ012 spread
+    (0.6 for e₀, e₁; 0.25 for α) the derived scene of the shared microrheology map
+    could not produce its data — moduli of a few kPa and a relaxation rate above
+    10 s⁻¹, 4σ and 24σ from the JJ012 centres: every pixel out of the prior
+    predictive. The floor is not applied to the synthetic scenes, whose populations
+    *are* the cells: measured on 64 cervical cells (NUTS 4 × 1000 + 200, no retry),
+    σ_log ≥ 1 for e₀, e₁, α left 18 cells above R-hat 1.01 and 33 with divergences
+    (σ_log ≥ 1.5: 49 and 60; the scene's own: 0 and 0) — their data inform only g and
+    e₁ᵢαᵢ, and a wide prior in the two other directions is not Gaussian in the
+    sampler coordinates ψ. The microrheology map's ten HF channels inform all three
+    intracellular directions (contraction ≥ 0.96), and it samples without divergences.
 ``population``
     The scene's population mixture itself: one Gaussian component per class
     with its prior weight. A cancerous class's short brush (C_short, l_short)
@@ -133,7 +140,8 @@ SAMPLED = (
 )
 PRIOR_KINDS = ("broad", "population")
 MIN_SIGMA_LOG = 0.01
-#: Smallest σ_log of e₀, e₁, α in the ``broad`` prior (one decade; module docstring).
+#: Smallest σ_log of e₀, e₁, α in the ``broad`` prior of a measured (segmented) scene
+#: (one decade; module docstring).
 BROAD_SLS_SIGMA_LOG = math.log(10.0)
 #: Coefficients w of (log C, log k_b, log l_b) in log K per ``series_strain``.
 BRUSH_WEIGHTS = {"printed": (1.0, 1.0, 1.0), "consistent": (1.0, 1.0, 0.0)}
@@ -235,14 +243,17 @@ def _component(mu_x, sd_x, mu_n, sd_n, law):
     return mean, sd, np.asarray(mu_x, dtype=np.float64), sd_x
 
 
-def broad_prior(
-    scene: Scene, sigma_log: float = 1.0, sls_sigma_log: float = BROAD_SLS_SIGMA_LOG
-) -> Prior:
+def broad_prior(scene: Scene, sigma_log: float = 1.0, sls_sigma_log: float | None = None) -> Prior:
     """Default prior: broad log-normals on C, k_b, l_b (σ_log ``sigma_log``) and on e₀,
-    e₁, α (centred on the scene's priors, σ_log at least ``sls_sigma_log``)."""
-    for name, v in (("sigma_log", sigma_log), ("sls_sigma_log", sls_sigma_log)):
-        if not (v > 0 and math.isfinite(v)):
-            raise ValueError(f"{name} = {v!r}: must be a positive finite number")
+    e₁, α (the scene's priors, σ_log at least ``sls_sigma_log``: by default
+    :data:`BROAD_SLS_SIGMA_LOG` for a measured (segmented) scene and no floor otherwise;
+    module docstring)."""
+    if sls_sigma_log is None:
+        sls_sigma_log = BROAD_SLS_SIGMA_LOG if scene.protocol.kind == "segmented" else 0.0
+    if not (sigma_log > 0 and math.isfinite(sigma_log)):
+        raise ValueError(f"sigma_log = {sigma_log!r}: must be a positive finite number")
+    if not (sls_sigma_log >= 0 and math.isfinite(sls_sigma_log)):
+        raise ValueError(f"sls_sigma_log = {sls_sigma_log!r}: must be a finite number ≥ 0")
     c = scene.cell
     mu_b = np.log([c.brush_density_per_m2, c.brush_stiffness_N_per_m, c.brush_length_m])
     mu_n, sd_n = _nuisance(scene)

@@ -59,12 +59,10 @@ def test_tail_probabilities_match_closed_forms():
     assert check_domain(pd.DataFrame({"qs_force_N": [0.0]}), ref).tail_prob[0] == 0.0
 
 
-@pytest.mark.parametrize("prior_kind, factor", [("broad", 300), ("population", 30)])
-def test_synthetic_cells_of_the_scene_stay_in_domain(prior_kind, factor):
+@pytest.mark.parametrize("prior_kind", ["broad", "population"])
+def test_synthetic_cells_of_the_scene_stay_in_domain(prior_kind):
     """Cells of the training scene (its populations, its noise) are ≥ 99 % in domain,
-    with either prior; the same cells with a force ``factor``× too large are all flagged
-    (30× for the population prior; the broad prior's intracellular moduli span a
-    decade at one σ — priors.BROAD_SLS_SIGMA_LOG — so it takes 300×)."""
+    with either prior; the same cells with a force 30× too large are all flagged."""
     scene = load_scene("cervical")
     prior = make_prior(scene, prior_kind)
     ch = list(likelihood_features(scene))
@@ -72,7 +70,7 @@ def test_synthetic_cells_of_the_scene_stay_in_domain(prior_kind, factor):
     ref = prior_predictive_reference(scene, prior, ch, seed=4)
     dom = check_domain(df, ref)
     assert dom.in_domain.mean() >= 0.99, dom.in_domain.mean()
-    bad = df.assign(qs_force_N=df["qs_force_N"] * factor)
+    bad = df.assign(qs_force_N=df["qs_force_N"] * 30)
     assert not check_domain(bad, ref).in_domain.any()
 
 

@@ -40,9 +40,7 @@ def test_coordinates_round_trip_and_unit_jacobian():
                 ]
             )
             assert abs(math.log(abs(np.linalg.det(J))) - logdet[i]) < 1e-5
-        # volume preserving; rounding of the log1p terms reaches ~1e-11 where the broad
-        # prior (a decade at one σ in e₀, e₁) draws e₁ ≪ e₀
-        np.testing.assert_allclose(logdet, 0.0, atol=1e-10)
+        np.testing.assert_allclose(logdet, 0.0, atol=1e-12)  # volume preserving
 
 
 def test_raw_conditional_is_exact_given_K():
@@ -80,18 +78,11 @@ def test_priors_match_scene_values():
     scene = load_scene("cervical")
     rng = np.random.default_rng(1)
     broad = make_prior(scene, "broad").sample_raw(200_000, rng)
-    # e0: centred on the scene's e0 = 230 ± 150 Pa (moment-matched log-normal, median
-    # 230/√(1 + (150/230)²) = 192.7 Pa), one decade at one σ (priors.BROAD_SLS_SIGMA_LOG)
-    med = 230 / math.sqrt(1 + (150 / 230) ** 2)
-    le0 = np.log(broad["e0_Pa"])
-    assert abs(np.median(broad["e0_Pa"]) / med - 1) < 0.02
-    assert abs(le0.std() - math.log(10)) < 0.01
-    la = np.log(broad["alpha_per_s"])
-    assert abs(la.mean() - math.log(0.125)) < 0.02 and abs(la.std() - math.log(10)) < 0.01
+    # e0 = 230 ± 150 Pa (moment-matched log-normal, cervical.toml)
+    assert abs(broad["e0_Pa"].mean() - 230) < 3 and abs(broad["e0_Pa"].std() - 150) < 5
     assert abs(np.median(broad["brush_length_m"]) / 2.4e-6 - 1) < 0.01
     assert abs(np.log(broad["brush_density_per_m2"]).std() - 1.0) < 0.01
     pop = make_prior(scene, "population").sample_raw(200_000, rng)
-    assert abs(pop["e0_Pa"].mean() - 230) < 3 and abs(pop["e0_Pa"].std() - 150) < 5
     ld = np.log(pop["brush_density_per_m2"])
     assert abs(ld.mean() - 0.5 * (math.log(300e12) + math.log(180e12))) < 0.01
     assert abs(np.log(pop["brush_stiffness_N_per_m"]).std() - 0.25) < 0.005

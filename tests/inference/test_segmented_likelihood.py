@@ -319,3 +319,21 @@ def test_stage_check_sees_the_setpoint_stress():
     assert 0 < floor < 167  # σ_c = λ C k_b l_b ε_c of the broad prior's cells, 0.1 % quantile
     with pytest.raises(StageTwoError, match="setpoint stress"):
         _stage_check(feats, np.array([0]), two, make_prior(two, "broad"))
+
+
+def test_broad_prior_of_a_measured_scene_is_a_decade_wide():
+    """The broad prior of a segmented scene: the base scene's centres for e₀, e₁, α with
+    σ_log ≥ ln 10 (its populations are the base's placeholder); synthetic scenes keep
+    their own spread (priors module docstring)."""
+    import math
+
+    from brushmap.inference.priors import BROAD_SLS_SIGMA_LOG
+    from brushmap.scene import load_scene
+
+    cerv = make_prior(load_scene("cervical"), "broad")
+    seg = make_prior(segmented_scene(), "broad")
+    np.testing.assert_allclose(seg.means, cerv.means, rtol=1e-12)
+    np.testing.assert_allclose(seg.sds[:, 0], cerv.sds[:, 0], rtol=1e-12)  # brush block
+    np.testing.assert_allclose(seg.sds[:, 1:], BROAD_SLS_SIGMA_LOG, rtol=1e-12)
+    assert BROAD_SLS_SIGMA_LOG == pytest.approx(math.log(10))
+    assert cerv.sds[0, 3] == pytest.approx(0.25)  # cervical's α spread, unchanged
