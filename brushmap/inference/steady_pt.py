@@ -38,7 +38,12 @@ pair of every modulation with that segment's excitation and frequency and the sc
 beam damping — from :mod:`brushmap.forward.segmented_steady` (NumPy and PyTensor, the
 same code). The excitation amplitudes are scene constants (the derived scene of a
 measured map holds the median over its pixels), so the compiled density is keyed by the
-scene hash as for any scene.
+scene hash as for any scene. Decision, measured on the shared microrheology map
+(``benchmarks/bench_infer_microrheology.py``): the pixels' excitation differs from the
+median by at most 0.87 %, an amplitude shift of at most 0.23 noise sd at 1–100 Hz
+(0.32 at 300 Hz); folding each pixel's own excitation into its amplitudes (U is linear
+in A) moves the posterior means of the series moduli by at most 0.21 posterior sd — so
+per-pixel excitation inputs are not needed.
 
 Assumption (stage 1 only)
 -------------------------
