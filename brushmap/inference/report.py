@@ -180,7 +180,6 @@ def _ppc_figure(idata, i: int, cid, out: Path, likelihood) -> str:
         axx.set_xticks([])
         axx.set_title(f, fontsize=7)
         axx.tick_params(labelsize=6)
-        axx.legend(fontsize=6)
     axx = ax[k]
     pits, labels, colors = [], [], []
     for f in feats:
@@ -204,7 +203,8 @@ def _ppc_figure(idata, i: int, cid, out: Path, likelihood) -> str:
     axx.set_xlabel("PIT: predictive draws below the measurement (band: 5-95 %)", fontsize=7)
     axx.tick_params(labelsize=6)
     fig.suptitle(
-        f"cell {cid}: posterior predictive check (black: in the likelihood, red: predicted only)",
+        f"cell {cid}: posterior predictive check — bands/bars: {PPC_PROB:.0%} predictive "
+        "interval, line: median, dots: measured (black: in the likelihood, red: predicted only)",
         fontsize=9,
     )
     fig.tight_layout()
