@@ -49,10 +49,18 @@ from pathlib import Path
 
 import numpy as np
 
+from ..fields import sweep_feature_names
 from ..scene import BUILTIN_SCENES, Scene, SceneError, load_scene, loads_scene
 from .measured import Curve, MeasuredFileError, featurise_curve, load_curves
 
-__all__ = ["DerivedScene", "derive_scene"]
+__all__ = ["DRAG_MAX_FRACTION", "DerivedScene", "derive_scene"]
+
+#: A microrheology scene's channels keep the modulations whose free-lever drag deflection
+#: c ω/k is at most this share of the excitation. Above it the drag, not the cell, makes
+#: the response, and the beam-damping model of the drag is not good enough: on the shared
+#: map it makes the 300 Hz response (drag 0.59 of the excitation) imply a negative storage
+#: modulus in all 16 pixels, while 1–100 Hz (≤ 0.20) give E′ > 0 (tests/inference).
+DRAG_MAX_FRACTION = 0.25
 
 
 @dataclass(frozen=True)
@@ -357,6 +365,7 @@ def _geometry_lines(
     tip_radius_m: float | None,
     contact_area_m2: float | None,
     cell_length_m: float | None,
+    where: str = "read",
 ) -> tuple[list[str], list[str]]:
     """``[cantilever]`` contact-area line(s) and the ``[cell]`` block (module docstring)."""
     if contact_area_m2 is not None:
@@ -366,8 +375,8 @@ def _geometry_lines(
             _line(
                 "contact_area_m2",
                 math.pi * tip_radius_m * delta,
-                f"option --tip-radius-m {tip_radius_m:g}: pi R delta* (Hertz contact area "
-                "at the read indentation)",
+                f"option --tip-radius-m {tip_radius_m:g}: pi R delta (Hertz contact area "
+                f"at the {where} indentation, {delta:.3g} m)",
             )
         ]
     else:
@@ -431,7 +440,18 @@ def _derive_microrheology(
     gamma = 8.0 * c / (3.0 * base_scene.cantilever.length_m)
     se = [float(np.nanmedian(ds[f"hf_amplitude_{_tag(f)}_se_m"].values)) for f in freqs]
     floor = max(se)
-    cant, cell = _geometry_lines(base_scene, delta, tip_radius_m, contact_area_m2, cell_length_m)
+    # the modulations run at the setpoint indentation (the approach's end plus the
+    # constant-force pause's creep), not at δ*: the contact area of the HF channels is
+    # the one there (Hertz: S = π R δ_mod)
+    d_mod = float(np.nanmedian(ds["max_indentation_m"].values - ds["pause_height_change_m"].values))
+    cant, cell = _geometry_lines(
+        base_scene, d_mod, tip_radius_m, contact_area_m2, cell_length_m, where="modulation"
+    )
+    # channels: the modulations the model can represent (module docstring)
+    drag_ratio = c * 2 * np.pi * np.asarray(freqs) / prot.spring_constant_N_per_m
+    kept = [f for f, r in zip(freqs, drag_ratio, strict=True) if r <= DRAG_MAX_FRACTION]
+    dropped = [f for f in freqs if f not in kept]
+    channel_names = [n for f in kept for n in sweep_feature_names(f)]
     lines = [
         "# Scene derived from a microrheology measurement by `brushmap scene` "
         f"({_dt.date.today().isoformat()}); MODEL.md §9.",
@@ -443,6 +463,15 @@ def _derive_microrheology(
             f"microrheology map of {prot.n_curves} curves, {len(freqs)} frequencies",
             "brushmap scene",
         ),
+        f"channels = [{', '.join(_fmt(n) for n in channel_names)}]  # the modulations "
+        f"whose free-lever drag c w/k is at most {DRAG_MAX_FRACTION:g} of the excitation"
+        + (
+            f" (left out: {', '.join(f'{f:g} Hz' for f in dropped)}, drag-dominated)"
+            if dropped
+            else ""
+        )
+        + "; qs_force_N is left out: it is read at δ* on the approach, where the contact "
+        "area is not the modulations' (one constant S cannot serve both; add it to use it)",
         "",
         "[cantilever]",
         _line(

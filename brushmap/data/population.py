@@ -209,7 +209,11 @@ def features_table(
                 f"{int(refused.sum())} of {cell.n_cells} cells are refused by the exact route "
                 "too (e.g. a brush chattering on its critical stress): their features are NaN"
             )
-    nan_qs = np.isnan(feats.get("qs_force_N", np.zeros(0))) & (plan.route != "none")
+    nan_qs = (
+        np.isnan(feats["qs_force_N"]) & (plan.route != "none")
+        if "qs_force_N" in feats
+        else np.zeros(cell.n_cells, dtype=bool)
+    )
     if nan_qs.any():
         notes.append(
             f"{int(nan_qs.sum())} of {cell.n_cells} cells do not reach the scene's "

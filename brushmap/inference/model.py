@@ -2,11 +2,13 @@
 
 Generative model (per cell)
 ---------------------------
-* parameters: z = (log λE_b, log e₀, log e₁, log α) with the scene's prior
+* parameters: z = (log K, log e₀, log e₁, log α) with the scene's prior
   (a mixture of diagonal Gaussians, one per class, the class marginalised by
-  log-sum-exp; :mod:`brushmap.inference.priors`). C, k_b, l_b do not enter:
-  the features see them only through λE_b, and their conditional given λE_b
-  is drawn exactly after sampling (:func:`~brushmap.inference.priors.raw_from_z`).
+  log-sum-exp; :mod:`brushmap.inference.priors`); K is the brush modulus of Eq. 8,
+  λE_b under the scene's ``series_strain = "printed"`` and λ C k_b l_v under
+  ``"consistent"`` (MODEL.md §3). C, k_b, l_b do not enter: the features see them
+  only through K, and their conditional given K is drawn exactly after sampling
+  (:func:`~brushmap.inference.priors.raw_from_z`).
   λ, l_v, the cantilever and the protocol are known scene constants.
 * sampler coordinates: ξ ∈ ℝ⁴ (``pm.Flat``), ψ = m + Lξ with the per-cell
   whitening ``centre`` m and ``chol`` L passed as data, z = z(ψ)
@@ -14,7 +16,9 @@ Generative model (per cell)
   prior density of z is the density of ψ).
 * forward map: the steady-state route, stage 1, in the series moduli (a, g, αᵢ)
   (:func:`brushmap.inference.steady_pt.series_features`; real arithmetic for the
-  complex terms).
+  complex terms). For a measured (``segmented``) scene: ``qs_force_N`` at the
+  approach's indentation δ* and the steady response of every modulation segment
+  (:mod:`brushmap.forward.segmented_steady`).
 * likelihood: the scene's feature-noise model (MODEL.md §7 revised,
   :func:`brushmap.data.noise.feature_noise_sd`, the same function the populations
   draw from), obs ~ N(f(θ), sd(f(θ))²): sd(A)² = σ_A² + (r A)² for amplitudes,
@@ -49,6 +53,7 @@ __all__ = [
     "log_likelihood",
     "log_posterior_psi",
     "likelihood_features",
+    "model_features",
     "noise_parameters",
     "whitening_data",
 ]
@@ -61,10 +66,23 @@ def noise_parameters(name: str, noise: Noise) -> float:
 
 
 def likelihood_features(scene: Scene) -> tuple[str, ...]:
-    """Features of ``scene`` that may enter the likelihood (not ``peak_interval_Hz``)."""
+    """Features of ``scene`` that enter the likelihood by default: its channels (all the
+    protocol gives when it names none), those the model computes, not ``peak_interval_Hz``."""
     c = steady_constants(scene)
     given = c.feature_names()
     return tuple(f for f in scene.features if f in given and f != "peak_interval_Hz")
+
+
+def model_features(scene: Scene) -> tuple[str, ...]:
+    """Every feature of the scene's protocol the model computes (not ``peak_interval_Hz``):
+    what ``--channels`` may choose from and what the posterior predictive check covers,
+    whether or not the scene's ``channels`` put it in the likelihood."""
+    from ..scene import protocol_features
+
+    given = steady_constants(scene).feature_names()
+    return tuple(
+        f for f in protocol_features(scene.protocol) if f in given and f != "peak_interval_Hz"
+    )
 
 
 def log_likelihood(feats, obs, channels, noise: Noise, xp=np, mask=None):
@@ -120,7 +138,7 @@ def build_model(scene: Scene, channels: Sequence[str], prior: Prior):
     import pymc as pm
     import pytensor.tensor as pt
 
-    allowed = likelihood_features(scene)
+    allowed = model_features(scene)
     for ch in channels:
         if ch not in allowed:
             raise ValueError(

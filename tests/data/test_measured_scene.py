@@ -141,7 +141,9 @@ def test_microrheology_scene_has_the_measured_modulations_drag_and_noise(tmp_pat
     m = read_measured_map([MR], scene=load_scene(p))
     assert np.isfinite(m["qs_force_N"].values).all()
     q = tmp_path / "wrong.toml"
-    q.write_text(d.toml.replace("frequency_Hz = 3.0", "frequency_Hz = 4.0"))
+    q.write_text(
+        d.toml.replace("frequency_Hz = 3.0", "frequency_Hz = 4.0").replace("_3Hz_", "_4Hz_")
+    )
     with pytest.raises(MeasuredFileError, match="modulation frequencies"):
         read_measured_map([MR], scene=load_scene(q))
 
@@ -160,6 +162,16 @@ def test_round_trip_simulated_curves_through_the_readers_featurisation(tmp_path)
     scene_path = tmp_path / "mr.toml"
     argv = ["scene", str(MR), "--out", str(scene_path), "--tip-radius-m", "5e-6", "--quiet"]
     assert main(argv) == 0
+    # the derived scene's channels leave out qs_force_N and the drag-dominated 300 Hz;
+    # the round trip covers every channel of the protocol (a child scene that names them)
+    from brushmap.scene import protocol_features
+
+    derived = load_scene(scene_path)
+    assert "qs_force_N" not in derived.features
+    everything = protocol_features(derived.protocol)
+    scene_path = tmp_path / "mr-all.toml"
+    names = ", ".join(f'"{n}"' for n in everything)
+    scene_path.write_text(f'base = "mr.toml"\nchannels = [{names}]\n')
     params = pd.DataFrame({"cell_id": [0, 1, 2], "e0_Pa": [230.0, 600.0, 120.0]})
     params.to_csv(tmp_path / "p.csv", index=False)
     out = tmp_path / "f.csv"
