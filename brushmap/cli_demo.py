@@ -10,12 +10,11 @@ __all__ = ["register"]
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .cli import main, progress
+    from .cli_common import progress
     from .studies.demo import run_demo
 
     idx = run_demo(
         args.out,
-        main,
         quick=args.quick,
         seed=args.seed,
         progress=lambda it, **kw: progress(it, args=args, **kw),
@@ -35,7 +34,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    from .cli import add_common
+    from .cli_common import add_common
 
     p = sub.add_parser(
         "demo",

@@ -10,44 +10,20 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 __all__ = ["register"]
 
 
 def cmd_infer(args: argparse.Namespace) -> int:
-    import numpy as np
-    import pandas as pd
-
-    from .cli import progress
-    from .data.io import write_netcdf, write_table
-    from .inference.domain import OutOfDomainError
-    from .inference.inputs import read_input
-    from .inference.model import likelihood_features, model_features
-    from .inference.priors import make_prior
-    from .inference.run import NothingToInferError, infer_cells, posterior_nbytes
+    from .batch import Runner
+    from .cli_common import check_output, progress
     from .inference.sampling import SamplerSettings
     from .scene import load_scene
+    from .studies.infer_file import InferOutputs, infer_file
 
     scene = load_scene(args.scene)
-    prior = make_prior(scene, args.prior)
-    allowed = list(model_features(scene))
-    channels = list(likelihood_features(scene))
-    if args.channels:
-        want = [c.strip() for c in args.channels.split(",") if c.strip()]
-        bad = [c for c in want if c not in allowed]
-        if bad:
-            raise ValueError(
-                f"--channels: {bad[0]!r} is not a likelihood channel of scene "
-                f"{scene.name!r}; allowed: {', '.join(allowed)}"
-            )
-        channels = want
-    # every channel of the protocol is read and checked by posterior prediction; only
-    # `channels` (the scene's, or --channels) enter the likelihood
-    inp = read_input(args.input, allowed)
-    feats = inp.features[[c for c in allowed if inp.features[c].notna().any()]]
-    lik = [c for c in channels if c in feats.columns]
+    want = [c.strip() for c in args.channels.split(",") if c.strip()] if args.channels else None
     settings = SamplerSettings.make(
         method=args.method,
         draws=args.draws,
@@ -57,127 +33,56 @@ def cmd_infer(args: argparse.Namespace) -> int:
         target_accept=args.target_accept,
         retries=args.retries,
     )
-    bar = progress(None, total=len(feats), desc="infer", args=args)
-    done = [0.0]
-
-    def advance(cells: float) -> None:
-        """Cells finished (fractions while a batch iterates); the bar shows whole cells."""
-        done[0] += cells
-        bar.update(int(done[0] + 1e-9) - bar.n)
-
-    from .batch import Runner, file_checksum, finish_run_dir, run_dir_for, write_run_log
-    from .cli import check_output
-    from .scene import scene_to_toml
-
-    started = time.time()
     check_output(args.out, (".nc",))
     check_output(args.summary, (".csv", ".parquet"))
-    run_dir = args.run_dir or run_dir_for(args.out)
-    manifest = {
-        "command": "infer",
-        "input": str(Path(args.input).resolve()),
-        "checksum": file_checksum(args.input),
-        "scene": scene_to_toml(scene),
-        "prior": args.prior,
-        "method": args.method,
-    }
-    try:
-        res = infer_cells(
-            scene,
-            prior,
-            feats,
-            inp.cell,
-            settings,
-            carried=inp.carried,
-            map_shape=inp.shape,
-            hdi_prob=args.hdi_prob,
-            thin=args.thin,
-            draws_out=args.draws_out,
-            runner=Runner(args.scheduler, n_workers=args.cores, desc="infer"),
-            progress=advance,
-            run_dir=run_dir if args.method in ("nuts", "nutpie") else None,
-            manifest=manifest,
-            channels=lik,
-        )
-    except (OutOfDomainError, NothingToInferError) as e:
-        raise type(e)(f"{args.input}: {e}") from None
-    bar.close()
-    t_post = time.time()
-    post = res.idata.posterior
-    n_draws = post.sizes["chain"] * post.sizes["draw"]
-    mb = posterior_nbytes(res.idata) / 1e6
-    how = " before compression" if args.compress else ""
-    print(
-        f"brushmap infer: writing {n_draws} draws × {post.sizes['cell']} cells ≈ {mb:.3g} MB"
-        f"{how} to {args.out} (thin {post.attrs['thin']}; --thin/--draws-out change it)",
-        file=sys.stderr,
+    bars = []
+
+    def bar_for(n_cells: int):
+        bar = progress(None, total=n_cells, desc="infer", args=args)
+        bars.append(bar)
+        done = [0.0]
+
+        def advance(cells: float) -> None:
+            """Cells finished (fractions while a batch iterates); the bar shows whole cells."""
+            done[0] += cells
+            bar.update(int(done[0] + 1e-9) - bar.n)
+
+        return advance
+
+    def notify(msg: str) -> None:
+        for bar in bars:
+            bar.close()
+        print(msg, file=sys.stderr)
+
+    outputs = InferOutputs(
+        posterior=Path(args.out),
+        summary=Path(args.summary),
+        report=Path(args.report) if args.report else None,
+        run_dir=args.run_dir,
+        keep_run=args.keep_run,
+        compress=args.compress,
     )
-    write_netcdf(res.idata, args.out, compress=args.compress)
-    write_table(res.summary, args.summary)
-    timings = {
-        "sampling_incl_laplace_and_compile_s": round(float(res.fit.wall_time_s), 2),
-        "compile_s": round(float(res.fit.compile_time_s), 2),
-        "post_processing_in_main_s": round(t_post - started - float(res.fit.wall_time_s), 2),
-        "writing_s": round(time.time() - t_post, 2),
-    }
-    write_run_log(
-        args.out,
+    infer_file(
+        args.input,
+        scene,
+        args.prior,
+        settings,
+        outputs,
+        channels=want,
+        runner=Runner(args.scheduler, n_workers=args.cores, desc="infer"),
+        progress=bar_for,
+        thin=args.thin,
+        draws_out=args.draws_out,
+        hdi_prob=args.hdi_prob,
         command=sys.argv,
-        inputs=[args.input],
-        scene_toml=scene_to_toml(scene),
-        seeds={"seed": args.seed},
-        extra={"method": args.method, "prior": args.prior, "timings": timings},
-        started=started,
+        notify=notify,
     )
-    finish_run_dir(run_dir, args.keep_run)
-    if res.skipped.size:
-        ids = ", ".join(str(v) for v in res.skipped[:10])
-        more = " …" if res.skipped.size > 10 else ""
-        print(
-            f"brushmap infer: {res.skipped.size} cell(s) without any usable channel were "
-            f"skipped: {ids}{more}",
-            file=sys.stderr,
-        )
-    dom = res.domain
-    if dom is not None and dom.n_out:
-        n_ch = int(np.isfinite(dom.tail_prob).sum())
-        worst = pd.Series(dom.worst[~dom.in_domain & np.isfinite(dom.tail_prob)])
-        print(
-            f"brushmap infer: {dom.n_out} of {n_ch} cells lie outside the prior predictive of "
-            f"scene {scene.name!r} (tail probability < 1e-3; mostly {worst.mode().iloc[0]}); "
-            "they are sampled and flagged in_domain = False: do not trust their posteriors",
-            file=sys.stderr,
-        )
-    flagged = int((~res.summary["diagnostics_ok"] & ~res.summary["skipped"]).sum())
-    if flagged and args.method in ("nuts", "nutpie"):
-        print(
-            f"brushmap infer: {flagged} cell(s) fail the diagnostics (R-hat > 1.01, bulk "
-            "ESS < 100 or divergences); they are flagged in diagnostics_ok",
-            file=sys.stderr,
-        )
-    from .inference.ppc import PPC_PROB
-
-    summ = res.summary
-    if "ppc_coverage" in summ:
-        done = ~summ["skipped"].to_numpy(bool)
-        cov = float(np.nanmean(summ["ppc_coverage"].to_numpy(float)[done])) if done.any() else 0
-        left = [c for c in feats.columns if c not in lik]
-        extra = f"; not in the likelihood, predicted only: {', '.join(left)}" if left else ""
-        print(
-            f"brushmap infer: posterior predictive check — {cov:.1%} of the observed channels "
-            f"lie inside their {PPC_PROB:.0%} predictive interval (ppc_* columns){extra}",
-            file=sys.stderr,
-        )
-    if args.report:
-        from .inference.report import write_report
-
-        write_report(res, scene, args.report, map_shape=inp.shape, hdi_prob=args.hdi_prob)
     return 0
 
 
 def register(sub) -> None:
     """Add the ``infer`` subcommand to ``sub`` (argparse subparsers)."""
-    from .cli import add_common
+    from .cli_common import add_common
 
     p = sub.add_parser(
         "infer",
@@ -201,7 +106,7 @@ def register(sub) -> None:
     )
     p.add_argument("--tune", type=int, default=200, help="tuning steps per chain (default 200)")
     p.add_argument("--chains", type=int, default=4, help="chains per cell (default 4)")
-    from .cli import add_scheduler
+    from .cli_common import add_scheduler
 
     add_scheduler(p)
     p.add_argument(

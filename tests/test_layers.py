@@ -97,3 +97,9 @@ def test_imports_flow_one_way(mod):
         assert iname != "cli" or name == "cli", f"{mod} imports the CLI module {imp}"
         assert ilv <= lv, f"{mod} (layer {name}) imports {imp} (layer {iname}) from above"
         assert {name, iname} != {"inference", "classify"}, f"{mod} imports {imp}"
+
+
+@pytest.mark.parametrize("mod", [m for m in _modules() if m.split(".")[-1].startswith("cli_")])
+def test_command_modules_do_not_import_the_cli_back(mod):
+    """Issue 16 §3: shared CLI helpers live in cli_common, which imports no command."""
+    assert "brushmap.cli" not in _imports(mod), f"{mod} imports brushmap.cli"

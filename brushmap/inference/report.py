@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.io import atomic_path, write_text
+from ..data.io import atomic_path
 from .posterior import INFORMED_CONTRACTION
 from .ppc import PPC_PROB, circular_offsets, ppc_table
 
@@ -240,24 +240,26 @@ def _map_figures(summary, shape, out: Path) -> list[str]:
     return names
 
 
-def _domain_note(s, scene) -> str:
-    """The domain check's verdict, for the top of the page (:mod:`brushmap.inference.domain`)."""
+def _domain_banner(s, scene) -> tuple[tuple[str, ...], str]:
+    """The domain check's verdict (:mod:`brushmap.inference.domain`): a banner for the top
+    of the page when cells lie outside, and a paragraph either way."""
     if "in_domain" not in s:
-        return ""
+        return (), ""
     has = s["domain_tail_prob"].notna().to_numpy()
     out = int((~s["in_domain"].to_numpy(bool) & has).sum())
     if out == 0:
-        return (
-            f"<p>Domain check: all {int(has.sum())} cells with channels lie inside the prior "
-            "predictive of the scene (tail probability ≥ 1e-3).</p>"
+        return (), (
+            f"Domain check: all {int(has.sum())} cells with channels lie inside the prior "
+            "predictive of the scene (tail probability ≥ 1e-3)."
         )
-    return (
-        f'<p style="color:#a00"><b>Domain check: {out} of {int(has.sum())} cells lie outside '
-        f"the prior predictive of scene {html.escape(scene.name)}</b> (tail probability "
-        "&lt; 1e-3 on the log scale of a channel or jointly): the model cannot have produced "
-        "their channels, so their posteriors describe the model, not the cells. They are "
-        "marked OUT OF DOMAIN below and have <code>in_domain = False</code> in the summary.</p>"
+    banner = (
+        f"Domain check: {out} of {int(has.sum())} cells lie outside the prior predictive of "
+        f"scene {scene.name} (tail probability < 1e-3 on the log scale of a channel or "
+        "jointly): the model cannot have produced their channels, so their posteriors "
+        "describe the model, not the cells. They are marked OUT OF DOMAIN below and have "
+        "in_domain = False in the summary."
     )
+    return (banner,), html.escape(banner)
 
 
 def _law_note(idata) -> str:
@@ -265,8 +267,8 @@ def _law_note(idata) -> str:
     law = str(idata.posterior.attrs.get("series_strain", "printed"))
     text = str(idata.posterior.attrs.get("identifiability", ""))
     return (
-        f"<p><b>Cell law: <code>series_strain = {html.escape(law)}</code></b> "
-        f"(MODEL.md §3, Eq. 5 → 6). {html.escape(text)}.</p>"
+        f"<b>Cell law: <code>series_strain = {html.escape(law)}</code></b> "
+        f"(MODEL.md §3, Eq. 5 → 6). {html.escape(text)}."
     )
 
 
@@ -290,12 +292,17 @@ def _identifiability(q: str, law: str) -> str:
 
 
 def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.94) -> Path:
-    """Write the report into ``out_dir`` (created if needed); returns the index path.
+    """Write the report into ``out_dir`` (created if needed) through the project's one
+    HTML writer (:func:`brushmap.data.html.write_report`); returns the index path.
 
     Per-cell figures are written for the first :data:`MAX_CELL_FIGURES` sampled
     cells (a 4096-pixel map gets the two map PNGs and the table instead).
     """
     import matplotlib
+    import pandas as pd
+
+    from ..data.html import Figure, Section
+    from ..data.html import write_report as write_html
 
     matplotlib.use("Agg")
     out = Path(out_dir)
@@ -308,26 +315,28 @@ def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.
         lik = tuple(str(idata.posterior.attrs.get("likelihood_channels", "")).split(","))
     observed = list(idata.observed_data.data_vars)
     rows = []
+    cell_figs: list[Figure] = []
     done = 0
     for i, cid in enumerate(cells):
         if bool(s["skipped"].iloc[i]):
-            rows.append(
-                f"<tr><td>{html.escape(str(cid))}</td><td colspan=5>skipped (no channel)</td></tr>"
-            )
+            rows.append({"cell": str(cid), "diagnostics": "skipped (no channel)"})
             continue
-        links = ""
         if done < MAX_CELL_FIGURES:
-            figs = _cell_figures(idata, i, cid, out, lik)
-            links = " ".join(f'<a href="{f}">{f.split("_", 2)[2][:-4]}</a>' for f in figs)
+            for f in _cell_figures(idata, i, cid, out, lik):
+                cell_figs.append(Figure(f, f"cell {cid}: {f.split('_', 2)[2][:-4]}"))
             done += 1
-        ok = "ok" if bool(s["diagnostics_ok"].iloc[i]) else "<b>FLAGGED</b>"
+        ok = "ok" if bool(s["diagnostics_ok"].iloc[i]) else "FLAGGED"
         if "in_domain" in s and not bool(s["in_domain"].iloc[i]):
-            ok += " <b>OUT OF DOMAIN</b>"
-        cov = s["ppc_coverage"].iloc[i] if "ppc_coverage" in s else np.nan
+            ok += " OUT OF DOMAIN"
         rows.append(
-            f"<tr><td>{html.escape(str(cid))}</td><td>{s['channels'].iloc[i]}</td>"
-            f"<td>{s['r_hat_max'].iloc[i]:.4f}</td><td>{int(s['divergences'].iloc[i])}</td>"
-            f"<td>{cov:.2f}</td><td>{ok}</td><td>{links}</td></tr>"
+            {
+                "cell": str(cid),
+                "channels": s["channels"].iloc[i],
+                "max R-hat": float(s["r_hat_max"].iloc[i]),
+                "divergences": int(s["divergences"].iloc[i]),
+                "PPC coverage": float(s["ppc_coverage"].iloc[i]) if "ppc_coverage" in s else np.nan,
+                "diagnostics": ok,
+            }
         )
     maps = _map_figures(s, map_shape, out) if map_shape is not None else []
     law = str(idata.posterior.attrs.get("series_strain", "printed"))
@@ -336,70 +345,85 @@ def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.
     for q in quantities:
         c = s.get(f"{q}_contraction")
         med = float(np.nanmedian(c)) if c is not None and np.isfinite(c).any() else float("nan")
-        inf = "informed" if med >= INFORMED_CONTRACTION else "mostly prior"
         con.append(
-            f"<tr><td>{q}</td><td>{med:.3f}</td><td>{inf}</td>"
-            f"<td>{html.escape(_identifiability(q, law))}</td></tr>"
+            {
+                "quantity": q,
+                "median contraction": med,
+                "": "informed" if med >= INFORMED_CONTRACTION else "mostly prior",
+                "identifiability": _identifiability(q, law),
+            }
         )
-    ppc_rows = []
     tab = ppc_table(s[~s["skipped"].to_numpy(bool)], observed, lik)
-    for r in tab.itertuples():
-        flag = "" if r.inside_interval >= 0.5 else " <b>misfit</b>"
-        ppc_rows.append(
-            f"<tr><td>{r.channel}</td><td>{'yes' if r.in_likelihood else 'no (predicted)'}</td>"
-            f"<td>{r.cells}</td><td>{r.inside_interval:.2f}{flag}</td>"
-            f"<td>{r.median_pit:.3f}</td></tr>"
+    ppc = (
+        tab
+        if tab.empty
+        else pd.DataFrame(
+            {
+                "channel": tab["channel"],
+                "in likelihood": ["yes" if v else "no (predicted)" for v in tab["in_likelihood"]],
+                "cells": tab["cells"],
+                f"inside {PPC_PROB:.0%} interval": tab["inside_interval"],
+                "misfit": ["" if v >= 0.5 else "misfit" for v in tab["inside_interval"]],
+                "median PIT": tab["median_pit"],
+            }
         )
-    left = [c for c in observed if c not in lik]
-    left_note = (
-        f"<p>Channels measured but left out of the likelihood (predicted and checked only): "
-        f"{html.escape(', '.join(left))}.</p>"
-        if left
-        else ""
     )
+    left = [c for c in observed if c not in lik]
     cov_all = (
         float(np.nanmean(s.loc[~s["skipped"].to_numpy(bool), "ppc_coverage"]))
         if "ppc_coverage" in s
         else float("nan")
     )
-    page = f"""<!doctype html><html><head><meta charset="utf-8">
-<title>brushmap posterior report: {html.escape(scene.name)}</title></head><body>
-<h1>Posterior report — scene {html.escape(scene.name)}</h1>
-{_domain_note(s, scene)}
-<p>{len(cells)} cells, {int(s["skipped"].sum())} skipped, method
-{html.escape(str(idata.posterior.attrs.get("method")))}, prior
-{html.escape(str(idata.posterior.attrs.get("prior")))}, HDI {hdi_prob:g}.
-Cells failing diagnostics (R-hat &gt; 1.01, bulk ESS &lt; 100 or divergences): {
-        int((~s["diagnostics_ok"] & ~s["skipped"]).sum())
-    }. Likelihood channels: {html.escape(", ".join(lik))}.</p>
-{left_note}
-{_law_note(idata)}
-<h2>What the data inform</h2>
-<p>The model has four parameters, z = (log K, log e₀, log e₁, log α), K the brush
-modulus of Eq. 8: the brush enters the features only through K, so <b>C, k_b and l_b
-are individually prior-only given K</b> — each posterior draw carries them from their
-exact prior conditional given K. Every feature is a function of the series moduli
-(a, g, αᵢ): the glassy series modulus g = K·E₂/(K + E₂) (HF amplitude and phase),
-the relaxed a = K·e₀/(K + e₀) and the rate αᵢ; the split of g into K and the SLS is set
-by the prior. Contraction = 1 − Var(posterior)/Var(prior) of the log of each quantity,
-median over cells (informed: ≥ {INFORMED_CONTRACTION:g}).</p>
-<table border=1><tr><th>quantity</th><th>median contraction</th><th></th>
-<th>identifiability</th></tr>
-{"".join(con)}</table>
-<h2>Posterior predictive check</h2>
-<p>Per channel, the fraction of cells whose measured value lies inside its
-{PPC_PROB:.0%} posterior predictive interval (the model's features plus the scene's
-noise; phases compared on the circle) and the median PIT; {cov_all:.1%} of all
-(cell, channel) pairs lie inside. A well-specified model puts about
-{PPC_PROB:.0%} inside and PITs near 0.5.</p>
-<table border=1><tr><th>channel</th><th>in likelihood</th><th>cells</th>
-<th>inside {PPC_PROB:.0%} interval</th><th>median PIT</th></tr>{"".join(ppc_rows)}</table>
-{"".join(f'<p><img src="{m}"></p>' for m in maps)}
-<h2>Cells</h2><table border=1><tr><th>cell</th><th>channels</th><th>max R-hat</th>
-<th>divergences</th><th>PPC coverage</th><th>diagnostics</th><th>figures</th></tr>{
-        "".join(rows)
-    }</table>
-</body></html>"""
-    idx = out / "index.html"
-    write_text(page, idx)
-    return idx
+    banners, domain_text = _domain_banner(s, scene)
+    n_fail = int((~s["diagnostics_ok"] & ~s["skipped"]).sum())
+    overview = [
+        f"{len(cells)} cells, {int(s['skipped'].sum())} skipped, method "
+        f"{html.escape(str(idata.posterior.attrs.get('method')))}, prior "
+        f"{html.escape(str(idata.posterior.attrs.get('prior')))}, HDI {hdi_prob:g}. "
+        "Cells failing diagnostics (R-hat &gt; 1.01, bulk ESS &lt; 100 or divergences): "
+        f"{n_fail}. Likelihood channels: {html.escape(', '.join(lik))}.",
+        _law_note(idata),
+    ]
+    if domain_text:
+        overview.append(domain_text)
+    if left:
+        overview.append(
+            "Channels measured but left out of the likelihood (predicted and checked only): "
+            f"{html.escape(', '.join(left))}."
+        )
+    sections = [
+        Section("overview", "Overview", tuple(overview)),
+        Section(
+            "inform",
+            "What the data inform",
+            (
+                "The model has four parameters, z = (log K, log e₀, log e₁, log α), K the "
+                "brush modulus of Eq. 8: the brush enters the features only through K, so "
+                "<b>C, k_b and l_b are individually prior-only given K</b> — each posterior "
+                "draw carries them from their exact prior conditional given K. Every feature "
+                "is a function of the series moduli (a, g, αᵢ): the glassy series modulus "
+                "g = K·E₂/(K + E₂) (HF amplitude and phase), the relaxed a = K·e₀/(K + e₀) "
+                "and the rate αᵢ; the split of g into K and the SLS is set by the prior. "
+                "Contraction = 1 − Var(posterior)/Var(prior) of the log of each quantity, "
+                f"median over cells (informed: ≥ {INFORMED_CONTRACTION:g}).",
+            ),
+            tables=(("Contraction per quantity", pd.DataFrame(con)),),
+        ),
+        Section(
+            "ppc",
+            "Posterior predictive check",
+            (
+                "Per channel, the fraction of cells whose measured value lies inside its "
+                f"{PPC_PROB:.0%} posterior predictive interval (the model's features plus the "
+                f"scene's noise; phases compared on the circle) and the median PIT; "
+                f"{cov_all:.1%} of all (cell, channel) pairs lie inside. A well-specified "
+                f"model puts about {PPC_PROB:.0%} inside and PITs near 0.5.",
+            ),
+            figures=tuple(Figure(m, m[:-4].replace("_", " ")) for m in maps),
+            tables=(("Per channel", ppc),),
+        ),
+        Section("cells", "Cells", tables=(("Diagnostics per cell", pd.DataFrame(rows)),)),
+    ]
+    if cell_figs:
+        sections.append(Section("cell-figures", "Cell figures", figures=tuple(cell_figs)))
+    return write_html(out, f"Posterior report — scene {scene.name}", sections, banners=banners)

@@ -21,6 +21,7 @@ run are in the README.
 from __future__ import annotations
 
 import shutil
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -71,11 +72,12 @@ class DemoSettings:
         self.chains = 2 if quick else 4
         self.fast_method = "laplace"
 
-    def keep_draws(self, draws_out: int | None) -> list[str]:
-        """``infer`` options for the draws kept in a posterior file."""
+    def keep_draws(self, draws_out: int | None) -> dict:
+        """``thin``/``draws_out`` of :func:`brushmap.studies.infer_file.infer_file` for the
+        draws kept in a posterior file."""
         if self.full_draws:
-            return ["--thin", "1"]
-        return [] if draws_out is None else ["--draws-out", str(draws_out)]
+            return {"thin": 1, "draws_out": None}
+        return {"thin": None, "draws_out": draws_out}
 
 
 def _plot_feature_maps(ds, names: Sequence[str], path: Path, title: str) -> None:
@@ -119,15 +121,6 @@ def _roc(ds, path: Path) -> float:
     return auc
 
 
-def _call(cli_main: Callable[[list[str]], int], argv: list[str]) -> None:
-    try:
-        rc = cli_main(argv)
-    except SystemExit as e:  # argparse usage errors
-        rc = e.code if isinstance(e.code, int) else 2
-    if rc != 0:
-        raise StepError(f"step `brushmap {argv[0]}` failed (exit code {rc}); its message is above")
-
-
 def _copy_pngs(src: Path, dst: Path, prefix: str, limit: int | None = None) -> list[str]:
     out = []
     for p in sorted(src.glob("*.png"))[:limit]:
@@ -139,7 +132,6 @@ def _copy_pngs(src: Path, dst: Path, prefix: str, limit: int | None = None) -> l
 
 def run_demo(
     out_dir: str | Path,
-    cli_main: Callable[[list[str]], int],
     *,
     quick: bool = False,
     seed: int = 0,
@@ -154,7 +146,6 @@ def run_demo(
     out.mkdir(parents=True, exist_ok=True)
     work = out / "work"
     work.mkdir(exist_ok=True)
-    q = ["--quiet"] if quiet else []
     times: dict[str, float] = {}
     steps = ["map", "train", "classify", "infer", "importance", "accuracy"]
     bar = progress(steps, total=len(steps), desc="demo") if progress else steps
@@ -195,7 +186,7 @@ def run_demo(
                 options=PoolOptions(spatial=True),
             )
         elif step == "infer":
-            _infer_step(cli_main, work, out, s, q)
+            _infer_step(work, out, s, quiet)
         elif step == "importance":
             from ..classify.importance import ImportanceSettings, importance_study
 
@@ -298,7 +289,11 @@ def _read_json(path: Path) -> dict:
         return {}
 
 
-def _infer_step(cli_main, work: Path, out: Path, s: DemoSettings, q: list[str]) -> None:
+def _quiet(msg: str) -> None:
+    """The demo's steps print nothing (their results are on the report's page)."""
+
+
+def _infer_step(work: Path, out: Path, s: DemoSettings, quiet: bool = True) -> None:
     """Posterior maps over the whole map (fast method) and NUTS reports for a sample."""
     ds = read_netcdf(work / "map.nc")
     rng = np.random.default_rng(s.seed)
@@ -323,49 +318,35 @@ def _infer_step(cli_main, work: Path, out: Path, s: DemoSettings, q: list[str]) 
         rows.append(row)
     sample = pd.DataFrame(rows)
     sample.to_csv(work / "sample.csv", index=False)
-    _call(
-        cli_main,
-        [
-            "infer",
-            str(work / "sample.csv"),
-            "--scene",
-            "cervical",
-            "--out",
-            str(work / "posterior_sample.nc"),
-            "--summary",
-            str(work / "posterior_sample.csv"),
-            "--draws",
-            str(s.draws),
-            "--tune",
-            str(s.tune),
-            "--chains",
-            str(s.chains),
-            "--seed",
-            str(s.seed),
-            "--report",
-            str(work / "posterior_sample"),
-            *s.keep_draws(None),
-            *q,
-        ],
+    from ..inference.sampling import SamplerSettings
+    from .infer_file import InferOutputs, infer_file
+
+    scene = load_scene("cervical")
+    notify = _quiet if quiet else (lambda msg: print(msg, file=sys.stderr))
+    nuts = SamplerSettings.make(
+        method="nuts", draws=s.draws, tune=s.tune, chains=s.chains, seed=s.seed
     )
-    _call(
-        cli_main,
-        [
-            "infer",
-            str(work / "map.nc"),
-            "--scene",
-            "cervical",
-            "--out",
-            str(work / "posterior_map.nc"),
-            "--summary",
-            str(work / "posterior_map.csv"),
-            "--method",
-            s.fast_method,
-            "--seed",
-            str(s.seed),
-            *s.keep_draws(s.map_draws_out),
-            *q,
-        ],
+    infer_file(
+        work / "sample.csv",
+        scene,
+        "broad",
+        nuts,
+        InferOutputs(
+            work / "posterior_sample.nc",
+            work / "posterior_sample.csv",
+            report=work / "posterior_sample",
+        ),
+        notify=notify,
+        **s.keep_draws(None),
+    )
+    infer_file(
+        work / "map.nc",
+        scene,
+        "broad",
+        SamplerSettings.make(method=s.fast_method, seed=s.seed),
+        InferOutputs(work / "posterior_map.nc", work / "posterior_map.csv"),
+        notify=notify,
+        **s.keep_draws(s.map_draws_out),
     )
     _posterior_maps(read_table(work / "posterior_map.csv"), (ny, nx), out / "posterior_map.png")
 
@@ -593,7 +574,6 @@ def map_report(
     map_path: str | Path,
     model_path: str | Path | None,
     out_dir: str | Path,
-    cli_main: Callable[[list[str]], int] | None = None,
 ) -> Path:
     """Report of one map (simulated or measured), showing only what its channels allow.
 
@@ -604,8 +584,7 @@ def map_report(
     at the top of the page. Without a model (``model_path=None``) the report shows the
     map itself. A measured map adds every curve with its fits and residuals, the flag
     and domain maps and the scene's provenance
-    (:func:`brushmap.studies.measured_report.measured_sections`). ``cli_main`` is not
-    used (kept for old callers).
+    (:func:`brushmap.studies.measured_report.measured_sections`).
     """
     from ..classify.mapping import classify_file
     from ..classify.model import load_model
