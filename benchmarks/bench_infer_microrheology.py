@@ -8,16 +8,17 @@ read … --scene``) and runs, in this process:
 1. ``infer`` with every channel of the scene under ``--prior broad`` → the refusal
    (no pixel in domain) and what it names;
 2. ``infer --prior population`` on the 1–100 Hz channels → the refusal;
-3. ``infer --prior broad`` (batched NUTS, defaults 4 × 1000 + 200) on the 1–100 Hz
-   channels → R-hat max, ESS min, divergences, PPC coverage (all 13 channels; the 10
-   fitted; per channel), wall time;
+3. ``infer --prior broad`` (batched NUTS, defaults 4 × 1000 + 200) on the scene's own
+   channels (the 1–100 Hz pairs) → R-hat max, ESS min, divergences, PPC coverage (all 13
+   channels; the 10 fitted; per channel), wall time;
 4. the same with the measured per-pixel excitation folded into the amplitudes
    (amplitude × A_scene/A_pixel: U is linear in A) → the shift of the posterior means of
    the series moduli in posterior sd: does the pixel-to-pixel spread of the excitation
    matter against the noise?;
-5. diagnostics of the two findings: the cell impedance implied at 300 Hz by the scene's
-   beam (Re Z < 0: no passive cell), and the ratio of the predicted to the measured
-   ``qs_force_N`` against δ_setpoint/δ* (contact area: the scene has one S = πRδ*).
+5. diagnostics of the two findings that set the scene's channels: the cell impedance
+   implied at 300 Hz by the scene's beam (Re Z < 0: no passive cell), and the ratio of the
+   predicted to the measured ``qs_force_N`` against δ_max/δ* (contact area: the scene has
+   one S = πRδ_mod, the modulations'; δ* on the approach is shallower).
 
 Rows go to ``DIR/bench_infer_microrheology.csv`` and stdout. Wall times on this shared
 2-core machine move by ±20 %; the compiled density comes from the disk cache after the
@@ -75,7 +76,14 @@ def main() -> None:
         _cli(["read", str(MR), "--scene", str(toml), "--out", str(nc), "--quiet"])
         scene = load_scene(toml)
         base = ["infer", str(nc), "--scene", str(toml), "--quiet"]
-        rc, err, _ = _cli(base + ["--out", str(d / "a.nc"), "--summary", str(d / "a.csv")])
+        from brushmap.inference.model import likelihood_features, model_features
+
+        # the derived scene's own channels are the 1-100 Hz pairs (drag, contact area)
+        assert list(likelihood_features(scene)) == HF, likelihood_features(scene)
+        every = ",".join(model_features(scene))
+        rc, err, _ = _cli(
+            base + ["--channels", every, "--out", str(d / "a.nc"), "--summary", str(d / "a.csv")]
+        )
         rows.append(("all 13 channels, broad prior: exit code", rc))
         rows.append(("all 13 channels, broad prior: message", err.strip().splitlines()[-1]))
         rc, err, _ = _cli(
@@ -86,7 +94,7 @@ def main() -> None:
         rows.append(("1-100 Hz, population prior: message", err.strip().splitlines()[-1]))
         out, summ = d / "post.nc", d / "post.csv"
         rc, err, wall = _cli(
-            base + ["--prior", "broad", "--channels", ",".join(HF), "--out", str(out),
+            base + ["--prior", "broad", "--out", str(out),
                     "--summary", str(summ), "--report", str(d / "rep")]
         )  # fmt: skip
         assert rc == 0, err

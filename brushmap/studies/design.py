@@ -114,10 +114,16 @@ class DesignSettings:
     ``n_cells`` held-out cells per protocol (both classes, the scene's priors);
     ``n_draws`` ceiling draws per class; ``repeats`` independent ceiling estimates;
     ``n_fisher`` cells per class for the contraction; ``seed`` of the held-out cells.
+
+    Decision (``n_draws`` = 2¹³, two repeats): the posterior averages both repeats (2¹⁴
+    draws a class in all); one repeat's Monte Carlo sd of the AUC is 0.001–0.004 against
+    a bootstrap half-width of ≈ 0.02, and 2¹⁴ draws a repeat moved the AUC of the
+    default, the z₀ = 0 / v = 2.5 µm/s and the best protocol by 0.0010, 0.0017 and
+    0.0006 while costing 1.6 × the time (the switching cells of the exact route dominate).
     """
 
     n_cells: int = 2000
-    n_draws: int = 2**14
+    n_draws: int = 2**13
     repeats: int = 2
     n_fisher: int = 200
     seed: int = 2026

@@ -82,11 +82,12 @@ def infer_file(
     """Posteriors of every cell of ``input_path`` under ``scene`` (see ``brushmap infer
     --help``); writes ``outputs`` atomically and returns the result.
 
-    ``runner`` defaults to in-process (sync). ``progress(n_cells)`` returns the callback that receives finished cells; ``notify``
-    receives the one-line messages (size of the posterior file, cells outside the prior
-    predictive, failed diagnostics, the posterior predictive check). A table or map
-    outside the prior predictive of every cell raises :class:`OutOfDomainError`, one
-    without any usable channel :class:`NothingToInferError`, both naming the input.
+    ``runner`` defaults to in-process (sync). ``progress(n_cells)`` returns the
+    callback that receives finished cells; ``notify`` receives the one-line messages
+    (size of the posterior file, cells outside the prior predictive, failed
+    diagnostics, the posterior predictive check). A table or map outside the prior
+    predictive of every cell raises :class:`OutOfDomainError`, one without any usable
+    channel :class:`NothingToInferError`, both naming the input.
     """
     prior = make_prior(scene, prior_name)
     allowed, lik_all = select_channels(scene, channels)
