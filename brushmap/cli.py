@@ -44,10 +44,6 @@ def _load_params(path: str, scene):
     return df, cell
 
 
-def _chunks(n: int, size: int) -> list[np.ndarray]:
-    return [np.arange(i, min(n, i + size)) for i in range(0, n, size)]
-
-
 def add_batch(p: argparse.ArgumentParser, chunk: int | None = None) -> None:
     """Options shared by batch commands (Dask scheduler, chunking, resumable run folder)."""
     g = p.add_argument_group("batch")
@@ -144,112 +140,26 @@ def _checksum(path: str) -> str:
 
 
 def cmd_signals(args: argparse.Namespace) -> int:
-    import xarray as xr
-
     from .data.io import write_netcdf
-    from .forward.features import drives, scene_signals
-    from .scene import load_scene, scene_to_toml
+    from .data.signals import signals_dataset
+    from .scene import load_scene
 
     check_output(args.out, (".nc",))
     scene = load_scene(args.scene)
     df, cell = _load_params(args.params, scene)
-    route = args.route
-    if scene.protocol.kind == "segmented":
-        write_netcdf(_segmented_signals_dataset(scene, df, cell, route, args), args.out)
-        return 0
-    sigs = []
-    for idx in progress(_chunks(cell.n_cells, 64), desc=f"signals ({route})", args=args):
-        sigs.append(scene_signals(scene, cell.take(idx), route))
-    p = scene.protocol
-    freqs = [d.frequency_Hz for d in drives(p)]
-    t = sigs[0][0].t_s
     cell_id = df["cell_id"].to_numpy() if "cell_id" in df else np.arange(len(df))
-
-    def stack(name: str) -> np.ndarray:
-        return np.stack(
-            [np.concatenate([getattr(s[j], name) for s in sigs]) for j in range(len(freqs))]
+    try:
+        ds = signals_dataset(
+            scene,
+            cell,
+            cell_id,
+            args.route,
+            progress=lambda it, **kw: progress(it, args=args, **kw),
         )
-
-    attrs_u = {"units": "m", "long_name": "bending deflection w(l,t) - w(0,t)"}
-    attrs_f = {"units": "N", "long_name": "interaction force S*sigma (Eq. 14)"}
-    ds = xr.Dataset(
-        {
-            "u_dynamic_m": (("frequency", "cell", "time"), stack("u_dynamic_m"), attrs_u),
-            "u_quasistatic_m": (("frequency", "cell", "time"), stack("u_quasistatic_m"), attrs_u),
-            "force_dynamic_N": (("frequency", "cell", "time"), stack("force_dynamic_N"), attrs_f),
-            "force_quasistatic_N": (
-                ("frequency", "cell", "time"),
-                stack("force_quasistatic_N"),
-                attrs_f,
-            ),
-            "n_switches": (("frequency", "cell"), stack("n_switches")),
-        },
-        coords={
-            "time": ("time", t, {"units": "s"}),
-            "cell": ("cell", cell_id),
-            "frequency": ("frequency", np.asarray(freqs), {"units": "Hz"}),
-        },
-        attrs={
-            "scene": scene_to_toml(scene),
-            "route": sigs[0][0].route,
-            "brushmap_version": __version__,
-        },
-    )
-    if p.kind == "relaxation":
-        ds = ds.drop_vars(["u_dynamic_m", "force_dynamic_N"]).squeeze("frequency", drop=True)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
     write_netcdf(ds, args.out)
     return 0
-
-
-def _segmented_signals_dataset(scene, df, cell, route: str, args):
-    """Signals of a measured (segmented) protocol: one block of variables per segment.
-
-    Segments have their own sample rates and lengths, so each gets its own time
-    dimension ``time_<k>``; the approach ends at a different time per cell (samples past
-    a cell's trigger are NaN). Heights are the fixed end's, positive away from the sample
-    (as an instrument records them); deflection and force as in MODEL.md §4.
-    """
-    import xarray as xr
-
-    from .forward.features import scene_signals
-    from .scene import scene_to_toml
-
-    if route not in ("exact",):
-        raise CLIError(
-            f"--route {route}: a segmented (measured) protocol's time series come from the "
-            "exact route (--route exact)"
-        )
-    parts = [
-        scene_signals(scene, cell.take(idx), "exact")
-        for idx in progress(_chunks(cell.n_cells, 16), desc="signals (exact)", args=args)
-    ]
-    cell_id = df["cell_id"].to_numpy() if "cell_id" in df else np.arange(len(df))
-    data = {}
-    coords = {"cell": ("cell", cell_id)}
-    for k, seg in enumerate(parts[0].segments):
-        dim = f"time_{k}"
-        coords[dim] = (dim, seg.t_s, {"units": "s", "long_name": f"time in segment {k}"})
-        for name, attr, units in (
-            ("height", "fixed_end_height_m", "m"),
-            ("deflection", "deflection_m", "m"),
-            ("force", "force_N", "N"),
-        ):
-            arr = np.concatenate([getattr(p.segments[k], attr) for p in parts])
-            data[f"{name}_{k}_{units}"] = (
-                ("cell", dim),
-                arr,
-                {"units": units, "segment_type": seg.type, "frequency_Hz": seg.frequency_Hz or 0},
-            )
-    data["approach_end_s"] = (
-        ("cell",),
-        np.concatenate([p.approach_end_s for p in parts]),
-        {"units": "s"},
-    )
-    return xr.Dataset(
-        data,
-        coords=coords,
-        attrs={"scene": scene_to_toml(scene), "route": "exact", "brushmap_version": __version__},
-    )
 
 
 def cmd_cantilever(args: argparse.Namespace) -> int:

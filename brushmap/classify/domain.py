@@ -244,8 +244,18 @@ def _differences(a, b, prefix: str) -> list[str]:
             if not all(math.isclose(x, y, rel_tol=_REL) for x, y in zip(va, vb, strict=True)):
                 out.append(f"{prefix}.{f.name} = {list(va)!r} (model: {list(vb)!r})")
         elif va != vb:
-            out.append(f"{prefix}.{f.name} = {va!r} (model: {vb!r})")
+            out.append(f"{prefix}.{f.name} = {_short(va)} (model: {_short(vb)})")
     return out
+
+
+def _short(v) -> str:
+    """A value for a one-line message: segments by their types, long reprs cut."""
+    if isinstance(v, tuple) and v and all(hasattr(x, "type") for x in v):
+        return f"{len(v)} segment(s): {', '.join(str(x.type) for x in v)}"
+    if isinstance(v, tuple) and not v:
+        return "none"
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "…"
 
 
 _INDENT = re.compile(r"indentation\s+([-+0-9.eE]+)\s*m")

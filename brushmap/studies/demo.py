@@ -40,10 +40,6 @@ from .report import Figure, Section, write_report  # noqa: E402
 __all__ = ["DemoSettings", "run_demo", "map_report"]
 
 
-class StepError(ValueError):
-    """A step of the demo or report failed; the step printed why."""
-
-
 class DemoSettings:
     """Budgets of the demo (full or quick).
 
