@@ -733,6 +733,86 @@ def _rerun_switching(
     return nsw
 
 
+@dataclass(frozen=True)
+class _FirstPass:
+    """Every run of every cell stepped in its initial stage (the switches come after)."""
+
+    bp: object
+    beam: object
+    ops: object
+    sysm: StateSpace
+    h: float
+    ns: int
+    runs: list[str]
+    X0s: list[FloatArray]
+    stage_mat: NDArray  # (cells, runs) initial stage
+    Phi: dict  # stage -> (cells in it, one-sample propagators)
+    Ypad: FloatArray  # (cells, 2, runs, ns + 1 + pad)
+    crosses: NDArray  # (cells, runs): the stress leaves its initial stage
+
+    @property
+    def Y(self) -> FloatArray:
+        return self.Ypad[..., : self.ns + 1]
+
+
+def _first_pass(
+    cell: CellParams,
+    cantilever: Cantilever,
+    drive: Drive,
+    dqm_points: int,
+    dynamic: bool,
+    quasistatic: bool,
+    one_sample: Callable[[FloatArray, float], FloatArray],
+    law: CellLaw | None,
+    pad: int,
+) -> _FirstPass:
+    """The part of :func:`solve_piecewise` (and its loop reference) before the switches:
+    the system, the initial states, the outputs of every run in its initial stage by
+    block products, and which runs' stress leaves that stage. ``pad`` extra samples at
+    the end of the output array (the batched switching writes a pass beyond the end)."""
+    bp = beam_properties(cantilever)
+    beam = dqm_beam_stable(dqm_points)
+    ops = cell.stage_operators(law)
+    sysm = state_space(cell, ops, bp, beam, drive.omega)
+    nc = cell.n_cells
+    h = 1.0 / drive.sample_rate_Hz
+    ns = drive.n_samples
+    runs = [r for r, on in (("dyn", dynamic), ("qs", quasistatic)) if on]
+    X0s, stages = [], []
+    for r in runs:
+        x0, st = initial_states(sysm, drive, nc, r == "dyn")
+        X0s.append(x0)
+        stages.append(st)
+    stage_mat = np.stack(stages, axis=1)  # (nc, r)
+    Ypad = np.empty((nc, 2, len(runs), ns + 1 + pad))
+    Y = Ypad[..., : ns + 1]
+    # one-sample propagators only of the stages that cells start in (usually all in
+    # stage 1); the runs share Φ within a group
+    Phi: dict[int, tuple[NDArray, FloatArray]] = {}
+    for s in range(sysm.M.shape[0]):
+        cells_s = np.nonzero((stage_mat == s).any(axis=1))[0]
+        if not cells_s.size:
+            continue
+        Phi[s] = (cells_s, one_sample(sysm.M[s, cells_s], h))
+        for rr in range(len(runs)):
+            sel = np.nonzero(stage_mat[:, rr] == s)[0]
+            if not sel.size:
+                continue
+            pos = np.searchsorted(cells_s, sel)
+            X0 = X0s[rr][sel][:, :, None]
+            Y[sel, :, rr : rr + 1] = block_outputs(Phi[s][1][pos], X0, sysm.out, ns + 1)
+    # cells whose stress leaves its initial stage: re-run by stepping with located switches
+    S = bp.contact_area_m2
+    F = Y[:, 1]
+    crosses = np.zeros((nc, len(runs)), dtype=bool)
+    for rr in range(len(runs)):
+        lo, hi = ops.bounds(stage_mat[:, rr])
+        with np.errstate(invalid="ignore"):
+            out_of_stage = (F[:, rr] > (hi * S)[:, None]) | (F[:, rr] < (lo * S)[:, None])
+        crosses[:, rr] = out_of_stage.any(axis=1)
+    return _FirstPass(bp, beam, ops, sysm, h, ns, runs, X0s, stage_mat, Phi, Ypad, crosses)
+
+
 def solve_piecewise(
     cell: CellParams,
     cantilever: Cantilever,
@@ -762,49 +842,14 @@ def solve_piecewise(
     law
         The scene's :class:`~brushmap.forward.cell.CellLaw` (default: printed).
     """
-    bp = beam_properties(cantilever)
-    beam = dqm_beam_stable(dqm_points)
-    ops = cell.stage_operators(law)
-    sysm = state_space(cell, ops, bp, beam, drive.omega)
-    nc = cell.n_cells
-    h = 1.0 / drive.sample_rate_Hz
-    ns = drive.n_samples
-    runs = [r for r, on in (("dyn", dynamic), ("qs", quasistatic)) if on]
-    X0s, stages = [], []
-    for r in runs:
-        x0, st = initial_states(sysm, drive, nc, r == "dyn")
-        X0s.append(x0)
-        stages.append(st)
-    stage_mat = np.stack(stages, axis=1)  # (nc, r)
-    n_st = sysm.M.shape[0]
-    # padded by a pass of the switching runs' stepping (their outputs go there)
-    Ypad = np.empty((nc, 2, len(runs), ns + 1 + SWITCH_BLOCK))
-    Y = Ypad[..., : ns + 1]
-    # one-sample propagators only of the stages that cells start in (usually all in
-    # stage 1); the runs share Φ within a group
-    Phi: dict[int, tuple[NDArray, FloatArray]] = {}
-    for s in range(n_st):
-        cells_s = np.nonzero((stage_mat == s).any(axis=1))[0]
-        if not cells_s.size:
-            continue
-        Phi[s] = (cells_s, one_sample(sysm.M[s, cells_s], h))
-        for rr in range(len(runs)):
-            sel = np.nonzero(stage_mat[:, rr] == s)[0]
-            if not sel.size:
-                continue
-            pos = np.searchsorted(cells_s, sel)
-            X0 = X0s[rr][sel][:, :, None]
-            Y[sel, :, rr : rr + 1] = block_outputs(Phi[s][1][pos], X0, sysm.out, ns + 1)
-    # cells whose stress leaves its initial stage: re-run by stepping with located switches
-    n_sw = np.zeros(nc, dtype=np.int64)
-    S = bp.contact_area_m2
-    F = Y[:, 1]
-    crosses = np.zeros((nc, len(runs)), dtype=bool)
-    for rr in range(len(runs)):
-        lo, hi = ops.bounds(stage_mat[:, rr])
-        with np.errstate(invalid="ignore"):
-            out_of_stage = (F[:, rr] > (hi * S)[:, None]) | (F[:, rr] < (lo * S)[:, None])
-        crosses[:, rr] = out_of_stage.any(axis=1)
+    fp = _first_pass(
+        cell, cantilever, drive, dqm_points, dynamic, quasistatic, one_sample, law,
+        pad=SWITCH_BLOCK,
+    )  # fmt: skip
+    bp, beam, ops, sysm, h, ns = fp.bp, fp.beam, fp.ops, fp.sysm, fp.h, fp.ns
+    runs, X0s, stage_mat, Phi, Ypad, Y = fp.runs, fp.X0s, fp.stage_mat, fp.Phi, fp.Ypad, fp.Y
+    crosses, n_st = fp.crosses, sysm.M.shape[0]
+    n_sw = np.zeros(cell.n_cells, dtype=np.int64)
     if crosses.any():
         q_eff = (
             bp.mass_per_length_kg_per_m * bp.omega1_rad_per_s / bp.damping_N_s_per_m2
@@ -1007,47 +1052,12 @@ def _solve_piecewise_loop(
     law
         The scene's :class:`~brushmap.forward.cell.CellLaw` (default: printed).
     """
-    bp = beam_properties(cantilever)
-    beam = dqm_beam_stable(dqm_points)
-    ops = cell.stage_operators(law)
-    sysm = state_space(cell, ops, bp, beam, drive.omega)
-    nc = cell.n_cells
-    h = 1.0 / drive.sample_rate_Hz
-    ns = drive.n_samples
-    runs = [r for r, on in (("dyn", dynamic), ("qs", quasistatic)) if on]
-    X0s, stages = [], []
-    for r in runs:
-        x0, st = initial_states(sysm, drive, nc, r == "dyn")
-        X0s.append(x0)
-        stages.append(st)
-    stage_mat = np.stack(stages, axis=1)  # (nc, r)
-    n_st = sysm.M.shape[0]
-    Y = np.empty((nc, 2, len(runs), ns + 1))
-    # one-sample propagators only of the stages that cells start in (usually all in
-    # stage 1); the runs share Φ within a group
-    Phi: dict[int, tuple[NDArray, FloatArray]] = {}
-    for s in range(n_st):
-        cells_s = np.nonzero((stage_mat == s).any(axis=1))[0]
-        if not cells_s.size:
-            continue
-        Phi[s] = (cells_s, one_sample(sysm.M[s, cells_s], h))
-        for rr in range(len(runs)):
-            sel = np.nonzero(stage_mat[:, rr] == s)[0]
-            if not sel.size:
-                continue
-            pos = np.searchsorted(cells_s, sel)
-            X0 = X0s[rr][sel][:, :, None]
-            Y[sel, :, rr : rr + 1] = block_outputs(Phi[s][1][pos], X0, sysm.out, ns + 1)
-    # cells whose stress leaves its initial stage: re-run by stepping with located switches
-    n_sw = np.zeros(nc, dtype=np.int64)
-    S = bp.contact_area_m2
-    F = Y[:, 1]
-    crosses = np.zeros((nc, len(runs)), dtype=bool)
-    for rr in range(len(runs)):
-        lo, hi = ops.bounds(stage_mat[:, rr])
-        with np.errstate(invalid="ignore"):
-            out_of_stage = (F[:, rr] > (hi * S)[:, None]) | (F[:, rr] < (lo * S)[:, None])
-        crosses[:, rr] = out_of_stage.any(axis=1)
+    fp = _first_pass(
+        cell, cantilever, drive, dqm_points, dynamic, quasistatic, one_sample, law, pad=0
+    )
+    sysm, h, ns, runs, X0s = fp.sysm, fp.h, fp.ns, fp.runs, fp.X0s
+    stage_mat, Phi, Y, crosses = fp.stage_mat, fp.Phi, fp.Y, fp.crosses
+    n_sw = np.zeros(cell.n_cells, dtype=np.int64)
     for ci, rr in zip(*np.nonzero(crosses), strict=True):
         Ms = sysm.M[:, ci]
         phis = _StagePropagatorsLoop(ci, Ms, Phi, one_sample, h)
