@@ -94,7 +94,7 @@ def run(out_dir: str | Path | None = None, quick: bool = False) -> pd.DataFrame:
     """
     from brushmap.classify.mapping import classify_map
     from brushmap.classify.model import make_candidate, truth_from_table
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
     from brushmap.scene import load_scene
 
     scene = load_scene("cervical")
@@ -172,7 +172,7 @@ def run(out_dir: str | Path | None = None, quick: bool = False) -> pd.DataFrame:
 
     df = pd.DataFrame(rows, columns=COLUMNS)
     if out_dir is not None:
-        from brushmap.data.io import write_table
+        from brushmap.data.output.io import write_table
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

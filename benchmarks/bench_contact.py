@@ -42,8 +42,8 @@ def run(repeats: int = 5) -> list[dict]:
     """One row per curve (see the module docstring)."""
     import nanite
 
-    from brushmap.data import afm_curves as ac
-    from brushmap.data.measured import load_curves
+    from brushmap.data.afm import afm_curves as ac
+    from brushmap.data.afm.measured import load_curves
 
     rater = ac._nanite_rater("Extra Trees", "zef18")
     rows = []

@@ -33,9 +33,9 @@ import time
 
 import numpy as np
 
-from brushmap.data.noise import feature_noise_sd
-from brushmap.data.params import cell_params_from_table
-from brushmap.data.population import sample_parameters
+from brushmap.data.synthetic.noise import feature_noise_sd
+from brushmap.data.synthetic.params import cell_params_from_table
+from brushmap.data.synthetic.population import sample_parameters
 from brushmap.forward.cell import CellLaw
 from brushmap.forward.contact import contact_law
 from brushmap.forward.contact_steady import contact_steady_features, contact_steady_setup

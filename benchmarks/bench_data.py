@@ -60,8 +60,8 @@ def run(out_dir: str | Path | None = None, quick: bool = False) -> pd.DataFrame:
     DataFrame
         One row per figure, columns :data:`COLUMNS`.
     """
-    from brushmap.data.maps import simulate_map
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.maps import simulate_map
+    from brushmap.data.synthetic.population import make_population
     from brushmap.scene import load_scene
 
     scene = load_scene("cervical")
@@ -98,7 +98,7 @@ def run(out_dir: str | Path | None = None, quick: bool = False) -> pd.DataFrame:
         rows.append(("read", "read_measured_map", f"{bench_read.MAP} absent", "skipped", 0.0, 0.0))
     df = pd.DataFrame(rows, columns=list(COLUMNS))
     if out_dir is not None:
-        from brushmap.data.io import write_table
+        from brushmap.data.output.io import write_table
 
         write_table(df, Path(out_dir) / "bench_data.csv")
     return df

@@ -101,7 +101,7 @@ def run(n_train: int = 10000, seeds=(1, 2, 3), n_test: int = 20000) -> pd.DataFr
     from brushmap.classify.model import truth_from_table
     from brushmap.classify.train import noise_floors
     from brushmap.classify.transforms import ChannelTransform
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
     from brushmap.scene import load_scene
 
     scene = load_scene("cervical")
@@ -137,7 +137,7 @@ def run(n_train: int = 10000, seeds=(1, 2, 3), n_test: int = 20000) -> pd.DataFr
 def run_infer(n_cells: int = 300, method: str = "nuts", seed: int = 0) -> pd.DataFrame:
     """infer under the broad prior: prior-predictive check (``in_domain``) against the
     posterior-predictive p-value (``ppc_p_min`` < a) on fresh and shuffled cells."""
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
     from brushmap.inference.model import likelihood_features
     from brushmap.inference.priors import make_prior
     from brushmap.inference.run import infer_cells

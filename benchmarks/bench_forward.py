@@ -51,8 +51,8 @@ def _switching_populations(quick: bool):
     (the cells ``auto`` sends to exact, ≈ 3 switches each: the ramp crosses the short
     brush) and the review's stage-change cell spread by 10 % (≈ 180 switches each: the
     dithering carries σ back and forth across σ_c while the ramp passes it)."""
-    from brushmap.data.params import cell_params_from_table
-    from brushmap.data.population import sample_parameters
+    from brushmap.data.synthetic.params import cell_params_from_table
+    from brushmap.data.synthetic.population import sample_parameters
     from brushmap.forward.cell import CellLaw, CellParams
     from brushmap.forward.features import drives, plan_routes
     from brushmap.scene import load_scene

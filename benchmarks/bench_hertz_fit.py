@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from brushmap.data import afm_curves as ac
-from brushmap.data.hertz_fit import RUNS_Z_LIMIT, fit_approach, runs_test_z, tip_law
-from brushmap.data.measured import _SEGMENTS, BASELINE_FRACTION, load_curves
+from brushmap.data.afm import afm_curves as ac
+from brushmap.data.afm.hertz_fit import RUNS_Z_LIMIT, fit_approach, runs_test_z, tip_law
+from brushmap.data.afm.measured import _SEGMENTS, BASELINE_FRACTION, load_curves
 from brushmap.scene import Contact
 
 AFM = Path(__file__).resolve().parents[2] / "shared" / "data" / "afm"
@@ -104,7 +104,7 @@ def ours(curve, contact: Contact) -> dict:
 
 def residuals() -> None:
     """Residual statistics of the sphere fit on every shared curve with a contact."""
-    from brushmap.data.jpk_archive import read_archive
+    from brushmap.data.afm.jpk_archive import read_archive
 
     law = tip_law(Contact("sphere", radius_m=10e-6))
     rows = []
@@ -155,7 +155,7 @@ def moduli() -> None:
     """E'(f), E''(f) of the microrheology map and the creep features (sphere R = 5 um)."""
     import dataclasses
 
-    from brushmap.data.measured import read_measured_map
+    from brushmap.data.afm.measured import read_measured_map
     from brushmap.fields import frequency_tag
     from brushmap.forward.contact import linearised_stiffness_factor_m
     from brushmap.scene import load_scene

@@ -54,8 +54,8 @@ def fit(freqs, x, se, k, phi):
 
 
 def main() -> None:
-    from brushmap.data.measured_scene import free_part_drag
-    from brushmap.data.microrheology import ratio_from_map, read_microrheology
+    from brushmap.data.afm.measured_scene import free_part_drag
+    from brushmap.data.afm.microrheology import ratio_from_map, read_microrheology
 
     hy = free_part_drag(MR)
     print(

@@ -43,9 +43,9 @@ def run(repeats: int = 3, path: Path = MR) -> dict:
     import afmformats
     from threadpoolctl import threadpool_limits
 
-    from brushmap.data import afm_curves as ac
-    from brushmap.data.jpk_archive import read_archive
-    from brushmap.data.microrheology import (
+    from brushmap.data.afm import afm_curves as ac
+    from brushmap.data.afm.jpk_archive import read_archive
+    from brushmap.data.afm.microrheology import (
         demodulate,
         fit_drag_coefficient,
         ratio_from_map,
@@ -118,7 +118,7 @@ def run(repeats: int = 3, path: Path = MR) -> dict:
             f, x * np.exp(-1j * lag), 0.02 * np.abs(x) + 0.003, k
         ),
     }
-    from brushmap.data.microrheology import drag_model_ratio
+    from brushmap.data.afm.microrheology import drag_model_ratio
 
     low = fits["measured_se_f_le_100Hz"]
     pred = drag_model_ratio(

@@ -35,7 +35,7 @@ def run(repeats: int = 5, path: Path = MAP) -> dict:
         ``file``, ``n_curves``, ``n_samples``, ``repeats``, ``times_s`` (each repeat),
         ``median_s``, ``min_s``, ``per_curve_median_s``.
     """
-    from brushmap.data.measured import load_curves, read_measured_map
+    from brushmap.data.afm.measured import load_curves, read_measured_map
 
     if not path.is_file():
         raise FileNotFoundError(f"{path}: benchmark sample not found")

@@ -29,8 +29,13 @@ FILES = ["fmt-jpk-sr_cell1-0008.jpk-force"] + [
 
 def _history(path: Path, scored: str):
     """The curve's loading history, built with measured.py's own steps."""
-    from brushmap.data import afm_curves as ac
-    from brushmap.data.measured import _SEGMENTS, BASELINE_FRACTION, load_curves, relaxation_history
+    from brushmap.data.afm import afm_curves as ac
+    from brushmap.data.afm.measured import (
+        _SEGMENTS,
+        BASELINE_FRACTION,
+        load_curves,
+        relaxation_history,
+    )
 
     curve = load_curves(path)[0]
     i_prep, i_appr, i_hold = _SEGMENTS[curve.modality]
@@ -50,7 +55,7 @@ def _history(path: Path, scored: str):
 
 def run(scorings=("all",), loo: bool = False, png: Path | None = None) -> pd.DataFrame:
     """Compare the models on every shared curve; one row per curve, scoring and model."""
-    from brushmap.data import relaxation_models as rm
+    from brushmap.data.afm import relaxation_models as rm
 
     rows = []
     plots = {}
@@ -108,7 +113,7 @@ def run(scorings=("all",), loo: bool = False, png: Path | None = None) -> pd.Dat
 
 def _simulate(fit, hist) -> np.ndarray:
     """Model force at every sample (a collapsed brush is the SLS it reduces to)."""
-    from brushmap.data import relaxation_models as rm
+    from brushmap.data.afm import relaxation_models as rm
 
     if fit.model == "two_stage_brush" and not fit.engaged:
         p = fit.params

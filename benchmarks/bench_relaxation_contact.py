@@ -53,8 +53,13 @@ def _law(radius_m: float | None):
 
 def _history(path: Path):
     """The curve's loading history, built with measured.py's own steps."""
-    from brushmap.data import afm_curves as ac
-    from brushmap.data.measured import _SEGMENTS, BASELINE_FRACTION, load_curves, relaxation_history
+    from brushmap.data.afm import afm_curves as ac
+    from brushmap.data.afm.measured import (
+        _SEGMENTS,
+        BASELINE_FRACTION,
+        load_curves,
+        relaxation_history,
+    )
 
     curve = load_curves(path)[0]
     i_prep, i_appr, i_hold = _SEGMENTS[curve.modality]
@@ -72,7 +77,7 @@ def _history(path: Path):
 
 def run(radius_m: float | None = None, creep: bool = False) -> tuple[pd.DataFrame, float]:
     """Compare every model on every shared curve; rows per curve and model."""
-    from brushmap.data import relaxation_models as rm
+    from brushmap.data.afm import relaxation_models as rm
 
     law = _law(radius_m)
     names = [n for n in FILES if (AFM_DIR / n).is_file()]
@@ -110,7 +115,7 @@ def run(radius_m: float | None = None, creep: bool = False) -> tuple[pd.DataFram
 
 def timing(radius_m: float | None = None) -> None:
     """Wall time of each contact model's fit, vectorised over the six curves."""
-    from brushmap.data import relaxation_models as rm
+    from brushmap.data.afm import relaxation_models as rm
 
     law = _law(radius_m)
     hists = [dataclasses.replace(_history(AFM_DIR / n), contact=law) for n in FILES]
@@ -133,7 +138,7 @@ def timing(radius_m: float | None = None) -> None:
 
 def grid_error() -> None:
     """Force on the model grid (interpolated) against the quadrature at every sample."""
-    from brushmap.data import relaxation_models as rm
+    from brushmap.data.afm import relaxation_models as rm
     from brushmap.forward import lee_radok_quadrature as lq
 
     law = _law(None)
@@ -163,7 +168,7 @@ def grid_error() -> None:
 
 def radius_check() -> None:
     """The BIC of two contact models with R = 5 and 25 um (the moduli scale as 1/sqrt R)."""
-    from brushmap.data import relaxation_models as rm
+    from brushmap.data.afm import relaxation_models as rm
 
     h0 = _history(AFM_DIR / FILES[1])
     for R in (5e-6, 25e-6):
@@ -179,7 +184,7 @@ def radius_check() -> None:
 
 def creep_form() -> None:
     """The creep curve scored by its height at the held force (compare_creep)."""
-    from brushmap.data import relaxation_models as rm
+    from brushmap.data.afm import relaxation_models as rm
 
     h = dataclasses.replace(_history(AFM_DIR / CREEP), contact=_law(None))
     t0 = time.perf_counter()

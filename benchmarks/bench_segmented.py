@@ -58,8 +58,8 @@ def derived_scene(modulations=MODULATIONS):
 
 
 def _cells(scene, n: int, seed: int):
-    from brushmap.data.params import cell_params_from_table
-    from brushmap.data.population import sample_parameters
+    from brushmap.data.synthetic.params import cell_params_from_table
+    from brushmap.data.synthetic.population import sample_parameters
 
     df = sample_parameters(scene, n, np.random.default_rng(seed))
     return cell_params_from_table(df.drop(columns=["label"]), scene.cell)

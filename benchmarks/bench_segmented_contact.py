@@ -28,7 +28,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cells", type=int, default=60)
     a = ap.parse_args()
-    from brushmap.data.measured_scene import derive_scene
+    from brushmap.data.afm.measured_scene import derive_scene
     from brushmap.forward import segmented_steady as ss
     from brushmap.forward.cell import operators, series_brush_modulus
     from brushmap.inference.priors import make_prior

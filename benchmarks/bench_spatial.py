@@ -43,7 +43,7 @@ COLUMNS = ["study", "method", "setting", "metric", "value", "wall_time_s"]
 def _model(n: int, seed: int = 1):
     from brushmap.classify.model import TrainSettings, train_classifier, truth_from_table
     from brushmap.classify.train import noise_floors
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
     from brushmap.scene import load_scene, scene_to_toml
 
     sc = load_scene("cervical")
@@ -61,7 +61,7 @@ def _model(n: int, seed: int = 1):
 
 def _classify_map(model, ds, tmp: Path, name: str, **kw):
     from brushmap.classify.mapping import PoolOptions, classify_file
-    from brushmap.data.io import read_netcdf, write_netcdf
+    from brushmap.data.output.io import read_netcdf, write_netcdf
 
     inp, out = tmp / f"{name}.nc", tmp / f"{name}-out.nc"
     write_netcdf(ds, inp)
@@ -115,7 +115,7 @@ def sampler_rows(model, sizes=(64, 128), seed: int = 4001) -> list[tuple]:
     from brushmap.classify.mapping import _train_prior, classify_map
     from brushmap.classify.prevalence import log_likelihood_ratio
     from brushmap.classify.spatial import DISPLAY, SpatialSettings, rhat_ess, spatial_posterior
-    from brushmap.data.maps import simulate_map
+    from brushmap.data.synthetic.maps import simulate_map
     from brushmap.scene import load_scene
 
     sc = load_scene("cervical")
@@ -156,9 +156,9 @@ def run(out_dir: str | Path | None = None, quick: bool = False) -> pd.DataFrame:
     from brushmap.classify.metrics import classification_metrics, expected_calibration_error
     from brushmap.classify.model import truth_from_table
     from brushmap.classify.spatial import SpatialSettings, spatial_posterior
-    from brushmap.data.io import write_table
-    from brushmap.data.maps import simulate_map
-    from brushmap.data.population import add_feature_noise, make_population
+    from brushmap.data.output.io import write_table
+    from brushmap.data.synthetic.maps import simulate_map
+    from brushmap.data.synthetic.population import add_feature_noise, make_population
     from brushmap.scene import load_scene
 
     sc = load_scene("cervical")

@@ -37,7 +37,7 @@ MAP = (
 
 def spectra(radius_m: float = 5e-6, poisson_ratio: float = 0.5):
     """(f, E′, E″, se′, se″) of the ok pixels of the shared map (rough, see above)."""
-    from brushmap.data.microrheology import (
+    from brushmap.data.afm.microrheology import (
         fit_drag_coefficient,
         ratio_from_map,
         read_microrheology_map,
@@ -59,7 +59,7 @@ def spectra(radius_m: float = 5e-6, poisson_ratio: float = 0.5):
 
 
 def main() -> None:
-    from brushmap.data.spectrum_models import compare_spectra
+    from brushmap.data.afm.spectrum_models import compare_spectra
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--radius-m", type=float, default=5e-6)

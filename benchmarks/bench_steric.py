@@ -29,11 +29,11 @@ from brushmap.classify.mapping import classify_map, map_truth
 from brushmap.classify.metrics import classification_metrics
 from brushmap.classify.model import ClassifierModel, TrainSettings
 from brushmap.classify.train import train_model
-from brushmap.data import brush_fit as bf
-from brushmap.data.maps import parse_shape, simulate_map
-from brushmap.data.measured import read_measured_map
-from brushmap.data.measured_scene import derive_scene
-from brushmap.data.population import make_population, sample_parameters
+from brushmap.data.afm import brush_fit as bf
+from brushmap.data.afm.measured import read_measured_map
+from brushmap.data.afm.measured_scene import derive_scene
+from brushmap.data.synthetic.maps import parse_shape, simulate_map
+from brushmap.data.synthetic.population import make_population, sample_parameters
 from brushmap.scene import load_scene
 
 HERE = Path(__file__).resolve().parent

@@ -80,7 +80,7 @@ def simulate_population(
     >>> {"label", "qs_force_N", "hf_amplitude_m"} <= set(pop.columns)
     True
     """
-    from .data.population import make_population
+    from .data.synthetic.population import make_population
 
     return make_population(_scene(scene), n, seed, noisy=noisy, route=route)
 
@@ -106,8 +106,8 @@ def simulate_map(
     >>> dict(m.sizes)
     {'y': 4, 'x': 5}
     """
-    from .data.maps import parse_shape
-    from .data.maps import simulate_map as _simulate_map
+    from .data.synthetic.maps import parse_shape
+    from .data.synthetic.maps import simulate_map as _simulate_map
 
     if isinstance(shape, str):
         shape = parse_shape(shape, "shape")
@@ -119,7 +119,7 @@ def simulate_map(
 def _cells(params, scene: Scene):
     import pandas as pd
 
-    from .data.params import cell_params_from_table
+    from .data.synthetic.params import cell_params_from_table
 
     df = params if isinstance(params, pd.DataFrame) else pd.DataFrame(params)
     return df, cell_params_from_table(df, scene.cell, src="params")
@@ -139,7 +139,7 @@ def compute_features(params, scene: Scene | str, route: str = "auto"):
     >>> bool((f["qs_force_N"] > 0).all())
     True
     """
-    from .data.population import features_table
+    from .data.synthetic.population import features_table
 
     sc = _scene(scene)
     df, cell = _cells(params, sc)
@@ -157,7 +157,7 @@ def simulate_signals(params, scene: Scene | str, route: str = "exact"):
     measured protocol) of every row of ``params``, as an xarray Dataset."""
     import numpy as np
 
-    from .data.signals import signals_dataset
+    from .data.synthetic.signals import signals_dataset
 
     sc = _scene(scene)
     df, cell = _cells(params, sc)
@@ -179,8 +179,8 @@ def scene_from_file(
     ``name``, …). With ``out`` the TOML — every line commented with where its value
     came from — is also written there (atomically).
     """
-    from .data.io import write_text
-    from .data.measured_scene import derive_scene
+    from .data.afm.measured_scene import derive_scene
+    from .data.output.io import write_text
 
     ps = [Path(paths)] if isinstance(paths, str | Path) else [Path(p) for p in paths]
     base_dir = Path(out).resolve().parent if out is not None else None
@@ -202,7 +202,7 @@ def read_afm(
     ``qs_force_N`` is read at ``qs_indentation_m`` (default: the scene's
     ``[measured] qs_indentation_m``), never at the trigger setpoint.
     """
-    from .data.measured import read_measured_map
+    from .data.afm.measured import read_measured_map
     from .scene import scene_to_toml
 
     ps = [Path(paths)] if isinstance(paths, str | Path) else [Path(p) for p in paths]

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .data.io import atomic_path
+from .data.output.io import atomic_path
 
 __all__ = [
     "BatchError",
@@ -623,7 +623,7 @@ def finish_run_dir(run_dir: Path | None, keep: bool = False) -> None:
 
 def _library_messages(limit: int = 200) -> list[str]:
     """The library messages of this process (the first ``limit``, then a count)."""
-    from .data.io import LIBRARY_MESSAGES
+    from .data.output.io import LIBRARY_MESSAGES
 
     out = list(dict.fromkeys(LIBRARY_MESSAGES))
     return out[:limit] + ([f"... and {len(out) - limit} more"] if len(out) > limit else [])

@@ -38,8 +38,8 @@ COMMAND_MODULES = ("cli_data", "cli_classify", "cli_infer", "cli_bench", "cli_de
 
 # --------------------------------------------------------------------------- forward commands
 def _load_params(path: str, scene):
-    from .data.io import read_table
-    from .data.params import cell_params_from_table
+    from .data.output.io import read_table
+    from .data.synthetic.params import cell_params_from_table
 
     df = read_table(path)
     cell = cell_params_from_table(df, scene.cell, src=path)
@@ -72,8 +72,8 @@ def cmd_features(args: argparse.Namespace) -> int:
     import time
 
     from .batch import finish_run_dir, run_dir_for, write_run_log
-    from .data.io import write_table
-    from .data.population import features_table
+    from .data.output.io import write_table
+    from .data.synthetic.population import features_table
     from .forward.features import plan_routes, route_chunks
     from .scene import load_scene, scene_to_toml
 
@@ -144,8 +144,8 @@ def _checksum(path: str) -> str:
 
 
 def cmd_signals(args: argparse.Namespace) -> int:
-    from .data.io import write_netcdf
-    from .data.signals import signals_dataset
+    from .data.output.io import write_netcdf
+    from .data.synthetic.signals import signals_dataset
     from .scene import load_scene
 
     check_output(args.out, (".nc",))
@@ -180,7 +180,7 @@ def cmd_cantilever(args: argparse.Namespace) -> int:
 
 
 def cmd_modulus(args: argparse.Namespace) -> int:
-    from .data.io import write_table
+    from .data.output.io import write_table
     from .forward.cell import CellLaw, relaxation_parameters, storage_loss_modulus_Pa
     from .scene import load_scene
 

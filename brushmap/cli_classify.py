@@ -191,7 +191,7 @@ def cmd_importance(args: argparse.Namespace) -> int:
 
 def cmd_ceiling(args: argparse.Namespace) -> int:
     from .classify.model import load_model
-    from .data.io import write_table
+    from .data.output.io import write_table
     from .scene import load_scene
     from .studies.ceiling import CeilingSettings, ceiling_study
 

@@ -46,9 +46,9 @@ def _seed(value: int) -> int:
 
 def cmd_population(args: argparse.Namespace) -> int:
     """``brushmap population``: synthetic cells as a CSV/Parquet table."""
-    from .data.io import write_table
-    from .data.population import make_population
-    from .data.schema import validate_table
+    from .data.output.io import write_table
+    from .data.output.schema import validate_table
+    from .data.synthetic.population import make_population
     from .scene import load_scene
 
     _check_out(args.out, (".csv", ".parquet"))
@@ -99,9 +99,9 @@ def _log(args: argparse.Namespace, scene, inputs) -> None:
 
 def cmd_simulate_map(args: argparse.Namespace) -> int:
     """``brushmap simulate-map``: a simulated map as NetCDF."""
-    from .data.io import write_netcdf
-    from .data.maps import parse_shape, simulate_map
-    from .data.schema import validate_map
+    from .data.output.io import write_netcdf
+    from .data.output.schema import validate_map
+    from .data.synthetic.maps import parse_shape, simulate_map
     from .scene import load_scene
 
     _check_out(args.out, (".nc",))
@@ -128,9 +128,9 @@ def cmd_simulate_map(args: argparse.Namespace) -> int:
 
 def cmd_read(args: argparse.Namespace) -> int:
     """``brushmap read``: featurise real AFM files into a measured map (NetCDF)."""
-    from .data.io import write_netcdf
-    from .data.measured import read_measured_map
-    from .data.schema import validate_map
+    from .data.afm.measured import read_measured_map
+    from .data.output.io import write_netcdf
+    from .data.output.schema import validate_map
 
     _check_out(args.out, (".nc",))
     scene = None
@@ -168,8 +168,8 @@ def cmd_read(args: argparse.Namespace) -> int:
 
 def cmd_scene(args: argparse.Namespace) -> int:
     """``brushmap scene``: a scene whose instrument and protocol come from AFM files."""
-    from .data.io import write_text
-    from .data.measured_scene import derive_scene
+    from .data.afm.measured_scene import derive_scene
+    from .data.output.io import write_text
 
     _check_out(args.out, (".toml",))
     if args.tip_radius_m is not None and args.contact_area_m2 is not None:

@@ -12,7 +12,7 @@ __all__ = ["register"]
 
 
 def cmd_design(args: argparse.Namespace) -> int:
-    from .data.io import atomic_path, write_table, write_text
+    from .data.output.io import atomic_path, write_table, write_text
     from .scene import load_scene
     from .studies.design import (
         DesignError,

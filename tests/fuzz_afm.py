@@ -98,8 +98,8 @@ def run_read(bad: Path, out: Path, timeout_s: float = 60.0) -> dict:
     import warnings
 
     from brushmap.cli import main
-    from brushmap.data.io import read_netcdf
-    from brushmap.data.schema import validate_map
+    from brushmap.data.output.io import read_netcdf
+    from brushmap.data.output.schema import validate_map
 
     class _Timeout(BaseException):
         pass

@@ -81,7 +81,7 @@ def test_train_and_classify_equal_cli(tmp_path):
     model = brushmap.train(scene, n=300, seed=3)
     model.save(tmp_path / "m.skops")
     m = brushmap.simulate_map(scene, (5, 6), seed=4)
-    from brushmap.data.io import write_netcdf
+    from brushmap.data.output.io import write_netcdf
 
     write_netcdf(m, tmp_path / "m.nc")
     assert (

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from brushmap import fields, scene
-from brushmap.data import schema
+from brushmap.data.output import schema
 from brushmap.fields import FIELDS, lookup, parameter_names, unit_of
 
 

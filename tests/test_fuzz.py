@@ -152,7 +152,7 @@ def bad_csv_texts(draw) -> str:
 
 
 def _known_columns() -> set[str]:
-    from brushmap.data.params import CARRIED_COLUMNS, PARAM_COLUMNS
+    from brushmap.data.synthetic.params import CARRIED_COLUMNS, PARAM_COLUMNS
 
     return set(PARAM_COLUMNS) | set(CARRIED_COLUMNS)
 
@@ -547,7 +547,7 @@ def test_broken_afm_files_exit_2(capsys, src, how, frac, seed):
                 return
             assert_clean_failure(rc, lines, str(bad), d, {bad.name})
         else:
-            from brushmap.data.measured import MeasuredFileError, read_measured_map
+            from brushmap.data.afm.measured import MeasuredFileError, read_measured_map
 
             with pytest.raises(MeasuredFileError, match=str(bad)):
                 read_measured_map([bad])

@@ -7,7 +7,7 @@ import xarray as xr
 
 from brushmap.classify import mapping
 from brushmap.cli import main
-from brushmap.data import population
+from brushmap.data.synthetic import population
 
 
 def test_simulate_map_and_classify_identical_on_local_cluster(tmp_path, monkeypatch):

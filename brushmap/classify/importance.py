@@ -37,10 +37,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..data.io import atomic_path, write_table, write_text
-from ..data.noise import add_feature_noise
-from ..data.params import cell_params_from_table
-from ..data.population import make_population
+from ..data.output.io import atomic_path, write_table, write_text
+from ..data.synthetic.noise import add_feature_noise
+from ..data.synthetic.params import cell_params_from_table
+from ..data.synthetic.population import make_population
 from ..forward.features import scene_features
 from ..scene import Scene, load_scene
 from .model import _base_estimator, truth_from_table

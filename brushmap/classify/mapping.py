@@ -32,8 +32,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..data.io import InputError, atomic_path, read_netcdf, read_table, write_netcdf, write_table
-from ..data.schema import validate_table
+from ..data.output.io import (
+    InputError,
+    atomic_path,
+    read_netcdf,
+    read_table,
+    write_netcdf,
+    write_table,
+)
+from ..data.output.schema import validate_table
 from .domain import DomainCheck, check_compatible
 from .model import NEGATIVE_LABEL, POSITIVE_LABEL, ClassifierModel
 from .spatial import SpatialSettings

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..data.io import atomic_path
+from ..data.output.io import atomic_path
 from .metrics import classification_metrics
 
 __all__ = [

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..data.brush_fit import brush_channels
-from ..data.io import read_table, write_text
-from ..data.noise import noise_floor
-from ..data.population import make_population
+from ..data.afm.brush_fit import brush_channels
+from ..data.output.io import read_table, write_text
+from ..data.synthetic.noise import noise_floor
+from ..data.synthetic.population import make_population
 from ..scene import Noise, Scene, scene_to_toml
 from .model import ClassifierModel, TrainSettings, train_classifier, truth_from_table
 

@@ -108,7 +108,7 @@ def _store_cached(path: Path | None, fn) -> None:
         return
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        from ..data.io import atomic_path
+        from ..data.output.io import atomic_path
 
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             pickle.dump(fn, fh, protocol=pickle.HIGHEST_PROTOCOL)

@@ -22,9 +22,9 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 
-from ..data.noise import add_feature_noise
-from ..data.params import cell_params_from_table
-from ..data.population import make_population
+from ..data.synthetic.noise import add_feature_noise
+from ..data.synthetic.params import cell_params_from_table
+from ..data.synthetic.population import make_population
 from ..forward.features import scene_features
 from ..scene import Scene
 from .model import likelihood_features

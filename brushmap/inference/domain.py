@@ -219,7 +219,7 @@ def channels_outside(
     which the scene's cantilever and drag model do not describe the instrument), as
     opposed to cells that are each unusual.
     """
-    from ..data.noise import amplitude_partner, phase_partner
+    from ..data.synthetic.noise import amplitude_partner, phase_partner
 
     chans = [c for c in reference if c in features.columns]
     out = []

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..data.io import InputError, read_netcdf, read_table
+from ..data.output.io import InputError, read_netcdf, read_table
 
 __all__ = ["CellInput", "cell_input", "read_input", "validate_features"]
 

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data.noise import feature_noise_sd, noise_floor, with_partners
+from ..data.synthetic.noise import feature_noise_sd, noise_floor, with_partners
 from ..scene import Noise, Scene
 from .priors import Prior, prior_logp_parts, psi_from_z, z_parts_from_psi
 from .steady_pt import SteadyConstants, series_features, steady_constants, wrap_phase

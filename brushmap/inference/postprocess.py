@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data.noise import add_feature_noise, with_partners
+from ..data.synthetic.noise import add_feature_noise, with_partners
 from ..forward.segmented_steady import SegmentedSetup, reaches_indentation
 from ..scene import Scene
 from .nuts import ChainStreams

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.io import atomic_path
+from ..data.output.io import atomic_path
 from .posterior import INFORMED_CONTRACTION
 from .ppc import PPC_PROB, circular_offsets, ppc_table
 
@@ -317,8 +317,8 @@ def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.
     """
     import pandas as pd
 
-    from ..data.html import Figure, Section
-    from ..data.html import write_report as write_html
+    from ..data.output.html import Figure, Section
+    from ..data.output.html import write_report as write_html
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -168,8 +168,8 @@ def critical_stress_floor_Pa(
     broad prior's draws of C, k_b, l_b. (``prior=None``: the populations, or ``[cell]``
     without them — the rule before the broad prior had its own.)
     """
-    from ..data.params import cell_params_from_table
-    from ..data.population import sample_parameters
+    from ..data.synthetic.params import cell_params_from_table
+    from ..data.synthetic.population import sample_parameters
     from ..forward.cell import CellParams
 
     cd = scene.cell

@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..data.noise import feature_noise_sd
+from ..data.synthetic.noise import feature_noise_sd
 from ..forward.cantilever import beam_properties
 from ..forward.cell import CellParams
 from ..forward.exact import exact_lti

@@ -50,9 +50,9 @@ from scipy.special import expit
 
 from ..classify.metrics import classification_metrics, paired_auc_difference
 from ..classify.model import NEGATIVE_LABEL, POSITIVE_LABEL, ClassifierModel, truth_from_table
-from ..data.noise import feature_noise_sd
-from ..data.params import PARAM_COLUMNS, cell_params_from_table
-from ..data.population import make_population
+from ..data.synthetic.noise import feature_noise_sd
+from ..data.synthetic.params import PARAM_COLUMNS, cell_params_from_table
+from ..data.synthetic.population import make_population
 from ..forward.features import scene_features
 from ..scene import Scene, SceneError
 

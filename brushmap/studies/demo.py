@@ -30,8 +30,8 @@ import matplotlib.pyplot as plt
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from ..data.html import markdown_html  # noqa: E402
-from ..data.io import read_netcdf, read_table  # noqa: E402
+from ..data.output.html import markdown_html  # noqa: E402
+from ..data.output.io import read_netcdf, read_table  # noqa: E402
 from ..scene import load_scene  # noqa: E402
 from .report import Figure, Section, write_report  # noqa: E402
 
@@ -148,9 +148,9 @@ def run_demo(
     for step in bar:
         t0 = time.time()
         if step == "map":
-            from ..data.io import write_netcdf
-            from ..data.maps import parse_shape, simulate_map
-            from ..data.schema import validate_map
+            from ..data.output.io import write_netcdf
+            from ..data.output.schema import validate_map
+            from ..data.synthetic.maps import parse_shape, simulate_map
 
             ds_map = simulate_map(load_scene("cervical"), parse_shape(s.shape), seed)
             validate_map(ds_map, str(work / "map.nc"))
@@ -444,7 +444,7 @@ def _mini_accuracy(map_path: Path, out_dir: Path, n_cells: int = 4) -> None:
 
     Anchor: exact LTI at N = 21 (the converged reference of ``brushmap bench accuracy``).
     """
-    from ..data.params import cell_params_from_table
+    from ..data.synthetic.params import cell_params_from_table
     from ..forward.features import scene_features
     from ..scene import load_scene
 
@@ -452,7 +452,7 @@ def _mini_accuracy(map_path: Path, out_dir: Path, n_cells: int = 4) -> None:
     ds = read_netcdf(map_path)
     scene = load_scene("cervical")
     names = [n[len("true_") :] for n in ds.data_vars if n.startswith("true_")]
-    from ..data.params import PARAM_COLUMNS
+    from ..data.synthetic.params import PARAM_COLUMNS
 
     names = [n for n in names if n in PARAM_COLUMNS]
     flat = {n: ds[f"true_{n}"].values.ravel()[:n_cells] for n in names}
@@ -621,7 +621,7 @@ def map_report(
     """
     from ..classify.mapping import classify_file
     from ..classify.model import load_model
-    from ..data.schema import feature_names
+    from ..data.output.schema import feature_names
 
     out = Path(out_dir)
     created = not out.exists()

@@ -61,9 +61,9 @@ import numpy as np
 import pandas as pd
 
 from ..classify.metrics import classification_metrics
-from ..data.noise import feature_noise_sd
-from ..data.params import cell_params_from_table
-from ..data.population import make_population, sample_parameters
+from ..data.synthetic.noise import feature_noise_sd
+from ..data.synthetic.params import cell_params_from_table
+from ..data.synthetic.population import make_population, sample_parameters
 from ..forward.admissible import indentation_fraction
 from ..forward.cantilever import beam_properties
 from ..forward.features import scene_features

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from ..batch import Runner, file_checksum, finish_run_dir, run_dir_for, write_run_log
-from ..data.io import write_netcdf, write_table
+from ..data.output.io import write_netcdf, write_table
 from ..inference.domain import OutOfDomainError
 from ..inference.inputs import read_input
 from ..inference.model import likelihood_features, model_features

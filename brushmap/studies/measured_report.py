@@ -84,7 +84,7 @@ def scene_law(ds):
 
     ``(None, limit of the default cell)`` without a scene or with a column contact.
     """
-    from ..data.measured import tip_and_limit
+    from ..data.afm.measured import tip_and_limit
     from ..scene import SceneError, loads_scene
 
     text = ds.attrs.get("scene")
@@ -134,7 +134,7 @@ def _approach_panel(ax_top, ax_res, tr, flag: str) -> None:
 
 
 def _approach_figures(ds, pixels, out: Path, qs_m: float | None) -> list[Figure]:
-    from ..data.measured import featurise_curve, load_curves
+    from ..data.afm.measured import featurise_curve, load_curves
 
     law, limit = scene_law(ds)
     plt = _plt()
@@ -221,8 +221,8 @@ def _approach_figures(ds, pixels, out: Path, qs_m: float | None) -> list[Figure]
 
 
 def _modulation_figures(ds, pixels, out: Path) -> list[Figure]:
-    from ..data.jpk_archive import read_archive
-    from ..data.microrheology import EXCITATION_CHANNELS, demodulate
+    from ..data.afm.jpk_archive import read_archive
+    from ..data.afm.microrheology import EXCITATION_CHANNELS, demodulate
 
     plt = _plt()
     figs = []
@@ -376,8 +376,8 @@ def measured_sections(ds, out: Path) -> list[Section]:
 
 def _approach_figures_microrheology(ds, pixels, out: Path, qs_m) -> list[Figure]:
     """The approach of a microrheology curve, through the force-map featurisation."""
-    from ..data.jpk_archive import read_archive
-    from ..data.microrheology import EXCITATION_CHANNELS, _approach_features
+    from ..data.afm.jpk_archive import read_archive
+    from ..data.afm.microrheology import EXCITATION_CHANNELS, _approach_features
 
     law, limit = scene_law(ds)
     plt = _plt()

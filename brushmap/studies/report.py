@@ -2,6 +2,6 @@
 
 from __future__ import annotations
 
-from ..data.html import Figure, Section, write_report
+from ..data.output.html import Figure, Section, write_report
 
 __all__ = ["Figure", "Section", "write_report"]

@@ -39,8 +39,8 @@ def _scene_of(ds):
 
 
 def _curve_figures(ds, pixels, out: Path) -> list[Figure]:
-    from ..data import brush_fit as bf
-    from ..data.measured import load_curves
+    from ..data.afm import brush_fit as bf
+    from ..data.afm.measured import load_curves
     from ..forward.steric import steric_amplitude_N
 
     if not pixels or "scene" not in ds.attrs:
@@ -55,7 +55,7 @@ def _curve_figures(ds, pixels, out: Path) -> list[Figure]:
         curves.append(next(c for c in cache[path] if c.index == k))
     # the same binning and fit as read (featurise_measured_curves), kept for the plot
     binned, sig, ks = [], [], []
-    from ..data import afm_curves as ac
+    from ..data.afm import afm_curves as ac
 
     st = bf.BrushFitSettings()
     for c in curves:

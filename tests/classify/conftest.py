@@ -7,7 +7,7 @@ import pytest
 
 from brushmap.classify.model import TrainSettings, train_classifier, truth_from_table
 from brushmap.classify.train import noise_floors
-from brushmap.data.population import make_population
+from brushmap.data.synthetic.population import make_population
 from brushmap.scene import load_scene
 
 TRAIN_SEED = 1

@@ -18,9 +18,9 @@ import pytest
 from scipy.special import expit
 from scipy.stats import multivariate_normal, norm
 
-from brushmap.data.noise import feature_noise_sd
-from brushmap.data.params import PARAM_COLUMNS, cell_params_from_table
-from brushmap.data.population import make_population, sample_parameters
+from brushmap.data.synthetic.noise import feature_noise_sd
+from brushmap.data.synthetic.params import PARAM_COLUMNS, cell_params_from_table
+from brushmap.data.synthetic.population import make_population, sample_parameters
 from brushmap.forward.features import scene_features
 from brushmap.scene import ParamDistribution
 from brushmap.studies.ceiling import (

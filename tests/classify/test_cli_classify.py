@@ -12,8 +12,8 @@ import pytest
 from brushmap.classify.mapping import classify_map
 from brushmap.classify.model import load_model
 from brushmap.cli import main
-from brushmap.data.io import read_netcdf, write_netcdf, write_table
-from brushmap.data.population import make_population
+from brushmap.data.output.io import read_netcdf, write_netcdf, write_table
+from brushmap.data.synthetic.population import make_population
 
 from .conftest import population_map
 

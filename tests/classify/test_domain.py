@@ -12,8 +12,8 @@ from brushmap.classify.domain import DOMAIN_MARGIN, DOMAIN_QUANTILES
 from brushmap.classify.mapping import classify_table
 from brushmap.classify.model import load_model
 from brushmap.cli import main
-from brushmap.data.io import read_netcdf, write_netcdf
-from brushmap.data.maps import simulate_map
+from brushmap.data.output.io import read_netcdf, write_netcdf
+from brushmap.data.synthetic.maps import simulate_map
 from brushmap.scene import load_scene, scene_to_toml
 from tests.conftest import AFM_DIR
 
@@ -55,7 +55,7 @@ def test_channel_shuffled_cells_leave_the_joint_domain(trained, held_out):
 def test_joint_score_is_the_per_class_mahalanobis_distance(trained, scene):
     """The stored rule against numpy's own covariance of each class (independent route)."""
     from brushmap.classify.model import truth_from_table
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
 
     train = make_population(scene, 4000, 1)
     y = truth_from_table(train)
@@ -88,7 +88,7 @@ def test_joint_score_is_the_per_class_mahalanobis_distance(trained, scene):
 
 
 def test_bounds_are_the_stated_quantile_rule(trained, scene):
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
 
     d = trained.domain
     # recompute the rule independently on the training cells (conftest: seed 1, 4000)

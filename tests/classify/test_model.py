@@ -127,7 +127,7 @@ def test_trusted_types_are_those_of_the_objects(scene, tmp_path):
     import skops.io as sio
 
     from brushmap.classify.model import CANDIDATES, _allowed_types
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
 
     table = make_population(scene, 600, 5)
     seen = set()

@@ -28,9 +28,9 @@ from brushmap.classify.spatial import (
 )
 from brushmap.classify.train import noise_floors
 from brushmap.cli import main
-from brushmap.data.io import read_netcdf, write_netcdf, write_table
-from brushmap.data.maps import simulate_map
-from brushmap.data.population import add_feature_noise, make_population
+from brushmap.data.output.io import read_netcdf, write_netcdf, write_table
+from brushmap.data.synthetic.maps import simulate_map
+from brushmap.data.synthetic.population import add_feature_noise, make_population
 from brushmap.scene import load_scene
 
 SCENE = load_scene("cervical")

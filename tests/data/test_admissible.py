@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 
 from brushmap.cli import main
-from brushmap.data.maps import simulate_map
-from brushmap.data.population import make_population
+from brushmap.data.synthetic.maps import simulate_map
+from brushmap.data.synthetic.population import make_population
 from brushmap.forward.cantilever import beam_properties
 from brushmap.scene import load_scene, scene_to_toml
 

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from brushmap.cli import main
-from brushmap.data import brush_fit as bf
-from brushmap.data.population import make_population, sample_parameters
-from brushmap.data.schema import validate_table
+from brushmap.data.afm import brush_fit as bf
+from brushmap.data.output.schema import validate_table
+from brushmap.data.synthetic.population import make_population, sample_parameters
 from brushmap.scene import load_scene, loads_scene
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -102,7 +102,7 @@ def test_a_pyramid_is_refused_in_one_line(scene):
 
 
 def test_population_and_map_carry_the_brush_channels(scene, tmp_path):
-    from brushmap.data.maps import simulate_map
+    from brushmap.data.synthetic.maps import simulate_map
 
     df = make_population(scene, 24, 0)
     for name in bf.BRUSH_CHANNELS:
@@ -181,7 +181,7 @@ def test_read_a_force_map_with_the_steric_scene(tmp_path, capsys):
     )
     out = tmp_path / "m.nc"
     assert main(["read", str(MAP), "--scene", str(scene_path), "--out", str(out), "--quiet"]) == 0
-    from brushmap.data.io import read_netcdf
+    from brushmap.data.output.io import read_netcdf
 
     ds = read_netcdf(out)
     for name in (*bf.BRUSH_CHANNELS, *bf.BRUSH_DIAGNOSTICS, "steric_flag"):
@@ -194,8 +194,8 @@ def test_read_a_force_map_with_the_steric_scene(tmp_path, capsys):
 def test_report_draws_ln_force_against_separation(tmp_path):
     if not MAP.is_file():
         pytest.skip(f"{MAP} not found")
-    from brushmap.data.measured import read_measured_map
-    from brushmap.data.measured_scene import derive_scene
+    from brushmap.data.afm.measured import read_measured_map
+    from brushmap.data.afm.measured_scene import derive_scene
     from brushmap.studies.measured_report import measured_sections
 
     derived = derive_scene([MAP], tip_radius_m=2.5e-6, brush_model="steric")

@@ -12,8 +12,8 @@ import pandas as pd
 import pytest
 
 from brushmap.cli import main
-from brushmap.data.io import read_netcdf, read_table
-from brushmap.data.schema import validate_map, validate_table
+from brushmap.data.output.io import read_netcdf, read_table
+from brushmap.data.output.schema import validate_map, validate_table
 
 AFM_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"
 MAP = AFM_DIR / "fmt-jpk-fd_map2x2_extracted.jpk-force-map"
@@ -53,7 +53,7 @@ def test_population_same_seed_byte_identical_file(tmp_path: Path, suffix: str) -
 
 
 def test_population_csv_holds_the_exact_values(tmp_path: Path) -> None:
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
     from brushmap.scene import load_scene
 
     out = tmp_path / "p.csv"

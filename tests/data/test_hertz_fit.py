@@ -16,17 +16,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from brushmap.data import afm_curves as ac
-from brushmap.data.creep import creep_features
-from brushmap.data.hertz_fit import (
+from brushmap.data.afm import afm_curves as ac
+from brushmap.data.afm.creep import creep_features
+from brushmap.data.afm.hertz_fit import (
     fit_approach,
     indentation_limit_m,
     lag1_autocorrelation,
     runs_test_z,
     tip_law,
 )
-from brushmap.data.measured import read_measured_map
-from brushmap.data.modulation_moduli import (
+from brushmap.data.afm.measured import read_measured_map
+from brushmap.data.afm.modulation_moduli import (
     contact_stiffness_N_per_m,
     drag_from_scene,
     youngs_moduli_Pa,
@@ -321,7 +321,7 @@ def test_shared_microrheology_map_moduli() -> None:
 
 def test_a_fit_without_contact_is_flagged_not_zero() -> None:
     # a flat approach (no contact part): E would be 0; it is NaN and flagged fit_failed
-    from brushmap.data.measured import HERTZ_FIELDS, CurveFeatures, _featurise_hertz
+    from brushmap.data.afm.measured import HERTZ_FIELDS, CurveFeatures, _featurise_hertz
 
     out = CurveFeatures(values=dict.fromkeys(HERTZ_FIELDS, np.nan))
     h = np.linspace(10e-6, 8e-6, 500)

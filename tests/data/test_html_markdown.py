@@ -3,7 +3,7 @@ shown raw, and everything in it is escaped."""
 
 from __future__ import annotations
 
-from brushmap.data.html import Section, markdown_html, write_report
+from brushmap.data.output.html import Section, markdown_html, write_report
 
 
 def test_findings_table_and_text_become_html(tmp_path):

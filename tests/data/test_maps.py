@@ -16,10 +16,10 @@ import pytest
 import xarray as xr
 from scipy.stats import multivariate_normal, norm
 
-from brushmap.data.io import read_netcdf, write_netcdf
-from brushmap.data.maps import cancer_mask, parse_shape, simulate_map, smooth_random_field
-from brushmap.data.params import cell_params_from_table
-from brushmap.data.schema import feature_names, validate_map
+from brushmap.data.output.io import read_netcdf, write_netcdf
+from brushmap.data.output.schema import feature_names, validate_map
+from brushmap.data.synthetic.maps import cancer_mask, parse_shape, simulate_map, smooth_random_field
+from brushmap.data.synthetic.params import cell_params_from_table
 from brushmap.forward.features import scene_features
 from brushmap.scene import load_scene
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from brushmap.cli import main
-from brushmap.data.measured import MeasuredFileError, read_measured_map
-from brushmap.data.measured_scene import derive_scene
+from brushmap.data.afm.measured import MeasuredFileError, read_measured_map
+from brushmap.data.afm.measured_scene import derive_scene
 from brushmap.scene import SceneError, load_scene
 
 AFM = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"
@@ -108,7 +108,7 @@ def test_cli_writes_the_scene_and_refuses_bad_input(tmp_path, capsys):
 
 
 def test_microrheology_scene_has_the_measured_modulations_drag_and_noise(tmp_path):
-    from brushmap.data.microrheology import read_microrheology
+    from brushmap.data.afm.microrheology import read_microrheology
     from brushmap.forward.steady import beam_coefficients
 
     d = derive_scene([MR], tip_radius_m=5e-6, base_dir=tmp_path, lever="beam")
@@ -153,10 +153,10 @@ def test_round_trip_simulated_curves_through_the_readers_featurisation(tmp_path)
     give `brushmap features --scene SCENE.toml --route exact` back (≤ 1e-6)."""
     import pandas as pd
 
-    from brushmap.data.afm_curves import force_at_indentation
-    from brushmap.data.io import read_table
-    from brushmap.data.microrheology import demodulate
-    from brushmap.data.params import cell_params_from_table
+    from brushmap.data.afm.afm_curves import force_at_indentation
+    from brushmap.data.afm.microrheology import demodulate
+    from brushmap.data.output.io import read_table
+    from brushmap.data.synthetic.params import cell_params_from_table
     from brushmap.forward.features import scene_signals
 
     scene_path = tmp_path / "mr.toml"
@@ -208,8 +208,12 @@ def s_amp(scene, f: float) -> float:
 def test_microrheology_scene_is_lumped_with_every_channel(tmp_path):
     """Issue 20 §2: a lumped lever with the map's drag; all six modulations and qs_force_N
     (one sphere law) enter; the free-part hysteresis is reported beside the fit."""
-    from brushmap.data.measured_scene import free_part_drag
-    from brushmap.data.microrheology import fit_drag_coefficient, ratio_from_map, read_microrheology
+    from brushmap.data.afm.measured_scene import free_part_drag
+    from brushmap.data.afm.microrheology import (
+        fit_drag_coefficient,
+        ratio_from_map,
+        read_microrheology,
+    )
 
     d = derive_scene([MR], tip_radius_m=5e-6, base_dir=tmp_path)
     sc = d.scene
@@ -268,8 +272,8 @@ def test_speed_spread_takes_the_median_and_records_it(monkeypatch):
     spread's effect on qs_force_N measured in noise sd (accepted below 1)."""
     import dataclasses
 
-    import brushmap.data.measured_scene as ms
-    from brushmap.data.measured import load_curves
+    import brushmap.data.afm.measured_scene as ms
+    from brushmap.data.afm.measured import load_curves
 
     factors = [0.8, 0.95, 1.05, 1.15]
 
@@ -292,7 +296,7 @@ def test_speed_spread_takes_the_median_and_records_it(monkeypatch):
 
 
 def test_tip_spec_names_the_option_and_range_in_the_library():
-    from brushmap.data.measured_scene import tip_spec
+    from brushmap.data.afm.measured_scene import tip_spec
 
     for args, msg in (
         (("sphere", 5.0, None, None), "--tip-radius-m = 5.0: expected 1e-09 to 0.0001 m"),

@@ -17,8 +17,8 @@ import pytest
 import xarray as xr
 from scipy.optimize import curve_fit
 
-from brushmap.data.measured import MeasuredFileError
-from brushmap.data.microrheology import (
+from brushmap.data.afm.measured import MeasuredFileError
+from brushmap.data.afm.microrheology import (
     DRIFT_ORDER,
     demodulate,
     drag_model_ratio,
@@ -29,7 +29,7 @@ from brushmap.data.microrheology import (
     read_microrheology_map,
     se_names,
 )
-from brushmap.data.schema import feature_names, validate_map
+from brushmap.data.output.schema import feature_names, validate_map
 from brushmap.scene import sweep_feature_names
 from tests.data.test_jpk_archive import _edit_line, _props, _rewrite
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from brushmap.data.noise import (
+from brushmap.data.synthetic.noise import (
     PHASE_SD_MAX_RAD,
     add_feature_noise,
     amplitude_partner,
@@ -16,7 +16,7 @@ from brushmap.data.noise import (
     phase_partner,
     with_partners,
 )
-from brushmap.data.population import make_population
+from brushmap.data.synthetic.population import make_population
 from brushmap.forward.features import wrap_phase
 from brushmap.scene import Noise, load_scene
 

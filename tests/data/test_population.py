@@ -16,8 +16,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from brushmap.data.population import make_population, sample_parameters
-from brushmap.data.schema import validate_table
+from brushmap.data.output.schema import validate_table
+from brushmap.data.synthetic.population import make_population, sample_parameters
 from brushmap.scene import load_scene
 
 N = 40_000

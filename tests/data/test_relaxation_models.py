@@ -17,7 +17,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from brushmap.data import relaxation_models as rm
+from brushmap.data.afm import relaxation_models as rm
 from brushmap.forward.cell import operators, relaxation_parameters
 
 AFM_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"
@@ -294,8 +294,8 @@ def test_unknown_model_is_refused() -> None:
 
 
 def _real_history(path: Path) -> rm.LoadingHistory:
-    from brushmap.data import afm_curves as ac
-    from brushmap.data.measured import load_curves
+    from brushmap.data.afm import afm_curves as ac
+    from brushmap.data.afm.measured import load_curves
 
     c = load_curves(path)[0]
     base = ac.baseline_from_pause(c.force[c.segment == 0])
@@ -363,7 +363,7 @@ def test_best_model_parsimony_rule() -> None:
 def test_curve_without_spring_constant_is_flagged_not_scored() -> None:
     import dataclasses
 
-    from brushmap.data.measured import featurise_curve, load_curves
+    from brushmap.data.afm.measured import featurise_curve, load_curves
 
     if not SR_FILES[0].is_file():
         pytest.skip(f"{SR_FILES[0].name} not found in {AFM_DIR}")

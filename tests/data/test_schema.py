@@ -10,10 +10,7 @@ import pandas as pd
 import pytest
 import xarray as xr
 
-from brushmap.data.maps import simulate_map
-from brushmap.data.params import PARAM_COLUMNS, ParamTableError, cell_params_from_table
-from brushmap.data.population import make_population
-from brushmap.data.schema import (
+from brushmap.data.output.schema import (
     FIELDS,
     SchemaError,
     feature_names,
@@ -21,6 +18,9 @@ from brushmap.data.schema import (
     validate_map,
     validate_table,
 )
+from brushmap.data.synthetic.maps import simulate_map
+from brushmap.data.synthetic.params import PARAM_COLUMNS, ParamTableError, cell_params_from_table
+from brushmap.data.synthetic.population import make_population
 from brushmap.scene import load_scene, sweep_feature_names
 
 AFM_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"
@@ -183,7 +183,7 @@ def test_measured_maps_are_valid() -> None:
     missing = [p.name for p in (MAP, SR, BAD) if not p.is_file()]
     if missing:
         pytest.skip(f"real AFM sample file(s) not found in {AFM_DIR}: {', '.join(missing)}")
-    from brushmap.data.measured import read_measured_map
+    from brushmap.data.afm.measured import read_measured_map
 
     for paths in ([MAP], [SR], [BAD], [SR, BAD]):
         ds = read_measured_map(paths)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from brushmap.data import spectrum_models as sm
+from brushmap.data.afm import spectrum_models as sm
 from brushmap.forward import power_law as pl
 
 F_HZ = np.array([1.0, 3.0, 10.0, 30.0, 100.0, 300.0])  # the shared map's frequencies

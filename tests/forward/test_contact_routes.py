@@ -326,7 +326,7 @@ def test_sweep_under_a_sphere_is_the_force_clamp_at_each_frequency():
 def test_auto_population_from_the_contact_point_is_nan_with_a_note():
     """The paper's force-clamp protocol under a sphere: steady refuses (near contact), the
     reference refuses (the dithering lifts the tip off the cell): NaN and one note."""
-    from brushmap.data.population import features_table
+    from brushmap.data.synthetic.population import features_table
 
     scene = CERVICAL.with_contact(shape="sphere", radius_m=5e-6)
     ft = features_table(scene, cells())

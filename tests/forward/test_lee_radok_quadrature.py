@@ -152,7 +152,7 @@ def test_numba_stepping_equals_the_numpy_weights():
 
 
 def test_single_stage_brush_is_the_sls_of_eq10():
-    from brushmap.data.relaxation_models import stage_relaxation
+    from brushmap.data.afm.relaxation_models import stage_relaxation
 
     t = np.r_[np.linspace(0, 1, 301), np.linspace(1, 10, 301)[1:]]
     u = 8e-6 * np.minimum(t, 1.0)
@@ -171,7 +171,7 @@ def test_single_stage_brush_is_the_sls_of_eq10():
 def test_brush_with_a_column_contact_is_the_column_two_stage_brush():
     """n = 1 and a constant area make the pressure the brush force: the stepper must
     reproduce the column model's exact stepping (switch located to first order)."""
-    from brushmap.data.relaxation_models import two_stage_force
+    from brushmap.data.afm.relaxation_models import two_stage_force
 
     t = np.r_[np.linspace(0, 1, 4001), np.linspace(1, 20, 4001)[1:]]
     u = 10e-6 * np.minimum(t, 1.0)

@@ -608,8 +608,8 @@ def test_steady_within_its_bound_and_the_noise_floor(tmp_path, freqs):
     0.32 (amplitude) / 0.15 (phase) at 300 Hz, 0.09 / 0.15 at 3 Hz, 0.02 / 0.02 at 100 Hz,
     0.11 / 0.17 at 30 Hz, 0.002 / 0.009 at 1 Hz, 0.001 / 0.008 at 10 Hz (64 cervical cells,
     benchmarks/bench_segmented.py). The error is the start/stop ring-down of the beam."""
-    from brushmap.data.params import cell_params_from_table
-    from brushmap.data.population import sample_parameters
+    from brushmap.data.synthetic.params import cell_params_from_table
+    from brushmap.data.synthetic.population import sample_parameters
 
     sc = derived_scene(tmp_path, freqs)
     df = sample_parameters(sc, 6, np.random.default_rng(5))

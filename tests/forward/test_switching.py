@@ -304,7 +304,7 @@ def test_switching_on_a_barely_damped_beam_is_refused_not_answered_wrong():
 def test_auto_gives_nan_and_a_note_for_a_cell_no_route_serves():
     """Under auto a cell refused by steady *and* exact gets NaN features, noted; the other
     cells of its batch keep their exact features (never a silent NaN, never a lost batch)."""
-    from brushmap.data.population import features_table
+    from brushmap.data.synthetic.population import features_table
     from brushmap.forward.cell import CellParams
     from brushmap.forward.features import scene_features
     from brushmap.scene import load_scene

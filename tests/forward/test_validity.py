@@ -221,7 +221,7 @@ def test_cli_auto_reports_the_split_and_gives_exact_for_refused(table, tmp_path,
 
 
 def test_population_uses_auto_and_records_the_split():
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
 
     scene = load_scene("cervical")
     df = make_population(scene, 50, 3, noisy=False)

@@ -8,8 +8,8 @@ import pytest
 import xarray as xr
 
 from brushmap.cli import main
-from brushmap.data.io import write_table
-from brushmap.data.population import make_population
+from brushmap.data.output.io import write_table
+from brushmap.data.synthetic.population import make_population
 from brushmap.scene import load_scene
 
 FEATS = ["qs_force_N", "hf_amplitude_m", "hf_phase_rad", "lf_amplitude_m"]
@@ -139,7 +139,7 @@ def test_infer_resumes_from_its_run_folder(tmp_path):
     import subprocess
     import sys
 
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
     from brushmap.scene import load_scene
 
     pop = make_population(load_scene("cervical"), 3, seed=4)

@@ -12,8 +12,8 @@ import pytest
 from scipy import stats
 
 from brushmap.cli import main
-from brushmap.data.io import write_table
-from brushmap.data.population import make_population
+from brushmap.data.output.io import write_table
+from brushmap.data.synthetic.population import make_population
 from brushmap.inference.domain import check_domain, prior_predictive_reference
 from brushmap.inference.model import likelihood_features
 from brushmap.inference.priors import make_prior

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from scipy.optimize import brentq
 
-from brushmap.data.params import cell_params_from_table
+from brushmap.data.synthetic.params import cell_params_from_table
 from brushmap.forward.segmented import segmented_features
 from brushmap.forward.segmented_steady import _approach, hold_relaxation
 from brushmap.inference.model import likelihood_features, model_features

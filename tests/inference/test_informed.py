@@ -9,8 +9,8 @@ import pytest
 from scipy import stats
 
 from brushmap.cli import main
-from brushmap.data.io import write_table
-from brushmap.data.population import make_population
+from brushmap.data.output.io import write_table
+from brushmap.data.synthetic.population import make_population
 from brushmap.inference.posterior import INFORMED_CONTRACTION
 from brushmap.inference.ppc import ppc_columns
 from brushmap.inference.run import informed_columns

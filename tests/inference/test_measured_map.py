@@ -55,7 +55,7 @@ def measured(tmp_path_factory):
     # scene (lumped lever, sphere) is in docs/measured_physics.md and test_measured_scene
     import math
 
-    from brushmap.data.microrheology import read_microrheology
+    from brushmap.data.afm.microrheology import read_microrheology
 
     ds, _ = read_microrheology(MR)
     d_mod = float(np.nanmedian(ds["max_indentation_m"].values - ds["pause_height_change_m"].values))

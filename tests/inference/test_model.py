@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from brushmap.data.population import make_population
+from brushmap.data.synthetic.population import make_population
 from brushmap.inference.laplace import fit_laplace
 from brushmap.inference.model import build_model, log_posterior_psi, whitening_data
 from brushmap.inference.priors import make_prior, psi_from_z, z_from_raw

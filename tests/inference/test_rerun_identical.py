@@ -44,7 +44,7 @@ def _run(*args: str, env: dict | None = None, cwd: Path) -> subprocess.Completed
 
 def _map(d: Path, files: list[Path], scene_args: list[str], pixels: int = 2) -> Path:
     """Scene and map of ``files`` (first ``pixels`` pixels kept)."""
-    from brushmap.data.io import read_netcdf, write_netcdf
+    from brushmap.data.output.io import read_netcdf, write_netcdf
 
     toml, full, cut = d / "s.toml", d / "full.nc", d / "m.nc"
     _run("scene", *map(str, files), "--out", str(toml), *scene_args, "--quiet", cwd=d)

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from brushmap.data.params import cell_params_from_table
+from brushmap.data.synthetic.params import cell_params_from_table
 from brushmap.forward.segmented import segmented_features
 from brushmap.forward.segmented_steady import (
     NEWTON_STEPS,
@@ -269,7 +269,7 @@ def test_nan_features_are_missing_channels_not_data(tmp_path):
     """A population of a segmented scene whose trigger stops some approaches before δ*
     has NaN qs_force_N there (flagged in its notes); infer samples those cells on their
     other channels, and the PPC marks qs_force_N as not checked for them."""
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
     from brushmap.inference.run import infer_cells
     from brushmap.inference.sampling import SamplerSettings
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from brushmap.data.params import cell_params_from_table
-from brushmap.data.population import make_population
+from brushmap.data.synthetic.params import cell_params_from_table
+from brushmap.data.synthetic.population import make_population
 from brushmap.forward.cantilever import beam_properties
 from brushmap.forward.features import scene_features
 from brushmap.forward.quasistatic import quasistatic_response

@@ -75,7 +75,7 @@ def test_cli_refusals_exit_2_and_write_nothing(tmp_path, capsys):
 def test_a_small_design_ranks_protocols_and_its_default_row_matches_the_ceiling(tmp_path):
     """Common random numbers: the default row is the ceiling of the scene itself."""
     from brushmap.classify.metrics import classification_metrics
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
     from brushmap.studies.ceiling import CeilingSettings, bayes_posterior
 
     scene = load_scene("cervical")
@@ -101,7 +101,7 @@ def test_a_small_design_ranks_protocols_and_its_default_row_matches_the_ceiling(
 
 def test_inadmissible_protocols_are_listed_not_ranked(tmp_path, capsys):
     """MODEL.md §11: the review's z0 = 10 µm, v = 2.5 µm/s protocol (strain 2.8) is out."""
-    from brushmap.data.population import make_population
+    from brushmap.data.synthetic.population import make_population
     from brushmap.forward.cantilever import beam_properties
     from brushmap.studies.design import protocol_indentation_fraction
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from brushmap.cli import main
-from brushmap.data.io import read_netcdf
+from brushmap.data.output.io import read_netcdf
 from brushmap.scene import Contact, load_scene, scene_to_toml
 from tests.browser import render
 

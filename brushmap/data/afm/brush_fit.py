@@ -85,7 +85,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..forward.steric import (
+from ...forward.steric import (
     SphereBody,
     steric_amplitude_N,
     steric_force_curve,
@@ -740,7 +740,7 @@ def _approach_of(scene):
 
 
 def _spring_constant(scene) -> float:
-    from ..forward.cantilever import beam_properties
+    from ...forward.cantilever import beam_properties
 
     k = scene.cantilever.spring_constant_N_per_m
     return (
@@ -777,7 +777,7 @@ def simulate_brush_curves(
     n = E.size
     Lmax = np.max(np.where(Ns > 0, Ls, 0.0), axis=1)
     # the height at the setpoint: h(F_sp) by bisection on the brush law, then (S1)
-    from ..forward.steric import brush_force_N
+    from ...forward.steric import brush_force_N
 
     lo = np.full(n, -1e-4)
     hi = np.maximum(Lmax, 0.0)

@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.special import gamma
 
-from brushmap.data.relaxation_models import batched_lm
+from brushmap.data.afm.relaxation_models import batched_lm
 from brushmap.forward import power_law as pl
 
 __all__ = ["SPECTRUM_MODELS", "SpectrumComparison", "SpectrumFit", "compare_spectra"]

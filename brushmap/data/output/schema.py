@@ -17,7 +17,7 @@ from collections.abc import Callable
 import numpy as np
 import pandas as pd
 
-from ..fields import (  # noqa: F401  (re-exported: the registry's names)
+from ...fields import (  # noqa: F401  (re-exported: the registry's names)
     CANCER_LABEL,
     FIELDS,
     KINDS,

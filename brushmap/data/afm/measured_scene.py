@@ -49,8 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fields import sweep_feature_names
-from ..scene import BUILTIN_SCENES, Scene, SceneError, load_scene, loads_scene
+from ...fields import sweep_feature_names
+from ...scene import BUILTIN_SCENES, Scene, SceneError, load_scene, loads_scene
 from .measured import Curve, MeasuredFileError, featurise_curve, load_curves
 
 __all__ = [
@@ -126,7 +126,7 @@ def tip_spec(
         One line naming the option and its range (radius 1 nm–100 µm, half-angle 1–85°,
         Poisson's ratio 0–0.5), or an option the shape cannot use.
     """
-    from ..scene import _CONTACT_RANGES, CONTACT_SHAPES
+    from ...scene import _CONTACT_RANGES, CONTACT_SHAPES
 
     if shape is None:
         shape = "sphere" if radius_m is not None else ("cone" if half_angle_deg else "column")
@@ -605,13 +605,13 @@ def speed_spread_effect(scene: Scene, speeds: Sequence[float]) -> float:
     """
     from dataclasses import replace
 
-    from ..forward import cell as _cell
-    from ..forward.segmented_steady import (
+    from ...forward import cell as _cell
+    from ...forward.segmented_steady import (
         approach_force_at_indentation,
         lee_radok_to_indentation,
         segmented_setup,
     )
-    from .noise import feature_noise_sd
+    from ..synthetic.noise import feature_noise_sd
 
     pops = scene.populations
     if not pops or len(speeds) == 0 or min(speeds) == max(speeds):
@@ -943,7 +943,7 @@ def _derive_microrheology(
 
 
 def _tag(f: float) -> str:
-    from ..fields import frequency_tag
+    from ...fields import frequency_tag
 
     return frequency_tag(f)
 

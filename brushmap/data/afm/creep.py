@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from brushmap.data import afm_curves as ac
+from brushmap.data.afm import afm_curves as ac
 from brushmap.forward.contact import ContactLaw
 
 __all__ = ["CREEP_FIELDS", "END_FRACTION", "CreepFeatures", "creep_features"]

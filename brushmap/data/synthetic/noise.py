@@ -50,7 +50,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from ..scene import Noise
+from ...scene import Noise
 
 __all__ = [
     "PHASE_SD_MAX_RAD",
@@ -100,7 +100,7 @@ def noise_floor(name: str, noise: Noise) -> float:
     KeyError
         If ``name`` is not a channel with a noise model.
     """
-    from .brush_fit import steric_noise_floor
+    from ..afm.brush_fit import steric_noise_floor
 
     steric = steric_noise_floor(name)
     if steric is not None:  # the brush fit's channels (carry their curve's noise)

@@ -16,10 +16,10 @@ from collections.abc import Callable, Iterable
 import numpy as np
 import xarray as xr
 
-from .. import __version__
-from ..forward.cell import CellParams
-from ..forward.features import drives, scene_signals
-from ..scene import Scene, scene_to_toml
+from ... import __version__
+from ...forward.cell import CellParams
+from ...forward.features import drives, scene_signals
+from ...scene import Scene, scene_to_toml
 
 __all__ = ["SIGNAL_CHUNK", "signals_dataset"]
 

@@ -32,9 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ..forward.cell import CellParams
-from ..forward.features import CHUNK_SIZE, RoutePlan, plan_routes, route_chunks
-from ..scene import Scene, SceneError
+from ...forward.cell import CellParams
+from ...forward.features import CHUNK_SIZE, RoutePlan, plan_routes, route_chunks
+from ...scene import Scene, SceneError
 from .noise import add_feature_noise
 from .params import PARAM_COLUMNS, cell_params_from_table, derived_columns
 
@@ -188,7 +188,7 @@ def features_table(
     RouteError
         ``--route steady`` on a cell outside its validity (naming the cell, ``names[i]``).
     """
-    from ..tasks import features_chunk
+    from ...tasks import features_chunk
 
     plan = plan_routes(scene, cell, route, names=names)
     chunks = route_chunks(plan, chunk_size)
@@ -249,8 +249,8 @@ def features_table(
 def _indentation_fraction(scene: Scene, cell: CellParams, notes: list[str]) -> np.ndarray | None:
     """Largest indentation over l_b + l_v per cell (MODEL.md §11), notes on cells beyond
     ``[cell] max_indentation_fraction`` and on scenes where it is not computed."""
-    from ..forward.admissible import AdmissibilityError, indentation_fraction
-    from ..forward.system import RouteError
+    from ...forward.admissible import AdmissibilityError, indentation_fraction
+    from ...forward.system import RouteError
 
     try:
         frac = indentation_fraction(scene, cell)
@@ -316,7 +316,7 @@ def _add_brush_channels(scene: Scene, out: pd.DataFrame, rng: np.random.Generato
     (:func:`brushmap.data.brush_fit.simulate_brush_features`). The curve carries its
     own noise (the lever's thermal noise), so no feature noise is added on top; the
     curve noise comes from a child stream of ``rng`` (``None``: noise-free curves)."""
-    from .brush_fit import BRUSH_CHANNELS, simulate_brush_features
+    from ..afm.brush_fit import BRUSH_CHANNELS, simulate_brush_features
 
     child = None if rng is None else rng.spawn(1)[0]
     fit = simulate_brush_features(scene, out, child)

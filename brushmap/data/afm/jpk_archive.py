@@ -73,7 +73,7 @@ from pathlib import Path
 import jprops
 import numpy as np
 
-from brushmap.data.measured import MeasuredFileError
+from brushmap.data.afm.measured import MeasuredFileError
 
 __all__ = [
     "SEGMENT_STYLES",

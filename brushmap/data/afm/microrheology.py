@@ -136,9 +136,9 @@ import xarray as xr
 from scipy.optimize import least_squares
 from threadpoolctl import threadpool_limits
 
-from brushmap.data import afm_curves as ac
-from brushmap.data.jpk_archive import ArchiveCurve, Segment, read_archive
-from brushmap.data.measured import BASELINE_FRACTION, MeasuredFileError, _layout, _version
+from brushmap.data.afm import afm_curves as ac
+from brushmap.data.afm.jpk_archive import ArchiveCurve, Segment, read_archive
+from brushmap.data.afm.measured import BASELINE_FRACTION, MeasuredFileError, _layout, _version
 from brushmap.fields import frequency_tag
 from brushmap.forward.curve_features import (
     DEFAULT_DRIFT_ORDER,

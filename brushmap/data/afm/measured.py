@@ -86,10 +86,10 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from brushmap.data import afm_curves as ac
-from brushmap.data import creep as cr
-from brushmap.data import hertz_fit as hf
-from brushmap.data import relaxation_models as rm
+from brushmap.data.afm import afm_curves as ac
+from brushmap.data.afm import creep as cr
+from brushmap.data.afm import hertz_fit as hf
+from brushmap.data.afm import relaxation_models as rm
 
 __all__ = ["MeasuredFileError", "featurise_curve", "load_curves", "read_measured_map"]
 
@@ -255,7 +255,7 @@ def load_curves(path: Path) -> list[Curve]:
     path = Path(path)
     if not path.is_file():
         raise MeasuredFileError(f"{path}: no such file")
-    from .io import library_output
+    from ..output.io import library_output
 
     try:
         with library_output(str(path)):  # afmformats logs a traceback per refused file
@@ -452,7 +452,7 @@ def _featurise_or_flag(
     converge", scipy's ValueError on non-finite data, a FloatingPointError) turned into
     the curve's ``fit_failed`` flag and NaN features; what failed is kept in the run log
     (``library_messages``) with the file and curve (issue 23)."""
-    from .io import LIBRARY_MESSAGES
+    from ..output.io import LIBRARY_MESSAGES
 
     try:
         return featurise_curve(curve, qs_indentation_m, law, indentation_limit_m)
@@ -642,7 +642,7 @@ def check_microrheology_scene(path: Path, protocol, scene) -> None:
 def _steric_vars(curves, scene, grid, data_vars) -> list[str]:
     """The steric brush fit of every approach (MODEL.md §13, :mod:`.brush_fit`) as map
     variables; returns the channel names it adds."""
-    from ..fields import lookup
+    from ...fields import lookup
     from .brush_fit import BRUSH_CHANNELS, BRUSH_DIAGNOSTICS, featurise_measured_curves
 
     try:
@@ -739,7 +739,7 @@ def read_measured_map(
         if qs_indentation_m is None:
             qs_indentation_m = scene.measured.qs_indentation_m
     law, limit = tip_and_limit(scene)
-    from .io import library_output
+    from ..output.io import library_output
 
     # numpy/scipy warnings and LAPACK lines of the fits go to the run log (issue 23)
     with library_output(f"{paths[0]}{' ...' if len(paths) > 1 else ''}", fd=True):

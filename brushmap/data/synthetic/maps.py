@@ -46,10 +46,10 @@ import math
 import numpy as np
 import xarray as xr
 
-from .. import __version__
-from ..scene import Scene, SceneError, scene_to_toml
+from ... import __version__
+from ...scene import Scene, SceneError, scene_to_toml
+from ..output.schema import CANCER_LABEL, TRUTH_PREFIX, lookup
 from .population import features_with_noise, sample_parameters
-from .schema import CANCER_LABEL, TRUTH_PREFIX, lookup
 
 __all__ = ["MAX_PIXELS", "cancer_mask", "parse_shape", "simulate_map", "smooth_random_field"]
 
@@ -213,7 +213,7 @@ def simulate_map(
         src="map",
         runner=runner,
     )
-    from .brush_fit import brush_channels
+    from ..afm.brush_fit import brush_channels
 
     features = [*scene.features, *brush_channels(scene)]
     dims = ("y", "x")

@@ -54,7 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from brushmap.data import afm_curves as ac
+from brushmap.data.afm import afm_curves as ac
 from brushmap.forward.contact import ContactLaw, contact_law
 
 __all__ = [

@@ -24,9 +24,9 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
-from ..forward.cell import CellParams, double_brush
-from ..scene import CellDefaults
-from .schema import FIELDS, SchemaError, check_values, parameter_names
+from ...forward.cell import CellParams, double_brush
+from ...scene import CellDefaults
+from ..output.schema import FIELDS, SchemaError, check_values, parameter_names
 
 __all__ = [
     "CARRIED_COLUMNS",

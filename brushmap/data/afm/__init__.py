@@ -1,0 +1,1 @@
+"""Measured AFM files: reading them (JPK archives, afmformats) and analysing their curves."""

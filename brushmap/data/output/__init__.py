@@ -1,0 +1,1 @@
+"""Output: atomic file writing and the run log (io), the HTML writer (html), the schemas."""

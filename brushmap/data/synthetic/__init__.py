@@ -1,0 +1,1 @@
+"""Synthetic data: parameter tables, populations, maps, measurement noise and signals."""
