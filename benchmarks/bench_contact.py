@@ -1,4 +1,4 @@
-"""Contact point and Hertz fit: ours (brushmap.data.afm_curves) against nanite.
+"""Contact point and Hertz fit: ours (brushmap.data.afm.afm_curves) against nanite.
 
 Run as ``python benchmarks/bench_contact.py [--repeats N]``. For every force-distance
 curve of the shared files (2x2 map, spot3, the bad curve, QI) prints the contact
@@ -6,7 +6,7 @@ height of both (tip-position coordinates ``h + F/k``) and their difference, the
 Young's modulus (ours from the fitted amplitude with nanite's R = 10 um, nu = 0.5),
 the force at 50 nm of indentation, nanite's curve rating, and the time per curve of
 each (median of the repeats, preprocessing + fit; the rating after a one-off rater
-training). The numbers are quoted in the :mod:`brushmap.data.afm_curves` docstring.
+training). The numbers are quoted in the :mod:`brushmap.data.afm.afm_curves` docstring.
 """
 
 from __future__ import annotations

@@ -4,10 +4,10 @@ Run as ``python benchmarks/bench_data.py [--quick] [--out-dir DIR]``; prints a
 Markdown table. :func:`run` returns the rows as a DataFrame with columns
 ``study, method, setting, metric, value, wall_time_s``:
 
-* ``population`` — :func:`brushmap.data.population.make_population` on the
+* ``population`` — :func:`brushmap.data.synthetic.population.make_population` on the
   ``cervical`` scene, steady route, noise on: cells per second at 10⁵ cells
   (best of the repeats, after a warm-up that builds the beam coefficients);
-* ``simulate-map`` — :func:`brushmap.data.maps.simulate_map`, 64×64 cervical map:
+* ``simulate-map`` — :func:`brushmap.data.synthetic.maps.simulate_map`, 64×64 cervical map:
   seconds per map;
 * ``read`` — read and featurise the real 2×2 JPK force map
   (``benchmarks/bench_read.py``): median seconds (skipped with a note when the

@@ -1,4 +1,4 @@
-"""Young's modulus of the shared force curves: ours (brushmap.data.hertz_fit) vs nanite.
+"""Young's modulus of the shared force curves: ours (brushmap.data.afm.hertz_fit) vs nanite.
 
 For every force-distance curve of the shared files with a contact, the Hertz fit of
 ``brushmap read`` (sphere R = 10 um, nu = 0.5: nanite's ``hertz_para`` defaults; and a

@@ -5,7 +5,7 @@
 1. The drag coefficient b from the free part of the approach and the retract
    (hysteresis F_approach − F_retract = b (v_approach + v_retract) over the top 1 µm of
    the common height range, per curve).
-2. b fitted over the map (:func:`brushmap.data.microrheology.fit_drag_coefficient`, the
+2. b fitted over the map (:func:`brushmap.data.afm.microrheology.fit_drag_coefficient`, the
    lumped lever with the drag on the base velocity, φ = 0) against the same fit with the
    drag on the tip's absolute velocity (φ = 1): χ²/dof of each.
 3. The contact stiffness K(ω) = −(kX + iωb)/(1 + X) implied by each pixel's measured

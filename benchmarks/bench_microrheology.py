@@ -1,8 +1,8 @@
-"""Figures of the shared 4x4 microrheology map (``brushmap.data.microrheology``).
+"""Figures of the shared 4x4 microrheology map (``brushmap.data.afm.microrheology``).
 
 Run as ``python benchmarks/bench_microrheology.py``; :func:`run` returns the figures
-quoted in the module docstrings of :mod:`brushmap.data.microrheology` and
-:mod:`brushmap.data.jpk_archive`: read times, the per-frequency amplitudes, phases,
+quoted in the module docstrings of :mod:`brushmap.data.afm.microrheology` and
+:mod:`brushmap.data.afm.jpk_archive`: read times, the per-frequency amplitudes, phases,
 excitation and noise floor, the drift-order study, the stationarity of the response,
 the drag-coefficient fits and the pause-force baseline variants. The sample file lives
 outside the repository in ``../shared/data/afm``.

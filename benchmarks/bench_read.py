@@ -1,4 +1,4 @@
-"""Time to read and featurise the real 2x2 JPK force map (``brushmap.data.measured``).
+"""Time to read and featurise the real 2x2 JPK force map (``brushmap.data.afm.measured``).
 
 Run as ``python benchmarks/bench_read.py``; :func:`run` returns the figures. The sample
 file lives outside the repository in ``../shared/data/afm`` (relative to the repo root).

@@ -2,8 +2,8 @@
 
 Run as ``python benchmarks/bench_relaxation.py [--hold] [--loo] [--png FILE]``. For
 every shared curve (``fmt-jpk-sr_cell1-0008`` and ``sr_oocyte_cell1-0001 ... 0005``)
-it builds the loading history as :func:`brushmap.data.measured.featurise_curve`
-does, fits the three models of :mod:`brushmap.data.relaxation_models`, and prints
+it builds the loading history as :func:`brushmap.data.afm.measured.featurise_curve`
+does, fits the three models of :mod:`brushmap.data.afm.relaxation_models`, and prints
 per model its parameters, the BIC of the thinned curve (and its difference to the
 winner), R^2, the residual rms over the approach and over the hold, the winner and
 the time per curve. ``--hold`` adds the same comparison with the likelihood on the

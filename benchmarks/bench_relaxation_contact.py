@@ -3,11 +3,11 @@
 Run as ``python benchmarks/bench_relaxation_contact.py [--radius-m R] [--creep]``.
 For the six shared stress-relaxation curves (``fmt-jpk-sr_cell1-0008`` and
 ``sr_oocyte_cell1-0001 ... 0005``) it builds each loading history as
-:func:`brushmap.data.measured.featurise_curve` does, attaches the tip of the scene
+:func:`brushmap.data.afm.measured.featurise_curve` does, attaches the tip of the scene
 ``benchmarks/scenes/oocyte_relaxation.toml`` (a sphere of R = 25 um, the colloidal probe
 assumed for this oocyte series; see docs/relaxation_contact.md) and compares every model of
-:data:`brushmap.data.relaxation_models.ALL_MODELS` with
-:func:`brushmap.data.relaxation_models.compare_curves` (the contact models fitted
+:data:`brushmap.data.afm.relaxation_models.ALL_MODELS` with
+:func:`brushmap.data.afm.relaxation_models.compare_curves` (the contact models fitted
 vectorised over the six curves). It prints per curve and model the BIC of the thinned
 curve and its difference to the winner, the residual sd, R^2 and the fitted
 parameters, then the wall time of the whole comparison. ``--creep`` adds the
@@ -17,7 +17,7 @@ history driven by its measured height (see the docs page for what that means);
 ``--grid-error`` measures the quadrature grid's error against the full-rate quadrature
 on ``sr_oocyte_cell1-0001``; ``--radius-check`` fits two models with R = 5 and 25 um;
 ``--creep-form`` scores the creep curve the creep way (the height predicted at the measured force,
-:func:`brushmap.data.relaxation_models.compare_creep`);
+:func:`brushmap.data.afm.relaxation_models.compare_creep`);
 ``--csv FILE`` writes the rows.
 """
 

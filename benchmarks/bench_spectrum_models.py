@@ -4,9 +4,9 @@ Run as ``python benchmarks/bench_spectrum_models.py [--radius-m R]``. A rough E*
 pixel from the existing reader's outputs (until the read products of issue 20 §3 land):
 
 1. the complex ratio X = Z_deflection/Z_height and its error per pixel and frequency
-   (:func:`brushmap.data.microrheology.ratio_from_map`);
+   (:func:`brushmap.data.afm.microrheology.ratio_from_map`);
 2. the drag coefficient c shared by the pixels
-   (:func:`brushmap.data.microrheology.fit_drag_coefficient`);
+   (:func:`brushmap.data.afm.microrheology.fit_drag_coefficient`);
 3. the contact stiffness K* = −(k X + iωc)/(1 + X) (tip force balance k d = −K (h + d)
    − c dh/dt), its error by linear propagation, |dK/dX| = |k − iωc|/|1 + X|²;
 4. E* = K* (1 − ν²)/(2 √(R δ₀)) (Hertz linearised about the operating indentation

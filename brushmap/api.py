@@ -9,7 +9,7 @@ afmformats) are imported on first use, so ``import brushmap`` stays light.
 
 Errors are the library's: ``ValueError`` subclasses whose messages name the parameter
 and the allowed range (:class:`~brushmap.scene.SceneError` for scenes,
-:class:`~brushmap.data.io.InputError` for data, ``RouteError`` for a route that cannot
+:class:`~brushmap.data.output.io.InputError` for data, ``RouteError`` for a route that cannot
 serve a cell).
 
 Example
@@ -174,7 +174,7 @@ def scene_from_file(
 ) -> Scene:
     """A scene whose instrument and protocol come from AFM files (MODEL.md §9–10).
 
-    ``options`` are those of :func:`brushmap.data.measured_scene.derive_scene`
+    ``options`` are those of :func:`brushmap.data.afm.measured_scene.derive_scene`
     (``tip_radius_m``, ``contact_area_m2``, ``cell_length_m``, ``qs_indentation_m``,
     ``name``, …). With ``out`` the TOML — every line commented with where its value
     came from — is also written there (atomically).

@@ -687,7 +687,7 @@ def write_run_log(
         "inputs": {str(p): file_checksum(p) for p in inputs if Path(p).is_file()},
         "wall_time_s": round(time.time() - (_process_started() if started is None else started), 3),
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        # library warnings / LAPACK lines kept off the terminal (brushmap.data.io)
+        # library warnings / LAPACK lines kept off the terminal (brushmap.data.output.io)
         "library_messages": _library_messages(),
         **(extra or {}),
     }

@@ -2,7 +2,7 @@
 
 Registered by :mod:`brushmap.cli` through :func:`register`. Bad input ends with a
 one-line message naming the flag or file (exit code 2); outputs are validated
-against :mod:`brushmap.data.schema` and written atomically.
+against :mod:`brushmap.data.output.schema` and written atomically.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ This is the one table of every column of a table and variable of a map
 (ARCHITECTURE.md: "everything may read `scene` and the field registry beneath it").
 It sits on the ground floor: it imports nothing of brushmap, and the scene parser
 (:mod:`brushmap.scene`: ``[cell]`` ranges, population parameters), table and map
-validation (:mod:`brushmap.data.schema`), the posterior files' metadata
+validation (:mod:`brushmap.data.output.schema`), the posterior files' metadata
 (:mod:`brushmap.inference`) and the classifier's channel checks read it.
 
 Every entry has a *kind*:
@@ -267,7 +267,7 @@ _FIELD_LIST: tuple[Field, ...] = (
     _f("hf_phase_rad", "rad", -math.pi, math.pi, "phase of the HF peak, a sin(2 pi f t + phi)"),
     _f("lf_amplitude_m", "m", 0.0, 1e-3, "LF spectral peak amplitude of the difference signal"),
     _f("peak_interval_Hz", "Hz", -1e6, 1e6, "HF peak frequency minus LF peak frequency"),
-    # the steric brush fit of force curves (MODEL.md §13; brushmap.data.brush_fit): an
+    # the steric brush fit of force curves (MODEL.md §13; brushmap.data.afm.brush_fit): an
     # absent brush has length and density 0, a curve not fitted NaN
     _f("steric_brush_length_m", "m", 0.0, 1e-4, "steric fit: length L of the longer brush"),
     _f(
@@ -386,7 +386,7 @@ _FIELD_LIST: tuple[Field, ...] = (
         "meta",
         "",
         "str",
-        description="steric fit: 'ok' or ';'-joined reasons (brushmap.data.brush_fit)",
+        description="steric fit: 'ok' or ';'-joined reasons (brushmap.data.afm.brush_fit)",
     ),
     # truth
     Field("label", "truth", "", "str", description="class label of the cell"),
@@ -591,7 +591,7 @@ _FIELD_LIST: tuple[Field, ...] = (
         )
     ),
     # per-pixel comparison of the SLS and the power law on a complex-modulus spectrum
-    # (brushmap.data.spectrum_models)
+    # (brushmap.data.afm.spectrum_models)
     Field(
         "spectrum_best_model",
         "diagnostic",
@@ -676,7 +676,7 @@ _FIELD_LIST: tuple[Field, ...] = (
         nan_ok=True,
         description="piezo height at the contact point",
     ),
-    # the Hertz/Sneddon fit of a measured approach (brushmap.data.hertz_fit; MODEL.md §10)
+    # the Hertz/Sneddon fit of a measured approach (brushmap.data.afm.hertz_fit; MODEL.md §10)
     Field(
         "youngs_modulus_Pa",
         "diagnostic",
@@ -785,7 +785,7 @@ _FIELD_LIST: tuple[Field, ...] = (
         description="'ok' or the Hertz fit's quality reasons (systematic_residuals, "
         "fit_failed); '' where no fit was made",
     ),
-    # creep of a constant-force hold (brushmap.data.creep)
+    # creep of a constant-force hold (brushmap.data.afm.creep)
     Field(
         "creep_indentation_initial_m",
         "diagnostic",
@@ -899,7 +899,7 @@ FREQUENCY_FAMILIES: tuple[tuple[re.Pattern, Field], ...] = (
             "map: Young's E'' by the linearised contact, drag-corrected, MODEL.md §10)",
         ),
     ),
-    # model-free products of a measured modulation (brushmap.data.modulation_moduli)
+    # model-free products of a measured modulation (brushmap.data.afm.modulation_moduli)
     (
         re.compile(rf"^storage_modulus_{_TAG}_se_Pa$"),
         Field(
@@ -972,7 +972,7 @@ FREQUENCY_FAMILIES: tuple[tuple[re.Pattern, Field], ...] = (
             description="mean deflection-corrected indentation delta_0 of the modulation at f",
         ),
     ),
-    # per-frequency metadata of measured sweeps (brushmap.data.microrheology)
+    # per-frequency metadata of measured sweeps (brushmap.data.afm.microrheology)
     (
         re.compile(rf"^excitation_amplitude_{_TAG}_m$"),
         Field(

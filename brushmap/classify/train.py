@@ -26,8 +26,9 @@ __all__ = ["TrainResult", "metrics_path_for", "noise_floors", "train_model", "tr
 
 
 def noise_floors(channels: Sequence[str], noise: Noise) -> list[float]:
-    """Absolute noise floor of each channel (:func:`brushmap.data.noise.noise_floor`; for a
-    phase the instrument's phase error σ_φ0): the asinh scale of the transform."""
+    """Absolute noise floor of each channel
+    (:func:`brushmap.data.synthetic.noise.noise_floor`; for a phase the instrument's phase
+    error σ_φ0): the asinh scale of the transform."""
     return [noise_floor(c, noise) for c in channels]
 
 
@@ -83,7 +84,7 @@ def train_model(
     out
         Model file, ending in ``.skops``; its folder must exist.
     n, seed
-        Cells drawn with :func:`brushmap.data.population.make_population` (n ≥ 100).
+        Cells drawn with :func:`brushmap.data.synthetic.population.make_population` (n ≥ 100).
     population
         Train on this table (.csv/.parquet with ``label`` or ``is_cancer``) instead.
     channels

@@ -32,7 +32,7 @@ static compliance for both levers of :class:`brushmap.scene.Cantilever`:
     **Decision (which velocity, measured):** φ = 0, the drag acts on the base (the
     lever body's) absolute velocity, :data:`DRAG_ON_TIP_VELOCITY` = False. On the
     shared microrheology map (16 pixels × 6 frequencies, 1–300 Hz) the drag fit of
-    :func:`brushmap.data.microrheology.fit_drag_coefficient`, which is the φ = 0 lever,
+    :func:`brushmap.data.afm.microrheology.fit_drag_coefficient`, which is the φ = 0 lever,
     gives b = 3.04·10⁻⁶ N s/m at χ²/dof 3.3 with the reported standard errors; the same
     fit with φ = 1 (drag on the tip's absolute velocity ẇ₀ + u̇) gives χ²/dof 99.5
     (``benchmarks/bench_lever.py``, one run): the data reject it. The φ = 1 lever is

@@ -14,7 +14,7 @@ and the lever bends by F/k.
 Sign convention (Decision)
 --------------------------
 ``H`` is the recorded height of the lever's base (JPK: it *decreases* while the tip
-approaches, the convention of :mod:`brushmap.data.afm_curves`), ``H0`` the height at
+approaches, the convention of :mod:`brushmap.data.afm.afm_curves`), ``H0`` the height at
 which the tip would touch the undeformed body with the lever unbent, ``h ≥ 0`` the
 brush separation (it decreases as the tip approaches). The tip sits ``F/k`` above the
 base's unbent position and the body surface ``δ`` below its undeformed position, so

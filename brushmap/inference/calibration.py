@@ -4,14 +4,14 @@ Truth is drawn from the distribution the model uses as its prior, so that
 HDI coverage is a fair check (a calibrated posterior covers the truth with
 the HDI probability, averaged over the prior):
 
-* ``population`` prior: cells from :func:`brushmap.data.population.make_population`
+* ``population`` prior: cells from :func:`brushmap.data.synthetic.population.make_population`
   (the data code: its own draws, the project's NumPy steady route, its noise);
   the cancerous cells' double brush is included in the truth — in stage 1 the
   short brush does not change the features, so the long-brush parameters are
   the truth of ``brush_*``.
 * ``broad`` prior: parameters from the broad prior, features from
   :func:`brushmap.forward.features.scene_features` plus
-  :func:`brushmap.data.noise.add_feature_noise`.
+  :func:`brushmap.data.synthetic.noise.add_feature_noise`.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ Decision (rule)
 The reference is the scene's **prior predictive**: :data:`N_REFERENCE` draws of the
 model parameters from the prior, their features from the same forward map the
 likelihood uses (:func:`brushmap.inference.postprocess.predict`) and the scene's
-noise model (:func:`brushmap.data.noise.add_feature_noise`). Each channel is
+noise model (:func:`brushmap.data.synthetic.noise.add_feature_noise`). Each channel is
 transformed to the scale on which it varies: the log for channels whose reference
 draws are all positive (forces, amplitudes), the phase wrapped about the reference's
 circular mean otherwise. On that scale, per cell and over the channels it has:

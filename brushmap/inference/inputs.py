@@ -11,7 +11,7 @@ every other column (truth, labels, ids, quality flags) is carried through to
 the summary untouched (the input's columns, features included, lead the
 summary). NaN is a missing channel (the cell uses the channels it
 has; a cell with none is skipped and reported). ±∞ or an out-of-range value
-is an :class:`~brushmap.data.io.InputError` naming the cell.
+is an :class:`~brushmap.data.output.io.InputError` naming the cell.
 """
 
 from __future__ import annotations

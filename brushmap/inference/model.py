@@ -20,7 +20,7 @@ Generative model (per cell)
   approach's indentation δ* and the steady response of every modulation segment
   (:mod:`brushmap.forward.segmented_steady`).
 * likelihood: the scene's feature-noise model (MODEL.md §7 revised,
-  :func:`brushmap.data.noise.feature_noise_sd`, the same function the populations
+  :func:`brushmap.data.synthetic.noise.feature_noise_sd`, the same function the populations
   draw from), obs ~ N(f(θ), sd(f(θ))²): sd(A)² = σ_A² + (r A)² for amplitudes,
   sd(φ)² = (σ_A/A)² + σ_φ0² for a phase (A: the model's amplitude of the same
   component, capped at π/√3), (r f)² + floor² for forces. The phase residual is
@@ -61,7 +61,7 @@ __all__ = [
 
 def noise_parameters(name: str, noise: Noise) -> float:
     """Absolute noise floor of feature ``name``; raises ``KeyError`` for a channel
-    without a noise model (:func:`brushmap.data.noise.noise_floor`)."""
+    without a noise model (:func:`brushmap.data.synthetic.noise.noise_floor`)."""
     return noise_floor(name, noise)
 
 

@@ -310,7 +310,7 @@ def contraction_label(contraction: float) -> str:
 
 def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.94) -> Path:
     """Write the report into ``out_dir`` (created if needed) through the project's one
-    HTML writer (:func:`brushmap.data.html.write_report`); returns the index path.
+    HTML writer (:func:`brushmap.data.output.html.write_report`); returns the index path.
 
     Per-cell figures are written for the first :data:`MAX_CELL_FIGURES` sampled
     cells (a 4096-pixel map gets the two map PNGs and the table instead).

@@ -162,7 +162,7 @@ def critical_stress_floor_Pa(
     (∞: single stage).
 
     Decision: the ``population`` prior's cells are the scene's populations (drawn with
-    the data code, :func:`brushmap.data.population.sample_parameters`, double brushes
+    the data code, :func:`brushmap.data.synthetic.population.sample_parameters`, double brushes
     included); the ``broad`` prior's are single-brush cells with the scene's ``[cell]``
     law — one stage unless ``[cell] critical_brush_strain`` is finite, then σ_c of the
     broad prior's draws of C, k_b, l_b. (``prior=None``: the populations, or ``[cell]``

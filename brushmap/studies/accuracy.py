@@ -29,7 +29,7 @@ validity
     the quality factor Q (ring-down τ = 2Q/ω₁ against the record; also records
     of 0.1–1 s at Q = 20) and of the critical brush strain ε_c of a two-stage
     brush (k_b2 = 3k_b and k_b/3), each feature's error in units of its noise
-    sd (:func:`brushmap.data.noise.feature_noise_sd`, MODEL.md §7 revised). Rows also
+    sd (:func:`brushmap.data.synthetic.noise.feature_noise_sd`, MODEL.md §7 revised). Rows also
     give whether the steady route refuses the case and how many stage switches the exact
     route makes; :func:`validity_crossings` finds where the error crosses the noise floor.
 """

@@ -4,7 +4,7 @@ Generative model of a scene (MODEL.md §7): class c with prior π_c → paramete
 θ ~ p(θ | c) (independent log-normals, ``[population.c]``) → noiseless features
 f(θ) on the auto route (steady where valid, :func:`brushmap.forward.features.scene_features`) →
 measured features x = f(θ) + ε, ε ~ N(0, diag sd(f(θ))²) with the scene's noise
-model (:func:`brushmap.data.noise.feature_noise_sd`). The class likelihood
+model (:func:`brushmap.data.synthetic.noise.feature_noise_sd`). The class likelihood
 
 .. math:: p(x \\mid c) = \\int N\\bigl(x;\\ f(θ),\\ \\mathrm{diag}\\,sd(f(θ))^2\\bigr)\\,
           p(θ \\mid c)\\, dθ
@@ -127,7 +127,7 @@ def class_parameters(scene: Scene, label: str, z: np.ndarray) -> pd.DataFrame:
     """Parameter table of class ``label`` from standard normals ``z`` (M × n_varying).
 
     Column j of ``z`` drives the j-th of :func:`varying_parameters`: value =
-    median · exp(σ_log · z), as :func:`brushmap.data.population.sample_parameters`
+    median · exp(σ_log · z), as :func:`brushmap.data.synthetic.population.sample_parameters`
     draws them; the class's fixed parameters take their median, and parameters
     the class does not list are left to the scene's ``[cell]`` defaults.
     """

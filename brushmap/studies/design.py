@@ -337,7 +337,7 @@ class ProtocolTask:
 def protocol_indentation_fraction(scene: Scene, n_cells: int, seed: int) -> float:
     """Largest indentation over l_b + l_v of the protocol over its held-out cells.
 
-    The cells are those :func:`~brushmap.data.population.make_population` draws with the
+    The cells are those :func:`~brushmap.data.synthetic.population.make_population` draws with the
     same seed (the same parameter stream), without their features; the indentation is
     the quasi-static Δd = z − w(l) of :func:`brushmap.forward.admissible.indentation_fraction`
     (MODEL.md §4, §11).

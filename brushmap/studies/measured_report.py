@@ -7,20 +7,20 @@ residual below it:
 
 * force–distance approach: force against the deflection-corrected indentation from the
   contact point, the contact fit F = A δ^1.5 (the Hertz law whose free contact height
-  placed the contact point, :func:`brushmap.data.afm_curves.contact_point_index`), and
+  placed the contact point, :func:`brushmap.data.afm.afm_curves.contact_point_index`), and
   the point where ``qs_force_N`` was read (δ*, the scene's indentation); with a tip in
   the scene (``[contact]`` sphere, cone or pyramid) the tip law's fit instead
-  (:mod:`brushmap.data.hertz_fit`: E ± se, R², the runs test of its residual), its
+  (:mod:`brushmap.data.afm.hertz_fit`: E ± se, R², the runs test of its residual), its
   residual below in nN;
 * constant-force hold (creep): the indentation against time with its exponential fit;
 * stress-relaxation hold: the hold force with the Eq. 17–18 fit and the best of the
-  relaxation models (:mod:`brushmap.data.relaxation_models`) on the loading history;
+  relaxation models (:mod:`brushmap.data.afm.relaxation_models`) on the loading history;
 * microrheology segments: the deflection of every modulation segment with the
-  demodulation's sine-plus-drift fit (:func:`brushmap.data.microrheology.demodulate`).
+  demodulation's sine-plus-drift fit (:func:`brushmap.data.afm.microrheology.demodulate`).
 
 With a tip, a section of moduli: the map of ``youngs_modulus_Pa`` (and a table of E ± se,
 R², runs z and ``hertz_qc_flag`` per pixel), and for a microrheology map E′(f) and E″(f)
-of every pixel with their error bars (MODEL.md §10, :mod:`brushmap.data.modulation_moduli`).
+of every pixel with their error bars (MODEL.md §10, :mod:`brushmap.data.afm.modulation_moduli`).
 Every axis carries its unit.
 
 Plus maps of ``qc_flag`` and ``in_domain`` and the scene's provenance (the scene file's

@@ -1,4 +1,4 @@
-"""The HTML report writer, re-exported for the studies (:mod:`brushmap.data.html`)."""
+"""The HTML report writer, re-exported for the studies (:mod:`brushmap.data.output.html`)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Curve processing against nanite on the shared files (brushmap.data.afm_curves).
+"""Curve processing against nanite on the shared files (brushmap.data.afm.afm_curves).
 
 nanite (the library) computes the same contact point and paraboloidal Hertz fit; the
 tests state where the two agree and within which tolerance, and where nanite fails

@@ -1,4 +1,4 @@
-"""The steric brush fit (brushmap.data.brush_fit, MODEL.md §13, issue 24).
+"""The steric brush fit (brushmap.data.afm.brush_fit, MODEL.md §13, issue 24).
 
 Independent sources: the true parameters of curves simulated by the series balance
 (:mod:`brushmap.forward.steric`, itself checked against brentq); the Hertz body alone

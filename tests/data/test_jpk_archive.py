@@ -1,4 +1,4 @@
-"""JPK archive reader (brushmap.data.jpk_archive) against afmformats and by hand.
+"""JPK archive reader (brushmap.data.afm.jpk_archive) against afmformats and by hand.
 
 The independent checks: afmformats decodes every shared file it supports, and the
 arrays (force, both heights, time) and calibration must equal ours; the microrheology

@@ -1,4 +1,4 @@
-"""Simulated maps (brushmap.data.maps).
+"""Simulated maps (brushmap.data.synthetic.maps).
 
 Independent references: the Gaussian correlation function the field is defined to
 have, the bivariate-normal orthant probability for how often two neighbouring

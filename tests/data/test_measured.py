@@ -1,4 +1,4 @@
-"""Measured maps from real AFM files (brushmap.data.measured, brushmap.data.afm_curves).
+"""Measured maps from real AFM files (brushmap.data.afm.measured, brushmap.data.afm.afm_curves).
 
 The real JPK files live outside the repository in ``../shared/data/afm``; the tests
 skip when they are absent. Numbers are checked against independent routes: the raw

@@ -1,4 +1,4 @@
-"""Microrheology featurisation (brushmap.data.microrheology).
+"""Microrheology featurisation (brushmap.data.afm.microrheology).
 
 Independent checks: a plain nonlinear least-squares sine fit (scipy.optimize.curve_fit,
 amplitude and phase as parameters) of the raw segments decoded by hand from the zip;

@@ -1,4 +1,4 @@
-"""Synthetic populations (brushmap.data.population) against MODEL.md §7.
+"""Synthetic populations (brushmap.data.synthetic.population) against MODEL.md §7.
 
 Statistics are checked against the numbers of MODEL.md §7 / paper §4.2 written out
 here (not read from the scene), with Monte Carlo tolerances from the sampling

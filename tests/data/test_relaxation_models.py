@@ -1,4 +1,4 @@
-"""Relaxation models on a loading history (brushmap.data.relaxation_models, issue 13 §5).
+"""Relaxation models on a loading history (brushmap.data.afm.relaxation_models, issue 13 §5).
 
 Forward responses are checked against independent routes: ``solve_ivp`` of the same
 network written with dashpot displacements (not arm forces) and the series force

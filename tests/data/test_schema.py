@@ -1,4 +1,4 @@
-"""One schema for tables and maps (brushmap.data.schema) and its use by params.py."""
+"""One schema for tables and maps (brushmap.data.output.schema) and its use by params.py."""
 
 from __future__ import annotations
 

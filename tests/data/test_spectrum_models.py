@@ -1,4 +1,4 @@
-"""SLS against power law per pixel on E′(f), E″(f) (brushmap.data.spectrum_models).
+"""SLS against power law per pixel on E′(f), E″(f) (brushmap.data.afm.spectrum_models).
 
 Synthetic spectra drawn from each model with known noise: the comparison must pick
 the true model, recover its parameters within their reported errors, and give the

@@ -3,7 +3,7 @@
 Oracles: the closed form of a power-law half-space under a constant-rate ramp of a
 sphere; scipy quadrature of the Lee–Radok integral on a smooth indentation history;
 an ODE (scipy solve_ivp) of the Maxwell arms with the cantilever in series; the column
-two-stage brush of brushmap.data.relaxation_models (exact stepping) for the brush
+two-stage brush of brushmap.data.afm.relaxation_models (exact stepping) for the brush
 stepper with a column contact; Eq. 10 for a single-stage brush.
 """
 

@@ -1,6 +1,6 @@
 """Processing of single measured AFM force curves into quasi-static features.
 
-Pure numerical functions on NumPy arrays; :mod:`brushmap.data.measured` applies them
+Pure numerical functions on NumPy arrays; :mod:`brushmap.data.afm.measured` applies them
 to curves read with ``afmformats``. The one exception is :func:`curve_ratings`, which
 reads a file through nanite to rate its curves. All quantities are SI (N, m, s).
 
@@ -84,7 +84,7 @@ Model comparison
 ----------------
 The SLS, two-stage-brush and two-relaxation-time models fitted to the whole loading
 history (cantilever included) and their comparison are in
-:mod:`brushmap.data.relaxation_models`. (A free SLS fitted to the hold alone is the
+:mod:`brushmap.data.afm.relaxation_models`. (A free SLS fitted to the hold alone is the
 same three-parameter family as Eq. 17, so it says nothing beyond it.)
 
 Contact at the start of the approach
@@ -363,7 +363,7 @@ def fit_hertz_contact(
         trial point and ``h_c`` is off the least-squares optimum by up to about a grid
         step (measured: 4.8 nm on a 2 um approach with 128 points). The contact point of
         the quasi-static channels keeps it (their stored values); the Hertz fit of
-        :mod:`brushmap.data.hertz_fit` profiles h_c with a 1 pm tolerance.
+        :mod:`brushmap.data.afm.hertz_fit` profiles h_c with a 1 pm tolerance.
 
     Returns
     -------

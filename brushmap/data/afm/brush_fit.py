@@ -3,7 +3,7 @@
 Each approach curve is fitted with a Hertz body in series with 0, 1 or 2 steric brushes
 (:mod:`brushmap.forward.steric`) and the lever, and the number of brushes is chosen by
 BIC with the margin of the relaxation comparison
-(:data:`brushmap.data.relaxation_models.BIC_MARGIN`). The same code reads measured curves
+(:data:`brushmap.data.afm.relaxation_models.BIC_MARGIN`). The same code reads measured curves
 (:func:`featurise_measured_curves`, hooked into ``brushmap read``) and simulated ones
 (:func:`simulate_brush_features`, the populations and maps of a scene with
 ``[measured] brush_model = "steric"``), so the fitted brush parameters are channels like
@@ -699,7 +699,7 @@ def featurise_measured_curves(
     """The brush fit of measured approach curves (``brushmap read`` with a steric scene).
 
     Baseline: a straight line through the first ``baseline_fraction`` of the approach
-    (:func:`brushmap.data.afm_curves.baseline_from_approach`, the curve processing of
+    (:func:`brushmap.data.afm.afm_curves.baseline_from_approach`, the curve processing of
     ``read``); σ its residual sd. Curves of any modality are fitted on their approach.
     """
     from . import afm_curves as ac

@@ -11,7 +11,7 @@ force) after the approach; the tip sinks into the cell. From the hold this modul
 * ``creep_force_N``: the mean baseline-corrected force over the hold (F₀);
 * ``creep_rate_per_s``: the rate of δ(t) = δ_∞ + (δ₀ − δ_∞) e^{−t/τ} fitted to the hold
   (1/τ; the Kelvin–Voigt/SLS creep form, the same three-parameter fit as the
-  relaxation hold's Eq. 17, :func:`brushmap.data.afm_curves.fit_exponential_decay`);
+  relaxation hold's Eq. 17, :func:`brushmap.data.afm.afm_curves.fit_exponential_decay`);
 * ``creep_compliance_initial_per_Pa`` / ``creep_compliance_final_per_Pa``: the creep
   compliance J(t) at the hold's start and end by the tip law (MODEL.md §10),
   J(t) = c δ(t)ⁿ / F₀ — for a sphere J = (4/3)√R δ^{3/2}/((1 − ν²) F₀), for a cone
@@ -99,7 +99,7 @@ def creep_features(
     Raises
     ------
     ValueError
-        Arrays of different length or fewer than :data:`brushmap.data.afm_curves.MIN_POINTS`
+        Arrays of different length or fewer than :data:`brushmap.data.afm.afm_curves.MIN_POINTS`
         samples.
     """
     t = np.asarray(time_s, dtype=float)

@@ -14,7 +14,7 @@ Method
 ------
 For a fixed ``h_c`` the law is linear in E, so E follows in closed form (linear least
 squares); ``h_c`` is profiled: a grid over the recorded heights and a bounded scalar
-refinement to 1 pm (the profile of :func:`brushmap.data.afm_curves.fit_hertz_contact`,
+refinement to 1 pm (the profile of :func:`brushmap.data.afm.afm_curves.fit_hertz_contact`,
 which places the contact point of the quasi-static channels, here with the tip's exponent n,
 the grid evaluated in one array operation, and a refinement tolerance below the noise). The
 **fit range** is the approach from the end of the baseline window to its end (the free

@@ -23,7 +23,7 @@ conversion chain walks from the channel's ``conversions.base`` slot to the reque
 Why this module exists (measured)
 ---------------------------------
 ``afmformats`` (0.18.7) reads every shared JPK file except the microrheology map, and the
-project keeps using it for them (:mod:`brushmap.data.measured`). On
+project keeps using it for them (:mod:`brushmap.data.afm.measured`). On
 ``microrheology_map4x4_2021-11-05.jpk-force-map``, ``afmformats.load_data`` raises
 ``FileFormatNotSupportedError: Could not determine file format recipe for '...'!``: its
 JPK detection calls ``JPKReader.get_metadata``, which raises
@@ -54,7 +54,7 @@ archive and reused by every segment that refers to them.
 Errors
 ------
 Anything the reader cannot decode raises
-:class:`brushmap.data.measured.MeasuredFileError` naming the file, the curve (its index
+:class:`brushmap.data.afm.measured.MeasuredFileError` naming the file, the curve (its index
 number), the segment and the header key: a truncated or corrupt archive, a segment of
 unknown style, a listed channel without data file or of the wrong length, an unknown data
 type, a missing or non-positive spring constant or sensitivity.
@@ -688,7 +688,7 @@ def segment_styles(path: Path | str) -> set[str]:
 def has_modulation_segments(path: Path | str) -> bool:
     """Whether any segment of a JPK archive is a ``modulation`` segment (headers only).
 
-    The dispatch test for :mod:`brushmap.data.microrheology`: such files are not read
+    The dispatch test for :mod:`brushmap.data.afm.microrheology`: such files are not read
     by afmformats (see the module docstring).
     """
     pattern = re.compile(r"^(index/\d+/)?segments/\d+/segment-header\.properties$")

@@ -5,8 +5,8 @@ force-distance curves, stress-relaxation and creep-compliance curves - whatever
 ``afmformats.load_data`` reads) into an :class:`xarray.Dataset` on dims ``(y, x)``
 holding the quasi-static channels of MODEL.md section 6 that the recording can give.
 The curve processing (baseline, contact point, Eq. 17 relaxation fit) is in
-:mod:`brushmap.data.afm_curves`, the relaxation-model comparison in
-:mod:`brushmap.data.relaxation_models`; their docstrings state the methods and
+:mod:`brushmap.data.afm.afm_curves`, the relaxation-model comparison in
+:mod:`brushmap.data.afm.relaxation_models`; their docstrings state the methods and
 decisions.
 
 Layout (decision)
@@ -46,10 +46,10 @@ Channels
   a curve). Present only when a curve has such a hold.
 * Creep-compliance holds are at constant *force*: the force does not relax, so no
   relaxation channel is derived from them. Their creep gives the diagnostics
-  ``creep_*`` (:mod:`brushmap.data.creep`: indentation at the hold's start and end, the
+  ``creep_*`` (:mod:`brushmap.data.afm.creep`: indentation at the hold's start and end, the
   creep, its rate, and with a tip the compliance J(t) and its power-law exponent).
 * With a tip in the scene (``[contact]`` sphere, cone or pyramid; not the column), the
-  Hertz/Sneddon fit of every approach (:mod:`brushmap.data.hertz_fit`):
+  Hertz/Sneddon fit of every approach (:mod:`brushmap.data.afm.hertz_fit`):
   ``youngs_modulus_Pa`` and the rest of :data:`HERTZ_FIELDS`, and ``hertz_qc_flag``
   (``systematic_residuals``: the fit's own quality, kept apart from ``qc_flag`` because
   it does not invalidate the model-free channels). Without a tip they are not defined
@@ -101,7 +101,7 @@ _SEGMENTS: dict[str, tuple[int | None, int, int | None]] = {
 }
 #: Contact within this share of the approach (or the baseline window) counts as "at the start".
 CONTACT_AT_START_FRACTION = 0.05
-#: Files read as JPK archives (brushmap.data.jpk_archive) when they hold modulation segments.
+#: Files read as JPK archives (brushmap.data.afm.jpk_archive) when they hold modulation segments.
 JPK_SUFFIXES = (".jpk-force", ".jpk-force-map", ".jpk-qi-data")
 #: Share of the approach (from its far end) used for the baseline without a pause segment.
 BASELINE_FRACTION = 0.3
@@ -121,7 +121,7 @@ _PIXEL_META = {
     "max_indentation_m": "m",
     "approach_end_force_N": "N",
 }
-#: The Hertz/Sneddon fit of the approach (:mod:`brushmap.data.hertz_fit`), with a tip.
+#: The Hertz/Sneddon fit of the approach (:mod:`brushmap.data.afm.hertz_fit`), with a tip.
 HERTZ_FIELDS = {
     "youngs_modulus_Pa": "Pa",
     "youngs_modulus_se_Pa": "Pa",
@@ -168,7 +168,7 @@ class CurveFeatures:
     #: ``indentation_m``/``force_N`` from the contact point on, ``hertz_amplitude`` of the
     #: contact fit F = A δ^1.5, the hold's ``hold_time_s``/``hold_force_N`` and
     #: ``decay`` (F(0+), F(∞), β), the relaxation models' ``comparison``; with a tip,
-    #: ``hertz`` (the :class:`brushmap.data.hertz_fit.HertzFit`); a creep hold's ``creep``.
+    #: ``hertz`` (the :class:`brushmap.data.afm.hertz_fit.HertzFit`); a creep hold's ``creep``.
     trace: dict = field(default_factory=dict)
     #: the Hertz fit's own quality (``hertz_qc_flag``): ``systematic_residuals``
     hertz_flags: list[str] = field(default_factory=list)
@@ -310,7 +310,7 @@ def featurise_curve(
         Indentation [m] at which ``qs_force_N`` is taken; ``None``: the channel is not
         defined (never the end-of-approach force, see the module docstring).
     law : ContactLaw, optional
-        The tip's elastic law (:func:`brushmap.data.hertz_fit.tip_law`): adds the
+        The tip's elastic law (:func:`brushmap.data.afm.hertz_fit.tip_law`): adds the
         Hertz/Sneddon fit of the approach (``youngs_modulus_Pa`` ...) and the creep
         compliance of a constant-force hold; ``None`` (no tip, or the column): neither.
     indentation_limit_m : float, optional
@@ -390,7 +390,7 @@ def featurise_curve(
 
 
 def _featurise_hertz(h, fc, k: float, law, i_fit: int, out: CurveFeatures) -> None:
-    """The tip law's fit of the approach (:func:`brushmap.data.hertz_fit.fit_approach`)."""
+    """The tip law's fit of the approach (:func:`brushmap.data.afm.hertz_fit.fit_approach`)."""
     try:
         fit = hf.fit_approach(h, fc, k, law, i_fit)
     except ValueError:
@@ -421,7 +421,7 @@ def _featurise_hertz(h, fc, k: float, law, i_fit: int, out: CurveFeatures) -> No
 
 
 def _featurise_creep(curve: Curve, i_appr: int, i_hold, base, law, out: CurveFeatures) -> None:
-    """Creep features of the constant-force hold (:func:`brushmap.data.creep.creep_features`).
+    """Creep features of the constant-force hold (:func:`brushmap.data.afm.creep.creep_features`).
 
     The contact height and time are the Hertz fit's with a tip, else the contact point's.
     """
@@ -501,7 +501,7 @@ def relaxation_history(
     Raises
     ------
     ValueError
-        From :func:`brushmap.data.relaxation_models.loading_history` (e.g. no spring
+        From :func:`brushmap.data.afm.relaxation_models.loading_history` (e.g. no spring
         constant) or for an unknown ``scored``.
     """
     if scored not in ("all", "hold"):
@@ -526,7 +526,7 @@ def _featurise_hold(
 
     The Eq. 17-18 closed form gives ``relax_force_initial_N``, ``relax_force_final_N``
     and ``relax_rate_per_s`` from the hold alone. The models of
-    :mod:`brushmap.data.relaxation_models` are fitted to the loading history from the
+    :mod:`brushmap.data.afm.relaxation_models` are fitted to the loading history from the
     contact sample ``ic`` over the approach and the hold (height travel past the
     contact, baseline-corrected force, the curve's spring constant) and compared by
     the BIC of the thinned curve: ``relax_best_model`` and ``relax_bic_<model>``.
@@ -680,7 +680,7 @@ def read_measured_map(
         (:func:`check_scene_matches`).
     rate_curves : bool
         Add ``curve_rating``, nanite's quality rating of each force-distance curve
-        (:func:`brushmap.data.afm_curves.curve_ratings`; NaN for other curves). Costs
+        (:func:`brushmap.data.afm.afm_curves.curve_ratings`; NaN for other curves). Costs
         ~0.4 s once and ~10-40 ms per curve.
 
     Returns

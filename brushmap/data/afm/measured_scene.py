@@ -599,7 +599,7 @@ def speed_spread_effect(scene: Scene, speeds: Sequence[float]) -> float:
 
     Evaluated at the median cell of each of the scene's populations (its base's; none: 0)
     by the segmented steady route (the column's closed form or Lee–Radok), the noise sd
-    of the scene's ``[noise]`` (:func:`brushmap.data.noise.feature_noise_sd`). Decision:
+    of the scene's ``[noise]`` (:func:`brushmap.data.synthetic.noise.feature_noise_sd`). Decision:
     a spread that moves the channel by at most one noise sd is one protocol (the median
     describes every curve); a larger one is refused (issue 20 §5).
     """
@@ -766,7 +766,7 @@ def _derive_microrheology(
     The lever (decisions, measured by ``benchmarks/bench_lever.py``)
         ``lever = "lumped"`` (default): the file's k and the drag b on the base velocity
         (:mod:`brushmap.forward.lever`). b is the fit over the map
-        (:func:`brushmap.data.microrheology.fit_drag_coefficient`, the lumped lever's own
+        (:func:`brushmap.data.afm.microrheology.fit_drag_coefficient`, the lumped lever's own
         response): on the shared map 3.04·10⁻⁶ ± 0.04·10⁻⁶ N s/m. The free-part
         hysteresis of approach and retract (:func:`free_part_drag`) gives
         8.9·10⁻⁶ ± 1.4·10⁻⁶ N s/m (quartiles 6.7–12·10⁻⁶, one curve negative): the free

@@ -1,6 +1,6 @@
 """Microrheology maps: amplitude and phase of the deflection at each modulation frequency.
 
-A JPK microrheology recording (read by :mod:`brushmap.data.jpk_archive`; afmformats
+A JPK microrheology recording (read by :mod:`brushmap.data.afm.jpk_archive`; afmformats
 rejects it, see there) holds per pixel an approach (``extend``), a pause, several
 ``modulation`` segments in which the piezo height oscillates sinusoidally at one frequency
 each, and a retract. :func:`read_microrheology_map` turns it into a measured map with
@@ -80,9 +80,9 @@ by construction, up to the baseline definition, and says little about the cell; 
 cell's creep at constant force shows in ``pause_height_change_m`` (-98 to -180 nm).
 
 *Baseline: constant, from the far part of the approach* (the mean of its first
-:data:`brushmap.data.measured.BASELINE_FRACTION`, via
-:func:`brushmap.data.afm_curves.baseline_from_pause`), not the straight line in height
-that :mod:`brushmap.data.measured` fits there. On the shared map the force before contact
+:data:`brushmap.data.afm.measured.BASELINE_FRACTION`, via
+:func:`brushmap.data.afm.afm_curves.baseline_from_pause`), not the straight line in height
+that :mod:`brushmap.data.afm.measured` fits there. On the shared map the force before contact
 is not flat in 14 of 16 pixels: its mean rises by 25-140 pN from the first to the last
 third of the ~2 um of free approach before the Hertz contact point (slopes of -6 to
 -180 pN/um; a start-up transient or a long-range repulsion), while the two flat pixels
@@ -118,11 +118,11 @@ Per pixel and frequency the contact stiffness F*/δ* = −kX/(1 + X)
 operating indentation δ₀ (``operating_indentation_<f>Hz_m``, :func:`operating_indentation_m`);
 with a tip in the scene, the Hertz fit of each approach and Young's E′, E″
 (``storage_modulus_<f>Hz_Pa``, ``loss_modulus_<f>Hz_Pa`` and their ``_se_Pa``) linearised
-about δ₀ and drag-corrected (:mod:`brushmap.data.modulation_moduli`; the drag from the
+about δ₀ and drag-corrected (:mod:`brushmap.data.afm.modulation_moduli`; the drag from the
 scene's lever or fitted over the map, attributes ``drag_N_s_per_m``, ``drag_source``).
 
-Layout and errors follow :func:`brushmap.data.measured.read_measured_map`; bad input raises
-:class:`brushmap.data.measured.MeasuredFileError` naming the file, curve and key.
+Layout and errors follow :func:`brushmap.data.afm.measured.read_measured_map`; bad input raises
+:class:`brushmap.data.afm.measured.MeasuredFileError` naming the file, curve and key.
 """
 
 from __future__ import annotations
@@ -455,7 +455,7 @@ def operating_indentation_m(
     """δ₀ of one modulation segment: its mean deflection-corrected indentation.
 
     δ₀ = (h_c − mean h) − mean(F − F_base(h))/k over the segment, with the approach's
-    baseline (a line over its first :data:`brushmap.data.measured.BASELINE_FRACTION`, as
+    baseline (a line over its first :data:`brushmap.data.afm.measured.BASELINE_FRACTION`, as
     the Hertz fit uses) and ``h_c`` the Hertz fit's contact height (same coordinates).
     The creep of the pause and of the earlier segments is in it (MODEL.md §10).
     """
@@ -546,14 +546,14 @@ def read_microrheology(
         Indentation at which ``qs_force_N`` is read on the approach.
     scene : Scene, optional
         Its ``[contact]`` tip gives the Hertz fit of each approach and the Young's moduli
-        E′, E″ of each modulation (:mod:`brushmap.data.modulation_moduli`), its lever the
+        E′, E″ of each modulation (:mod:`brushmap.data.afm.modulation_moduli`), its lever the
         drag b (else b is fitted over the map), its ``[cell]`` the §11 indentation limit.
         Without one: the contact stiffness F*/δ* only (no tip, no moduli).
 
     Returns
     -------
     ds : xarray.Dataset
-        Dims ``(y, x)`` (grid indices), as :func:`brushmap.data.measured.read_measured_map`:
+        Dims ``(y, x)`` (grid indices), as :func:`brushmap.data.afm.measured.read_measured_map`:
         channels ``qs_force_N`` and per frequency ``hf_amplitude_<f>Hz_m``,
         ``hf_phase_<f>Hz_rad``; per frequency ``excitation_amplitude_<f>Hz_m``,
         ``hf_amplitude_<f>Hz_se_m``, ``hf_phase_<f>Hz_se_rad``; ``pause_force_mean_N``,
@@ -572,7 +572,7 @@ def read_microrheology(
     Raises
     ------
     MeasuredFileError
-        Naming the file, curve and key (see :mod:`brushmap.data.jpk_archive`), or if the
+        Naming the file, curve and key (see :mod:`brushmap.data.afm.jpk_archive`), or if the
         curves do not share one modulation protocol.
     """
     path = Path(path)

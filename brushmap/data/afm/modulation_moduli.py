@@ -1,7 +1,7 @@
 """Model-free products of a measured modulation: F*/δ* and Young's E′, E″ (MODEL.md §10).
 
 Per pixel and modulation frequency f (ω = 2πf), from the lock-in's complex ratio
-X = Z_d / Z_h of the deflection to the measured height (:mod:`brushmap.data.microrheology`):
+X = Z_d / Z_h of the deflection to the measured height (:mod:`brushmap.data.afm.microrheology`):
 
 * **Contact stiffness** (no drag correction): F = k·d and δ = z − d, with z the base's
   travel towards the sample. JPK heights grow away from the sample, so z* = −h* and
@@ -20,7 +20,7 @@ X = Z_d / Z_h of the deflection to the measured height (:mod:`brushmap.data.micr
   which is MODEL.md §10's (F*/δ* − iωb)/(...) where the deflection is small against the
   base motion (d* ≪ z*). **Decision (measured):** the drag acts on the base's velocity, not
   the tip's: b is fitted over the map with that model
-  (:func:`brushmap.data.microrheology.fit_drag_coefficient`, χ²/dof 3.3, against 99.5 with
+  (:func:`brushmap.data.afm.microrheology.fit_drag_coefficient`, χ²/dof 3.3, against 99.5 with
   the drag on the tip's velocity — the lumped lever of ``brushmap/forward/lever.py`` makes
   the same choice), and on the shared map (sphere R = 5 µm) it gives E′ = 215, 218, 281,
   310, 396, 436 Pa at 1–300 Hz (median over pixels), a weak power law, where the
@@ -142,7 +142,7 @@ def drag_from_scene(scene) -> tuple[float | None, str]:
 
     ``[cantilever] drag_N_s_per_m`` when set (the lumped lever of a measured scene);
     else a given beam damping ``damping_N_s_per_m2`` γ converted back, b = 3γl/8 (the
-    derived scenes model the fitted drag c as γ = 8c/(3l), :mod:`brushmap.data.measured_scene`);
+    derived scenes model the fitted drag c as γ = 8c/(3l), :mod:`brushmap.data.afm.measured_scene`);
     else ``None`` (the caller fits it over the map). The quality-factor damping of the
     paper's beam (air) is not a drag in liquid and is not used.
     """

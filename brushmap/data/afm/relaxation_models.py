@@ -59,7 +59,7 @@ Decisions
 baseline-corrected force; the model predicts the force *change* from that sample
 with the cell at rest (the Maxwell arms relaxed). For a curve with a baseline this
 is the contact at zero force. For a curve already in contact at the start of the
-approach (:func:`brushmap.data.afm_curves.contact_at_start`; all six shared
+approach (:func:`brushmap.data.afm.afm_curves.contact_at_start`; all six shared
 relaxation curves), the baseline is the pre-approach pause, i.e. the cell under an
 unknown, relaxed preload: the linear models are exact for the increments
 (superposition), and the brush's critical force ``F_c`` is then counted from that

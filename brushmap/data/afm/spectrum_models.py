@@ -31,7 +31,7 @@ Decisions
 * Starting points: for the SLS a grid of α over the frequency range with e₀, e₁ by
   linear least squares; for the power law β from the log-log slope of E′ and μ from
   the loss left over at the highest frequency. Every pixel's starts are one batched
-  Levenberg–Marquardt run (:func:`brushmap.data.relaxation_models.batched_lm`).
+  Levenberg–Marquardt run (:func:`brushmap.data.afm.relaxation_models.batched_lm`).
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ streams for the field, the cell parameters and the feature noise):
    field values, f = ``[map] cancer_fraction`` (a threshold at the (1 − f)
    quantile, exact in count).
 3. Cell parameters per pixel from the scene's populations with the label fixed
-   (:func:`brushmap.data.population.sample_parameters`), features by the scene's
+   (:func:`brushmap.data.synthetic.population.sample_parameters`), features by the scene's
    route (default: auto — steady where valid, exact elsewhere), then the scene's
    feature noise.
 
@@ -26,7 +26,7 @@ The map (:func:`simulate_map`) is an ``xarray.Dataset`` on dims ``(y, x)``:
 * the truth: ``label`` (strings), ``is_cancer`` (int8) and ``true_<name>`` for every
   sampled parameter and the derived ``true_brush_modulus_Pa`` /
   ``true_effective_brush_modulus_Pa`` (``role = "truth"``; the prefix keeps a
-  classifier from taking them for features, :func:`brushmap.data.schema.feature_names`);
+  classifier from taking them for features, :func:`brushmap.data.output.schema.feature_names`);
 * coordinates ``y``, ``x`` (pixel indices) and, with a pixel size, ``x_m``/``y_m``
   (2-D, as in measured maps);
 * global attributes ``kind = "simulated"``, ``scene`` (TOML text,

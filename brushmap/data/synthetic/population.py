@@ -5,7 +5,7 @@ log-normal distribution (median and σ of the log; ``{mean, sd}`` entries are
 moment-matched). Parameters a class does not list take the scene's ``[cell]``
 defaults. Labels are drawn with the class priors.
 
-Noise model: :mod:`brushmap.data.noise` (MODEL.md §7 revised: an HF component is a
+Noise model: :mod:`brushmap.data.synthetic.noise` (MODEL.md §7 revised: an HF component is a
 complex amplitude with complex Gaussian noise, a gain error and a phase error, so the
 phase sd grows as σ_A/A).
 
@@ -313,7 +313,7 @@ def features_with_noise(
 def _add_brush_channels(scene: Scene, out: pd.DataFrame, rng: np.random.Generator | None) -> None:
     """The steric brush fit's channels (MODEL.md §13): each cell's force curve simulated
     with the scene's instrument and fitted by the code that reads measured curves
-    (:func:`brushmap.data.brush_fit.simulate_brush_features`). The curve carries its
+    (:func:`brushmap.data.afm.brush_fit.simulate_brush_features`). The curve carries its
     own noise (the lever's thermal noise), so no feature noise is added on top; the
     curve noise comes from a child stream of ``rng`` (``None``: noise-free curves)."""
     from ..afm.brush_fit import BRUSH_CHANNELS, simulate_brush_features
