@@ -155,7 +155,7 @@ def moduli() -> None:
     """E'(f), E''(f) of the microrheology map and the creep features (sphere R = 5 um)."""
     import dataclasses
 
-    from brushmap.data.afm.measured import read_measured_map
+    from brushmap.data.afm.readers import read_measured_map
     from brushmap.fields import frequency_tag
     from brushmap.forward.contact import linearised_stiffness_factor_m
     from brushmap.scene import load_scene

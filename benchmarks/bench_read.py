@@ -35,7 +35,8 @@ def run(repeats: int = 5, path: Path = MAP) -> dict:
         ``file``, ``n_curves``, ``n_samples``, ``repeats``, ``times_s`` (each repeat),
         ``median_s``, ``min_s``, ``per_curve_median_s``.
     """
-    from brushmap.data.afm.measured import load_curves, read_measured_map
+    from brushmap.data.afm.measured import load_curves
+    from brushmap.data.afm.readers import read_measured_map
 
     if not path.is_file():
         raise FileNotFoundError(f"{path}: benchmark sample not found")

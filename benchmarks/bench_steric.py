@@ -30,8 +30,8 @@ from brushmap.classify.metrics import classification_metrics
 from brushmap.classify.model import ClassifierModel, TrainSettings
 from brushmap.classify.train import train_model
 from brushmap.data.afm import brush_fit as bf
-from brushmap.data.afm.measured import read_measured_map
 from brushmap.data.afm.measured_scene import derive_scene
+from brushmap.data.afm.readers import read_measured_map
 from brushmap.data.synthetic.maps import parse_shape, simulate_map
 from brushmap.data.synthetic.population import make_population, sample_parameters
 from brushmap.scene import load_scene

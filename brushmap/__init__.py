@@ -10,6 +10,7 @@ The public API (:mod:`brushmap.api`): a notebook user does everything the CLI do
 """
 
 from . import classify  # the package, callable as the function (brushmap.api.classify)
+from ._version import __version__
 from .api import (
     compute_features,
     design,
@@ -23,8 +24,6 @@ from .api import (
     train,
 )
 from .scene import Scene, SceneError, scene_to_toml
-
-__version__ = "0.1.0"
 
 __all__ = [
     "Scene",

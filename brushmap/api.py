@@ -202,7 +202,7 @@ def read_afm(
     ``qs_force_N`` is read at ``qs_indentation_m`` (default: the scene's
     ``[measured] qs_indentation_m``), never at the trigger setpoint.
     """
-    from .data.afm.measured import read_measured_map
+    from .data.afm.readers import read_measured_map
     from .scene import scene_to_toml
 
     ps = [Path(paths)] if isinstance(paths, str | Path) else [Path(p) for p in paths]

@@ -657,7 +657,7 @@ def write_run_log(
     """
     import importlib.metadata as md
 
-    from . import __version__
+    from ._version import __version__
 
     vers = {}
     for pkg in (

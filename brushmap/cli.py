@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import __version__
+from ._version import __version__
 from .cli_common import (  # noqa: F401  (re-exported for the command modules)
     CLIError,
     add_common,

@@ -128,7 +128,7 @@ def cmd_simulate_map(args: argparse.Namespace) -> int:
 
 def cmd_read(args: argparse.Namespace) -> int:
     """``brushmap read``: featurise real AFM files into a measured map (NetCDF)."""
-    from .data.afm.measured import read_measured_map
+    from .data.afm.readers import read_measured_map
     from .data.output.io import write_netcdf
     from .data.output.schema import validate_map
 

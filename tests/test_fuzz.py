@@ -547,7 +547,8 @@ def test_broken_afm_files_exit_2(capsys, src, how, frac, seed):
                 return
             assert_clean_failure(rc, lines, str(bad), d, {bad.name})
         else:
-            from brushmap.data.afm.measured import MeasuredFileError, read_measured_map
+            from brushmap.data.afm.errors import MeasuredFileError
+            from brushmap.data.afm.readers import read_measured_map
 
             with pytest.raises(MeasuredFileError, match=str(bad)):
                 read_measured_map([bad])

@@ -1,12 +1,15 @@
-"""Imports flow one way (ARCHITECTURE.md; issue 16 "Must show").
+"""Imports flow one way and the import graph has no cycle (ARCHITECTURE.md; issues 16, 22).
 
-Layers, lowest first: ``fields``/``scene`` → ``forward`` → ``data`` (and the
-features task) → ``inference`` | ``classify`` → ``studies`` and ``batch`` → ``api`` →
-``cli*``.
+Layers, lowest first: ``fields``/``scene``/``_version`` → ``forward`` → ``data`` (its
+subpackages ``output``, ``synthetic``, ``afm``, and the features task) → ``inference`` |
+``classify`` → ``studies`` and ``batch`` → ``api`` → ``cli*`` (docs/architecture.md).
 A module may import its own layer and the ones below; ``inference`` and ``classify``
-do not import each other; nothing of the library imports a ``cli*`` module. Checked on
-the source (every ``import`` statement, also those inside functions), and every module
-is imported once so that a broken import fails here.
+do not import each other; nothing of the library imports a ``cli*`` module; inside
+``data``, ``output`` imports neither ``synthetic`` nor ``afm``. Checked on the source
+(every ``import`` statement, also those inside functions, relative ones resolved), and
+every module is imported once so that a broken import fails here. The graph of those
+imports, between modules, has no cycle (issue 22 §3): a cycle hidden by a function-level
+import fails as well as one at module level.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ def _layer(mod: str) -> tuple[int, str]:
     if len(parts) == 1 or parts[1] in ("__init__", "__main__"):
         return (0, "root") if len(parts) == 1 else (7, "main")
     top = parts[1]
-    if top in ("fields", "scene", "scenes"):
+    if top in ("fields", "scene", "scenes", "_version"):
         return 0, "ground"
     if top == "forward":
         return 1, "forward"
@@ -106,3 +109,102 @@ def test_imports_flow_one_way(mod):
 def test_command_modules_do_not_import_the_cli_back(mod):
     """Issue 16 §3: shared CLI helpers live in cli_common, which imports no command."""
     assert "brushmap.cli" not in _imports(mod), f"{mod} imports brushmap.cli"
+
+
+def _graph() -> dict[str, set[str]]:
+    """Module → the brushmap modules it imports (a package stands for its __init__)."""
+    mods = set(_modules())
+    return {m: {i for i in _imports(m) if i in mods and i != m} for m in sorted(mods)}
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """One cycle (as a closed path) per strongly connected component with more than one
+    module or a self-import (Tarjan's algorithm, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    comps: list[set[str]] = []
+    counter = 0
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = counter
+        counter += 1
+        stack.append(root)
+        on.add(root)
+        while work:
+            v, it = work[-1]
+            for w in it:
+                if w not in index:
+                    index[w] = low[w] = counter
+                    counter += 1
+                    stack.append(w)
+                    on.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                    break
+                if w in on:
+                    low[v] = min(low[v], index[w])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    comp = set()
+                    while True:
+                        w = stack.pop()
+                        on.discard(w)
+                        comp.add(w)
+                        if w == v:
+                            break
+                    if len(comp) > 1 or v in graph[v]:
+                        comps.append(comp)
+    out = []
+    for comp in comps:  # a shortest closed path through the component's first module
+        start = min(comp)
+        prev = {start: None}
+        queue = [start]
+        end = None
+        while queue and end is None:
+            v = queue.pop(0)
+            for w in sorted(graph[v] & comp):
+                if w == start:
+                    end = v
+                    break
+                if w not in prev:
+                    prev[w] = v
+                    queue.append(w)
+        path = [start]
+        while end is not None and end != start:
+            path.insert(1, end)
+            end = prev[end]
+        out.append([*path, start])
+    return out
+
+
+def test_cycle_finder_finds_a_hidden_cycle():
+    """The checker itself: a cycle closed by one edge is found and printed in order."""
+    g = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": {"e"}}
+    assert sorted(_cycles(g)) == [["a", "b", "c", "a"], ["e", "e"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_function_level_imports_are_edges():
+    """``measured.curves_map`` imports ``output.io`` inside the function: an edge."""
+    assert "brushmap.data.output.io" in _imports("brushmap.data.afm.measured")
+
+
+def test_import_graph_has_no_cycle():
+    cycles = _cycles(_graph())
+    assert not cycles, "import cycles (function-level imports count):\n" + "\n".join(
+        " -> ".join(c) for c in cycles
+    )
+
+
+@pytest.mark.parametrize("mod", [m for m in _modules() if m.startswith("brushmap.data.output")])
+def test_output_imports_no_other_data_job(mod):
+    for imp in _imports(mod):
+        assert not imp.startswith(("brushmap.data.synthetic", "brushmap.data.afm")), (
+            f"{mod} imports {imp}"
+        )

@@ -174,7 +174,7 @@ def test_messages_say_what_is_true(capsys, tmp_path) -> None:
     text = out.read_text()
     assert "(one curve)" in text and "median of 1 curves" not in text
     # read without an indentation: the trigger setpoint's value, never "nan N"
-    from brushmap.data.afm.measured import read_measured_map
+    from brushmap.data.afm.readers import read_measured_map
 
     why = read_measured_map([SPOT]).attrs["undefined_channels"]
     assert "nan N" not in why and "N here" in why and "every curve" not in why, why

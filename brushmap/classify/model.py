@@ -238,7 +238,7 @@ def _versions() -> dict[str, str]:
     import sklearn
     import skops
 
-    from .. import __version__
+    from .._version import __version__
 
     return {
         "brushmap": __version__,

@@ -69,7 +69,7 @@ def _source_versions() -> str:
     import numba
     import pytensor
 
-    from .. import __version__
+    from .._version import __version__
     from . import model, priors, steady_pt
 
     h = hashlib.sha256()

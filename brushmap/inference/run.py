@@ -46,7 +46,7 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from .. import __version__
+from .._version import __version__
 from ..fields import lookup
 from ..scene import Scene, scene_to_toml
 from .domain import (

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from brushmap.data.afm import afm_curves as ac
-from brushmap.data.afm.measured import _SEGMENTS, load_curves, read_measured_map
+from brushmap.data.afm.measured import _SEGMENTS, load_curves
+from brushmap.data.afm.readers import read_measured_map
 
 AFM_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"
 MAP = AFM_DIR / "fmt-jpk-fd_map2x2_extracted.jpk-force-map"

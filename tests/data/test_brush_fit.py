@@ -194,8 +194,8 @@ def test_read_a_force_map_with_the_steric_scene(tmp_path, capsys):
 def test_report_draws_ln_force_against_separation(tmp_path):
     if not MAP.is_file():
         pytest.skip(f"{MAP} not found")
-    from brushmap.data.afm.measured import read_measured_map
     from brushmap.data.afm.measured_scene import derive_scene
+    from brushmap.data.afm.readers import read_measured_map
     from brushmap.studies.measured_report import measured_sections
 
     derived = derive_scene([MAP], tip_radius_m=2.5e-6, brush_model="steric")

@@ -25,12 +25,12 @@ from brushmap.data.afm.hertz_fit import (
     runs_test_z,
     tip_law,
 )
-from brushmap.data.afm.measured import read_measured_map
 from brushmap.data.afm.modulation_moduli import (
     contact_stiffness_N_per_m,
     drag_from_scene,
     youngs_moduli_Pa,
 )
+from brushmap.data.afm.readers import read_measured_map
 from brushmap.forward.contact import tangent_stiffness_N_per_m
 from brushmap.scene import Cantilever, CellDefaults, Contact, load_scene
 

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from brushmap.data.afm.errors import MeasuredFileError
 from brushmap.data.afm.jpk_archive import has_modulation_segments, read_archive
-from brushmap.data.afm.measured import MeasuredFileError
 
 AFM_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"
 MR = AFM_DIR / "microrheology_map4x4_2021-11-05.jpk-force-map"

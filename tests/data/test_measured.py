@@ -19,7 +19,8 @@ from scipy.integrate import solve_ivp
 
 from brushmap.data.afm import afm_curves as ac
 from brushmap.data.afm import relaxation_models as rm
-from brushmap.data.afm.measured import MeasuredFileError, read_measured_map
+from brushmap.data.afm.errors import MeasuredFileError
+from brushmap.data.afm.readers import read_measured_map
 
 AFM_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"
 MAP = AFM_DIR / "fmt-jpk-fd_map2x2_extracted.jpk-force-map"

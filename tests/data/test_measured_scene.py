@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from brushmap.cli import main
-from brushmap.data.afm.measured import MeasuredFileError, read_measured_map
+from brushmap.data.afm.errors import MeasuredFileError
 from brushmap.data.afm.measured_scene import derive_scene
+from brushmap.data.afm.readers import read_measured_map
 from brushmap.scene import SceneError, load_scene
 
 AFM = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"

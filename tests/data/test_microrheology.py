@@ -17,7 +17,7 @@ import pytest
 import xarray as xr
 from scipy.optimize import curve_fit
 
-from brushmap.data.afm.measured import MeasuredFileError
+from brushmap.data.afm.errors import MeasuredFileError
 from brushmap.data.afm.microrheology import (
     DRIFT_ORDER,
     demodulate,

@@ -183,7 +183,7 @@ def test_measured_maps_are_valid() -> None:
     missing = [p.name for p in (MAP, SR, BAD) if not p.is_file()]
     if missing:
         pytest.skip(f"real AFM sample file(s) not found in {AFM_DIR}: {', '.join(missing)}")
-    from brushmap.data.afm.measured import read_measured_map
+    from brushmap.data.afm.readers import read_measured_map
 
     for paths in ([MAP], [SR], [BAD], [SR, BAD]):
         ds = read_measured_map(paths)

@@ -54,7 +54,7 @@ archive and reused by every segment that refers to them.
 Errors
 ------
 Anything the reader cannot decode raises
-:class:`brushmap.data.afm.measured.MeasuredFileError` naming the file, the curve (its index
+:class:`brushmap.data.afm.errors.MeasuredFileError` naming the file, the curve (its index
 number), the segment and the header key: a truncated or corrupt archive, a segment of
 unknown style, a listed channel without data file or of the wrong length, an unknown data
 type, a missing or non-positive spring constant or sensitivity.
@@ -73,9 +73,10 @@ from pathlib import Path
 import jprops
 import numpy as np
 
-from brushmap.data.afm.measured import MeasuredFileError
+from brushmap.data.afm.errors import MeasuredFileError
 
 __all__ = [
+    "JPK_SUFFIXES",
     "SEGMENT_STYLES",
     "ArchiveCurve",
     "ChannelCodec",
@@ -84,6 +85,8 @@ __all__ = [
     "read_archive",
 ]
 
+#: Suffixes of the JPK archives (force curve, force map, QI map).
+JPK_SUFFIXES = (".jpk-force", ".jpk-force-map", ".jpk-qi-data")
 #: Segment styles (``force-segment-header.settings.style``) this reader knows.
 SEGMENT_STYLES = ("extend", "retract", "pause", "modulation")
 

@@ -1,9 +1,11 @@
 """Measured maps: quasi-static features from real AFM files, read with ``afmformats``.
 
-:func:`read_measured_map` turns one or more AFM files (JPK force maps, QI data, single
-force-distance curves, stress-relaxation and creep-compliance curves - whatever
-``afmformats.load_data`` reads) into an :class:`xarray.Dataset` on dims ``(y, x)``
-holding the quasi-static channels of MODEL.md section 6 that the recording can give.
+:func:`brushmap.data.afm.readers.read_measured_map` turns one or more AFM files (JPK
+force maps, QI data, single force-distance curves, stress-relaxation and
+creep-compliance curves - whatever ``afmformats.load_data`` reads, or a reader recipe
+registered there gives as :class:`Curve`) with :func:`curves_map` into an
+:class:`xarray.Dataset` on dims ``(y, x)`` holding the quasi-static channels of
+MODEL.md section 6 that the recording can give.
 The curve processing (baseline, contact point, Eq. 17 relaxation fit) is in
 :mod:`brushmap.data.afm.afm_curves`, the relaxation-model comparison in
 :mod:`brushmap.data.afm.relaxation_models`; their docstrings state the methods and
@@ -73,12 +75,11 @@ A curve that cannot be featurised keeps NaN features and says why in ``qc_flag``
 ``contact_at_start``, ``indentation_exceeds_model``, ``missing``). A file that cannot be
 read, a curve without a usable spring constant, or a file that contradicts the scene it is
 read with raises
-:class:`MeasuredFileError` naming the file, the curve and the key.
+:class:`brushmap.data.afm.errors.MeasuredFileError` naming the file, the curve and the key.
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -86,12 +87,15 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from brushmap._version import __version__
 from brushmap.data.afm import afm_curves as ac
 from brushmap.data.afm import creep as cr
 from brushmap.data.afm import hertz_fit as hf
 from brushmap.data.afm import relaxation_models as rm
+from brushmap.data.afm.errors import MeasuredFileError
+from brushmap.data.afm.recipe import ReaderRecipe
 
-__all__ = ["MeasuredFileError", "featurise_curve", "load_curves", "read_measured_map"]
+__all__ = ["RECIPE", "Curve", "curves_map", "featurise_curve", "load_curves"]
 
 #: Segment numbers (afmformats convention) of (pre-approach, approach, hold) per modality.
 _SEGMENTS: dict[str, tuple[int | None, int, int | None]] = {
@@ -99,10 +103,10 @@ _SEGMENTS: dict[str, tuple[int | None, int, int | None]] = {
     "stress-relaxation": (0, 1, 2),
     "creep-compliance": (None, 0, 1),
 }
+#: The modalities the featurisation knows (what a curve recipe may return).
+MODALITIES = tuple(_SEGMENTS)
 #: Contact within this share of the approach (or the baseline window) counts as "at the start".
 CONTACT_AT_START_FRACTION = 0.05
-#: Files read as JPK archives (brushmap.data.afm.jpk_archive) when they hold modulation segments.
-JPK_SUFFIXES = (".jpk-force", ".jpk-force-map", ".jpk-qi-data")
 #: Share of the approach (from its far end) used for the baseline without a pause segment.
 BASELINE_FRACTION = 0.3
 _HEIGHT_COLUMNS = ("height (measured)", "height (piezo)")
@@ -135,10 +139,6 @@ HERTZ_FIELDS = {
     "hertz_residual_runs_z": "1",
     "hertz_residual_lag1": "1",
 }
-
-
-class MeasuredFileError(ValueError):
-    """A measured AFM file cannot be read or holds no usable force curve."""
 
 
 @dataclass(frozen=True)
@@ -579,7 +579,7 @@ def _layout(curves: list[Curve], single_file: bool) -> tuple[list[tuple[int, int
 
 
 def _version() -> str:
-    return str(getattr(importlib.import_module("brushmap"), "__version__", "0.1.0"))
+    return __version__
 
 
 def check_scene_matches(curves: list[Curve], scene) -> None:
@@ -657,83 +657,22 @@ def _steric_vars(curves, scene, grid, data_vars) -> list[str]:
     return list(BRUSH_CHANNELS)
 
 
-def read_measured_map(
+def curves_map(
+    curves: list[Curve],
     paths: Sequence[Path],
     *,
     qs_indentation_m: float | None = None,
     scene=None,
     rate_curves: bool = False,
 ) -> xr.Dataset:
-    """Read AFM files and featurise every curve into a measured map.
+    """Featurise every curve into a measured map (the shared part of every curve recipe).
 
-    Parameters
-    ----------
-    paths : sequence of Path
-        One force map / QI file, or one or more single-curve files (see the module
-        docstring for the layout).
-    qs_indentation_m : float, optional
-        Indentation [m] (> 0) at which ``qs_force_N`` is taken; default: the scene's
-        ``[measured] qs_indentation_m``. Without either, ``qs_force_N`` is not defined
-        (listed in the attribute ``undefined_channels`` with the reason).
-    scene : Scene, optional
-        The scene of this measurement (``brushmap scene``); checked against the files
-        (:func:`check_scene_matches`).
-    rate_curves : bool
-        Add ``curve_rating``, nanite's quality rating of each force-distance curve
-        (:func:`brushmap.data.afm.afm_curves.curve_ratings`; NaN for other curves). Costs
-        ~0.4 s once and ~10-40 ms per curve.
-
-    Returns
-    -------
-    xarray.Dataset
-        Dims ``(y, x)``; float64 feature variables (attr ``units``), ``qc_flag``,
-        ``spring_constant_N_per_m``, ``source_file``, ``curve_index``,
-        ``qs_indentation_m``, ``contact_height_m``; coords ``x``, ``y`` (grid indices
-        or curve number), ``x_m``, ``y_m``. Global attrs ``kind = "measured"``,
-        ``channels``, ``source_files``, ``brushmap_version``.
-
-    Raises
-    ------
-    ValueError
-        If ``paths`` is empty or ``qs_indentation_m`` is not a positive finite number.
-    MeasuredFileError
-        If a file cannot be read (the message names the file).
+    :func:`brushmap.data.afm.readers.read_measured_map` reads the files with their
+    recipes and calls this with all their curves, in file order; its docstring states
+    the parameters and the map. ``paths`` are the files read (the layout: one file of
+    grid curves is a grid). ``rate_curves`` reads the files with nanite (afmformats
+    formats).
     """
-    paths = [Path(p) for p in ([paths] if isinstance(paths, str | Path) else paths)]
-    if not paths:
-        raise ValueError("paths: at least one AFM file is required")
-    if qs_indentation_m is not None and not (
-        np.isfinite(qs_indentation_m) and qs_indentation_m > 0
-    ):
-        raise ValueError(
-            f"qs_indentation_m must be a positive finite length in m, got {qs_indentation_m!r}"
-        )
-    from .jpk_archive import segment_styles
-
-    # afmformats reads extend/retract/pause segments; anything else (modulation, or a
-    # style nobody knows) goes to our archive reader, which names what it cannot read
-    modulated = [
-        p
-        for p in paths
-        if p.suffix.lower() in JPK_SUFFIXES
-        and p.is_file()
-        and segment_styles(p) - {"extend", "retract", "pause"}
-    ]
-    if modulated:
-        if len(paths) > 1:
-            raise MeasuredFileError(
-                f"{modulated[0]}: a microrheology file (modulation segments) is read alone, "
-                "not together with other files"
-            )
-        from .microrheology import read_microrheology
-
-        if scene is not None and qs_indentation_m is None:
-            qs_indentation_m = scene.measured.qs_indentation_m
-        ds, protocol = read_microrheology(paths[0], qs_indentation_m=qs_indentation_m, scene=scene)
-        if scene is not None:
-            check_microrheology_scene(paths[0], protocol, scene)
-        return ds
-    curves = [c for p in paths for c in load_curves(p)]
     if scene is not None:
         check_scene_matches(curves, scene)
         if qs_indentation_m is None:
@@ -885,3 +824,14 @@ def hertz_attrs(law, limit: float, scene=None) -> dict:
             "window to the end of the approach"
         )
     return out
+
+
+#: The afmformats reader: every file the other recipes do not take (tried last, so an
+#: unknown format gets afmformats' refusal, naming the file).
+RECIPE = ReaderRecipe(
+    name="afmformats",
+    description="force-curve file read by afmformats",
+    suffixes=(),
+    modalities=MODALITIES,
+    load_curves=load_curves,
+)

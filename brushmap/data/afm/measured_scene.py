@@ -51,7 +51,8 @@ import numpy as np
 
 from ...fields import sweep_feature_names
 from ...scene import BUILTIN_SCENES, Scene, SceneError, load_scene, loads_scene
-from .measured import Curve, MeasuredFileError, featurise_curve, load_curves
+from .errors import MeasuredFileError
+from .measured import Curve, featurise_curve, load_curves
 
 __all__ = [
     "DRAG_MAX_FRACTION",
@@ -378,8 +379,7 @@ def derive_scene(
         raise SceneError(f"--lever = {lever!r}: expected 'lumped' or 'beam'")
     steric_lines = _steric_lines(brush_model, temperature_K, tip_radius_m)
     base_scene = load_scene(base)  # fails early, naming the base
-    from .jpk_archive import has_modulation_segments
-    from .measured import JPK_SUFFIXES
+    from .jpk_archive import JPK_SUFFIXES, has_modulation_segments
 
     if any(
         p.suffix.lower() in JPK_SUFFIXES and p.is_file() and has_modulation_segments(p)

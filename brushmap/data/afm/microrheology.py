@@ -121,8 +121,8 @@ with a tip in the scene, the Hertz fit of each approach and Young's E′, E″
 about δ₀ and drag-corrected (:mod:`brushmap.data.afm.modulation_moduli`; the drag from the
 scene's lever or fitted over the map, attributes ``drag_N_s_per_m``, ``drag_source``).
 
-Layout and errors follow :func:`brushmap.data.afm.measured.read_measured_map`; bad input raises
-:class:`brushmap.data.afm.measured.MeasuredFileError` naming the file, curve and key.
+Layout and errors follow :func:`brushmap.data.afm.readers.read_measured_map`; bad input raises
+:class:`brushmap.data.afm.errors.MeasuredFileError` naming the file, curve and key.
 """
 
 from __future__ import annotations
@@ -137,8 +137,21 @@ from scipy.optimize import least_squares
 from threadpoolctl import threadpool_limits
 
 from brushmap.data.afm import afm_curves as ac
-from brushmap.data.afm.jpk_archive import ArchiveCurve, Segment, read_archive
-from brushmap.data.afm.measured import BASELINE_FRACTION, MeasuredFileError, _layout, _version
+from brushmap.data.afm.errors import MeasuredFileError
+from brushmap.data.afm.jpk_archive import (
+    JPK_SUFFIXES,
+    ArchiveCurve,
+    Segment,
+    read_archive,
+    segment_styles,
+)
+from brushmap.data.afm.measured import (
+    BASELINE_FRACTION,
+    _layout,
+    _version,
+    check_microrheology_scene,
+)
+from brushmap.data.afm.recipe import ReaderRecipe
 from brushmap.fields import frequency_tag
 from brushmap.forward.curve_features import (
     DEFAULT_DRIFT_ORDER,
@@ -150,6 +163,7 @@ from brushmap.scene import sweep_feature_names
 
 __all__ = [
     "DRIFT_ORDER",
+    "RECIPE",
     "PAUSE_END_FRACTION",
     "SIDE_BINS",
     "Demodulation",
@@ -553,7 +567,7 @@ def read_microrheology(
     Returns
     -------
     ds : xarray.Dataset
-        Dims ``(y, x)`` (grid indices), as :func:`brushmap.data.afm.measured.read_measured_map`:
+        Dims ``(y, x)`` (grid indices), as :func:`brushmap.data.afm.readers.read_measured_map`:
         channels ``qs_force_N`` and per frequency ``hf_amplitude_<f>Hz_m``,
         ``hf_phase_<f>Hz_rad``; per frequency ``excitation_amplitude_<f>Hz_m``,
         ``hf_amplitude_<f>Hz_se_m``, ``hf_phase_<f>Hz_se_rad``; ``pause_force_mean_N``,
@@ -715,9 +729,40 @@ def read_microrheology(
     return xr.Dataset(data_vars, coords=coords, attrs=attrs), protocol
 
 
-def read_microrheology_map(path: Path | str) -> xr.Dataset:
-    """The measured map of :func:`read_microrheology` (without the protocol facts)."""
-    return read_microrheology(path)[0]
+def read_microrheology_map(
+    path: Path | str, *, qs_indentation_m: float | None = None, scene=None
+) -> xr.Dataset:
+    """The measured map of :func:`read_microrheology` (without the protocol facts).
+
+    With a scene, ``qs_indentation_m`` defaults to its ``[measured] qs_indentation_m``
+    and the file is checked against it
+    (:func:`brushmap.data.afm.measured.check_microrheology_scene`): the map recipe of
+    :data:`RECIPE`.
+    """
+    if scene is not None and qs_indentation_m is None:
+        qs_indentation_m = scene.measured.qs_indentation_m
+    ds, protocol = read_microrheology(path, qs_indentation_m=qs_indentation_m, scene=scene)
+    if scene is not None:
+        check_microrheology_scene(Path(path), protocol, scene)
+    return ds
+
+
+def _has_segments_afmformats_cannot_read(path: Path) -> bool:
+    # afmformats reads extend/retract/pause segments; anything else (modulation, or a
+    # style nobody knows) goes to our archive reader, which names what it cannot read
+    return path.is_file() and bool(segment_styles(path) - {"extend", "retract", "pause"})
+
+
+#: The JPK archive with modulation segments (or any segment style afmformats does not
+#: read): a map of its own, read alone.
+RECIPE = ReaderRecipe(
+    name="jpk-microrheology",
+    description="microrheology file (modulation segments)",
+    suffixes=JPK_SUFFIXES,
+    modalities=("microrheology",),
+    detect=_has_segments_afmformats_cannot_read,
+    read_map=read_microrheology_map,
+)
 
 
 def _protocol(path, curves, appr, pause, mods, retract, freqs, demod, pause_feats):

@@ -46,7 +46,7 @@ import math
 import numpy as np
 import xarray as xr
 
-from ... import __version__
+from ..._version import __version__
 from ...scene import Scene, SceneError, scene_to_toml
 from ..output.schema import CANCER_LABEL, TRUTH_PREFIX, lookup
 from .population import features_with_noise, sample_parameters

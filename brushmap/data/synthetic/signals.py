@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterable
 import numpy as np
 import xarray as xr
 
-from ... import __version__
+from ..._version import __version__
 from ...forward.cell import CellParams
 from ...forward.features import drives, scene_signals
 from ...scene import Scene, scene_to_toml
