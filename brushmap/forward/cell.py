@@ -88,6 +88,7 @@ __all__ = [
     "relaxation_parameters",
     "series_brush_modulus",
     "sls_from_spring_dashpot",
+    "sls_storage_loss_modulus_Pa",
     "spring_dashpot_from_sls",
     "stage_operators",
     "storage_loss_modulus_Pa",
@@ -126,6 +127,19 @@ def spring_dashpot_from_sls(
         E1 = e0 * E2 / e1
         eta1 = (E1 + E2) / alpha
     return E1, E2, eta1
+
+
+def sls_storage_loss_modulus_Pa(
+    omega_rad_per_s: ArrayLike, e0_Pa: ArrayLike, e1_Pa: ArrayLike, alpha_per_s: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """Storage and loss modulus of the SLS of Eq. 3 in its relaxation-function form.
+
+    E′ = e₀ + e₁ω²/(α² + ω²), E″ = e₁αω/(α² + ω²) (the real and imaginary parts of
+    e₀ + e₁ iω/(α + iω); Eq. 12b with the operators of the SLS alone).
+    """
+    w, e0, e1, a = omega_rad_per_s, e0_Pa, e1_Pa, alpha_per_s
+    den = a * a + w * w
+    return e0 + e1 * w * w / den, e1 * a * w / den
 
 
 # --------------------------------------------------------------------------- brush (Eq. 1)

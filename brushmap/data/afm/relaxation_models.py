@@ -17,8 +17,10 @@ independent samples (decisions below; ELPD-LOO with ArviZ is the check):
     generalised Maxwell solid with two arms,
     ``G(t) = k_inf + k_1 exp(-alpha_1 t) + k_2 exp(-alpha_2 t)``; 5 parameters.
 
-Each model is a declarative :class:`RelaxationModel` entry of :data:`ALL_MODELS` (RHEOS
-style: name, parameters with units, relaxation function, forward response, docstring);
+Each model is a declarative :class:`RelaxationModel` entry (RHEOS style: name, parameters
+with units and bounds, relaxation function, forward response, docstring) of the one
+registry of laws, :mod:`brushmap.forward.laws` (families ``column`` and ``contact``,
+beside the forward model's cell laws); :data:`ALL_MODELS` lists them;
 :data:`MODELS` holds the three column models above, the comparison of a curve whose tip
 is not known, and the contact models of a real tip follow (section "Contact models").
 
@@ -171,7 +173,9 @@ import numpy as np
 from scipy.optimize import least_squares, nnls
 from scipy.signal import lfilter
 
+from brushmap.forward import laws
 from brushmap.forward.contact import ContactLaw
+from brushmap.forward.laws import Law, Parameter
 from brushmap.forward.lee_radok_quadrature import (
     RelaxationKernel,
     lee_radok_brush_force,
@@ -193,7 +197,6 @@ __all__ = [
     "Comparison",
     "LoadingHistory",
     "ModelFit",
-    "Parameter",
     "RelaxationModel",
     "autocorrelation_time",
     "batched_lm",
@@ -608,23 +611,17 @@ def stage_relaxation(brush_k: float, g_inf: float, g_1: float, alpha: float):
 
 
 # --------------------------------------------------------------------------- models
-@dataclass(frozen=True)
-class Parameter:
-    """One model parameter (natural units in the name)."""
-
-    name: str
-    unit: str
-    description: str
-
-
-@dataclass(frozen=True)
-class RelaxationModel:
-    """A declarative relaxation model (RHEOS style).
+@dataclass(frozen=True, kw_only=True)
+class RelaxationModel(Law):
+    """A declarative relaxation model (RHEOS style): a :class:`brushmap.forward.laws.Law`
+    of family ``column`` or ``contact`` that a loading history can be fitted with.
 
     Attributes
     ----------
     name : str
         Identifier (the ``relax_best_model`` value).
+    family : str
+        ``"column"`` (the paper's linear contact, N/m) or ``"contact"`` (Lee-Radok, Pa).
     parameters : tuple of Parameter
         Natural parameters, in the order of the parameter vectors.
     relaxation : callable
@@ -638,21 +635,9 @@ class RelaxationModel:
         What the model is, with the paper's equations.
     """
 
-    name: str
-    parameters: tuple[Parameter, ...]
-    relaxation: Callable[[np.ndarray, np.ndarray], np.ndarray]
     response: Callable[[LoadingHistory, np.ndarray], np.ndarray]
     to_natural: Callable[[np.ndarray, tuple[float, float, float]], np.ndarray]
     to_free: Callable[[np.ndarray, tuple[float, float, float]], np.ndarray]
-    info: str
-
-    @property
-    def n_parameters(self) -> int:
-        return len(self.parameters)
-
-    @property
-    def parameter_names(self) -> tuple[str, ...]:
-        return tuple(p.name for p in self.parameters)
 
 
 def _sls_response(h: LoadingHistory, p: np.ndarray) -> np.ndarray:
@@ -736,6 +721,7 @@ def _brush_relaxation(t, p):
 
 SLS = RelaxationModel(
     name="sls",
+    family="column",
     parameters=(
         Parameter("k_inf_N_per_m", "N/m", "relaxed contact stiffness k_inf (e0 of Eq. 3)"),
         Parameter("k_1_N_per_m", "N/m", "relaxing stiffness k_0 - k_inf (e1 of Eq. 3)"),
@@ -754,6 +740,7 @@ SLS = RelaxationModel(
 
 TWO_RELAXATION_TIMES = RelaxationModel(
     name="two_relaxation_times",
+    family="column",
     parameters=(
         Parameter("k_inf_N_per_m", "N/m", "relaxed stiffness"),
         Parameter("k_1_N_per_m", "N/m", "stiffness of the fast arm"),
@@ -777,6 +764,7 @@ TWO_RELAXATION_TIMES = RelaxationModel(
 
 TWO_STAGE_BRUSH = RelaxationModel(
     name="two_stage_brush",
+    family="column",
     parameters=(
         Parameter("brush_k1_N_per_m", "N/m", "brush stiffness, stage 1 (Eq. 1, C k_b1 scaled)"),
         Parameter("brush_k2_N_per_m", "N/m", "brush tangent stiffness, stage 2 (> stage 1)"),
@@ -806,11 +794,11 @@ CONTACT_MODELS = ("ting_sls", "ting_power_law", "ting_two_times", "ting_two_stag
 BRUSH_MODELS = ("two_stage_brush", "ting_two_stage_brush")
 #: The column models, in order of increasing number of parameters: the comparison of a
 #: curve whose tip is not known (``relax_bic_<name>`` of every measured map).
-MODELS: dict[str, RelaxationModel] = {
-    m.name: m for m in (SLS, TWO_RELAXATION_TIMES, TWO_STAGE_BRUSH)
-}
-#: The one registry of every relaxation model: the column models, then the contact
-#: models (filled below their entries).
+for _m in (SLS, TWO_RELAXATION_TIMES, TWO_STAGE_BRUSH):
+    laws.register(_m)
+MODELS: dict[str, RelaxationModel] = laws.laws("column")
+#: Every relaxation model, from the one registry of laws: the column models, then the
+#: contact models (registered below their entries).
 ALL_MODELS: dict[str, RelaxationModel] = dict(MODELS)
 
 
@@ -1286,6 +1274,7 @@ _OFFSET = Parameter(
 )
 TING_SLS = RelaxationModel(
     name="ting_sls",
+    family="contact",
     parameters=(
         Parameter("e_inf_Pa", "Pa", "relaxed Young's modulus e0 (Eq. 3)"),
         Parameter("e_1_Pa", "Pa", "relaxing Young's modulus e1 (Eq. 3)"),
@@ -1303,6 +1292,7 @@ TING_SLS = RelaxationModel(
 )
 TING_TWO_TIMES = RelaxationModel(
     name="ting_two_times",
+    family="contact",
     parameters=(
         Parameter("e_inf_Pa", "Pa", "relaxed Young's modulus"),
         Parameter("e_1_Pa", "Pa", "modulus of the fast arm"),
@@ -1319,9 +1309,10 @@ TING_TWO_TIMES = RelaxationModel(
 )
 TING_POWER_LAW = RelaxationModel(
     name="ting_power_law",
+    family="contact",
     parameters=(
         Parameter("power_law_modulus_Pa", "Pa", "E0, relaxation modulus at 1 s (MODEL.md §12)"),
-        Parameter("power_law_exponent", "1", "beta in (0, 1)"),
+        Parameter("power_law_exponent", "1", "beta in (0, 1)", bounds=(0.0, 1.0)),
         Parameter("newtonian_viscosity_Pa_s", "Pa s", "Newtonian term mu (structural damping)"),
         _OFFSET,
     ),
@@ -1336,6 +1327,7 @@ TING_POWER_LAW = RelaxationModel(
 )
 TING_TWO_STAGE_BRUSH = RelaxationModel(
     name="ting_two_stage_brush",
+    family="contact",
     parameters=(
         Parameter("brush_k1_Pa", "Pa", "brush modulus in Lee-Radok units, stage 1 (Eq. 1)"),
         Parameter("brush_k2_Pa", "Pa", "brush tangent modulus, stage 2 (> stage 1)"),
@@ -1360,9 +1352,9 @@ TING_TWO_STAGE_BRUSH = RelaxationModel(
     ),
 )
 
-ALL_MODELS.update(
-    {m.name: m for m in (TING_SLS, TING_POWER_LAW, TING_TWO_TIMES, TING_TWO_STAGE_BRUSH)}
-)
+for _m in (TING_SLS, TING_POWER_LAW, TING_TWO_TIMES, TING_TWO_STAGE_BRUSH):
+    laws.register(_m)
+ALL_MODELS.update(laws.laws("contact"))
 
 
 def _measured_indentation(h: LoadingHistory, offset: float) -> np.ndarray:

@@ -43,15 +43,15 @@ from numpy.typing import ArrayLike
 from scipy.special import gamma
 
 from brushmap.data.afm.relaxation_models import batched_lm
-from brushmap.forward import power_law as pl
+from brushmap.forward.laws import get_law
 
 __all__ = ["SPECTRUM_MODELS", "SpectrumComparison", "SpectrumFit", "compare_spectra"]
 
-#: Models of :func:`compare_spectra` and their parameter names.
-SPECTRUM_MODELS = {
-    "sls": ("e0_Pa", "e1_Pa", "alpha_per_s"),
-    "power_law": ("power_law_modulus_Pa", "power_law_exponent", "newtonian_viscosity_Pa_s"),
-}
+#: Models of :func:`compare_spectra` and their parameter names: the cell laws ``sls`` and
+#: ``power_law`` of the registry (:mod:`brushmap.forward.laws`), whose ``storage_loss``
+#: the fits evaluate.
+SPECTRUM_MODELS = {n: get_law(n).parameter_names for n in ("sls", "power_law")}
+_SLS, _POWER_LAW = get_law("sls"), get_law("power_law")
 _ITER = 60
 
 
@@ -91,15 +91,12 @@ class SpectrumComparison:
 
 
 def _sls_model(w, p):
-    e0, e1, a = p[:, 0:1], p[:, 1:2], p[:, 2:3]
-    den = a * a + w * w
-    return e0 + e1 * w * w / den, e1 * a * w / den
+    return _SLS.storage_loss(w, (p[:, 0:1], p[:, 1:2], p[:, 2:3]))
 
 
 def _pl_model(w, p):
-    E0, b = p[:, 0:1], p[:, 1:2]
     mu = p[:, 2:3] if p.shape[1] > 2 else 0.0
-    return pl.storage_loss_modulus_Pa(w, E0, b, mu)
+    return _POWER_LAW.storage_loss(w, (p[:, 0:1], p[:, 1:2], mu))
 
 
 def _natural(model: str, th: np.ndarray, scale: np.ndarray) -> np.ndarray:
