@@ -26,12 +26,16 @@ W = np.geomspace(1e-2, 1e3, 31)
 def test_families_and_names():
     assert list(laws.laws("cell")) == ["sls", "power_law", "brush_sls", "brush_power_law"]
     assert list(laws.laws("column")) == list(rm.MODELS) == list(rm.COLUMN_MODELS)
-    assert list(laws.laws("contact")) == list(rm.CONTACT_MODELS) == [
-        "ting_sls",
-        "ting_power_law",
-        "ting_two_times",
-        "ting_two_stage_brush",
-    ]
+    assert (
+        list(laws.laws("contact"))
+        == list(rm.CONTACT_MODELS)
+        == [
+            "ting_sls",
+            "ting_power_law",
+            "ting_two_times",
+            "ting_two_stage_brush",
+        ]
+    )
     # the relaxation comparison's registries are views of the one registry
     for name, m in rm.ALL_MODELS.items():
         assert laws.get_law(name, m.family) is m
