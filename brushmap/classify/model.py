@@ -58,10 +58,13 @@ __all__ = [
     "MissingChannelsError",
     "ModelError",
     "TrainSettings",
+    "candidates",
     "load_model",
     "make_candidate",
+    "register_candidate",
     "train_classifier",
     "truth_from_table",
+    "unregister_candidate",
 ]
 
 #: Candidate classifiers (see the module docstring).
@@ -109,10 +112,10 @@ class TrainSettings:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        bad = [c for c in self.candidates if c not in CANDIDATES]
+        bad = [c for c in self.candidates if c not in _CANDIDATE_FACTORIES]
         if bad or not self.candidates:
             raise ValueError(
-                f"candidates = {self.candidates!r}; choose from {', '.join(CANDIDATES)}"
+                f"candidates = {self.candidates!r}; choose from {', '.join(candidates())}"
             )
         if self.calibration not in ("sigmoid", "isotonic"):
             raise ValueError(f"calibration = {self.calibration!r}; expected sigmoid or isotonic")
@@ -120,41 +123,112 @@ class TrainSettings:
             raise ValueError("cv_folds and calibration_folds must be ≥ 2")
 
 
-def _base_estimator(name: str, seed: int):
-    from sklearn.ensemble import HistGradientBoostingClassifier
+def _logistic_quadratic(seed: int):
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import Pipeline
     from sklearn.preprocessing import PolynomialFeatures, StandardScaler
 
-    if name == "logistic-quadratic":
-        return Pipeline(
-            [
-                ("scale", StandardScaler()),
-                ("quadratic", PolynomialFeatures(degree=2, include_bias=False)),
-                ("scale_quadratic", StandardScaler()),
-                ("logistic", LogisticRegression(C=1.0, solver="newton-cholesky", max_iter=200)),
-            ]
+    return Pipeline(
+        [
+            ("scale", StandardScaler()),
+            ("quadratic", PolynomialFeatures(degree=2, include_bias=False)),
+            ("scale_quadratic", StandardScaler()),
+            ("logistic", LogisticRegression(C=1.0, solver="newton-cholesky", max_iter=200)),
+        ]
+    )
+
+
+def _logistic_linear(seed: int):
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import Pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    return Pipeline(
+        [
+            ("scale", StandardScaler()),
+            ("logistic", LogisticRegression(C=1.0, solver="newton-cholesky", max_iter=200)),
+        ]
+    )
+
+
+def _hist_gradient_boosting(seed: int):
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    return HistGradientBoostingClassifier(
+        learning_rate=0.1,
+        max_iter=200,
+        max_leaf_nodes=15,
+        min_samples_leaf=40,
+        l2_regularization=1.0,
+        early_stopping=True,
+        validation_fraction=0.15,
+        n_iter_no_change=25,
+        random_state=seed,
+    )
+
+
+#: The candidate registry: name → ``factory(seed)`` of the unfitted base classifier (a
+#: scikit-learn classifier with ``predict_proba``); the built-ins are :data:`CANDIDATES`.
+_CANDIDATE_FACTORIES: dict[str, Callable[[int], Any]] = {
+    "logistic-quadratic": _logistic_quadratic,
+    "logistic-linear": _logistic_linear,
+    "hist-gradient-boosting": _hist_gradient_boosting,
+}
+
+
+def register_candidate(name: str, factory: Callable[[int], Any]) -> None:
+    """Add a candidate classifier that :class:`TrainSettings` may name (docs/howto_classifier.md).
+
+    Parameters
+    ----------
+    name : str
+        The candidate's name (``TrainSettings(candidates=...)``, the model's ``method``).
+    factory : callable
+        ``factory(seed)`` returns the unfitted scikit-learn classifier (``fit``,
+        ``predict_proba``); ``seed`` seeds its randomness. It is wrapped in the channel
+        transform and the probability calibration as the built-ins are
+        (:func:`make_candidate`), and its types join the ones a model file may hold.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is taken or ``factory`` is not callable.
+    """
+    if name in _CANDIDATE_FACTORIES:
+        raise ValueError(f"classifier candidate {name!r} is already registered")
+    if not callable(factory):
+        raise ValueError(f"classifier candidate {name!r}: factory must be callable")
+    _CANDIDATE_FACTORIES[name] = factory
+    _allowed_types.cache_clear()
+
+
+def unregister_candidate(name: str) -> None:
+    """Remove a candidate added by :func:`register_candidate`.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is a built-in (:data:`CANDIDATES`) or not registered.
+    """
+    if name in CANDIDATES or name not in _CANDIDATE_FACTORIES:
+        raise ValueError(
+            f"classifier candidate {name!r}: not a registered added candidate "
+            f"(added: {', '.join(c for c in _CANDIDATE_FACTORIES if c not in CANDIDATES)})"
         )
-    if name == "logistic-linear":
-        return Pipeline(
-            [
-                ("scale", StandardScaler()),
-                ("logistic", LogisticRegression(C=1.0, solver="newton-cholesky", max_iter=200)),
-            ]
-        )
-    if name == "hist-gradient-boosting":
-        return HistGradientBoostingClassifier(
-            learning_rate=0.1,
-            max_iter=200,
-            max_leaf_nodes=15,
-            min_samples_leaf=40,
-            l2_regularization=1.0,
-            early_stopping=True,
-            validation_fraction=0.15,
-            n_iter_no_change=25,
-            random_state=seed,
-        )
-    raise ValueError(f"unknown classifier {name!r}; choose from {', '.join(CANDIDATES)}")
+    del _CANDIDATE_FACTORIES[name]
+    _allowed_types.cache_clear()
+
+
+def candidates() -> tuple[str, ...]:
+    """Names of every registered candidate: :data:`CANDIDATES`, then those registered."""
+    return tuple(_CANDIDATE_FACTORIES)
+
+
+def _base_estimator(name: str, seed: int):
+    factory = _CANDIDATE_FACTORIES.get(name)
+    if factory is None:
+        raise ValueError(f"unknown classifier {name!r}; choose from {', '.join(candidates())}")
+    return factory(seed)
 
 
 def make_candidate(
@@ -377,7 +451,7 @@ def _archive(pipeline, channels, method: str, meta: dict) -> dict:
 def _allowed_types() -> frozenset[str]:
     """Type names a model file may contain beyond skops' defaults, built from the objects.
 
-    Every candidate of :data:`CANDIDATES` with either calibration is fitted on a small
+    Every registered candidate (:func:`candidates`) with either calibration is fitted on a small
     synthetic set (one channel of each kind) and written with skops as
     :meth:`ClassifierModel.save` writes it; the types skops does not trust by default in
     those archives are the allowed ones. So the list follows scikit-learn's internals
@@ -398,7 +472,7 @@ def _allowed_types() -> frozenset[str]:
     )
     chans = tuple(X.columns)
     found: set[str] = set()
-    for name in CANDIDATES:
+    for name in candidates():
         for cal in ("sigmoid", "isotonic"):
             est = make_candidate(name, chans, (1e-14, 1e-3, 0.125), calibration=cal)
             if name == "hist-gradient-boosting":  # the same types after 2 boosting rounds
