@@ -208,3 +208,30 @@ def test_output_imports_no_other_data_job(mod):
         assert not imp.startswith(("brushmap.data.synthetic", "brushmap.data.afm")), (
             f"{mod} imports {imp}"
         )
+
+
+@pytest.mark.parametrize("mod", _modules())
+def test_every_import_statement_resolves(mod):
+    """Also those inside functions, which importing the module does not run: every name
+    a ``from brushmap... import name`` takes exists (a moved module or function fails
+    here, not when the function is first called)."""
+    spec = importlib.util.find_spec(mod)
+    tree = ast.parse(Path(spec.origin).read_text())
+    pkg = mod if spec.submodule_search_locations else mod.rsplit(".", 1)[0]
+    missing = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.ImportFrom):
+            continue
+        if node.level:
+            base = pkg.split(".")
+            base = base[: len(base) - node.level + 1]
+            target = ".".join([*base, *([node.module] if node.module else [])])
+        else:
+            target = node.module or ""
+        if not target.startswith("brushmap"):
+            continue
+        m = importlib.import_module(target)
+        for a in node.names:
+            if not (hasattr(m, a.name) or _is_module(f"{target}.{a.name}")):
+                missing.append(f"line {node.lineno}: {target} has no {a.name}")
+    assert not missing, f"{mod}: " + "; ".join(missing)
