@@ -134,7 +134,8 @@ def _approach_panel(ax_top, ax_res, tr, flag: str) -> None:
 
 
 def _approach_figures(ds, pixels, out: Path, qs_m: float | None) -> list[Figure]:
-    from ..data.afm.measured import featurise_curve, load_curves
+    from ..data.afm.measured import featurise_curve
+    from ..data.afm.readers import read_curves as load_curves
 
     law, limit = scene_law(ds)
     plt = _plt()

@@ -40,7 +40,7 @@ def _scene_of(ds):
 
 def _curve_figures(ds, pixels, out: Path) -> list[Figure]:
     from ..data.afm import brush_fit as bf
-    from ..data.afm.measured import load_curves
+    from ..data.afm.readers import read_curves as load_curves
     from ..forward.steric import steric_amplitude_N
 
     if not pixels or "scene" not in ds.attrs:

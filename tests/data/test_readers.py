@@ -179,3 +179,13 @@ def test_a_recipe_that_returns_another_modality_is_refused(tmp_path):
             read_measured_map([_write_fdtxt(tmp_path / "c.fdtxt")])
     finally:
         unregister_reader("lying")
+
+
+def test_read_curves_goes_through_the_recipe(tmp_path, fdtxt):
+    """The reports re-read single curves for their plots by the file's recipe."""
+    path = _write_fdtxt(tmp_path / "cell1.fdtxt")
+    (curve,) = readers.read_curves(path)
+    np.testing.assert_array_equal(curve.force, np.loadtxt(path, comments="#")[:, 2])
+    if MR.is_file():
+        with pytest.raises(MeasuredFileError, match="is not a set of force curves"):
+            readers.read_curves(MR)

@@ -17,7 +17,7 @@ file up here. Built in, in the order they are tried:
 A recipe registered with :func:`register_reader` is tried before the fallback, in
 registration order (``docs/howto_afm_format.md``). The error type lives in the leaf
 module :mod:`brushmap.data.afm.errors`, so the readers import one way:
-``readers`` → ``microrheology`` → ``measured`` → ``jpk_archive`` / ``errors``.
+``readers`` → ``microrheology`` → ``measured`` and ``jpk_archive`` → ``errors``.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from .errors import MeasuredFileError
 from .recipe import ReaderRecipe
 
 __all__ = [
+    "read_curves",
     "read_measured_map",
     "reader_for",
     "readers",
@@ -99,6 +100,21 @@ def reader_for(path: Path | str) -> ReaderRecipe:
     raise MeasuredFileError(
         f"{path}: no reader for this file (readers: {', '.join(r.name for r in readers())})"
     )
+
+
+def read_curves(path: Path | str) -> list:
+    """The force curves of one file, read by its recipe (for plots of single curves).
+
+    Raises
+    ------
+    MeasuredFileError
+        If the file's recipe is a map recipe (no force curves), or as the recipe does.
+    """
+    path = Path(path)
+    recipe = reader_for(path)
+    if recipe.load_curves is None:
+        raise MeasuredFileError(f"{path}: a {recipe.description} is not a set of force curves")
+    return recipe.load_curves(path)
 
 
 for _module in (microrheology, measured):  # the built-in recipes, in one loop
