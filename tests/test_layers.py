@@ -111,10 +111,37 @@ def test_command_modules_do_not_import_the_cli_back(mod):
     assert "brushmap.cli" not in _imports(mod), f"{mod} imports brushmap.cli"
 
 
+def _edges(mod: str) -> set[str]:
+    """The modules ``mod`` imports, as the graph counts them: ``from pkg import sub`` of a
+    submodule is an edge to ``pkg.sub`` only (the parent package is initialised first
+    anyway, whatever imports it), ``from pkg import name`` of anything else an edge to
+    ``pkg`` (its ``__init__``)."""
+    spec = importlib.util.find_spec(mod)
+    tree = ast.parse(Path(spec.origin).read_text())
+    pkg = mod if spec.submodule_search_locations else mod.rsplit(".", 1)[0]
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.startswith("brushmap")}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = pkg.split(".")
+                base = base[: len(base) - node.level + 1]
+                target = ".".join([*base, *([node.module] if node.module else [])])
+            else:
+                target = node.module or ""
+            if not target.startswith("brushmap"):
+                continue
+            for a in node.names:
+                sub = f"{target}.{a.name}"
+                out.add(sub if _is_module(sub) else target)
+    return out
+
+
 def _graph() -> dict[str, set[str]]:
     """Module → the brushmap modules it imports (a package stands for its __init__)."""
     mods = set(_modules())
-    return {m: {i for i in _imports(m) if i in mods and i != m} for m in sorted(mods)}
+    return {m: {i for i in _edges(m) if i in mods and i != m} for m in sorted(mods)}
 
 
 def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
