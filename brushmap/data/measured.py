@@ -43,7 +43,10 @@ Channels
   (``beta``), from the Eq. 17-18 closed form; plus the diagnostics (not channels)
   ``relax_best_model`` (``sls``, ``two_stage_brush`` or ``two_relaxation_times``)
   and ``relax_bic_<model>`` (BIC of each model on the thinned curve; compare within
-  a curve). Present only when a curve has such a hold.
+  a curve). Present only when a curve has such a hold. With a scene whose tip is a
+  sphere, cone or pyramid the Lee–Radok/Ting contact models (``ting_sls``,
+  ``ting_two_times``, ``ting_power_law``, ``ting_two_stage_brush``; MODEL.md §12) are
+  compared too, and ``relax_best_model`` names a brush only where it beats them.
 * Creep-compliance holds are at constant *force*: the force does not relax, so no
   relaxation channel is derived from them. Their creep gives the diagnostics
   ``creep_*`` (:mod:`brushmap.data.creep`: indentation at the hold's start and end, the
@@ -114,6 +117,8 @@ _FEATURE_UNITS = {
 }
 _RELAX = ("relax_force_initial_N", "relax_force_final_N", "relax_rate_per_s")
 _DIAGNOSTICS = {f"relax_bic_{name}": "1" for name in rm.MODELS}
+#: BICs of the Lee–Radok/Ting contact models, compared when the scene has a tip
+_CONTACT_DIAGNOSTICS = {f"relax_bic_{name}": "1" for name in rm.CONTACT_MODELS}
 _STRING_DIAGNOSTICS = ("relax_best_model",)
 _PIXEL_META = {
     "qs_indentation_m": "m",
@@ -287,7 +292,7 @@ def load_curves(path: Path) -> list[Curve]:
 def _nan_features(with_hold: bool) -> dict[str, float | str]:
     names = ["qs_force_N", *_PIXEL_META]
     if with_hold:
-        names += [*_RELAX, *_DIAGNOSTICS]
+        names += [*_RELAX, *_DIAGNOSTICS, *_CONTACT_DIAGNOSTICS]
     out: dict[str, float | str] = dict.fromkeys(names, np.nan)
     if with_hold:
         out.update(dict.fromkeys(_STRING_DIAGNOSTICS, ""))
@@ -375,7 +380,7 @@ def featurise_curve(
     if law is not None:
         _featurise_hertz(h, fc, curve.spring_constant, law, i_fit, out)
     if relaxation:
-        _featurise_hold(curve, i_hold, base, ic, out)
+        _featurise_hold(curve, i_hold, base, ic, out, law)
     if creep:
         _featurise_creep(curve, i_appr, i_hold, base, law, out)
     if indentation_limit_m is not None:
@@ -479,6 +484,7 @@ def relaxation_history(
     base: ac.Baseline,
     ic: int,
     scored: str = "all",
+    law=None,
 ) -> rm.LoadingHistory:
     """Loading history of a relaxation curve from its contact sample ``ic`` on.
 
@@ -497,6 +503,9 @@ def relaxation_history(
         Contact index into the approach.
     scored : {"all", "hold"}
         Samples that enter the likelihood (the model is driven by the whole history).
+    law : ContactLaw, optional
+        The scene's tip (sphere, cone, pyramid): the history then carries it, and the
+        comparison adds the Lee–Radok/Ting contact models (``ting_*``, MODEL.md §12).
 
     Raises
     ------
@@ -516,11 +525,12 @@ def relaxation_history(
         curve.force[sel] - base(curve.height[sel]),
         curve.spring_constant,
         scored=mask,
+        contact=law,
     )
 
 
 def _featurise_hold(
-    curve: Curve, i_hold: int, base: ac.Baseline, ic: int, out: CurveFeatures
+    curve: Curve, i_hold: int, base: ac.Baseline, ic: int, out: CurveFeatures, law=None
 ) -> None:
     """Eq. 17 fit of the hold and the relaxation-model comparison; fills ``out``.
 
@@ -532,6 +542,9 @@ def _featurise_hold(
     the BIC of the thinned curve: ``relax_best_model`` and ``relax_bic_<model>``.
     A comparison that cannot be made (no spring constant, too few samples, a fit that
     does not converge) leaves them empty / NaN and flags ``relax_models_failed``.
+    With the scene's tip (``law``) the Ting contact models enter the comparison, so a
+    brush is named only where it beats every model without one, the growing contact's
+    included (issue 20 §4).
     """
     hold = curve.segment == i_hold
     if hold.sum() == 0:
@@ -554,7 +567,9 @@ def _featurise_hold(
     else:
         out.flags.append("fit_failed")
     try:
-        comparison = rm.compare_models(relaxation_history(curve, i_hold, base, ic))
+        history = relaxation_history(curve, i_hold, base, ic, law=law)
+        out.trace["history"] = history
+        comparison = rm.compare_models(history)
     except (ValueError, ArithmeticError):
         out.flags.append("relax_models_failed")
         return
@@ -786,6 +801,8 @@ def read_measured_map(
         undefined["youngs_modulus_Pa"] = NO_TIP_REASON
     undefined["hf_*"] = "no modulation segments in these curves"
     float_vars = {**{n: _FEATURE_UNITS[n] for n in features}, **(_DIAGNOSTICS if has_hold else {})}
+    if has_hold and law is not None:
+        float_vars.update(_CONTACT_DIAGNOSTICS)
     float_vars.update(_PIXEL_META)
     if law is not None:
         float_vars.update(HERTZ_FIELDS)

@@ -70,12 +70,19 @@ def _source_versions() -> str:
     import pytensor
 
     from .. import __version__
-    from . import model, priors, steady_pt
+    from . import feature_op, model, priors, steady_pt
 
     h = hashlib.sha256()
     for v in (sys.version, np.__version__, pytensor.__version__, numba.__version__, __version__):
         h.update(v.encode())
-    for mod in (model, priors, steady_pt, *steady_pt.GRAPH_MODULES, sys.modules[__name__]):
+    for mod in (
+        model,
+        priors,
+        steady_pt,
+        feature_op,
+        *steady_pt.GRAPH_MODULES,
+        sys.modules[__name__],
+    ):
         h.update(Path(mod.__file__).read_bytes())
     return h.hexdigest()
 
@@ -130,6 +137,12 @@ def compiled_density(scene: Scene, prior: Prior, channels: tuple[str, ...]):
     # sampling runs through numba; PyTensor's C-BLAS linkage is irrelevant here
     warnings.filterwarnings(
         "ignore", message="PyTensor could not link to a BLAS", category=UserWarning
+    )
+    # the curved-tip features are one Python Op by design (inference.feature_op)
+    warnings.filterwarnings(
+        "ignore",
+        message="Numba will use object mode to run CurvedTipFeatures",
+        category=UserWarning,
     )
     import pytensor
     import pytensor.tensor as pt

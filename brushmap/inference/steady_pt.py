@@ -48,18 +48,21 @@ per-pixel excitation inputs are not needed.
 Curved tips (``[contact]`` sphere, cone, pyramid; MODEL.md §10)
 ---------------------------------------------------------------
 :class:`SteadyConstants` carries the tip (``contact``), and the features are those of
-:func:`brushmap.forward.contact_steady.contact_steady_features` — the NumPy forward's
-own code over ``pytensor.tensor``. Under a curved tip l_b no longer cancels: the law
-F = c E δⁿ takes the operators of Eq. 8 as they are (r = (l_b + l_v)/l_v included), so
-the (a, g) of :func:`series_features` stand for r·a, r·g there (still three
-combinations that span the features). :func:`quasistatic_force` and
-:func:`check_stage_one` are the column's; the curved tip's stage check is the
-forward's (:func:`brushmap.forward.validity.contact_steady_validity`).
-**Open (measured):** the graph unrolls the route's 12 Runge–Kutta steps; PyTensor
-compiles the forward graph in ≈ 31 s and its gradient in ≈ 475 s (one run, loaded
-machine, qs and HF channels), so a NUTS run on a curved-tip scene is not yet practical:
-the quasi-static part needs a smaller graph (an Op with the implicit derivative, or a
-scan) before the likelihood uses it.
+:func:`brushmap.forward.contact_steady.contact_steady_features` (force-clamp, sweep) or
+of the segmented route's Lee–Radok approach (measured protocols) — the NumPy forward's
+own code. The tip acts with the series modulus (Eq. 8 times l_v/L,
+:func:`brushmap.forward.cell.tip_stage_operators`), so the brush length cancels as on
+the column and the three series moduli (a, g, αᵢ) span the features.
+Written over ``pytensor.tensor`` the curved tip's graph unrolls every Runge–Kutta step,
+Lee–Radok node and Newton step (measured: forward 31 s, gradient 475 s to compile; the
+11-channel microrheology density not compiled after 42 min), so in the likelihood
+(``xp`` not NumPy) :func:`series_features` of a curved tip is one Op,
+:class:`brushmap.inference.feature_op.CurvedTipFeatures`: the NumPy forward and its
+central-difference Jacobian (compile in seconds; accuracy in that module).
+:func:`steady_features` of raw parameters keeps the unrolled graph (a cross-check).
+:func:`quasistatic_force` and :func:`check_stage_one` are the column's; the curved
+tip's stage check is the forward's
+(:func:`brushmap.forward.validity.contact_steady_validity`).
 
 Assumption (stage 1 only)
 -------------------------
@@ -285,10 +288,21 @@ def series_features(a, g, ai, c: SteadyConstants, names=None, xp=np) -> dict:
     names = [n for n in table if n != "peak_interval_Hz"] if names is None else list(names)
     if "peak_interval_Hz" in names:
         raise KeyError("peak_interval_Hz is not a likelihood feature")
+    if xp is not np and is_curved_tip(c):  # one Op: the NumPy forward and its Jacobian
+        from .feature_op import curved_tip_features  # imports PyTensor
+
+        return curved_tip_features(a, g, ai, c, names)
     p1 = 1.0 / ai
     q0 = a
     q1 = g / ai
     return _features(p1, q0, q1, c.cell_length_m, c, names, xp)
+
+
+def is_curved_tip(c) -> bool:
+    """Whether the constants ``c`` are those of a sphere, cone or pyramid (not the column)."""
+    if isinstance(c, SegmentedSetup):
+        return not c.is_column
+    return getattr(c, "contact", None) is not None
 
 
 def check_stage_one(K, lb, e0, e1, alpha, critical_strain, c: SteadyConstants) -> np.ndarray:

@@ -398,3 +398,33 @@ def test_zero_spring_constant_is_refused_naming_file_curve_and_key(tmp_path: Pat
             zout.writestr(item, data)
     with pytest.raises(MeasuredFileError, match=r"k0\.jpk-force.*curve 0.*spring constant"):
         read_measured_map([bad])
+
+
+def test_a_tip_puts_the_contact_models_in_the_relaxation_comparison() -> None:
+    """Issue 20 §4: with the scene's sphere the Ting models enter ``read``'s comparison;
+    their BICs are those of the comparison run on the curve's own loading history with
+    that law, and the winner is the lowest BIC over column and contact models."""
+    from brushmap.data import hertz_fit as hf
+    from brushmap.data.measured import load_curves
+    from brushmap.data.measured_scene import derive_scene
+
+    scene = derive_scene([SR], tip_radius_m=5e-6).scene
+    ds = read_measured_map([SR], scene=scene)
+    bics = {m: float(ds[f"relax_bic_{m}"].values.ravel()[0]) for m in rm.ALL_MODELS}
+    assert all(np.isfinite(v) for v in bics.values()), bics
+    best = str(ds["relax_best_model"].values.ravel()[0])
+    assert best.startswith("ting_")  # the growing contact describes the approach
+    # the history read kept carries the tip; without it the comparison has no Ting fits
+    from brushmap.data.measured import featurise_curve
+
+    law = hf.tip_law(scene.contact)
+    out = featurise_curve(load_curves(SR)[0], None, law)
+    history = out.trace["history"]
+    assert history.contact == law
+    direct = rm.compare_models(history)
+    for m, fit in direct.fits.items():
+        np.testing.assert_allclose(bics[m], fit.bic, rtol=1e-9)
+    assert best == direct.best == min(bics, key=bics.get)
+    # without a tip: the column models only
+    plain = read_measured_map([SR])
+    assert "relax_bic_ting_sls" not in plain
