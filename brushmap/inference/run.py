@@ -208,13 +208,57 @@ def protocol_stress_Pa(scene: Scene) -> float:
     return float(p.segments[0].setpoint_N) / steady_constants(scene).contact_area_m2
 
 
+def observed_stress_Pa(features: pd.DataFrame, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell: the stress at ``qs_force_N`` and the stress at the protocol's setpoint.
+
+    The column: F/S and F_sp/S. A sphere, cone or pyramid (MODEL.md §10: the brush
+    stage follows the mean contact pressure p = F/A(δ)): p* = F*/A(δ*) at the reading's
+    indentation — ``[measured] qs_indentation_m`` of a measured scene, the piezo travel
+    minus the lever's deflection z(T) − F/k at the end of a force-clamp ramp — and at the
+    setpoint p_sp = p*·(F_sp/F*)^{1 − m/n}, the elastic contact's scaling (A ∝ δᵐ,
+    F ∝ δⁿ: a sphere's pressure grows as F^{1/3}, a cone's not at all). NaN where a
+    cell has no ``qs_force_N``; the setpoint stress is 0 without a setpoint.
+    """
+    from ..forward.contact import contact_area_m2, contact_law
+
+    n = len(features)
+    F = (
+        features["qs_force_N"].to_numpy(dtype=np.float64)
+        if "qs_force_N" in features
+        else np.full(n, np.nan)
+    )
+    sig_p = protocol_stress_Pa(scene)
+    if scene.contact.shape == "column":
+        S = steady_constants(scene).contact_area_m2
+        return F / S, np.full(n, sig_p)
+    law = contact_law(scene.contact)
+    p = scene.protocol
+    if p.kind == "segmented":
+        delta = float(scene.measured.qs_indentation_m)
+    else:
+        z_end = p.step_m + p.velocity_m_per_s * p.record_s
+        delta = z_end - F / scene.cantilever.spring_constant_N_per_m
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p_star = F / contact_area_m2(law, np.maximum(delta, 0.0))
+        p_star = np.where(np.asarray(delta) > 0, p_star, np.inf)
+        if sig_p > 0:
+            f_sp = float(p.segments[0].setpoint_N)
+            p_sp = p_star * (f_sp / F) ** (1.0 - law.area_exponent / law.exponent)
+        else:
+            p_sp = np.zeros(n)
+    return p_star, p_sp
+
+
 def _stage_check(
     features: pd.DataFrame, cell_coord: np.ndarray, scene: Scene, prior: Prior | None = None
 ) -> None:
-    """Stage-1 assumption at run time: every observed quasi-static stress F/S, and the
-    setpoint stress of a measured protocol, must lie below the 0.1 % quantile of the
-    critical stress of the prior's cells (:func:`critical_stress_floor_Pa`; else
-    StageTwoError)."""
+    """Stage-1 assumption at run time: every observed quasi-static stress (F/S; the mean
+    contact pressure under a curved tip, :func:`observed_stress_Pa`), and the setpoint
+    stress of a measured protocol, must lie below the 0.1 % quantile of the critical
+    stress of the prior's cells (:func:`critical_stress_floor_Pa`; else StageTwoError)."""
+    if scene.contact.shape != "column":
+        _stage_check_curved(features, cell_coord, scene, prior)
+        return
     sig_p = protocol_stress_Pa(scene)
     if "qs_force_N" not in features and sig_p <= 0:
         return
@@ -241,6 +285,27 @@ def _stage_check(
             f"the critical stress of scene {scene.name!r} (0.1 % quantile {floor:.3g} Pa); the "
             "inference model covers stage 1 of the brush law only"
         )
+
+
+def _stage_check_curved(features, cell_coord, scene: Scene, prior: Prior | None) -> None:
+    """:func:`_stage_check` under a sphere, cone or pyramid (mean contact pressure)."""
+    if "qs_force_N" not in features or len(features) == 0:
+        return
+    floor = critical_stress_floor_Pa(scene, prior=prior)
+    if not np.isfinite(floor):
+        return
+    p_star, p_sp = observed_stress_Pa(features, scene)
+    for what, sig in (("qs_force_N/A(delta)", p_star), ("the setpoint's", p_sp)):
+        with np.errstate(invalid="ignore"):
+            over = sig >= floor
+        if over.any():
+            i = int(np.argmax(over))
+            raise StageTwoError(
+                f"cell {cell_coord[i]}: mean contact pressure {what} = {sig[i]:.3g} Pa "
+                f"({scene.contact.shape} tip) reaches the critical stress of scene "
+                f"{scene.name!r} (0.1 % quantile {floor:.3g} Pa); the inference model "
+                "covers stage 1 of the brush law only"
+            )
 
 
 #: Default posterior file: at most this many draws per cell (all chains together) ...
