@@ -533,6 +533,37 @@ def _modulation_products(curves, appr, mods, freqs, channel, demod, approach, la
     return out, attrs
 
 
+def _spectrum_columns(products: dict, freqs) -> dict[str, np.ndarray]:
+    """SLS against the power law with a Newtonian term on each pixel's E′(f), E″(f)
+    (:func:`brushmap.data.spectrum_models.compare_spectra`, MODEL.md §12):
+    ``spectrum_best_model`` and ``spectrum_bic_<model>``. Needs the moduli (a tip) and
+    at least 4 frequencies (2 n_f data for 3 parameters); pixels without finite moduli
+    get '' and NaN. Empty without them."""
+    from .spectrum_models import compare_spectra
+
+    tags = [frequency_tag(f) for f in freqs]
+    if len(tags) < 4 or f"storage_modulus_{tags[0]}_Pa" not in products:
+        return {}
+    arr = {
+        k: np.stack([products[f"{k}_modulus_{t}_{u}"][0] for t in tags], axis=1)
+        for k, u in (("storage", "Pa"), ("loss", "Pa"))
+    }
+    se = np.stack([products[f"storage_modulus_{t}_se_Pa"][0] for t in tags], axis=1)
+    n = se.shape[0]
+    use = np.isfinite(arr["storage"]).all(1) & np.isfinite(arr["loss"]).all(1)
+    use &= np.isfinite(se).all(1) & (se > 0).all(1)
+    best = np.full(n, "", dtype=object)
+    bic = {m: np.full(n, np.nan) for m in ("sls", "power_law")}
+    if use.any():
+        cmp = compare_spectra(
+            np.asarray(freqs, float), arr["storage"][use], arr["loss"][use], se[use], se[use]
+        )
+        best[use] = cmp.best
+        for m, fit in cmp.fits.items():
+            bic[m][use] = fit.bic
+    return {"spectrum_best_model": best, **{f"spectrum_bic_{m}": v for m, v in bic.items()}}
+
+
 def read_microrheology(
     path: Path | str, *, qs_indentation_m: float | None = None, scene=None
 ) -> tuple[xr.Dataset, MicrorheologyProtocol]:
@@ -646,6 +677,12 @@ def read_microrheology(
     )
     for name, (values, units) in sorted(products.items()):
         data_vars[name] = fvar(values, units)
+    spectrum = _spectrum_columns(products, freqs)
+    for name, values in spectrum.items():
+        if name == "spectrum_best_model":
+            data_vars[name] = xr.Variable(("y", "x"), grid(list(values), "", object))
+        else:
+            data_vars[name] = fvar(values, "1")
     data_vars["pause_force_mean_N"] = fvar([v["mean"] for v, _ in pause_feats], "N")
     data_vars["pause_height_change_m"] = fvar([v["dh"] for v, _ in pause_feats], "m")
     flags = []

@@ -317,6 +317,21 @@ def test_shared_microrheology_map_moduli() -> None:
     e = np.nanmedian(ds["youngs_modulus_Pa"].values)
     assert 0.3 < e / med[1.0] < 1.5
     assert (ds["qc_flag"].values == "ok").all()  # the Hertz fit's quality is flagged apart
+    # issue 20 §5: SLS against the power law on every pixel's E'(f), E''(f) — the
+    # comparison read writes is compare_spectra on the map's own moduli, and the power
+    # law (with its Newtonian term) wins on all 16 pixels (docs/relaxation_contact.md)
+    from brushmap.data.spectrum_models import compare_spectra
+
+    def stack(fmt):
+        return np.stack([ds[fmt.format(f"{f:g}Hz")].values.ravel() for f in freqs], axis=1)
+
+    se = stack("storage_modulus_{}_se_Pa")
+    cmp = compare_spectra(
+        np.asarray(freqs), stack("storage_modulus_{}_Pa"), stack("loss_modulus_{}_Pa"), se, se
+    )
+    for m, fit in cmp.fits.items():
+        np.testing.assert_allclose(ds[f"spectrum_bic_{m}"].values.ravel(), fit.bic, rtol=1e-12)
+    assert (ds["spectrum_best_model"].values == "power_law").all()
 
 
 def test_a_fit_without_contact_is_flagged_not_zero() -> None:
