@@ -63,32 +63,38 @@ def main() -> None:
             [*base, "--channels", ",".join(chans), "--out", str(out), "--summary", str(summ)]
         )
         assert rc == 0, err
-        s = pd.read_csv(summ)
-        pits = {c[4:-4]: s[c] for c in s.columns if c.startswith("ppc_") and c.endswith("_pit")}
-        inside = {c: (v >= 0.05) & (v <= 0.95) for c, v in pits.items()}
-        fitted = [c for c in pits if c in chans]
-        rows += [
-            ("channels in the likelihood", len(chans)),
-            ("wall time incl. compile [s]", round(wall, 1)),
-            ("pixels", len(s)),
-            ("R-hat max", round(float(s["r_hat_max"].max()), 4)),
-            ("bulk ESS min", round(float(s["ess_bulk_min"].min()), 0)),
-            ("divergences (all pixels)", int(s["divergences"].sum())),
-            ("in domain", int(s["in_domain"].sum())),
-            ("PPC inside 90 %, all (pixel, channel) pairs",
-             round(float(np.mean([v.mean() for v in inside.values()])), 3)),
-            ("PPC inside 90 %, fitted pairs",
-             round(float(np.mean([inside[c].mean() for c in fitted])), 3)),
-            ("PIT of qs_force_N, median over pixels", round(float(pits["qs_force_N"].median()), 3)),
-            ("PIT of qs_force_N, min / max",
-             f"{pits['qs_force_N'].min():.3f} / {pits['qs_force_N'].max():.3f}"),
-        ]  # fmt: skip
-        for c, v in inside.items():
-            rows.append((f"PPC {c}: inside 90 %", round(float(v.mean()), 3)))
+        rows += figures(pd.read_csv(summ), chans, wall)
     df = pd.DataFrame(rows, columns=["figure", "value"])
     a.out.mkdir(parents=True, exist_ok=True)
     df.to_csv(a.out / "bench_measured_physics.csv", index=False)
     print(df.to_string(index=False))
+
+
+def figures(s: pd.DataFrame, chans: list[str], wall: float) -> list[tuple[str, object]]:
+    """The figures of one infer run's summary table ``s`` (its likelihood ``chans``)."""
+    rows: list[tuple[str, object]] = []
+    pits = {c[4:-4]: s[c] for c in s.columns if c.startswith("ppc_") and c.endswith("_pit")}
+    inside = {c: (v >= 0.05) & (v <= 0.95) for c, v in pits.items()}
+    fitted = [c for c in pits if c in chans]
+    rows += [
+        ("channels in the likelihood", len(chans)),
+        ("wall time incl. compile [s]", round(wall, 1)),
+        ("pixels", len(s)),
+        ("R-hat max", round(float(s["r_hat_max"].max()), 4)),
+        ("bulk ESS min", round(float(s["ess_bulk_min"].min()), 0)),
+        ("divergences (all pixels)", int(s["divergences"].sum())),
+        ("in domain", int(s["in_domain"].sum())),
+        ("PPC inside 90 %, all (pixel, channel) pairs",
+         round(float(np.mean([v.mean() for v in inside.values()])), 3)),
+        ("PPC inside 90 %, fitted pairs",
+         round(float(np.mean([inside[c].mean() for c in fitted])), 3)),
+        ("PIT of qs_force_N, median over pixels", round(float(pits["qs_force_N"].median()), 3)),
+        ("PIT of qs_force_N, min / max",
+         f"{pits['qs_force_N'].min():.3f} / {pits['qs_force_N'].max():.3f}"),
+    ]  # fmt: skip
+    for c, v in inside.items():
+        rows.append((f"PPC {c}: inside 90 %", round(float(v.mean()), 3)))
+    return rows
 
 
 if __name__ == "__main__":
