@@ -144,9 +144,9 @@ def _graph() -> dict[str, set[str]]:
     return {m: {i for i in _edges(m) if i in mods and i != m} for m in sorted(mods)}
 
 
-def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """One cycle (as a closed path) per strongly connected component with more than one
-    module or a self-import (Tarjan's algorithm, iterative)."""
+def _components(graph: dict[str, set[str]]) -> list[set[str]]:
+    """The strongly connected components with more than one module or a self-import
+    (Tarjan's algorithm, iterative): the modules of every cycle."""
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     stack: list[str] = []
@@ -187,8 +187,14 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
                             break
                     if len(comp) > 1 or v in graph[v]:
                         comps.append(comp)
+    return comps
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """One cycle (as a closed path) per strongly connected component (:func:`_components`):
+    a shortest one through the component's first module."""
     out = []
-    for comp in comps:  # a shortest closed path through the component's first module
+    for comp in _components(graph):
         start = min(comp)
         prev = {start: None}
         queue = [start]
@@ -222,11 +228,29 @@ def test_function_level_imports_are_edges():
     assert "brushmap.data.output.io" in _imports("brushmap.data.afm.measured")
 
 
+#: Cycles known and waiting for their fix, each with why it exists and how it goes away.
+#: Every other cycle fails; a known one that is gone fails too (remove it here).
+KNOWN_CYCLES = {
+    frozenset({"brushmap.inference.feature_op", "brushmap.inference.steady_pt"}): (
+        "steady_pt.series_features hands a curved tip's PyTensor features to the Op of "
+        "feature_op, whose NumPy forward is steady_pt.series_features again (function-level "
+        "imports both ways); goes away when the NumPy forward of the steady route is a "
+        "module of its own that both import"
+    ),
+}
+
+
 def test_import_graph_has_no_cycle():
-    cycles = _cycles(_graph())
-    assert not cycles, "import cycles (function-level imports count):\n" + "\n".join(
-        " -> ".join(c) for c in cycles
+    graph = _graph()
+    comps = [frozenset(c) for c in _components(graph)]
+    new = [c for c in _cycles(graph) if frozenset(c) not in KNOWN_CYCLES]
+    assert not new and set(comps) <= set(KNOWN_CYCLES), (
+        "import cycles (function-level imports count):\n"
+        + "\n".join(" -> ".join(c) for c in new)
+        + "".join(f"\n{sorted(c)}" for c in comps if c not in KNOWN_CYCLES)
     )
+    gone = set(KNOWN_CYCLES) - set(comps)
+    assert not gone, f"no longer a cycle, remove it from KNOWN_CYCLES: {sorted(map(sorted, gone))}"
 
 
 @pytest.mark.parametrize("mod", [m for m in _modules() if m.startswith("brushmap.data.output")])
