@@ -9,7 +9,6 @@ import pytest
 from brushmap.forward.contact import contact_area_m2, contact_law, elastic_force_N
 from brushmap.inference.run import _stage_check, critical_stress_floor_Pa, observed_stress_Pa
 from brushmap.inference.steady_pt import StageTwoError, steady_constants
-from brushmap.scene import load_scene
 
 from .test_segmented_likelihood import segmented_scene
 
