@@ -24,6 +24,29 @@ modules that write the density; a later process (a Dask worker, the next
 ``brushmap infer``) loads it in ~2 s. A file that fails to load is recompiled
 and rewritten; ``BRUSHMAP_CACHE_DIR=off`` disables the cache. Files are written
 atomically and only read from the user's own cache directory (pickle).
+
+Decision (no fast-math: the same bits whatever the caches hold)
+---------------------------------------------------------------
+The density is compiled and loaded with PyTensor's ``numba__fastmath`` off
+(:func:`ieee_numba`). With it on (PyTensor's default: LLVM's ``reassoc``,
+``contract``, ``arcp``, ``afn`` flags), the result depended on the history of
+PyTensor's numba cache (``<base_compiledir>/numba``), not only on the graph: the
+generated function of the whole graph is never cached ("uses dynamic globals") and
+is compiled in every process, while the kernels of its nodes are cached as object
+code. A kernel compiled in this process is LLVM IR that is inlined into the graph's
+function and re-associated/contracted with it; a kernel loaded from the cache is
+called as it is. So the first process that compiles a new graph (a new scene, new
+model source, a fresh install) computed other roundings than every later process,
+and a Dask worker that unpickles the density (its kernels now cached) other ones
+than the main process that had just compiled it (issue 23: the first infer run of a
+new scene differed from the later runs, 1e-14…1e-8 relative in the summary after
+100 draws, 4.5 % reported after 1000; the worker-vs-main checks of
+``tests/inference`` failed at 1e-13 in the first run after a change of the model
+source). Measured on the cervical density, 64 rows: cold PyTensor cache vs warm, 277
+of 320 values of (logp, gradient) differed with fast-math, 0 without; see
+``docs/reliability.md``. Without fast-math, LLVM keeps IEEE semantics, so inlined or
+called, the kernels give the same bits. The disk cache key changes with this module's
+source, so densities pickled with fast-math are not reused.
 """
 
 from __future__ import annotations
@@ -46,7 +69,7 @@ from .nuts import ChainStreams, NutsSettings, sample_nuts
 from .priors import Prior, prior_key
 from .steady_pt import steady_constants
 
-__all__ = ["cache_dir", "compiled_density", "sample_cells"]
+__all__ = ["cache_dir", "compiled_density", "ieee_numba", "sample_cells"]
 
 #: (scene hash, prior key, channels) → (function, compile seconds)
 _DENSITY: dict[tuple, tuple] = {}
@@ -88,11 +111,23 @@ def _cache_file(key: tuple) -> Path | None:
     return d / f"density-{h}.pkl"
 
 
+def ieee_numba():
+    """Context in which PyTensor compiles numba kernels without fast-math flags.
+
+    Unpickling a compiled function compiles its kernels again, so loading needs it
+    too. See the module's "no fast-math" decision: with fast-math, the roundings of
+    a compiled function depended on which of its kernels PyTensor's numba cache
+    already held."""
+    import pytensor
+
+    return pytensor.config.change_flags(numba__fastmath=False)
+
+
 def _load_cached(path: Path | None):
     if path is None or not path.is_file():
         return None
     try:
-        with open(path, "rb") as fh:
+        with open(path, "rb") as fh, ieee_numba():
             fn = pickle.load(fh)
         fn.trust_input = True
         return fn
@@ -160,9 +195,13 @@ def compiled_density(scene: Scene, prior: Prior, channels: tuple[str, ...]):
         )
         lp = log_posterior_psi(psi, obs, channels, prior, c, scene.noise, xp=pt)
         grad = pytensor.grad(lp.sum(), xi)
-        fn = pytensor.function(
-            [xi, centre, chol, *obs.values()], [lp, grad], mode="NUMBA", on_unused_input="ignore"
-        )
+        with ieee_numba():
+            fn = pytensor.function(
+                [xi, centre, chol, *obs.values()],
+                [lp, grad],
+                mode="NUMBA",
+                on_unused_input="ignore",
+            )
         fn.trust_input = True
         _store_cached(path, fn)
         dt = time.perf_counter() - t0
