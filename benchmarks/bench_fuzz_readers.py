@@ -5,7 +5,8 @@ from the repository root. Each shared file in ``/work/shared/data/afm`` (or
 ``$BRUSHMAP_AFM_DIR``) gets every corruption of ``tests/fuzz_afm.py`` for seeds 0..N-1
 (default 2); every case runs ``brushmap read`` in this process with a 120 s limit and is
 counted by its outcome: ``refused`` (exit 2, one line naming the file, nothing written),
-``flagged`` (a valid map, some qc_flag not ok), ``ok`` (a valid map, every curve ok) or
+``flagged`` (a valid map, some qc_flag not ok; column ``spikes``: of those, the maps
+whose flags include ``spikes``), ``ok`` (a valid map, every curve ok) or
 ``FAILED`` (a traceback, library noise on the terminal, a hang, a half-written or invalid
 file). Prints the table of counts per corruption (docs/reliability.md quotes it).
 """
@@ -47,12 +48,17 @@ def main() -> int:
                 finally:
                     shutil.rmtree(d, ignore_errors=True)
                 kind = "FAILED" if r["outcome"].startswith("FAILED") else r["outcome"]
-                rows.append((path.name, mode, seed, what, kind, r["outcome"], r.get("seconds")))
+                spikes = "spikes" in r.get("reasons", [])
+                rows.append(
+                    (path.name, mode, seed, what, kind, r["outcome"], r.get("seconds"), spikes)
+                )
                 if kind == "FAILED":
                     print(f"FAILED {path.name} {mode} seed {seed}: {r['outcome']}", flush=True)
     wall = time.monotonic() - t0
-    counts = Counter((m, k) for _, m, _, _, k, _, _ in rows)
-    kinds = ("refused", "flagged", "ok", "FAILED")
+    counts = Counter((m, k) for _, m, _, _, k, _, _, _ in rows)
+    for m in MODES:  # flagged maps whose flags include "spikes"
+        counts[(m, "spikes")] = sum(1 for r in rows if r[1] == m and r[4] == "flagged" and r[7])
+    kinds = ("refused", "flagged", "spikes", "ok", "FAILED")
     print(
         f"{len(rows)} cases ({len(files)} files x {len(MODES)} corruptions x {args.seeds} "
         f"seeds) in {wall:.0f} s"
@@ -61,13 +67,15 @@ def main() -> int:
     print("|---|" + "---|" * len(kinds))
     for m in MODES:
         print(f"| {m} | " + " | ".join(str(counts[(m, k)]) for k in kinds) + " |")
-    tot = Counter(k for *_, k, _, _ in rows)
+    tot = Counter(r[4] for r in rows)
+    tot["spikes"] = sum(counts[(m, "spikes")] for m in MODES)
     print("| all | " + " | ".join(str(tot[k]) for k in kinds) + " |")
     if args.out:
         import pandas as pd
 
         pd.DataFrame(
-            rows, columns=["file", "corruption", "seed", "what", "kind", "outcome", "seconds"]
+            rows,
+            columns=["file", "corruption", "seed", "what", "kind", "outcome", "seconds", "spikes"],
         ).to_csv(args.out, index=False)
     return 1 if tot["FAILED"] else 0
 

@@ -6,8 +6,9 @@ members (``segments/N/channels/*.dat``). Each corruption is deterministic given 
 
 ``truncate``         the archive cut at a random fraction of its bytes
 ``flip-raw``         random bytes of the archive flipped (zip CRCs then usually fail)
-``flip-data``        bytes flipped inside channel members, archive rewritten (valid CRCs:
-                     the reader sees corrupt numbers)
+``flip-data``        bytes flipped inside deflection channel members (``vDeflection.dat``,
+                     the force, which every reader reads), archive rewritten (valid
+                     CRCs: the reader sees corrupt numbers)
 ``flip-header``      bytes flipped inside header members, archive rewritten
 ``drop-segment``     the last segment's header entry removed from the archive
 ``spring-type``      the spring constant (the force conversion's multiplier) made a
@@ -58,7 +59,9 @@ def corrupt(src: Path, dst: Path, mode: str, seed: int) -> str:
         return f"{n} archive bytes flipped"
     with zipfile.ZipFile(src) as z:
         names = z.namelist()
-    data_members = [n for n in names if n.endswith(".dat")]
+    # the deflection (the force): read for every curve by every reader; flips in a channel
+    # no reader reads (hDeflection, error, aux*) cannot change the map and were "ok"
+    data_members = [n for n in names if n.endswith("/vDeflection.dat")]
     header_members = [n for n in names if n.endswith(".properties")]
     if mode == "flip-data":
         pick = set(rng.choice(data_members, size=min(3, len(data_members)), replace=False))
@@ -83,7 +86,8 @@ def corrupt(src: Path, dst: Path, mode: str, seed: int) -> str:
 def run_read(bad: Path, out: Path, timeout_s: float = 60.0) -> dict:
     """``brushmap read BAD --out OUT`` in this process; the outcome of one case.
 
-    Returns ``{"outcome", "rc", "lines", "leftovers", "seconds"}`` with outcome one of
+    Returns ``{"outcome", "rc", "lines", "leftovers", "seconds"}`` (and ``reasons``, the
+    ``qc_flag`` reasons of a map) with outcome one of
     ``refused`` (exit 2, one line naming the file, nothing written), ``flagged`` (a
     valid map, some qc_flag not ok), ``ok`` (a valid map, every curve ok: the
     corruption missed what is read) or ``FAILED: why`` (a traceback, more than one
@@ -163,4 +167,6 @@ def run_read(bad: Path, out: Path, timeout_s: float = 60.0) -> dict:
         flags = [str(f) for f in np.asarray(ds["qc_flag"].values).ravel()]
     except Exception as e:  # noqa: BLE001 - an invalid map is a failure
         return {**res, "outcome": f"FAILED: invalid map ({type(e).__name__}: {e})"}
-    return {**res, "outcome": "flagged" if any(f != "ok" for f in flags) else "ok"}
+    outcome = "flagged" if any(f != "ok" for f in flags) else "ok"
+    reasons = sorted({r for f in flags for r in f.split(";")} - {"ok"})
+    return {**res, "outcome": outcome, "reasons": reasons}

@@ -731,14 +731,20 @@ def test_seeded_corruptions_of_every_shared_file(tmp_path, path, mode):
 @pytest.mark.slow
 @pytest.mark.parametrize("path", _afm_files(), ids=lambda p: p.name)
 def test_seeded_channel_byte_flips_of_every_shared_file(tmp_path, path):
-    """Flipped bytes inside the channel data (a valid archive with corrupt numbers): a
-    valid map (its flags say what could not be processed) or one line, never a crash."""
+    """Flipped bytes inside the deflection data (a valid archive with corrupt numbers):
+    one line, or a valid map whose flags say so (``spikes`` in ``qc_flag``: every case
+    ran is caught), never a crash and never an unflagged map."""
     from tests.fuzz_afm import corrupt, run_read
 
     bad = tmp_path / f"broken{path.suffix}"
     corrupt(path, bad, "flip-data", seed=0)
     res = run_read(bad, tmp_path / "map.nc", timeout_s=120)
-    assert res["outcome"] in ("refused", "flagged", "ok"), res
+    assert res["outcome"] in ("refused", "flagged"), res
+    if res["outcome"] == "flagged":
+        from brushmap.data.io import read_netcdf
+
+        flags = np.asarray(read_netcdf(tmp_path / "map.nc")["qc_flag"].values).ravel()
+        assert any("spikes" in str(f) for f in flags), flags
 
 
 @needs_afm

@@ -127,11 +127,19 @@ __all__ = [
     "force_at_indentation",
     "in_contact",
     "indentation",
+    "has_spikes",
     "r_squared",
+    "spike_scores",
 ]
 
 #: Minimum number of samples for a baseline, a contact region or a hold fit.
 MIN_POINTS = 10
+#: A sample whose :func:`spike_scores` exceeds this is an isolated spike (``qc_flag``
+#: ``spikes``). Measured (``benchmarks/bench_spikes.py``): the largest score of any
+#: sample of the 12 shared files' clean curves is 9.4 (force of sr_oocyte_cell1-0003;
+#: heights ≤ 2.1); the weakest deflection-byte-flip case of ``tests/fuzz_afm.py`` (seeds
+#: 0-1) scores 256. 50 lies 5x above the one and 5x below the other.
+SPIKE_SCORE_LIMIT = 50.0
 
 
 @dataclass(frozen=True)
@@ -180,6 +188,70 @@ class DecayFit:
     rate: float
     r2: float
     ok: bool
+
+
+def spike_scores(x: np.ndarray, segment: np.ndarray | None = None) -> np.ndarray:
+    """Isolated-spike score of every sample of a recorded channel, by segment.
+
+    Sample i (inside its segment) is a spike candidate when it lies on the same side of
+    both neighbours; its score is ``min(|x_i - x_(i-1)|, |x_i - x_(i+1)|) / s`` with
+    ``s`` the segment's robust noise of the second differences, ``1.4826 MAD(Δ²x)``,
+    floored at the smallest non-zero step ``|Δx|`` (one digitiser step: a quantised
+    smooth channel has MAD 0). A single corrupted sample of amplitude A scores ≈ A/s on
+    both sides; a step (snap-in, adhesion rupture), a kink (the contact point) or a
+    smooth turn (a modulation's crest) is large on at most one side, or small against
+    the second differences of its own segment. Segment ends score 0; a non-finite
+    sample scores ``inf``.
+
+    Parameters
+    ----------
+    x : ndarray
+        One channel of a curve (force [N], height [m], ...).
+    segment : ndarray of int, optional
+        Segment number of every sample (afmformats convention); None: one segment.
+
+    Returns
+    -------
+    ndarray
+        Scores (dimensionless), the shape of ``x``.
+    """
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    seg = np.zeros(n, dtype=np.int64) if segment is None else np.asarray(segment)
+    score = np.zeros(n)
+    bad = ~np.isfinite(x)
+    score[bad] = np.inf
+    if n < 3:
+        return score
+    xf = np.where(bad, 0.0, x)
+    a = xf[1:-1] - xf[:-2]
+    b = xf[1:-1] - xf[2:]
+    inner = (seg[1:-1] == seg[:-2]) & (seg[1:-1] == seg[2:])
+    inner &= ~(bad[1:-1] | bad[:-2] | bad[2:])
+    same_side = (a * b) > 0
+    m = np.minimum(np.abs(a), np.abs(b))
+    d2 = -(a + b)  # x[i+1] - 2 x[i] + x[i-1]
+    step = np.abs(np.diff(xf))
+    for s_id in np.unique(seg):
+        sel = inner & (seg[1:-1] == s_id)
+        if not sel.any():
+            continue
+        d = d2[sel]
+        mad = 1.4826 * float(np.median(np.abs(d - np.median(d))))
+        st = step[(seg[1:] == s_id) & (seg[:-1] == s_id) & ~bad[1:] & ~bad[:-1]]
+        nz = st[st > 0]
+        floor = float(nz.min()) if nz.size else 0.0
+        scale = max(mad, floor)
+        hit = sel & same_side
+        if scale > 0:
+            score[1:-1][hit] = m[hit] / scale
+    return score
+
+
+def has_spikes(x: np.ndarray, segment: np.ndarray | None = None) -> bool:
+    """True if a sample of ``x`` scores above :data:`SPIKE_SCORE_LIMIT` (see
+    :func:`spike_scores`) or is not finite."""
+    return bool(np.any(spike_scores(x, segment) > SPIKE_SCORE_LIMIT))
 
 
 def baseline_from_approach(

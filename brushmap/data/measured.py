@@ -70,7 +70,14 @@ detection failure.
 A curve that cannot be featurised keeps NaN features and says why in ``qc_flag``
 (``"ok"`` or ``;``-joined reasons: ``no_contact``, ``too_few_points``,
 ``no_hold_segment``, ``fit_failed``, ``relax_models_failed``, ``indentation_not_reached``,
-``contact_at_start``, ``indentation_exceeds_model``, ``missing``). A file that cannot be
+``contact_at_start``, ``indentation_exceeds_model``, ``spikes``, ``missing``).
+
+``spikes``: a sample of the force or the height, in any segment, is an isolated outlier
+(:func:`brushmap.data.afm_curves.spike_scores` above
+:data:`~brushmap.data.afm_curves.SPIKE_SCORE_LIMIT`, or not finite) - corrupt data (a
+flipped byte, a dropped digitiser word). Decision: the curve keeps its features (a spike
+away from the contact and the indentation read does not move them) and the flag says
+the curve should not be trusted; no sample is repaired. A file that cannot be
 read, a curve without a usable spring constant, or a file that contradicts the scene it is
 read with raises
 :class:`MeasuredFileError` naming the file, the curve and the key.
@@ -331,6 +338,8 @@ def featurise_curve(
         out.values.update(dict.fromkeys(HERTZ_FIELDS, np.nan))
     if creep:
         out.values.update(dict.fromkeys(cr.CREEP_FIELDS, np.nan))
+    if ac.has_spikes(curve.force, curve.segment) or ac.has_spikes(curve.height, curve.segment):
+        out.flags.append("spikes")  # corrupt samples; the features are kept, flagged
     appr = curve.segment == i_appr
     if appr.sum() < ac.MIN_POINTS:
         out.flags.append("too_few_points")

@@ -655,7 +655,18 @@ def read_microrheology(
             for f in freqs
             if not np.isfinite([demod[f][i]["amplitude"], demod[f][i]["phase"]]).all()
         ]
-        fl = [*approach[i].flags, *fl, *(["fit_failed"] if bad else [])]
+        spiky = any(
+            ac.has_spikes(np.asarray(sg.channels[name], dtype=float))
+            for sg in curves[i].segments
+            for name in ("vDeflection", channel)
+            if name in sg.channels
+        )
+        fl = [
+            *approach[i].flags,
+            *fl,
+            *(["fit_failed"] if bad else []),
+            *(["spikes"] if spiky else []),
+        ]
         flags.append(";".join(dict.fromkeys(fl)) or "ok")
     data_vars["qc_flag"] = xr.Variable(("y", "x"), grid(flags, "missing", object))
     data_vars["spring_constant_N_per_m"] = fvar([c.spring_constant_N_per_m for c in curves], "N/m")

@@ -187,3 +187,73 @@ def test_curve_rating_in_a_measured_map() -> None:
     assert r[1] < 1.0 < 2.0 < r[0]
     assert np.isnan(r[2])  # a relaxation curve is not rated
     assert "curve_rating" not in read_measured_map([SPOT])
+
+
+# ---------------------------------------------------------------- isolated spikes (issue 23)
+def _smooth_curve(n: int = 2000, seed: int = 0) -> np.ndarray:
+    """A force-curve-like channel: flat noisy baseline, a kink at contact, a steep
+    rise, quantised to a digitiser step (the shared files are integers times a scale)."""
+    rng = np.random.default_rng(seed)
+    x = np.linspace(0.0, 1.0, n)
+    f = np.clip(x - 0.6, 0.0, None) ** 1.5 * 1e-8 + rng.normal(0, 2e-12, n)
+    return np.round(f / 1e-13) * 1e-13
+
+
+def test_spike_scores_find_a_single_corrupt_sample_and_not_steps_kinks_or_sines() -> None:
+    f = _smooth_curve()
+    assert ac.spike_scores(f).max() < 10  # noise alone (max of 2000 samples)
+    assert not ac.has_spikes(f)
+    # the scale is 1.4826 MAD(Δ²f) ≈ √6 σ = 4.9e-12 N: these are 80-160 scales
+    for i, amp in [(100, 4e-10), (1500, -8e-10), (1999 - 1, 5e-10)]:
+        g = f.copy()
+        g[i] += amp  # one corrupted sample
+        s = ac.spike_scores(g)
+        assert np.argmax(s) == i and ac.has_spikes(g), (i, s.max())
+    # a step (snap-in, adhesion rupture) moves one difference only: not a spike
+    step = f + np.where(np.arange(f.size) >= 700, 5e-10, 0.0)
+    assert not ac.has_spikes(step)
+    # a modulation sampled at 6 points per period: crests are on one side of both
+    # neighbours, but so is every crest; the second differences set the scale
+    t = np.arange(3000)
+    sine = 1e-9 * np.sin(2 * np.pi * t / 6) + np.random.default_rng(1).normal(0, 1e-12, t.size)
+    assert not ac.has_spikes(sine)
+    # a non-finite sample is a spike; a segment boundary is not a neighbour
+    g = f.copy()
+    g[10] = np.nan
+    assert ac.has_spikes(g) and np.isinf(ac.spike_scores(g)[10])
+    seg = (np.arange(f.size) >= 700).astype(int)
+    assert not ac.has_spikes(step, seg) and ac.spike_scores(step, seg)[[699, 700]].max() == 0
+
+
+def test_spike_scores_by_hand() -> None:
+    """Score = min of the two neighbour differences over 1.4826 MAD(Δ²x) (closed form)."""
+    x = np.array([0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 9.0, 0.0, 1.0, 0.0])
+    d2 = x[2:] - 2 * x[1:-1] + x[:-2]
+    scale = 1.4826 * np.median(np.abs(d2 - np.median(d2)))
+    s = ac.spike_scores(x)
+    assert s[7] == pytest.approx(9.0 / scale)
+    assert s[0] == s[-1] == 0.0
+
+
+def test_no_shared_curve_has_spikes() -> None:
+    """The threshold leaves every clean shared curve unflagged (force and height, every
+    segment): the false-positive count on the shared files is 0."""
+    files = sorted(AFM_DIR.glob("*.jpk-*"))
+    if not files:
+        pytest.skip(f"no shared AFM files in {AFM_DIR}")
+    from brushmap.data.jpk_archive import read_archive, segment_styles
+
+    worst = 0.0
+    for path in files:
+        if segment_styles(path) - {"extend", "retract", "pause"}:
+            for c in read_archive(path):
+                for sg in c.segments:
+                    for name in ("vDeflection", "measuredHeight", "height"):
+                        if name in sg.channels:
+                            x = np.asarray(sg.channels[name], dtype=float)
+                            worst = max(worst, ac.spike_scores(x).max())
+        else:
+            for c in load_curves(path):
+                for x in (c.force, c.height):
+                    worst = max(worst, ac.spike_scores(x, c.segment).max())
+    assert worst < ac.SPIKE_SCORE_LIMIT / 2, worst  # 9.4 measured
