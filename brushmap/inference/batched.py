@@ -32,21 +32,22 @@ The density is compiled and loaded with PyTensor's ``numba__fastmath`` off
 ``contract``, ``arcp``, ``afn`` flags), the result depended on the history of
 PyTensor's numba cache (``<base_compiledir>/numba``), not only on the graph: the
 generated function of the whole graph is never cached ("uses dynamic globals") and
-is compiled in every process, while the kernels of its nodes are cached as object
-code. A kernel compiled in this process is LLVM IR that is inlined into the graph's
-function and re-associated/contracted with it; a kernel loaded from the cache is
-called as it is. So the first process that compiles a new graph (a new scene, new
-model source, a fresh install) computed other roundings than every later process,
-and a Dask worker that unpickles the density (its kernels now cached) other ones
-than the main process that had just compiled it (issue 23: the first infer run of a
-new scene differed from the later runs, 1e-14…1e-8 relative in the summary after
-100 draws, 4.5 % reported after 1000; the worker-vs-main checks of
-``tests/inference`` failed at 1e-13 in the first run after a change of the model
-source). Measured on the cervical density, 64 rows: cold PyTensor cache vs warm, 277
-of 320 values of (logp, gradient) differed with fast-math, 0 without; see
-``docs/reliability.md``. Without fast-math, LLVM keeps IEEE semantics, so inlined or
-called, the kernels give the same bits. The disk cache key changes with this module's
-source, so densities pickled with fast-math are not reused.
+is compiled in every process, while the kernels of its nodes are compiled in the
+first process that meets them and loaded from the cache as object code in every later
+one; under fast-math the two gave other roundings (likely: LLVM optimises a fresh
+kernel together with its caller and may re-associate across them, a cached one is
+only linked). So the first process that compiles a new graph (a new scene, new model
+source, a fresh install) computed other bits than every later process, and a Dask
+worker that unpickles the density (its kernels now cached) other bits than the main
+process that had just compiled it (issue 23: the first infer run of a new scene
+differed from the later runs, 1e-14…1e-8 relative in the summary after 100 draws,
+4.5 % reported after 1000; the worker-vs-main checks of ``tests/inference`` failed at
+1e-13 in one process after the rest of the suite). Measured on the cervical density,
+64 rows, cold PyTensor cache vs warm: 124 of 320 values of (logp, gradient) differed
+with fast-math (up to 2.1e-15 relative), 0 without; see ``docs/reliability.md``.
+Without fast-math, LLVM keeps IEEE semantics, so fresh or cached, the kernels give
+the same bits. The disk cache key changes with this module's source, so densities
+pickled with fast-math are not reused.
 """
 
 from __future__ import annotations

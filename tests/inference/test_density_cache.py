@@ -71,3 +71,66 @@ def test_corrupt_cache_file_is_recompiled(tmp_path, monkeypatch):
 def test_cache_can_be_switched_off(monkeypatch):
     monkeypatch.setenv("BRUSHMAP_CACHE_DIR", "off")
     assert batched.cache_dir() is None
+
+
+_BITS_SCRIPT = """
+import hashlib, sys
+import numpy as np
+from brushmap.inference import batched
+from brushmap.inference.calibration import synthetic_cells
+from brushmap.inference.model import likelihood_features
+from brushmap.inference.priors import make_prior
+from brushmap.scene import load_scene
+
+scene = load_scene("cervical")
+prior = make_prior(scene, "population")
+ch = tuple(likelihood_features(scene))
+fn, _ = batched.compiled_density(scene, prior, ch)
+rng = np.random.default_rng(0)
+b = 64
+xi = rng.standard_normal((b, 4))
+centre = rng.standard_normal((b, 4)) * 0.1 + np.array([0, 0, 5, -2.0])
+chol = np.tile(np.array([1, 0, 1, 0, 0, 1, 0, 0, 0, 1.0]) * 0.1, (b, 1))
+df = synthetic_cells(scene, "population", b, seed=1)
+obs = [np.ascontiguousarray(df[c].to_numpy(np.float64)) for c in ch]
+lp, g = fn(xi, centre, chol, *obs)
+sys.stdout.write(hashlib.sha256(lp.tobytes() + g.tobytes()).hexdigest())
+"""
+
+
+@pytest.mark.slow
+def test_density_bits_do_not_depend_on_pytensors_numba_cache(tmp_path):
+    """Issue 23 §3, the first-run difference: with a new PyTensor numba cache (a fresh
+    install, or new model source), the first process compiles every kernel, the later
+    ones load them. The density's (logp, gradient) must be the same bits in the first
+    process (cold), in a process that loads the pickled density (a Dask worker) and in
+    one that compiles it again (``BRUSHMAP_CACHE_DIR=off``). With numba's fast-math on
+    (PyTensor's default) the cold process gave other bits than the two later ones: 124
+    of these 320 values differed (see batched.py, "no fast-math")."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    base = {
+        **os.environ,
+        "PYTHONPATH": str(root),
+        "PYTENSOR_FLAGS": f"base_compiledir={tmp_path / 'pytensor'}",
+    }
+
+    def bits(cache: str) -> str:
+        r = subprocess.run(
+            [sys.executable, "-c", _BITS_SCRIPT],
+            capture_output=True,
+            text=True,
+            env={**base, "BRUSHMAP_CACHE_DIR": cache},
+            timeout=1800,
+        )
+        assert r.returncode == 0, r.stderr
+        return r.stdout.strip()
+
+    cold = bits(str(tmp_path / "bm"))  # every kernel compiled here, the density pickled
+    loaded = bits(str(tmp_path / "bm"))  # the pickle loaded, kernels from the cache
+    again = bits("off")  # compiled again, kernels from the cache
+    assert cold == loaded == again
