@@ -2,7 +2,7 @@
 
 Run as ``PYTHONPATH=. python benchmarks/bench_spikes.py [--seeds N]`` from the
 repository root. For every shared AFM file (``/work/shared/data/afm`` or
-``$BRUSHMAP_AFM_DIR``) prints the largest :func:`brushmap.data.afm_curves.spike_scores`
+``$BRUSHMAP_AFM_DIR``) prints the largest :func:`brushmap.data.afm.afm_curves.spike_scores`
 of any sample of its clean curves (force and height, every segment; the microrheology
 map's ``vDeflection``, ``measuredHeight`` and ``height``), and of its ``flip-data``
 corruptions (``tests/fuzz_afm.py``, seeds 0..N-1, default 2), then the false-positive
@@ -23,9 +23,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from brushmap.data import afm_curves as ac  # noqa: E402
-from brushmap.data.jpk_archive import read_archive, segment_styles  # noqa: E402
-from brushmap.data.measured import MeasuredFileError, load_curves  # noqa: E402
+from brushmap.data.afm import afm_curves as ac  # noqa: E402
+from brushmap.data.afm.errors import MeasuredFileError  # noqa: E402
+from brushmap.data.afm.jpk_archive import read_archive, segment_styles  # noqa: E402
+from brushmap.data.afm.measured import load_curves  # noqa: E402
 from tests.fuzz_afm import corrupt  # noqa: E402
 
 AFM_DIR = Path(os.environ.get("BRUSHMAP_AFM_DIR", "/work/shared/data/afm"))

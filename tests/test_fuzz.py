@@ -742,7 +742,7 @@ def test_seeded_channel_byte_flips_of_every_shared_file(tmp_path, path):
     res = run_read(bad, tmp_path / "map.nc", timeout_s=120)
     assert res["outcome"] in ("refused", "flagged"), res
     if res["outcome"] == "flagged":
-        from brushmap.data.io import read_netcdf
+        from brushmap.data.output.io import read_netcdf
 
         flags = np.asarray(read_netcdf(tmp_path / "map.nc")["qc_flag"].values).ravel()
         assert any("spikes" in str(f) for f in flags), flags

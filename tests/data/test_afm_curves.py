@@ -242,7 +242,7 @@ def test_no_shared_curve_has_spikes() -> None:
     files = sorted(AFM_DIR.glob("*.jpk-*"))
     if not files:
         pytest.skip(f"no shared AFM files in {AFM_DIR}")
-    from brushmap.data.jpk_archive import read_archive, segment_styles
+    from brushmap.data.afm.jpk_archive import read_archive, segment_styles
 
     worst = 0.0
     for path in files:

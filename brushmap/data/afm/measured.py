@@ -78,8 +78,8 @@ A curve that cannot be featurised keeps NaN features and says why in ``qc_flag``
 ``contact_at_start``, ``indentation_exceeds_model``, ``spikes``, ``missing``).
 
 ``spikes``: a sample of the force or the height, in any segment, is an isolated outlier
-(:func:`brushmap.data.afm_curves.spike_scores` above
-:data:`~brushmap.data.afm_curves.SPIKE_SCORE_LIMIT`, or not finite) - corrupt data (a
+(:func:`brushmap.data.afm.afm_curves.spike_scores` above
+:data:`~brushmap.data.afm.afm_curves.SPIKE_SCORE_LIMIT`, or not finite) - corrupt data (a
 flipped byte, a dropped digitiser word). Decision: the curve keeps its features (a spike
 away from the contact and the indentation read does not move them) and the flag says
 the curve should not be trusted; no sample is repaired. A file that cannot be
