@@ -147,7 +147,7 @@ class FeatureTable:
     plan: RoutePlan
     notes: tuple[str, ...]
     #: largest quasi-static indentation over l_b + l_v per row (MODEL.md §11), or None
-    #: where it is not computed (a segmented protocol, a non-column contact: noted)
+    #: where it is not computed (a protocol the indentation's route refuses: noted)
     indentation_fraction: np.ndarray | None = None
 
     def admissibility_columns(self, scene: Scene) -> dict[str, np.ndarray]:
@@ -254,11 +254,9 @@ def _indentation_fraction(scene: Scene, cell: CellParams, notes: list[str]) -> n
 
     try:
         frac = indentation_fraction(scene, cell)
-    except AdmissibilityError:
-        # a segmented protocol or a curved tip: not computed, the columns are absent
-        # (forward/admissible.py says why; docs/design.md)
-        return None
-    except RouteError as e:  # the closed form refuses (a brush chattering on σ_c)
+    except (AdmissibilityError, RouteError) as e:
+        # the route refuses (a brush chattering on σ_c, a curved approach that never
+        # triggers; forward/admissible.py): the columns are absent, and the note says why
         notes.append(f"indentation_fraction: not computed ({e})")
         return None
     lim = scene.cell.max_indentation_fraction
