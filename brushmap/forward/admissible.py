@@ -71,6 +71,7 @@ __all__ = [
     "LEE_RADOK_STEPS",
     "N_TIMES",
     "AdmissibilityError",
+    "contact_quasistatic_path",
     "indentation_fraction",
     "max_indentation_m",
 ]
@@ -143,6 +144,14 @@ def indentation_fraction(scene: Scene, cell: CellParams) -> np.ndarray:
 def _curved(scene: Scene, cell: CellParams) -> np.ndarray:
     """A curved tip under a step z₀ and a ramp v (or a constant height) over the record:
     the features' quasi-static path (module docstring)."""
+    return contact_quasistatic_path(scene, cell).max_indentation_m
+
+
+def contact_quasistatic_path(scene: Scene, cell: CellParams):
+    """The Lee–Radok path of a curved tip's quasi-static twin (a step z₀, then the ramp v
+    or a constant height over the record; the lever in series, both brush stages):
+    :class:`~brushmap.forward.lee_radok.LeeRadokPath` of the two pieces, for a
+    force-clamp, sweep or relaxation scene whose ``[contact]`` is not the column."""
     from .contact import contact_law
     from .lee_radok import PathPiece, lee_radok_path
 
@@ -156,7 +165,7 @@ def _curved(scene: Scene, cell: CellParams) -> np.ndarray:
         pieces.append(PathPiece("ramp", T, float(p.velocity_m_per_s)))
     else:
         pieces.append(PathPiece("hold_height", T))
-    return lee_radok_path(law, ops, C, pieces, steps=LEE_RADOK_STEPS).max_indentation_m
+    return lee_radok_path(law, ops, C, pieces, steps=LEE_RADOK_STEPS)
 
 
 def _segmented_column(scene: Scene, cell: CellParams) -> np.ndarray:

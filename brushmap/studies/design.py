@@ -45,7 +45,11 @@ z₀ ∈ {0, 1, 4, 10} µm × v ∈ {25, 250, 2500} nm/s × f ∈ {40, 100, 200}
 A and T, plus A ∈ {2, 50} nm and T ∈ {2, 32} s one at a time — 40 protocols. The band
 follows f (``band_Hz`` = max(the scene's, 2f) up to Nyquist). ``--vary KEY=v1,v2,…``
 replaces the default grid by the Cartesian product of the given keys (any numeric
-``[protocol]`` or ``[cantilever]`` key, ``protocol.`` prefix optional).
+``[protocol]`` or ``[cantilever]`` key, ``protocol.`` prefix optional). Under a curved tip
+(``[contact] shape`` sphere, cone, pyramid; MODEL.md §10) z₀ = 0 is replaced by 200 nm
+(:data:`DEFAULT_GRID_CURVED`, Decision there), the indentation is the Lee–Radok path's
+(:mod:`brushmap.forward.admissible`) and the stage-2 shares follow the mean contact
+pressure.
 
 The grid runs on the batch runner (one protocol a task; sync, local or tcp).
 """
@@ -64,7 +68,7 @@ from ..classify.metrics import classification_metrics
 from ..data.noise import feature_noise_sd
 from ..data.params import cell_params_from_table
 from ..data.population import make_population, sample_parameters
-from ..forward.admissible import indentation_fraction
+from ..forward.admissible import contact_quasistatic_path, indentation_fraction
 from ..forward.cantilever import beam_properties
 from ..forward.features import scene_features
 from ..forward.quasistatic import quasistatic_response
@@ -73,6 +77,7 @@ from .ceiling import CeilingSettings, bayes_posterior, class_parameters, varying
 
 __all__ = [
     "DEFAULT_GRID",
+    "DEFAULT_GRID_CURVED",
     "DesignSettings",
     "DesignError",
     "design_grid",
@@ -113,6 +118,22 @@ DEFAULT_GRID = {
         "protocol.dither_amplitude_m": (2e-9, 50e-9),
         "protocol.record_s": (2.0, 32.0),
     },
+}
+
+
+#: The default grid of a curved tip (sphere, cone, pyramid): :data:`DEFAULT_GRID` with
+#: z₀ = 0 replaced by 200 nm. **Decision:** a curved contact that starts at the contact
+#: point has no stiffness there and the dithering lifts the tip off the cell; the steady
+#: route refuses such cells and ``auto`` sends every one of them (and every ceiling draw)
+#: to the reference route, hours a protocol. Pre-indented by 200 nm every cell of the
+#: cervical priors is on the steady route (the accuracy study's pre-indented record,
+#: docs/accuracy.md "Contact shapes"). The scene's own protocol stays the default row.
+DEFAULT_GRID_CURVED = {
+    "factorial": {
+        **DEFAULT_GRID["factorial"],
+        "protocol.step_m": (200e-9, 1e-6, 4e-6, 10e-6),
+    },
+    "one_at_a_time": DEFAULT_GRID["one_at_a_time"],
 }
 
 
@@ -203,10 +224,11 @@ def design_grid(scene: Scene, vary: dict[str, tuple[float, ...]] | None = None) 
         keys = list(vary)
         rows += [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*vary.values())]
     else:
-        fac = DEFAULT_GRID["factorial"]
+        grid = DEFAULT_GRID if scene.contact.shape == "column" else DEFAULT_GRID_CURVED
+        fac = grid["factorial"]
         keys = list(fac)
         rows += [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*fac.values())]
-        for k, vals in DEFAULT_GRID["one_at_a_time"].items():
+        for k, vals in grid["one_at_a_time"].items():
             rows += [{k: v} for v in vals]
     # drop overrides equal to the scene's values and duplicate protocols
     seen, out = set(), []
@@ -253,8 +275,15 @@ def protocol_variant(scene: Scene, overrides: dict) -> Scene:
 
 
 def _stage2_fraction(scene: Scene, table: pd.DataFrame) -> float:
-    """Share of cells whose brush is in stage 2 at some time of the quasi-static run."""
+    """Share of cells whose brush is in stage 2 at some time of the quasi-static run
+    (under a curved tip: of its Lee–Radok path, the stage by the mean contact pressure,
+    MODEL.md §10)."""
     cell = cell_params_from_table(table, scene.cell, src="design", allow_extra=True)
+    if scene.contact.shape != "column":
+        path = contact_quasistatic_path(scene, cell)
+        sw = np.sum([pc.n_switches for pc in path.pieces], axis=0)
+        engaged = (sw > 0) | (path.pieces[-1].end_stage_index != 0)
+        return float(np.mean(engaged)) if engaged.size else 0.0
     p = scene.protocol
     qs = quasistatic_response(
         cell,

@@ -132,3 +132,41 @@ def test_inadmissible_protocols_are_listed_not_ranked(tmp_path, capsys):
     assert df[df["step_m"] == 0]["admissible"].all()
     md = (out / "design.md").read_text()
     assert "inadmissible" in md and "step_m = 1e-05" in md.split("inadmissible (")[1]
+
+
+def test_a_sphere_scene_gets_the_curved_grid_and_its_own_indentation():
+    """Issue 21 §1: a sphere scene in the design study (MODEL.md §10–11)."""
+    from dataclasses import replace
+
+    from brushmap.data.population import make_population
+    from brushmap.studies.design import (
+        DEFAULT_GRID_CURVED,
+        _stage2_fraction,
+        protocol_indentation_fraction,
+    )
+
+    scene = load_scene("cervical")
+    sphere = replace(
+        scene,
+        contact=replace(scene.contact, shape="sphere", radius_m=5e-6),
+        protocol=replace(scene.protocol, step_m=200e-9),
+    )
+    grid = design_grid(sphere)
+    steps = {g.get("protocol.step_m", 200e-9) for g in grid}
+    assert steps == set(DEFAULT_GRID_CURVED["factorial"]["protocol.step_m"]) and 0.0 not in steps
+    assert len(grid) == len(design_grid(scene)) and grid[0] == {}
+    # the protocol's largest indentation is the largest over the population's own column
+    frac = protocol_indentation_fraction(sphere, 100, 2026)
+    pop = make_population(sphere, 100, 2026, noisy=False)
+    assert frac == pytest.approx(pop["indentation_fraction"].max(), rel=1e-12)
+    assert 0.02 < frac < 0.2  # 200 nm + 200 nm of ramp into ≈ 10.4 µm, less the lever's share
+    deep = protocol_variant(sphere, {"protocol.step_m": 10e-6, "protocol.velocity_m_per_s": 2.5e-6})
+    assert protocol_indentation_fraction(deep, 100, 2026) > 0.2
+    # the stage follows the mean contact pressure F/A(δ) ≈ 0.42 E √(δ/R), far below the
+    # short brush's σ_c even 10 µm deep; a short brush nearly as long as the long one
+    # (ε_c = 1 − l_short/l_long = 0.2, σ_c ≈ 80 Pa) engages under the deep protocol
+    params = pop.drop(columns=["label", *sphere.features, "indentation_fraction", "admissible"])
+    cancer = params[pop["label"] == "cancer"].copy()
+    assert _stage2_fraction(sphere, params) == 0.0 and _stage2_fraction(deep, cancer) == 0.0
+    cancer["short_brush_length_m"] = 0.8 * cancer["brush_length_m"]
+    assert _stage2_fraction(sphere, cancer) < 0.5 < _stage2_fraction(deep, cancer)
