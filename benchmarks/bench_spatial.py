@@ -17,10 +17,12 @@ prints it. Studies:
 * ``coverage``: maps simulated from the spatial prior itself with known range and sd:
   how often the 95 % intervals cover them.
 * ``speed``: a 128×128 map, spatial posterior alone and ``classify_file`` end to end.
-* ``sampler`` (issue 21; alone with ``--study sampler``): the previous sampler (``git
-  show ef9baa2:brushmap/classify/spatial.py``: 2 chains × 1000 sweeps, collapsed and
-  expansion moves only) and the current one at its defaults (4 chains, 1000 sweeps
-  first, adaptive up to 4000) on the same cervical 64×64 and 128×128 maps, in one run:
+* ``sampler`` (issue 21; alone with ``--study sampler``): the sampler before issue 21
+  (``old``: ``git show ef9baa2:brushmap/classify/spatial.py``, 2 chains × 1000 sweeps,
+  collapsed and expansion moves only), the first issue-21 sampler (``previous``: the
+  current one without the surrogate-data step 7) and the current one (``new``), the last
+  two at their defaults (4 chains, 1000 sweeps first, adaptive up to 4000), on the same
+  cervical 64×64 and 128×128 maps (``--sizes``, ``--samplers`` choose), in one run:
   rank-normalised split R-hat and bulk ESS of every hyperparameter (the same
   :func:`~brushmap.classify.spatial.rhat_ess` on both samplers' draws), sweeps and
   wall time.
@@ -110,8 +112,26 @@ def _old_spatial():
     return mod
 
 
-def sampler_rows(model, sizes=(64, 128), seed: int = 4001) -> list[tuple]:
-    """Old and new sampler on the same maps (module docstring, study ``sampler``)."""
+def _previous(fn):
+    """The sampler of the first issue-21 session: the current one without step 7 (the
+    surrogate-data step; ``SURR_ROUNDS = 0`` reproduces it bit for bit)."""
+    from brushmap.classify import spatial
+
+    def run(*a, **kw):
+        keep = spatial.SURR_ROUNDS
+        spatial.SURR_ROUNDS = 0
+        try:
+            return fn(*a, **kw)
+        finally:
+            spatial.SURR_ROUNDS = keep
+
+    return run
+
+
+def sampler_rows(
+    model, sizes=(64, 128), seed: int = 4001, samplers=("old", "previous", "new")
+) -> list[tuple]:
+    """Old, previous and new sampler on the same maps (module docstring, study ``sampler``)."""
     from brushmap.classify.mapping import _train_prior, classify_map
     from brushmap.classify.prevalence import log_likelihood_ratio
     from brushmap.classify.spatial import DISPLAY, SpatialSettings, rhat_ess, spatial_posterior
@@ -129,10 +149,12 @@ def sampler_rows(model, sizes=(64, 128), seed: int = 4001) -> list[tuple]:
             log_likelihood_ratio(np.nan_to_num(p, nan=0.5), _train_prior(model)),
             np.nan,
         )
-        for name, fn, st in (
+        runs = (
             ("old", old.spatial_posterior, old.SpatialSettings()),
+            ("previous", _previous(spatial_posterior), SpatialSettings()),
             ("new", spatial_posterior, SpatialSettings()),
-        ):
+        )
+        for name, fn, st in (r for r in runs if r[0] in samplers):
             t0 = time.perf_counter()
             res = fn(G, np.isfinite(G), st)
             dt = time.perf_counter() - t0
@@ -301,12 +323,22 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=None)
     ap.add_argument("--study", choices=("all", "sampler"), default="all")
+    ap.add_argument(
+        "--sizes", default="64,128", help="map sizes of --study sampler (comma-separated)"
+    )
+    ap.add_argument(
+        "--samplers",
+        default="old,previous,new",
+        help="samplers of --study sampler: old (before issue 21), previous (without the "
+        "surrogate-data step), new",
+    )
     args = ap.parse_args()
     if args.study == "sampler":
         t0 = time.perf_counter()
-        rows = sampler_rows(_model(10000))
+        sizes = tuple(int(v) for v in args.sizes.split(","))
+        rows = sampler_rows(_model(10000), sizes, samplers=tuple(args.samplers.split(",")))
         df = pd.DataFrame(rows, columns=COLUMNS)
-        print(f"(model trained and both samplers run in {time.perf_counter() - t0:.0f} s)")
+        print(f"(model trained and the samplers run in {time.perf_counter() - t0:.0f} s)")
         if args.out:
             Path(args.out).mkdir(parents=True, exist_ok=True)
             df.to_csv(Path(args.out) / "spatial_sampler.csv", index=False)

@@ -46,7 +46,18 @@ Every step is exact or Metropolis within Gibbs, vectorised over the grid; one sw
 6. θ | w, x with z and u summed out (the *non-centred* step): the whitened field
    w = (s² C_ℓ)^−½ (g − μ1) is held, g = μ1 + s C_ℓ^½ w moves with θ; random-walk
    Metropolis on log ℓ and log s (six rounds) and logit π (one). A component whose prior
-   sd s √c_k is below 1e-150 (large ℓ) is invisible in g; its w is drawn from N(0, 1).
+   sd s √c_k is below 1e-150 (large ℓ) is invisible in g; its w is drawn from N(0, 1);
+7. θ | η, v with z and u summed out (the *surrogate-data* step; Murray & Adams 2010,
+   *NIPS* 23, "Slice sampling covariance hyperparameters of latent Gaussian models"):
+   surrogate data v = g + √S ξ (ξ white, S = :data:`SURR_VAR`) are drawn, the field is
+   held as η = R^−½ (g − m) about its Gaussian posterior N(m, R) given v (P = s² c_ℓ,
+   R = PS/(P + S), m = (Pv + Sμ1)/(P + S), all diagonal after the DCT), and random-walk
+   Metropolis on log ℓ and log s (three rounds) and logit π (one) targets
+   p(x | g(θ, η, v)) N(v; μ1, P + S) p(θ). Components whose prior variance P is large
+   against S keep their value (≈ v: centred), those with small P keep their whitened
+   coordinate (non-centred): the split moves with θ, unlike the frozen partially
+   non-centred weights tried before (below). Exact for any S > 0 (the test runs it on a
+   flat likelihood and recovers the prior).
 
 Why (issue 21, measured on maps drawn from the prior): steps 1–5 without the slice steps
 (the sampler before) mix slowly in s and ℓ — over 100 prior maps the 95 % coverage of s
@@ -61,6 +72,19 @@ each is fast where the other is slow). Tried and dropped: a partially non-centre
 (per-component weights 1/(1 + s² c_k τ) frozen after burn-in) mixed worse than the fully
 whitened one; steps of mixed sizes did not help; without the centred step π mixed slowly
 (ESS 11).
+
+Step 7 (issue 21, second session; measured on the cervical 64 × 64 map of
+``benchmarks/bench_spatial.py --study sampler``, seed 4001, 4 chains × 600 sweeps, one run
+each, bulk ESS of the map's fraction / ℓ and R-hat of ℓ): without it 16 / 6, 1.76; with
+S = 1: 8 / 6, 2.01; S = 4: 23 / 7, 1.63; S = 16: 58 / 12, 1.25 (+20 % CPU a sweep). There
+the posterior of s sits at 12 (the maps are thresholded smooth fields without a nugget),
+the classes follow the field, and ℓ is pinned by the field in either parametrisation;
+the surrogate data with S = 16 hold only the components whose prior variance exceeds
+16 and let ℓ move the rest. Also tried and dropped (same map and run length): a move
+along s·ℓ = const in the non-centred step (ESS of ℓ 14, of s 17 from 159) and a uniform
+prior on the field's share s²/(1 + s²) of the utility variance (Riebler et al. 2016's
+BYM2 mixing parameter; ESS of ℓ 6, s still at 12: the likelihood, not the prior, puts it
+there).
 
 Convergence (Decision): at least 4 chains (default 4), half from a weak and half from a
 strong field. After the first ``sweeps`` (burn-in included; step sizes adapt during
@@ -84,9 +108,11 @@ Reproducibility: every random step draws from the chain's own generator (spawned
 ``seed``); the run length depends only on the draws, so a seed gives the same result bit
 for bit in one process or several (``workers``).
 
-Cost: per sweep four DCTs, ≈ 10 evaluations of log p(x | g) (one Φ per cell each) and
-O(n) work; measured figures in ``docs/spatial.md`` (``benchmarks/bench_spatial.py
---study sampler``, ``benchmarks/bench_spatial_sbc.py``).
+Cost: per sweep ≈ 20 DCTs, ≈ 45 evaluations of log p(x | g) (one Φ per cell each; ≈ 45 %
+of the time at 128 × 128, measured with cProfile: the loop is compute-bound, so running
+the chains as one batched array would not shorten it) and O(n) work; measured figures
+in ``docs/spatial.md`` (``benchmarks/bench_spatial.py --study sampler``,
+``benchmarks/bench_spatial_sbc.py``).
 
 Groups
 ------
@@ -137,7 +163,13 @@ DISPLAY = {
     "range_px": "spatial_range_px",
     "sd": "spatial_sd",
 }
-PER_SWEEP = np.array([MH_ROUNDS] * 3 + [1, 1, NC_ROUNDS, NC_ROUNDS])
+#: Metropolis rounds over (ℓ, s) per sweep (π: one) of the surrogate-data step, and the
+#: surrogate noise variance S (module docstring, step 7; measured among 1, 4 and 16 on
+#: the cervical 64 × 64 map: 16 mixed best). ``SURR_ROUNDS = 0`` is the sampler of the
+#: first issue-21 session, bit for bit.
+SURR_ROUNDS = 3
+SURR_VAR = 16.0
+PER_SWEEP = np.array([MH_ROUNDS] * 3 + [1, 1, NC_ROUNDS, NC_ROUNDS, 1, SURR_ROUNDS, SURR_ROUNDS])
 ACCEPT_NAMES = (
     "prior_prevalence",
     "range_px",
@@ -146,6 +178,9 @@ ACCEPT_NAMES = (
     "prior_prevalence_nc",
     "range_px_nc",
     "sd_nc",
+    "prior_prevalence_sd",
+    "range_px_sd",
+    "sd_sd",
 )
 
 
@@ -492,11 +527,11 @@ def _new_chain(
         "rng": np.random.default_rng(seed),
         "th": th,
         "g": np.full((ny, nx), target.mean(th)),
-        # step sizes: centred π, ℓ, s; expansion; non-centred π, ℓ, s
-        "step": np.array([0.15, 0.15, 0.15, 0.05, 0.05, 0.1, 0.1]),
-        "n_acc": np.zeros(7),
+        # step sizes: centred π, ℓ, s; expansion; non-centred π, ℓ, s; surrogate π, ℓ, s
+        "step": np.array([0.15, 0.15, 0.15, 0.05, 0.05, 0.1, 0.1, 0.05, 0.1, 0.1]),
+        "n_acc": np.zeros(10),
         "n_try": 0,
-        "acc_total": np.zeros(7),
+        "acc_total": np.zeros(10),
         "t": 0,
         "post_sum": np.zeros((ny, nx)),
         "draws": {k: [] for k in DRAWN},
@@ -606,6 +641,15 @@ def _sweeps(target: _Target, st: dict, burn: int, n_sweeps: int, exist: np.ndarr
                     st["n_acc"][4 + k] += 1
                     if t >= burn:
                         st["acc_total"][4 + k] += 1
+        # 7. θ | surrogate data (Murray & Adams 2010): v = g + √S ξ, the field held as
+        # η = R^−½ (g − m) about its Gaussian posterior given v (diagonal after the DCT)
+        if SURR_ROUNDS:
+            # the field's DCT as step 6 left it, exactly (no transform: a DCT of g would
+            # add rounding that the whitening of components with a tiny prior sd blows up)
+            gh = (
+                target.mean(th) * e0 + math.exp(th[2]) * np.sqrt(target.spectrum(float(th[1]))) * wh
+            )
+            g, gh, ll_g, th = _surrogate_step(target, st, rng, th, g, gh, ll_g, t >= burn)
         pz = ndtr(g)
         st["n_try"] += 1
         if t < burn and st["n_try"] >= 25:
@@ -626,6 +670,56 @@ def _sweeps(target: _Target, st: dict, burn: int, n_sweeps: int, exist: np.ndarr
         st["draws"][k].append(out[k][:j])
     st["th"], st["g"] = th, g
     return st
+
+
+def _surrogate_parts(target: _Target, t: np.ndarray, vh: np.ndarray, S: float):
+    """(m, √R, log N(v; μ1, P + S)) of the field's Gaussian posterior given the surrogate
+    data v at θ = t, P = s² c_ℓ the prior's spectrum (all diagonal in the DCT basis)."""
+    P = math.exp(2 * t[2]) * target.spectrum(float(t[1]))
+    mu0 = target.mean(t) * target.e0[0, 0]
+    PS = P + S
+    m = P * vh / PS
+    m[0, 0] += S * mu0 / PS[0, 0]
+    r0 = vh[0, 0] - mu0
+    q = (vh * vh / PS).sum() - vh[0, 0] ** 2 / PS[0, 0] + r0 * r0 / PS[0, 0]
+    return m, np.sqrt(P * S / PS), -0.5 * float(np.log(PS).sum()) - 0.5 * float(q)
+
+
+def _surrogate_step(target, st, rng, th, g, gh, ll_g, after_burn):
+    """Step 7 (module docstring): Metropolis on θ given the whitened field η and the
+    surrogate data v (Murray & Adams 2010, NIPS, "Slice sampling covariance
+    hyperparameters of latent Gaussian models"), z and u summed out. ``g`` and its DCT
+    ``gh`` in, the new (g, gh, log p(x | g), θ) out."""
+    step, free = st["step"], target.free
+    S = SURR_VAR
+    ny, nx = g.shape
+    vh = gh + math.sqrt(S) * rng.standard_normal((ny, nx))
+    m, sr, lv = _surrogate_parts(target, th, vh, S)
+    keep = sr > TINY
+    eta = (gh - m) / np.where(keep, sr, 1.0)
+    if not keep.all():  # components the field does not see: η is its prior there
+        eta[~keep] = rng.standard_normal(int((~keep).sum()))
+    cur = ll_g + lv + target.log_prior(th)
+    for r in range(SURR_ROUNDS):
+        for k in free:
+            if k == 0 and r > 0:
+                continue
+            prop = th.copy()
+            prop[k] += step[7 + k] * rng.standard_normal()
+            lp = target.log_prior(prop)
+            if lp == -math.inf:
+                continue
+            m2, sr2, lv2 = _surrogate_parts(target, prop, vh, S)
+            gh_new = m2 + sr2 * eta
+            g_new = idctn(gh_new, norm="ortho")
+            ll_new = target.loglik(g_new)
+            new = ll_new + lv2 + lp
+            if math.log(rng.random()) < new - cur:
+                th, cur, g, gh, ll_g = prop, new, g_new, gh_new, ll_new
+                st["n_acc"][7 + k] += 1
+                if after_burn:
+                    st["acc_total"][7 + k] += 1
+    return g, gh, ll_g, th
 
 
 def _sweeps_star(a: tuple) -> dict:

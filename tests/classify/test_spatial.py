@@ -487,3 +487,48 @@ def test_calibration_over_the_whole_prior():
     # 95 % intervals over 12 maps: ≥ 9 hits unless they are too narrow (P < 0.02)
     assert all(h >= 9 for h in hits.values()), hits
     assert converged >= R - 1, converged
+
+
+def test_the_surrogate_data_step_keeps_the_prior_when_the_evidence_is_flat():
+    """Step 7 alone (θ | η, v; Murray & Adams 2010) leaves p(θ, g) invariant: with
+    Λ = 1 everywhere the posterior is the prior, so chains started from prior draws of
+    (θ, g) stay prior-distributed — log ℓ and log s uniform within their bounds (KS), π
+    uniform, and g | θ Gaussian with the prior's spectrum (the whitened field's variance)."""
+    from scipy import stats
+
+    from brushmap.classify import spatial as sp
+
+    ny = nx = 6
+    target = sp._Target(np.ones((ny, nx)), _laplacian_eigenvalues(ny, nx), None)
+    rng = np.random.default_rng(31)
+    R, K = 600, 6
+    out, white = [], []
+    for _ in range(R):
+        th = np.array(
+            [
+                logit(rng.random()),
+                rng.uniform(target.lo[1], target.hi[1]),
+                rng.uniform(target.lo[2], target.hi[2]),
+            ]
+        )
+        P = np.exp(2 * th[2]) * target.spectrum(float(th[1]))
+        gh = np.sqrt(P) * rng.standard_normal((ny, nx))
+        gh[0, 0] += target.mean(th) * target.e0[0, 0]
+        g = idctn(gh, norm="ortho")
+        st = {"step": np.full(10, 0.8), "n_acc": np.zeros(10), "acc_total": np.zeros(10)}
+        for _ in range(K):
+            g, gh, _, th = sp._surrogate_step(target, st, rng, th, g, gh, 0.0, False)
+        out.append(th.copy())
+        np.testing.assert_allclose(g, idctn(gh, norm="ortho"), rtol=0, atol=1e-12 * np.abs(g).max())
+        P = np.exp(2 * th[2]) * target.spectrum(float(th[1]))
+        z = gh.copy()
+        z[0, 0] -= target.mean(th) * target.e0[0, 0]
+        white.append((z / np.sqrt(P)).ravel())
+    out = np.array(out)
+    assert st["n_acc"][7:].sum() > 0  # the chains moved
+    for k in (1, 2):
+        u = (out[:, k] - target.lo[k]) / (target.hi[k] - target.lo[k])
+        assert stats.kstest(u, "uniform").pvalue > 1e-3
+    assert stats.kstest(expit(out[:, 0]), "uniform").pvalue > 1e-3
+    w = np.concatenate(white)
+    assert abs(w.var() - 1.0) < 0.05 and abs(w.mean()) < 0.03
