@@ -102,7 +102,10 @@ def test_imports_flow_one_way(mod):
         assert {name, iname} != {"inference", "classify"}, f"{mod} imports {imp}"
 
 
-@pytest.mark.parametrize("mod", [m for m in _modules() if m.split(".")[-1].startswith("cli_")])
+@pytest.mark.parametrize(
+    "mod", [m for m in _modules() if m.startswith("brushmap.cli.") and m != "brushmap.cli.__main__"]
+)
 def test_command_modules_do_not_import_the_cli_back(mod):
-    """Issue 16 §3: shared CLI helpers live in cli_common, which imports no command."""
+    """Issue 16 §3 / 22 §3: shared CLI helpers live in brushmap.cli.options, which imports
+    no command; no command module imports the package ``brushmap.cli`` back."""
     assert "brushmap.cli" not in _imports(mod), f"{mod} imports brushmap.cli"

@@ -39,7 +39,7 @@ def _commands() -> dict[str, argparse.ArgumentParser]:
 def test_every_float_option_is_a_registered_quantity() -> None:
     """A float option either names a field of the registry (and is range-checked by the
     one generic check) or is a declared non-physical number: no unchecked unit."""
-    from brushmap.cli_common import _option_field
+    from brushmap.cli.options import _option_field
 
     unchecked = []
     for name, p in _commands().items():

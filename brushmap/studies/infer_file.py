@@ -1,7 +1,7 @@
 """The library function behind ``brushmap infer``: a feature table or map in, a posterior
 file, a summary table, a run log (and optionally an HTML report) out.
 
-The CLI (:mod:`brushmap.cli_infer`) parses its options into these arguments and prints
+The CLI (:mod:`brushmap.cli.infer`) parses its options into these arguments and prints
 the messages; the demo (:mod:`brushmap.studies.demo`) calls the same function, so the
 two cannot drift apart (issue 16 §3).
 """

@@ -16,11 +16,11 @@ __all__ = ["register"]
 
 
 def cmd_infer(args: argparse.Namespace) -> int:
-    from .batch import Runner
-    from .cli_common import check_output, progress
-    from .inference.sampling import SamplerSettings
-    from .scene import load_scene
-    from .studies.infer_file import InferOutputs, infer_file
+    from ..batch import Runner
+    from ..inference.sampling import SamplerSettings
+    from ..scene import load_scene
+    from ..studies.infer_file import InferOutputs, infer_file
+    from .options import check_output, progress
 
     scene = load_scene(args.scene)
     want = [c.strip() for c in args.channels.split(",") if c.strip()] if args.channels else None
@@ -82,7 +82,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
 
 def register(sub) -> None:
     """Add the ``infer`` subcommand to ``sub`` (argparse subparsers)."""
-    from .cli_common import add_common
+    from .options import add_common
 
     p = sub.add_parser(
         "infer",
@@ -106,7 +106,7 @@ def register(sub) -> None:
     )
     p.add_argument("--tune", type=int, default=200, help="tuning steps per chain (default 200)")
     p.add_argument("--chains", type=int, default=4, help="chains per cell (default 4)")
-    from .cli_common import add_scheduler
+    from .options import add_scheduler
 
     add_scheduler(p)
     p.add_argument(

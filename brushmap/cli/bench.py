@@ -9,7 +9,7 @@ from pathlib import Path
 
 __all__ = ["register"]
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _bench_module(name: str):
@@ -24,7 +24,7 @@ def _bench_module(name: str):
 
 
 def cmd_accuracy(args: argparse.Namespace) -> int:
-    from .studies.accuracy import markdown
+    from ..studies.accuracy import markdown
 
     with_ = tuple(s for s in (args.with_ or "").split(",") if s)
     df = _bench_module("accuracy").run(Path(args.out), quick=args.quick, with_=with_)
@@ -47,7 +47,7 @@ def cmd_forward(args: argparse.Namespace) -> int:
 
 
 def cmd_stability(args: argparse.Namespace) -> int:
-    from .studies.stability import CASES, matrix_table, run_case
+    from ..studies.stability import CASES, matrix_table, run_case
 
     res = {}
     for c in CASES:

@@ -1,6 +1,6 @@
 """Helpers shared by the ``brushmap`` command modules (imports nothing of the commands).
 
-:mod:`brushmap.cli` and the ``cli_*`` command modules import from here, so no command
+:mod:`brushmap.cli` and its command modules (``brushmap.cli.*``) import from here, so no command
 module needs to import :mod:`brushmap.cli` back.
 """
 
@@ -45,7 +45,7 @@ def progress(iterable, *, total: int | None = None, desc: str = "", args=None, e
 def scheduler_runner(args: argparse.Namespace, desc: str):
     """``runner(fn, tasks)`` running chunk tasks on ``--scheduler`` (see brushmap.batch);
     the results are in task order and identical to a sync run."""
-    from .batch import Runner  # the one way the library reaches Dask
+    from ..batch import Runner  # the one way the library reaches Dask
 
     return Runner(
         args.scheduler, progress=lambda it, **kw: progress(it, args=args, **kw), desc=desc
@@ -199,7 +199,7 @@ def _option_field(action: argparse.Action):
     without a list per command, and a new option is covered by being named like its
     column.
     """
-    from .fields import lookup
+    from ..fields import lookup
 
     if action.type not in (float, int) or not action.option_strings:
         return None

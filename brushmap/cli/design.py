@@ -6,15 +6,15 @@ import argparse
 import sys
 from pathlib import Path
 
-from .cli_common import CLIError, add_common, add_scheduler, scheduler_runner
+from .options import CLIError, add_common, add_scheduler, scheduler_runner
 
 __all__ = ["register"]
 
 
 def cmd_design(args: argparse.Namespace) -> int:
-    from .data.io import atomic_path, write_table, write_text
-    from .scene import load_scene
-    from .studies.design import (
+    from ..data.io import atomic_path, write_table, write_text
+    from ..scene import load_scene
+    from ..studies.design import (
         DesignError,
         DesignSettings,
         design_grid,

@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .cli_common import (
+from .options import (
     CLIError,
     add_common,
     add_renamed,
@@ -46,10 +46,10 @@ def _seed(value: int) -> int:
 
 def cmd_population(args: argparse.Namespace) -> int:
     """``brushmap population``: synthetic cells as a CSV/Parquet table."""
-    from .data.io import write_table
-    from .data.population import make_population
-    from .data.schema import validate_table
-    from .scene import load_scene
+    from ..data.io import write_table
+    from ..data.population import make_population
+    from ..data.schema import validate_table
+    from ..scene import load_scene
 
     _check_out(args.out, (".csv", ".parquet"))
     if args.n < 1:
@@ -84,8 +84,8 @@ def _log(args: argparse.Namespace, scene, inputs) -> None:
     """Run log beside the output (command, scene hash, seed, versions, input checksums)."""
     import sys
 
-    from .batch import write_run_log
-    from .scene import scene_to_toml
+    from ..batch import write_run_log
+    from ..scene import scene_to_toml
 
     seed = getattr(args, "seed", None)
     write_run_log(
@@ -99,14 +99,14 @@ def _log(args: argparse.Namespace, scene, inputs) -> None:
 
 def cmd_simulate_map(args: argparse.Namespace) -> int:
     """``brushmap simulate-map``: a simulated map as NetCDF."""
-    from .data.io import write_netcdf
-    from .data.maps import parse_shape, simulate_map
-    from .data.schema import validate_map
-    from .scene import load_scene
+    from ..data.io import write_netcdf
+    from ..data.maps import parse_shape, simulate_map
+    from ..data.schema import validate_map
+    from ..scene import load_scene
 
     _check_out(args.out, (".nc",))
     shape = parse_shape(args.shape, "--shape")
-    pixel = args.pixel_size_m  # range-checked against brushmap.fields (cli_common)
+    pixel = args.pixel_size_m  # range-checked against brushmap.fields (cli.options)
     scene = load_scene(args.scene)
     ds = simulate_map(
         scene,
@@ -128,20 +128,20 @@ def cmd_simulate_map(args: argparse.Namespace) -> int:
 
 def cmd_read(args: argparse.Namespace) -> int:
     """``brushmap read``: featurise real AFM files into a measured map (NetCDF)."""
-    from .data.io import write_netcdf
-    from .data.measured import read_measured_map
-    from .data.schema import validate_map
+    from ..data.io import write_netcdf
+    from ..data.measured import read_measured_map
+    from ..data.schema import validate_map
 
     _check_out(args.out, (".nc",))
     scene = None
     if args.scene is not None:
-        from .scene import load_scene
+        from ..scene import load_scene
 
         scene = load_scene(args.scene)
-    qs_m = args.qs_indentation_m  # range-checked against brushmap.fields (cli_common)
+    qs_m = args.qs_indentation_m  # range-checked against brushmap.fields (cli.options)
     ds = read_measured_map([Path(f) for f in args.files], qs_indentation_m=qs_m, scene=scene)
     if scene is not None:
-        from .scene import scene_to_toml
+        from ..scene import scene_to_toml
 
         ds.attrs["scene"] = scene_to_toml(scene)
         if Path(args.scene).is_file():  # the file itself: its comments are the provenance
@@ -168,8 +168,8 @@ def cmd_read(args: argparse.Namespace) -> int:
 
 def cmd_scene(args: argparse.Namespace) -> int:
     """``brushmap scene``: a scene whose instrument and protocol come from AFM files."""
-    from .data.io import write_text
-    from .data.measured_scene import derive_scene
+    from ..data.io import write_text
+    from ..data.measured_scene import derive_scene
 
     _check_out(args.out, (".toml",))
     if args.tip_radius_m is not None and args.contact_area_m2 is not None:

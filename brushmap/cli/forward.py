@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import __version__
-from .cli_common import (  # noqa: F401  (re-exported for the command modules)
+from .. import __version__
+from .options import (  # noqa: F401  (re-exported for the command modules)
     CLIError,
     add_common,
     add_scheduler,
@@ -33,13 +33,13 @@ from .cli_common import (  # noqa: F401  (re-exported for the command modules)
 __all__ = ["main"]
 
 #: Modules that add subcommands: each has ``register(subparsers)``.
-COMMAND_MODULES = ("cli_data", "cli_classify", "cli_infer", "cli_bench", "cli_demo", "cli_design")
+COMMAND_MODULES = ("data", "classify", "infer", "bench", "demo", "design")
 
 
 # --------------------------------------------------------------------------- forward commands
 def _load_params(path: str, scene):
-    from .data.io import read_table
-    from .data.params import cell_params_from_table
+    from ..data.io import read_table
+    from ..data.params import cell_params_from_table
 
     df = read_table(path)
     cell = cell_params_from_table(df, scene.cell, src=path)
@@ -71,11 +71,11 @@ def add_batch(p: argparse.ArgumentParser, chunk: int | None = None) -> None:
 def cmd_features(args: argparse.Namespace) -> int:
     import time
 
-    from .batch import finish_run_dir, run_dir_for, write_run_log
-    from .data.io import write_table
-    from .data.population import features_table
-    from .forward.features import plan_routes, route_chunks
-    from .scene import load_scene, scene_to_toml
+    from ..batch import finish_run_dir, run_dir_for, write_run_log
+    from ..data.io import write_table
+    from ..data.population import features_table
+    from ..forward.features import plan_routes, route_chunks
+    from ..scene import load_scene, scene_to_toml
 
     started = time.time()
     check_output(args.out, (".csv", ".parquet"))
@@ -138,15 +138,15 @@ def cmd_features(args: argparse.Namespace) -> int:
 
 
 def _checksum(path: str) -> str:
-    from .batch import file_checksum
+    from ..batch import file_checksum
 
     return file_checksum(path)
 
 
 def cmd_signals(args: argparse.Namespace) -> int:
-    from .data.io import write_netcdf
-    from .data.signals import signals_dataset
-    from .scene import load_scene
+    from ..data.io import write_netcdf
+    from ..data.signals import signals_dataset
+    from ..scene import load_scene
 
     check_output(args.out, (".nc",))
     scene = load_scene(args.scene)
@@ -167,8 +167,8 @@ def cmd_signals(args: argparse.Namespace) -> int:
 
 
 def cmd_cantilever(args: argparse.Namespace) -> int:
-    from .forward.cantilever import natural_frequencies
-    from .scene import load_scene
+    from ..forward.cantilever import natural_frequencies
+    from ..scene import load_scene
 
     scene = load_scene(args.scene)
     n = args.dqm_points or scene.solver.dqm_points
@@ -180,9 +180,9 @@ def cmd_cantilever(args: argparse.Namespace) -> int:
 
 
 def cmd_modulus(args: argparse.Namespace) -> int:
-    from .data.io import write_table
-    from .forward.cell import CellLaw, relaxation_parameters, storage_loss_modulus_Pa
-    from .scene import load_scene
+    from ..data.io import write_table
+    from ..forward.cell import CellLaw, relaxation_parameters, storage_loss_modulus_Pa
+    from ..scene import load_scene
 
     scene = load_scene(args.scene)
     df, cell = _load_params(args.params, scene)
@@ -297,7 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
-    from .forward.system import RouteError
+    from ..forward.system import RouteError
 
     # OSError: every file-system refusal (NotADirectoryError, FileExistsError, a read-only
     # or special file system) is one line naming the path, like a missing file (issue 23)

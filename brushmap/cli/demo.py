@@ -10,8 +10,8 @@ __all__ = ["register"]
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .cli_common import progress
-    from .studies.demo import run_demo
+    from ..studies.demo import run_demo
+    from .options import progress
 
     idx = run_demo(
         args.out,
@@ -26,7 +26,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from .studies.demo import map_report
+    from ..studies.demo import map_report
 
     idx = map_report(args.map, args.model, args.out)
     print(f"report: {idx}", file=sys.stderr)
@@ -34,7 +34,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    from .cli_common import add_common
+    from .options import add_common
 
     p = sub.add_parser(
         "demo",

@@ -14,7 +14,7 @@ import argparse
 import sys
 import time
 
-from .cli_common import add_common, add_scheduler, progress, scheduler_runner
+from .options import add_common, add_scheduler, progress, scheduler_runner
 
 __all__ = ["register"]
 
@@ -26,9 +26,9 @@ def _channel_list(value: str | None) -> tuple[str, ...] | None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from .classify.model import TrainSettings
-    from .classify.train import train_model
-    from .scene import load_scene
+    from ..classify.model import TrainSettings
+    from ..classify.train import train_model
+    from ..scene import load_scene
 
     scene = load_scene(args.scene)
     settings = TrainSettings(
@@ -72,10 +72,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_classify(args: argparse.Namespace) -> int:
-    from .batch import write_run_log
-    from .classify.mapping import PoolOptions, classify_file, parse_prevalence
-    from .classify.model import load_model
-    from .classify.spatial import SpatialSettings
+    from ..batch import write_run_log
+    from ..classify.mapping import PoolOptions, classify_file, parse_prevalence
+    from ..classify.model import load_model
+    from ..classify.spatial import SpatialSettings
 
     opts = PoolOptions(
         spatial=args.spatial,
@@ -94,7 +94,7 @@ def cmd_classify(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     t0 = time.perf_counter()
     if len(args.input) > 1:  # many maps: one task each on the scheduler
-        from .classify.mapping import classify_files
+        from ..classify.mapping import classify_files
 
         rows = classify_files(
             model,
@@ -168,8 +168,8 @@ def cmd_classify(args: argparse.Namespace) -> int:
 
 
 def cmd_importance(args: argparse.Namespace) -> int:
-    from .classify.importance import ImportanceSettings, importance_study
-    from .scene import load_scene
+    from ..classify.importance import ImportanceSettings, importance_study
+    from ..scene import load_scene
 
     settings = ImportanceSettings(
         n_cells=args.n,
@@ -190,10 +190,10 @@ def cmd_importance(args: argparse.Namespace) -> int:
 
 
 def cmd_ceiling(args: argparse.Namespace) -> int:
-    from .classify.model import load_model
-    from .data.io import write_table
-    from .scene import load_scene
-    from .studies.ceiling import CeilingSettings, ceiling_study
+    from ..classify.model import load_model
+    from ..data.io import write_table
+    from ..scene import load_scene
+    from ..studies.ceiling import CeilingSettings, ceiling_study
 
     model = load_model(args.model)
     scene = load_scene(args.scene) if args.scene else None
@@ -224,7 +224,7 @@ def cmd_ceiling(args: argparse.Namespace) -> int:
 
 def register(sub) -> None:
     """Add the classify commands to the ``brushmap`` parser."""
-    from .classify.model import CANDIDATES
+    from ..classify.model import CANDIDATES
 
     p = sub.add_parser(
         "train",
