@@ -91,9 +91,14 @@ def _switching_populations(quick: bool):
 def switching_rows(quick: bool = False) -> list[tuple]:
     """Seconds per switching cell on the exact route: the batched stepping of
     :func:`brushmap.forward.system.solve_piecewise` on every cell of a population, the
-    per-cell loop it replaced (``system._solve_piecewise_loop``) on the first of them,
+    per-cell loop it replaced (``solve_piecewise_loop`` of tests/oracles.py) on the first of them,
     in the same run; the signals of those agree to 1e-12 (tests/forward/test_switching.py)."""
-    from brushmap.forward import exact, system
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the oracles in tests/
+    from brushmap.forward import exact
+    from tests.oracles import expm_propagator, solve_piecewise_loop
 
     rows = []
     n_old = 4 if quick else 16
@@ -107,9 +112,9 @@ def switching_rows(quick: bool = False) -> list[tuple]:
         t_new = _best(new, 1 if quick else 2) / cells.n_cells
         sub = cells.take(np.arange(n_old))
         t0 = time.perf_counter()
-        old = system._solve_piecewise_loop(
+        old = solve_piecewise_loop(
             sub, cant, dr, dqm_points=9, dynamic=True, quasistatic=True, max_switches=10**6,
-            route="exact", one_sample=exact._one_sample, stage_propagator=exact.expm_propagator,
+            route="exact", one_sample=exact._one_sample, stage_propagator=expm_propagator,
             law=law,
         )  # fmt: skip
         t_old = (time.perf_counter() - t0) / n_old

@@ -109,3 +109,27 @@ def test_command_modules_do_not_import_the_cli_back(mod):
     """Issue 16 §3 / 22 §3: shared CLI helpers live in brushmap.cli.options, which imports
     no command; no command module imports the package ``brushmap.cli`` back."""
     assert "brushmap.cli" not in _imports(mod), f"{mod} imports brushmap.cli"
+
+
+def test_the_package_does_not_import_the_test_oracles():
+    """Issue 22 §3: reference loops live in tests/oracles.py; no module of the package
+    imports ``tests`` (every import statement, also inside functions), and the oracles
+    the tests use are gone from the package."""
+    for mod in _modules():
+        spec = importlib.util.find_spec(mod)
+        tree = ast.parse(Path(spec.origin).read_text())
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level:
+                names = [node.module or ""]
+            assert not any(n == "tests" or n.startswith("tests.") for n in names), mod
+    from brushmap.forward import exact, reference, system
+
+    for module, name in (
+        (system, "_solve_piecewise_loop"),
+        (reference, "_RadauPropagator"),
+        (exact, "expm_propagator"),
+    ):
+        assert not hasattr(module, name), f"{module.__name__}.{name} is a test oracle"

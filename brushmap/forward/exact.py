@@ -37,30 +37,15 @@ from .system import Drive, Signals, solve_piecewise
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["exact_lti", "expm_batch_propagator", "expm_increments", "expm_propagator"]
+__all__ = ["exact_lti", "expm_batch_propagator", "expm_increments"]
 
 
 def _expm(A: FloatArray) -> FloatArray:
     return scipy.linalg.expm(A)
 
 
-class _ExpmPropagator:
-    """Exact propagator x(t₀ + τ) = e^{Mτ} x(t₀) of one stage (exact-LTI route)."""
-
-    def __init__(self, M: FloatArray):
-        self.M = M
-
-    def __call__(self, tau: float) -> FloatArray:
-        return _expm(self.M * tau)
-
-
 def _one_sample(M: FloatArray, h: float) -> FloatArray:
     return _expm(M * h)
-
-
-def expm_propagator(M: FloatArray) -> _ExpmPropagator:
-    """P(τ) = e^{Mτ} of one stage matrix ``M`` (``scipy.linalg.expm``)."""
-    return _ExpmPropagator(M)
 
 
 #: Taylor degree of :func:`expm_increments` and the 1-norm up to which it needs no scaling:

@@ -79,48 +79,11 @@ def radau_increment(Z: FloatArray) -> FloatArray:
     return Z @ G
 
 
-class _RadauPropagator:
-    """Fixed-step Radau IIA propagator of one stage: R(hM)^q R(rM) for τ = qh + r (one
-    matrix; the per-cell loop of ``system._solve_piecewise_loop``, kept as the tests'
-    reference — the route uses :class:`_RadauBatch`).
-
-    ``h`` is the step; ``E[i]`` holds R(hM)^{2^i} − I (by E ← 2E + E², exact
-    doubling of the increment), so that any whole number of steps costs
-    log₂ of it in matrix products and a partial last step lands on τ exactly
-    (the event-located step of a fixed-step integrator).
-    """
-
-    def __init__(self, M: FloatArray, h: float, n_levels: int):
-        self.M, self.h = M, h
-        E = radau_increment(M * h)
-        self.E = [E]
-        for _ in range(n_levels):
-            E = 2.0 * E + E @ E
-            self.E.append(E)
-
-    def power(self, q: int) -> FloatArray:
-        d = self.M.shape[-1]
-        out = np.eye(d)
-        i = 0
-        while q:
-            if q & 1:
-                out = out + self.E[i] @ out
-            q >>= 1
-            i += 1
-        return out
-
-    def __call__(self, tau: float) -> FloatArray:
-        q = int(math.floor(tau / self.h * (1 + 1e-14)))
-        r = tau - q * self.h
-        P = self.power(q)
-        if r > 1e-14 * self.h:
-            P = P + radau_increment(self.M * r) @ P
-        return P
-
-
 class _RadauBatch:
-    """:class:`_RadauPropagator` of every switching cell's stages, evaluated for many
-    (stage, cell, τ) at once (a :class:`~brushmap.forward.system.BatchPropagator`).
+    """The fixed-step Radau IIA propagator R(hM)^q R(rM) (τ = qh + r) of every switching
+    cell's stages, evaluated for many (stage, cell, τ) at once (a
+    :class:`~brushmap.forward.system.BatchPropagator`; one matrix at a time:
+    ``RadauPropagator`` in tests/oracles.py).
 
     The doubled increments R(hM)^{2^i} − I of a stage are computed on its first use,
     for all the cells that need them in one batched call.

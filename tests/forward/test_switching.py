@@ -3,8 +3,8 @@
 The piecewise-LTI sampler (:func:`brushmap.forward.system.solve_piecewise`) re-runs
 the cells whose stress leaves its initial stage, all of them together, with the
 switches located by a batched bracketed Newton. The independent source here is the
-per-cell loop it replaced (``system._solve_piecewise_loop``, kept verbatim as the
-reference: one run at a time, a scalar bracketed Newton per switch, every iterate a
+per-cell loop it replaced (``solve_piecewise_loop`` of tests/oracles.py, kept verbatim as
+the reference: one run at a time, a scalar bracketed Newton per switch, every iterate a
 ``scipy.linalg.expm`` or the integrator's propagator). Both must give the same
 signals to 1e-12 of each signal's range on a dithered ramp across ε_c, a tensile
 ramp, a cell that switches back during the hold and the stability matrix's cell
@@ -28,6 +28,7 @@ from brushmap.forward.system import Drive, RouteError, state_space
 from brushmap.scene import load_scene
 from brushmap.studies.stability import DITHER_STEP_M, _dither_cell
 from tests.conftest import NORMAL, make_cells
+from tests.oracles import RadauPropagator, expm_propagator, solve_piecewise_loop
 
 FC = load_scene("force-clamp")
 DR = drives(FC.protocol)[0]  # 8 s at 2 kHz, A = 10 nm at 100 Hz, v = 25 nm/s
@@ -35,16 +36,17 @@ DR = drives(FC.protocol)[0]  # 8 s at 2 kHz, A = 10 nm at 100 Hz, v = 25 nm/s
 
 # --------------------------------------------------------------------------- the old loop
 def _loop_signals(cell, cantilever, drive: Drive, route: str, law=None, **kw):
-    """The per-cell loop (``system._solve_piecewise_loop``) with the route's propagators."""
+    """The per-cell loop (``tests.oracles.solve_piecewise_loop``) with the route's
+    propagators."""
     if route == "exact":
-        one, prop = exact._one_sample, exact.expm_propagator
+        one, prop = exact._one_sample, expm_propagator
     else:
         one, h_step, levels = ref._fixed_step(drive, cantilever, 1e-8, None)
 
         def prop(M):
-            return ref._RadauPropagator(M, h_step, levels)
+            return RadauPropagator(M, h_step, levels)
 
-    return system._solve_piecewise_loop(
+    return solve_piecewise_loop(
         cell, cantilever, drive, dqm_points=kw.get("dqm_points", 9),
         dynamic=kw.get("dynamic", True), quasistatic=kw.get("quasistatic", True),
         max_switches=10**6, route=route, one_sample=one, stage_propagator=prop, law=law,
@@ -124,7 +126,7 @@ def test_n21_agrees_with_the_loop_on_accurate_sub_steps():
         eye = np.eye(M.shape[0])
         return lambda tau: expm_increments((M * tau)[None])[0] + eye
 
-    old = system._solve_piecewise_loop(
+    old = solve_piecewise_loop(
         cells, FC.cantilever, dr, dqm_points=21, dynamic=True, quasistatic=True,
         max_switches=10**6, route="exact", one_sample=exact._one_sample, stage_propagator=prop,
     )  # fmt: skip
