@@ -68,7 +68,7 @@ from .posterior import (
 from .postprocess import PostSpec, posterior_chunk, predict, quantities_from_psi
 from .ppc import ppc_columns
 from .priors import MODEL_COORDS, RAW, SAMPLED, Prior, psi_from_z
-from .sampling import Fit, SamplerSettings, fit_cells
+from .sampling import Fit, SamplerSettings, fit_cells, sampler_type
 from .steady_pt import StageTwoError, steady_constants
 
 __all__ = ["InferenceResult", "infer_cells", "quantities_from_psi"]
@@ -251,11 +251,11 @@ FILE_BUDGET_BYTES = 100e6
 
 def bytes_per_draw(method: str, n_channels: int, n_quantities: int = len(QUANTITIES)) -> int:
     """Bytes one draw of one cell takes in a posterior file: float32 quantities, ψ, z
-    and posterior predictive channels, plus the sample statistics (NUTS methods: four
-    float32 and the divergence flag; Laplace: the flag)."""
+    and posterior predictive channels, plus the sample statistics of the sampler
+    ``method`` (:attr:`~brushmap.inference.sampling.Sampler.stat_bytes_per_draw`: NUTS
+    methods four float32 and the divergence flag; Laplace the flag)."""
     floats = n_quantities + 2 * len(SAMPLED) + n_channels
-    stats = 4 * 4 + 1 if method in ("nuts", "nutpie") else 1
-    return 4 * floats + stats
+    return 4 * floats + sampler_type(method).stat_bytes_per_draw
 
 
 def file_thin(
@@ -277,15 +277,15 @@ def file_thin(
     """
     total = settings.chains * settings.draws
     if thin is not None and draws_out is not None:
-        raise ValueError("--thin and --draws-out: give one of them")
+        raise ValueError("thin and draws_out: give one of them")
     if thin is not None:
         if int(thin) != thin or thin < 1:
-            raise ValueError(f"--thin = {thin!r}: must be an integer ≥ 1")
+            raise ValueError(f"thin = {thin!r}: must be an integer ≥ 1")
         return int(thin)
     if draws_out is not None:
         if int(draws_out) != draws_out or draws_out < settings.chains:
             raise ValueError(
-                f"--draws-out = {draws_out!r}: must be an integer ≥ the number of chains "
+                f"draws_out = {draws_out!r}: must be an integer ≥ the number of chains "
                 f"({settings.chains}: one draw per chain)"
             )
         target = int(draws_out)
@@ -395,7 +395,8 @@ def infer_cells(
     n = len(features)
     if fit.post is None:
         _post_in_process(fit, scene, prior, spec)
-    if fit.method in ("nuts", "nutpie"):
+    markov = settings.sampler.markov
+    if markov:
         rh, ess = fit.r_hat, fit.ess_bulk
     else:  # independent draws: no Markov chain to diagnose
         rh, ess = np.full(n, np.nan), np.full(n, np.nan)
@@ -404,7 +405,7 @@ def infer_cells(
     cols.update(diagnostic_columns(fit.n_divergent, rh, ess))
     summ = pd.DataFrame(cols)
     summ.insert(summ.columns.get_loc("divergences") + 1, "attempts", fit.attempts)
-    if fit.method not in ("nuts", "nutpie"):
+    if not markov:
         summ["diagnostics_ok"] = False
     for k, v in classes.items():
         summ[k] = v
@@ -478,7 +479,7 @@ def _refuse_out_of_domain(dom, features, coord, reference, scene, prior=None) ->
         if keep and rest_in > 0:
             hint += (
                 f" — without them {rest_in} of {int(has.sum())} cells are in domain "
-                f"(--channels {','.join(keep)})"
+                f"(channels={','.join(keep)})"
             )
     pk = f" under the {prior.kind} prior" if prior is not None else ""
     raise OutOfDomainError(

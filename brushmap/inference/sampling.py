@@ -46,6 +46,17 @@ skipped (reported, not sampled).
 ``laplace``: ψ ~ N(mode, Σ) of the Laplace fit, vectorised over cells — a fast
 approximation for the error-versus-time report, not a replacement for NUTS.
 
+Decision (sampler types): each method is a :class:`Sampler` subclass
+(:class:`BatchedNUTS`, :class:`NutpieSampler`, :class:`LaplaceSampler`) with one
+method, :meth:`Sampler.sample`, and what the rest of the package asks of it as class
+attributes (``markov``: its draws are chains with R-hat, ESS and divergences;
+``stat_bytes_per_draw``); :data:`SAMPLERS` maps the names of ``--method`` /
+``brushmap.infer(method=...)`` to the types. :class:`SamplerSettings` keeps
+``method`` as that name (a string), so a run folder's manifest and the posterior's
+``method`` attribute are unchanged, and resolves it in one place
+(:attr:`SamplerSettings.sampler`). A new sampler is a subclass added to
+:data:`SAMPLERS`; nothing else names a method.
+
 Decision (settings, tasks, Dask): the sampler's settings are one frozen
 :class:`SamplerSettings` (method, :class:`~brushmap.inference.nuts.NutsSettings`,
 chains, seed, retries) from the CLI down to the chunk; a chunk is a typed
@@ -67,6 +78,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
@@ -79,17 +91,22 @@ from .postprocess import PostSpec
 from .priors import Prior, prior_key
 
 __all__ = [
+    "SAMPLERS",
+    "BatchedNUTS",
     "ChunkTask",
     "Fit",
+    "LaplaceSampler",
+    "NutpieSampler",
+    "Sampler",
     "SamplerSettings",
     "batched_chunk",
     "channel_sets",
     "compiled_model",
     "fit_cells",
     "nuts_chunk",
+    "sampler_type",
 ]
 
-METHODS = ("nuts", "nutpie", "laplace")
 _STATS = ("n_steps", "step_size", "depth", "energy")
 #: (scene hash, prior, channels) → (ModelSpec, nutpie compiled model, compile seconds)
 _COMPILED: dict[tuple, tuple] = {}
@@ -280,8 +297,9 @@ def retry_seed(seed: int, attempt: int) -> int:
 class SamplerSettings:
     """How every cell is sampled: one object from the CLI down to the chunks.
 
-    ``method`` (:data:`METHODS`), ``nuts`` (draws, warm-up, target acceptance and
-    the tree/adaptation settings of :class:`brushmap.inference.nuts.NutsSettings`;
+    ``method`` (a key of :data:`SAMPLERS`; :attr:`sampler` is the sampler), ``nuts``
+    (draws, warm-up, target acceptance and the tree/adaptation settings of
+    :class:`brushmap.inference.nuts.NutsSettings`;
     ``nutpie`` uses its draws, tune and target_accept, ``laplace`` its draws),
     ``chains`` per cell, ``seed`` (names every random stream), ``retries`` (batched
     NUTS: cells failing the diagnostics are sampled again up to this many times,
@@ -295,15 +313,16 @@ class SamplerSettings:
     retries: int = RETRIES
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"method = {self.method!r}; expected one of {', '.join(METHODS)}")
+        kind = sampler_type(self.method)
         for name, v, lo in (("draws", self.draws, 10), ("chains", self.chains, 1)):
             if int(v) != v or v < lo:
-                raise ValueError(f"--{name} = {v!r}: must be an integer ≥ {lo}")
-        if self.method in ("nuts", "nutpie") and self.chains < 2:
-            raise ValueError("--chains must be ≥ 2 for R-hat")
+                raise ValueError(f"{name} = {v!r}: must be an integer ≥ {lo}")
+        if kind.markov and self.chains < 2:
+            raise ValueError(
+                f"chains = {self.chains!r}: must be ≥ 2 for R-hat (method {self.method!r})"
+            )
         if int(self.retries) != self.retries or self.retries < 0:
-            raise ValueError(f"--retries = {self.retries!r}: must be an integer ≥ 0")
+            raise ValueError(f"retries = {self.retries!r}: must be an integer ≥ 0")
 
     @classmethod
     def make(
@@ -316,14 +335,20 @@ class SamplerSettings:
         target_accept: float = 0.8,
         retries: int = RETRIES,
     ) -> SamplerSettings:
-        """Settings from flat values (the CLI's options), validated with the CLI's names."""
+        """Settings from flat values (the CLI's options), validated; messages name these
+        parameters (the CLI translates them into its flags)."""
         for name, v, lo in (("draws", draws, 10), ("tune", tune, 0)):
             if int(v) != v or v < lo:
-                raise ValueError(f"--{name} = {v!r}: must be an integer ≥ {lo}")
+                raise ValueError(f"{name} = {v!r}: must be an integer ≥ {lo}")
         if not 0.0 < target_accept < 1.0:
-            raise ValueError(f"--target-accept = {target_accept!r}: must be in (0, 1)")
+            raise ValueError(f"target_accept = {target_accept!r}: must be in (0, 1)")
         nuts = NutsSettings(draws=int(draws), tune=int(tune), target_accept=float(target_accept))
         return cls(method, nuts, int(chains), int(seed), int(retries))
+
+    @property
+    def sampler(self) -> Sampler:
+        """The :class:`Sampler` these settings name (``method``, a key of :data:`SAMPLERS`)."""
+        return sampler_type(self.method)(self)
 
     @property
     def draws(self) -> int:
@@ -549,73 +574,133 @@ class _ChunkProgress:
         return lambda fraction: self(i, fraction)
 
 
-def _n_chunks(n_cells: int, batched: bool, parallel: bool, workers: int) -> int:
-    if not batched:
-        return max(1, -(-n_cells // CHUNK_CELLS))
-    n_chunks = -(-n_cells // BATCH_CELLS)
-    if parallel:
-        n_chunks = max(n_chunks, min(workers, n_cells))
-        n_chunks = -(-n_chunks // workers) * workers
-    return n_chunks
+class Sampler:
+    """One posterior sampler behind one small interface (the PyMC step-method pattern).
+
+    A sampler is a type, chosen once by its registry name (:data:`SAMPLERS`, the
+    strings of ``brushmap infer --method`` and :func:`brushmap.infer`): nothing else
+    in :mod:`brushmap.inference` checks the method's name. It holds its
+    :class:`SamplerSettings` and answers three questions:
+
+    ``name``
+        Its registry name (stored in the posterior's ``method`` attribute).
+    ``markov``
+        Whether its draws are Markov chains, so that R-hat, bulk ESS and divergences
+        are its diagnostics (it then needs ≥ 2 chains); independent draws (Laplace) have
+        no chain to diagnose: their R-hat and ESS are NaN and ``diagnostics_ok`` False.
+    ``stat_bytes_per_draw``
+        Bytes of sample statistics one draw of one cell takes in a posterior file.
+
+    and does one thing, :meth:`sample`: every row of ``obs`` → a :class:`Fit`.
+    """
+
+    name: ClassVar[str]
+    markov: ClassVar[bool]
+    stat_bytes_per_draw: ClassVar[int]
+
+    def __init__(self, settings: SamplerSettings) -> None:
+        self.settings = settings
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.settings!r})"
+
+    def sample(
+        self,
+        scene: Scene,
+        prior: Prior,
+        obs: pd.DataFrame,
+        sets: list[tuple[str, ...]],
+        *,
+        runner=None,
+        progress: Callable[[float], None] | None = None,
+        run_dir=None,
+        manifest: dict | None = None,
+        post: PostSpec | None = None,
+    ) -> Fit:
+        """Draws of every row of ``obs``, the likelihood channels of row i being
+        ``sets[i]`` (none: skipped). The keywords are those of :func:`fit_cells`."""
+        raise NotImplementedError
 
 
-def _nuts(
-    scene: Scene,
-    prior: Prior,
-    obs: pd.DataFrame,
-    sets: list[tuple[str, ...]],
-    lap: dict,
-    settings: SamplerSettings,
-    *,
-    runner,
-    progress: Callable[[float], None] | None,
-    run_dir,
-    manifest: dict | None,
-    post: PostSpec | None,
-) -> Fit:
-    n = len(obs)
-    skipped = np.array([len(s) == 0 for s in sets])
-    t_compile = 0.0
-    t0 = time.perf_counter()
-    seeds = int(settings.seed) * 1_000_003 + np.arange(n)
-    batched = settings.method == "nuts"
-    chains = settings.chains
-    workers = int(getattr(runner, "workers", 1)) if runner is not None else 1
-    remote = bool(getattr(runner, "remote", False)) if runner is not None else False
-    results: list[dict] = []
-    for cs in sorted({s for s in sets if s}):
-        idx = np.array([i for i, s in enumerate(sets) if s == cs])
-        lf = lap[cs]
-        rows = {c: obs[c].to_numpy(np.float64) for c in cs}
-        min_cells = MIN_BATCH_CELLS_PER_WORKER if batched else MIN_CELLS_PER_WORKER
-        parallel = runner is not None and (
-            remote or (workers > 1 and len(idx) >= min_cells * workers)
-        )
+class _ChainSampler(Sampler):
+    """A Markov-chain sampler whose cells go in chunks (:class:`ChunkTask`) to
+    ``chunk`` — in this process or on the runner's workers (a map, a run folder)."""
 
-        def task_of(part, cs=cs, rows=rows, lf=lf) -> ChunkTask:
-            return ChunkTask(
-                scene,
-                prior,
-                cs,
-                part,
-                {c: rows[c][part] for c in cs},
-                lf.mode[part],
-                lf.chol[part],
-                seeds[part],
-                settings,
-                post if batched else None,
+    markov = True
+    stat_bytes_per_draw = 4 * len(_STATS) + 1  # four float32 statistics and the divergence
+    #: fewer cells than this per core are sampled in this process
+    min_cells_per_worker: ClassVar[int]
+    #: whether a chunk post-processes its own draws (``post`` of :func:`fit_cells`)
+    post_in_chunk: ClassVar[bool]
+
+    @staticmethod
+    def chunk(task: ChunkTask, progress: Callable[[float], None] | None = None) -> dict:
+        raise NotImplementedError
+
+    def n_chunks(self, n_cells: int, parallel: bool, workers: int) -> int:
+        """Chunks of one channel set's ``n_cells`` cells on a runner."""
+        raise NotImplementedError
+
+    def sample_here(self, task: ChunkTask, progress) -> tuple[list[dict], float]:
+        """(chunk results, compile seconds) of ``task`` sampled in this process."""
+        raise NotImplementedError
+
+    def sample(
+        self,
+        scene: Scene,
+        prior: Prior,
+        obs: pd.DataFrame,
+        sets: list[tuple[str, ...]],
+        *,
+        runner=None,
+        progress: Callable[[float], None] | None = None,
+        run_dir=None,
+        manifest: dict | None = None,
+        post: PostSpec | None = None,
+    ) -> Fit:
+        settings = self.settings
+        t_start = time.perf_counter()
+        lap = _laplace_by_set(scene, prior, obs, sets)
+        n = len(obs)
+        skipped = np.array([len(s) == 0 for s in sets])
+        t_compile = 0.0
+        t0 = time.perf_counter()
+        seeds = int(settings.seed) * 1_000_003 + np.arange(n)
+        chains = settings.chains
+        workers = int(getattr(runner, "workers", 1)) if runner is not None else 1
+        remote = bool(getattr(runner, "remote", False)) if runner is not None else False
+        chunk_post = post if self.post_in_chunk else None
+        results: list[dict] = []
+        for cs in sorted({s for s in sets if s}):
+            idx = np.array([i for i, s in enumerate(sets) if s == cs])
+            lf = lap[cs]
+            rows = {c: obs[c].to_numpy(np.float64) for c in cs}
+            parallel = runner is not None and (
+                remote or (workers > 1 and len(idx) >= self.min_cells_per_worker * workers)
             )
 
-        if batched and not parallel and run_dir is None:
-            track = _ChunkProgress([len(idx)], progress)
-            r = batched_chunk(task_of(idx), progress=track.one(0))
-            t_compile += float(r["compile_s"])
-            results.append(r)
-            continue
-        if parallel or run_dir is not None:
+            def task_of(part, cs=cs, rows=rows, lf=lf) -> ChunkTask:
+                return ChunkTask(
+                    scene,
+                    prior,
+                    cs,
+                    part,
+                    {c: rows[c][part] for c in cs},
+                    lf.mode[part],
+                    lf.chol[part],
+                    seeds[part],
+                    settings,
+                    chunk_post,
+                )
+
+            if not parallel and run_dir is None:
+                got, tc = self.sample_here(task_of(idx), progress)
+                t_compile += tc
+                results.extend(got)
+                continue
             if runner is None:
-                raise ValueError("a run folder needs a runner (brushmap.batch.Runner)")
-            n_chunks = _n_chunks(len(idx), batched, parallel, workers)
+                raise ValueError("run_dir needs a runner (brushmap.batch.Runner)")
+            n_chunks = self.n_chunks(len(idx), parallel, workers)
             parts = np.array_split(idx, n_chunks)
             tasks = [task_of(part) for part in parts]
             sub = None if run_dir is None else run_dir / ("set-" + "+".join(cs))
@@ -627,10 +712,10 @@ def _nuts(
                     "n_cells": int(len(idx)),
                     "settings": settings.as_dict(),
                     "chunks": int(n_chunks),
-                    "post": None if post is None or not batched else post.as_dict(),
+                    "post": None if chunk_post is None else chunk_post.as_dict(),
                 }
             got = runner(
-                batched_chunk if batched else nuts_chunk,
+                self.chunk,
                 tasks,
                 run_dir=sub,
                 manifest=man,
@@ -639,19 +724,85 @@ def _nuts(
             )
             t_compile += max(float(r["compile_s"]) for r in got)
             results.extend(got)
-            continue
-        spec, compiled, tc = compiled_model(scene, prior, cs)
-        t_compile += tc
-        for i in idx:
+        if progress and skipped.any():
+            progress(float(skipped.sum()))
+        A = _assemble(n, results)
+        if "psi" not in A:  # every cell skipped
+            A["psi"] = np.full((n, chains, settings.draws, 4), np.nan)
+            A["diverging"] = np.zeros((n, chains, settings.draws), dtype=bool)
+        if "r_hat" not in A:  # nutpie chunks return draws only
+            A["r_hat"], A["ess"] = np.full(n, np.nan), np.full(n, np.nan)
+            ok = ~skipped
+            A["r_hat"][ok], A["ess"][ok] = cell_diagnostics(A["psi"][ok])
+        if "n_divergent" not in A:
+            A["n_divergent"] = A["diverging"].sum(axis=(1, 2))
+            A["attempts"] = np.where(skipped, 0, 1)
+        stats = {k: A.get(f"stat_{k}", np.full(A["diverging"].shape, np.nan)) for k in _STATS}
+        wall = time.perf_counter() - t0
+        fit = Fit(
+            A["psi"], A["diverging"], stats, skipped, sets, self.name, wall, t_compile,
+            A.get("t_cell", np.zeros(n)),
+        )  # fmt: skip
+        fit.r_hat, fit.ess_bulk = A["r_hat"], A["ess"]
+        fit.n_divergent, fit.attempts = A["n_divergent"], A["attempts"]
+        if chunk_post is not None:
+            fit.post = {
+                k: v for k, v in A.items() if k.startswith(("sum__", "q__", "pp__")) or k == "z"
+            }
+            fit.post_spec = chunk_post
+        fit.wall_time_s = time.perf_counter() - t_start
+        return fit
+
+
+class BatchedNUTS(_ChainSampler):
+    """``nuts`` (default): batched NUTS over cells (:func:`batched_chunk`; module
+    docstring, Decision (sampler) and Decision (retries)). Its chunks post-process their
+    own draws, up to :data:`BATCH_CELLS` cells each."""
+
+    name = "nuts"
+    min_cells_per_worker = MIN_BATCH_CELLS_PER_WORKER
+    post_in_chunk = True
+    chunk = staticmethod(batched_chunk)
+
+    def n_chunks(self, n_cells: int, parallel: bool, workers: int) -> int:
+        n_chunks = -(-n_cells // BATCH_CELLS)
+        if parallel:
+            n_chunks = max(n_chunks, min(workers, n_cells))
+            n_chunks = -(-n_chunks // workers) * workers
+        return n_chunks
+
+    def sample_here(self, task: ChunkTask, progress) -> tuple[list[dict], float]:
+        track = _ChunkProgress([len(task.index)], progress)
+        r = batched_chunk(task, progress=track.one(0))
+        return [r], float(r["compile_s"])
+
+
+class NutpieSampler(_ChainSampler):
+    """``nutpie``: nutpie per cell on the PyMC model compiled once (:func:`nuts_chunk`,
+    :func:`compiled_model`), a cross-check of the batched NUTS; chunks of
+    :data:`CHUNK_CELLS` cells on workers, the caller post-processes."""
+
+    name = "nutpie"
+    min_cells_per_worker = MIN_CELLS_PER_WORKER
+    post_in_chunk = False
+    chunk = staticmethod(nuts_chunk)
+
+    def n_chunks(self, n_cells: int, parallel: bool, workers: int) -> int:
+        return max(1, -(-n_cells // CHUNK_CELLS))
+
+    def sample_here(self, task: ChunkTask, progress) -> tuple[list[dict], float]:
+        spec, compiled, tc = compiled_model(task.scene, task.prior, task.channels)
+        results = []
+        for j, i in enumerate(task.index):
             p, d, st, dt = _sample_cells(
                 compiled,
                 spec,
-                cs,
-                {c: rows[c][[i]] for c in cs},
-                lf.mode[[i]],
-                lf.chol[[i]],
-                seeds[[i]],
-                settings,
+                task.channels,
+                {c: v[[j]] for c, v in task.obs.items()},
+                task.mode[[j]],
+                task.chol[[j]],
+                task.seeds[[j]],
+                self.settings,
             )
             results.append(
                 {"index": [i], "psi": p, "diverging": d, "t_cell": dt}
@@ -659,33 +810,78 @@ def _nuts(
             )
             if progress:
                 progress(1.0)
-    if progress and skipped.any():
-        progress(float(skipped.sum()))
-    A = _assemble(n, results)
-    if "psi" not in A:  # every cell skipped
-        A["psi"] = np.full((n, chains, settings.draws, 4), np.nan)
-        A["diverging"] = np.zeros((n, chains, settings.draws), dtype=bool)
-    if "r_hat" not in A:  # nutpie chunks return draws only
-        A["r_hat"], A["ess"] = np.full(n, np.nan), np.full(n, np.nan)
-        ok = ~skipped
-        A["r_hat"][ok], A["ess"][ok] = cell_diagnostics(A["psi"][ok])
-    if "n_divergent" not in A:
-        A["n_divergent"] = A["diverging"].sum(axis=(1, 2))
-        A["attempts"] = np.where(skipped, 0, 1)
-    stats = {k: A.get(f"stat_{k}", np.full(A["diverging"].shape, np.nan)) for k in _STATS}
-    wall = time.perf_counter() - t0
-    fit = Fit(
-        A["psi"], A["diverging"], stats, skipped, sets, settings.method, wall, t_compile,
-        A.get("t_cell", np.zeros(n)),
-    )  # fmt: skip
-    fit.r_hat, fit.ess_bulk = A["r_hat"], A["ess"]
-    fit.n_divergent, fit.attempts = A["n_divergent"], A["attempts"]
-    if batched and post is not None:
-        fit.post = {
-            k: v for k, v in A.items() if k.startswith(("sum__", "q__", "pp__")) or k == "z"
-        }
-        fit.post_spec = post
-    return fit
+        return results, tc
+
+
+class LaplaceSampler(Sampler):
+    """``laplace``: ψ ~ N(mode, Σ) of the vectorised Laplace fit — independent draws, a
+    fast approximation for the error-versus-time report, not a replacement for NUTS.
+    Always in this process; ``runner``, ``run_dir``, ``manifest`` and ``post`` are not
+    used (the caller post-processes)."""
+
+    name = "laplace"
+    markov = False
+    stat_bytes_per_draw = 1  # the divergence flag (always False)
+
+    def sample(
+        self,
+        scene: Scene,
+        prior: Prior,
+        obs: pd.DataFrame,
+        sets: list[tuple[str, ...]],
+        *,
+        runner=None,
+        progress: Callable[[float], None] | None = None,
+        run_dir=None,
+        manifest: dict | None = None,
+        post: PostSpec | None = None,
+    ) -> Fit:
+        settings = self.settings
+        t0 = time.perf_counter()
+        lap = _laplace_by_set(scene, prior, obs, sets)
+        n = len(obs)
+        chains, draws = settings.chains, settings.draws
+        rng = np.random.default_rng(np.random.SeedSequence([settings.seed, 2]))
+        psi = np.full((n, chains, draws, 4), np.nan)
+        for cs, lf in lap.items():
+            idx = np.array([i for i, s in enumerate(sets) if s == cs])
+            sub = LaplaceFit(
+                lf.mode[idx], lf.cov[idx], lf.chol[idx], lf.logp[idx], lf.converged[idx]
+            )
+            psi[idx] = sample_laplace(sub, chains, draws, rng)
+        if progress:
+            progress(float(n))
+        skipped = np.array([len(s) == 0 for s in sets])
+        wall = time.perf_counter() - t0
+        fit = Fit(
+            psi,
+            np.zeros((n, chains, draws), dtype=bool),
+            {},
+            skipped,
+            sets,
+            self.name,
+            wall,
+            0.0,
+            np.full(n, wall / max(n, 1)),
+        )
+        fit.n_divergent = np.zeros(n, dtype=np.int64)
+        fit.attempts = np.where(skipped, 0, 1)
+        return fit
+
+
+#: name → sampler type: the strings of ``brushmap infer --method`` and ``brushmap.infer``
+SAMPLERS: dict[str, type[Sampler]] = {
+    c.name: c for c in (BatchedNUTS, NutpieSampler, LaplaceSampler)
+}
+METHODS = tuple(SAMPLERS)
+
+
+def sampler_type(method: str) -> type[Sampler]:
+    """The sampler registered as ``method`` (ValueError naming the known ones)."""
+    try:
+        return SAMPLERS[method]
+    except (KeyError, TypeError):
+        raise ValueError(f"method = {method!r}: expected one of {', '.join(SAMPLERS)}") from None
 
 
 def _laplace_by_set(scene, prior, obs, sets):
@@ -709,7 +905,8 @@ def fit_cells(
     manifest: dict | None = None,
     post: PostSpec | None = None,
 ) -> Fit:
-    """Sample the posterior of every row of ``obs`` (columns = channels; NaN = missing).
+    """Sample the posterior of every row of ``obs`` (columns = channels; NaN = missing)
+    with the sampler of ``settings`` (:attr:`SamplerSettings.sampler`).
 
     Parameters
     ----------
@@ -730,55 +927,23 @@ def fit_cells(
         Called with the number of cells (a float: fractions as the iterations of a
         batch advance) finished since the last call; the sum reaches ``len(obs)``.
     run_dir, manifest
-        Resumable run folder of the runner and the run's fingerprint (NUTS methods).
+        Resumable run folder of the runner and the run's fingerprint (Markov-chain
+        samplers).
     post
         A :class:`brushmap.inference.postprocess.PostSpec`: batched NUTS chunks then
         post-process their draws where they ran and return thinned draws
-        (``Fit.post``); other methods ignore it (their caller post-processes).
+        (``Fit.post``); other samplers ignore it (their caller post-processes).
     """
     settings = SamplerSettings() if settings is None else settings
     sets = channel_sets(obs, channels)
-    t0 = time.perf_counter()
-    lap = _laplace_by_set(scene, prior, obs, sets)
-    if settings.method in ("nuts", "nutpie"):
-        fit = _nuts(
-            scene,
-            prior,
-            obs,
-            sets,
-            lap,
-            settings,
-            runner=runner,
-            progress=progress,
-            run_dir=run_dir,
-            manifest=manifest,
-            post=post,
-        )
-        fit.wall_time_s = time.perf_counter() - t0
-        return fit
-    n = len(obs)
-    chains, draws = settings.chains, settings.draws
-    rng = np.random.default_rng(np.random.SeedSequence([settings.seed, 2]))
-    psi = np.full((n, chains, draws, 4), np.nan)
-    for cs, lf in lap.items():
-        idx = np.array([i for i, s in enumerate(sets) if s == cs])
-        sub = LaplaceFit(lf.mode[idx], lf.cov[idx], lf.chol[idx], lf.logp[idx], lf.converged[idx])
-        psi[idx] = sample_laplace(sub, chains, draws, rng)
-    if progress:
-        progress(float(n))
-    skipped = np.array([len(s) == 0 for s in sets])
-    wall = time.perf_counter() - t0
-    fit = Fit(
-        psi,
-        np.zeros((n, chains, draws), dtype=bool),
-        {},
-        skipped,
+    return settings.sampler.sample(
+        scene,
+        prior,
+        obs,
         sets,
-        "laplace",
-        wall,
-        0.0,
-        np.full(n, wall / max(n, 1)),
+        runner=runner,
+        progress=progress,
+        run_dir=run_dir,
+        manifest=manifest,
+        post=post,
     )
-    fit.n_divergent = np.zeros(n, dtype=np.int64)
-    fit.attempts = np.where(skipped, 0, 1)
-    return fit

@@ -64,7 +64,7 @@ def select_channels(scene: Scene, channels: Sequence[str] | None) -> tuple[list[
     bad = [c for c in channels if c not in allowed]
     if bad:
         raise ValueError(
-            f"--channels: {bad[0]!r} is not a likelihood channel of scene "
+            f"channels: {bad[0]!r} is not a likelihood channel of scene "
             f"{scene.name!r}; allowed: {', '.join(allowed)}"
         )
     return allowed, list(channels)
@@ -99,7 +99,7 @@ def infer_file(
     """
     started = time.time()
     run_dir = outputs.run_dir or run_dir_for(outputs.posterior)
-    nuts = settings.method in ("nuts", "nutpie")
+    nuts = settings.sampler.markov  # a run folder serves the chunked chain samplers
     manifest = {
         "command": "infer",
         "input": str(Path(input_path).resolve()),
