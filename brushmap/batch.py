@@ -139,7 +139,7 @@ def _check_run_dir(run_dir: Path, manifest: dict) -> bool:
     if not run_dir.is_dir() or not man_path.is_file():
         raise BatchError(
             f"{run_dir}: exists but is not a brushmap run folder "
-            "(no manifest.json); remove it or choose another --run-dir"
+            "(no manifest.json); remove it or choose another run_dir"
         )
     text = _manifest_text(manifest)
     old = man_path.read_text(errors="replace")
@@ -209,8 +209,8 @@ def check_scheduler(scheduler: str) -> str:
             rest.rpartition(":")[0] and rest.rpartition(":")[2].isdigit()
         ):
             return scheduler
-        raise BatchError(f"--scheduler {scheduler}: expected an address tcp://host:port")
-    raise BatchError(f"--scheduler {scheduler!r}: expected local, sync or tcp://host:port")
+        raise BatchError(f"scheduler {scheduler}: expected an address tcp://host:port")
+    raise BatchError(f"scheduler {scheduler!r}: expected local, sync or tcp://host:port")
 
 
 def _connect_timeout() -> str:
@@ -267,7 +267,7 @@ def _client(scheduler: str, n_workers: int | None):
         return Client(scheduler, timeout=_connect_timeout()), None
     except Exception as e:  # OSError (refused, timed out, unknown host), ValueError (address)
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise BatchError(f"--scheduler {scheduler}: cannot connect ({msg})") from None
+        raise BatchError(f"scheduler {scheduler}: cannot connect ({msg})") from None
 
 
 @contextlib.contextmanager
@@ -530,7 +530,7 @@ def _run_on_client(client, fn, chunks, todo, done, bar, desc, scheduler, report=
             done(futs[fut], r)
     except ImportError as e:
         raise BatchError(
-            f"--scheduler {scheduler}: the workers cannot import the task "
+            f"scheduler {scheduler}: the workers cannot import the task "
             f"({e}); install brushmap in the workers' environment"
         ) from None
     finally:
@@ -576,7 +576,7 @@ class Runner:
         check_scheduler(self.scheduler)
         w = self.n_workers
         if w is not None and (isinstance(w, bool) or int(w) != w or w < 1):
-            raise BatchError(f"--cores = {w!r}: must be an integer ≥ 1")
+            raise BatchError(f"n_workers = {w!r}: must be an integer ≥ 1")
 
     @property
     def workers(self) -> int:

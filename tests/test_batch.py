@@ -285,8 +285,9 @@ def test_check_scheduler():
     for ok in ("local", "sync", "tcp://127.0.0.1:8786", "tls://host.example:1", "inproc://x"):
         assert check_scheduler(ok) == ok
     for bad in ("", "LOCAL", "127.0.0.1:8786", "tcp://host"):
-        with pytest.raises(BatchError, match="--scheduler"):
+        with pytest.raises(BatchError, match="^scheduler ") as err:  # the CLI: --scheduler
             check_scheduler(bad)
+        assert "--" not in str(err.value)
 
 
 # --------------------------------------------------------------------------- (b) kill + resume

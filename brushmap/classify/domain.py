@@ -574,7 +574,7 @@ def check_compatible(
             raise DomainError(
                 f"{src}: qs_force_N was read at the end of the approach, the instrument's "
                 "trigger setpoint (the same for every curve, MODEL.md §9); read the file with "
-                "--scene SCENE.toml or --qs-indentation-m"
+                "scene=SCENE.toml or qs_indentation_m"
             )
         m = _INDENT.search(ref_s)
         got = float(m.group(1)) if m else None

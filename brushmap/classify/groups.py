@@ -77,7 +77,7 @@ def group_index(
         raise ValueError(f"group method {method!r}; choose from {', '.join(GROUP_METHODS)}")
     if column not in table.columns:
         cols = ", ".join(map(str, table.columns))
-        raise ValueError(f"{src}: --group {column!r} is not a column (columns: {cols})")
+        raise ValueError(f"{src}: group {column!r}: not a column (columns: {cols})")
     key = table[column]
     if key.isna().any():
         i = int(np.flatnonzero(key.isna().to_numpy())[0])

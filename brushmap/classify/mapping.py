@@ -308,9 +308,9 @@ def parse_prevalence(text: str | float | None) -> str | float | None:
     try:
         v = float(text)
     except (TypeError, ValueError):
-        raise ValueError(f"--prevalence {text!r}: expected auto or a number in (0, 1)") from None
+        raise ValueError(f"prevalence {text!r}: expected auto or a number in (0, 1)") from None
     if not (math.isfinite(v) and 0.0 < v < 1.0):
-        raise ValueError(f"--prevalence {text!r}: expected auto or a number in (0, 1)")
+        raise ValueError(f"prevalence {text!r}: expected auto or a number in (0, 1)")
     return v
 
 
@@ -326,7 +326,7 @@ def _grid_of_table(table: pd.DataFrame, src: str) -> tuple[np.ndarray, np.ndarra
     missing = [c for c in ("x", "y") if c not in table.columns]
     if missing:
         raise InputError(
-            f"{src}: --spatial needs the grid position of every row (integer columns x and y); "
+            f"{src}: spatial=True needs the grid position of every row (integer columns x and y); "
             f"it lacks {', '.join(missing)}"
         )
     xy = {}
@@ -342,8 +342,8 @@ def _grid_of_table(table: pd.DataFrame, src: str) -> tuple[np.ndarray, np.ndarra
     shape = (int(xy["y"].max()) + 1, int(xy["x"].max()) + 1)
     if shape[0] * shape[1] > 16 * len(table) + 64:
         raise InputError(
-            f"{src}: the rows fill only {len(table)} of a {shape[0]}x{shape[1]} grid; --spatial "
-            "needs rows on a (mostly filled) grid of x, y indices"
+            f"{src}: the rows fill only {len(table)} of a {shape[0]}x{shape[1]} grid; "
+            "spatial=True needs rows on a (mostly filled) grid of x, y indices"
         )
     flat = xy["y"] * shape[1] + xy["x"]
     dup = pd.Series(flat).duplicated().to_numpy()
@@ -359,17 +359,17 @@ def _check_pool_input(opts: PoolOptions, columns, src: str, kind: str) -> None:
     """Refuse bad options before any work (exit 2 at the CLI, nothing written)."""
     if opts.spatial and opts.group is not None:
         raise InputError(
-            f"{src}: --group pools the pixels of one cell and --spatial pools neighbouring "
-            "cells; use one of them"
+            f"{src}: group and spatial: use one of them (group pools the pixels of one cell, "
+            "spatial neighbouring cells)"
         )
     if opts.group is not None and opts.group not in columns:
         what = "column" if kind == "table" else "variable"
-        raise InputError(f"{src}: --group {opts.group!r} is not a {what} of the input")
+        raise InputError(f"{src}: group {opts.group!r}: not a {what} of the input")
     if opts.spatial and kind == "table":
         missing = [c for c in ("x", "y") if c not in columns]
         if missing:
             raise InputError(
-                f"{src}: --spatial needs the grid position of every row (integer columns x "
+                f"{src}: spatial=True needs the grid position of every row (integer columns x "
                 f"and y); it lacks {', '.join(missing)}"
             )
 
@@ -587,7 +587,7 @@ def classify_data(
         tab = flat
         if opts.group is not None:
             if tuple(ds[opts.group].dims) != MAP_DIMS:
-                raise InputError(f"{src}: --group {opts.group!r} must have dims {MAP_DIMS}")
+                raise InputError(f"{src}: group {opts.group!r}: must have dims {MAP_DIMS}")
             tab = flat.assign(**{opts.group: np.asarray(ds[opts.group].values).ravel()})
         cols, attrs, spatial = pool_index(
             model,
@@ -674,7 +674,7 @@ def classify_file(
         raise InputError(f"{out}: a table input ({inp}) is written as .csv or .parquet, not .nc")
     if png_path is not None and kind_in != "map":
         raise InputError(
-            f"{png_path}: --png needs a map input (.nc with dims y, x); {inp} is a table"
+            f"png_path {png_path}: needs a map input (.nc with dims y, x); {inp} is a table"
         )
     data = read_table(inp) if kind_in == "table" else read_netcdf(inp)
     c = classify_data(model, data, str(inp), runner, opts)
@@ -735,9 +735,9 @@ def classify_files(
     """
     out = Path(out_dir)
     if not out.is_dir():
-        raise InputError(f"--out {out}: with several inputs, --out must be an existing folder")
+        raise InputError(f"out_dir {out}: with several inputs, must be an existing folder")
     if png_dir is not None and not Path(png_dir).is_dir():
-        raise InputError(f"--png {png_dir}: with several inputs, --png must be an existing folder")
+        raise InputError(f"png_dir {png_dir}: with several inputs, must be an existing folder")
     paths = [Path(p) for p in inputs]
     for p in paths:
         _kind(p)
@@ -749,7 +749,7 @@ def classify_files(
         raise InputError(f"{dup[0]}: two inputs have this name; their outputs would collide")
     clash = [p for p in paths if (out / p.name).resolve() == p.resolve()]
     if clash:
-        raise InputError(f"--out {out}: would overwrite the input {clash[0]}")
+        raise InputError(f"out_dir {out}: would overwrite the input {clash[0]}")
     tasks = [
         (
             model,

@@ -44,7 +44,7 @@ def log_likelihood_ratio(p: np.ndarray, train_prior: float) -> np.ndarray:
 def shift_prior(p: np.ndarray, train_prior: float, prior: float) -> np.ndarray:
     """The index ``p`` (calibrated at class prior ``train_prior``) at class prior ``prior``."""
     if not 0.0 < prior < 1.0:
-        raise ValueError(f"--prevalence {prior!r}: expected a number in (0, 1)")
+        raise ValueError(f"prevalence {prior!r}: expected a number in (0, 1)")
     return expit(log_likelihood_ratio(p, train_prior) + logit(prior))
 
 

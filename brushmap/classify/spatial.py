@@ -204,7 +204,7 @@ class SpatialSettings:
                 "need rhat_target > 1 and ess_target > 0"
             )
         if self.prevalence is not None and not 0.0 < self.prevalence < 1.0:
-            raise ValueError(f"--prevalence {self.prevalence!r}: expected a number in (0, 1)")
+            raise ValueError(f"prevalence {self.prevalence!r}: expected a number in (0, 1)")
 
     @property
     def cap(self) -> int:
@@ -261,7 +261,7 @@ class SpatialResult:
         return (
             f"the map-level sampler did not converge in {self.sweeps} sweeps x {self.chains} "
             f"chains: {worst}; their intervals are unreliable (rerun with a larger "
-            "--max-sweeps)"
+            "max_sweeps)"
         )
 
     def attrs(self) -> dict:

@@ -55,10 +55,10 @@ def _channels(value: Sequence[str] | None, available: Sequence[str], src: str) -
     bad = [c for c in chans if c not in available]
     if bad:
         raise ValueError(
-            f"--channels: {', '.join(bad)} not in {src} (available: {', '.join(available)})"
+            f"channels: {', '.join(bad)} not in {src} (available: {', '.join(available)})"
         )
     if len(set(chans)) != len(chans):
-        raise ValueError(f"--channels {' '.join(chans)}: a channel is listed twice")
+        raise ValueError(f"channels {','.join(chans)}: a channel is listed twice")
     return chans
 
 
@@ -102,9 +102,9 @@ def train_model(
     """
     out = Path(out)
     if out.suffix.lower() != ".skops":
-        raise ValueError(f"--out {out}: a model file ends in .skops")
+        raise ValueError(f"out {out}: a model file ends in .skops")
     if not out.parent.exists():
-        raise ValueError(f"--out {out}: folder {out.parent} does not exist")
+        raise ValueError(f"out {out}: folder {out.parent} does not exist")
     model, n_train = train_scene_model(
         scene,
         n=n,
@@ -164,11 +164,11 @@ def train_scene_model(
             raise ValueError(f"{src}: lacks channel column(s) {', '.join(missing)}")
     else:
         if n < 100:
-            raise ValueError(f"--n = {n}: train on at least 100 cells")
+            raise ValueError(f"n = {n}: train on at least 100 cells")
         if not scene.populations:
             raise ValueError(
-                f"--scene {scene.name}: has no [population.*] tables to draw cells from; "
-                "give --population POP.csv or a scene with populations (e.g. cervical)"
+                f"scene {scene.name}: has no [population.*] tables to draw cells from; "
+                "give population=POP.csv or a scene with populations (e.g. cervical)"
             )
         chans = _channels(
             channels, (*scene.features, *brush_channels(scene)), f"scene {scene.name}"

@@ -14,7 +14,7 @@ import argparse
 import sys
 import time
 
-from .options import add_common, add_scheduler, progress, scheduler_runner
+from .options import add_common, add_scheduler, progress, say, scheduler_runner
 
 __all__ = ["register"]
 
@@ -134,7 +134,7 @@ def cmd_classify(args: argparse.Namespace) -> int:
     )
     total = time.perf_counter() - t0
     for note in res.notes:
-        print(f"brushmap classify: note: {note}", file=sys.stderr)
+        print(f"brushmap classify: note: {say(args, note)}", file=sys.stderr)
     if res.domain is not None and res.domain.n_out:
         print(f"brushmap classify: warning: {res.domain.summary()}", file=sys.stderr)
     a = res.attrs
@@ -156,7 +156,10 @@ def cmd_classify(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         if res.spatial.warning():
-            print(f"brushmap classify: warning: {res.spatial.warning()}", file=sys.stderr)
+            print(
+                f"brushmap classify: warning: {say(args, res.spatial.warning())}",
+                file=sys.stderr,
+            )
     if not args.quiet:
         print(
             f"{res.out}: mapping_index for {res.n_classified} of {res.n_cells} cells "

@@ -18,6 +18,7 @@ from .options import (
     add_scheduler,
     check_output,
     progress,
+    say,
     scheduler_runner,
 )
 
@@ -148,7 +149,7 @@ def cmd_read(args: argparse.Namespace) -> int:
             ds.attrs["scene_text"] = Path(args.scene).read_text(encoding="utf-8")
     if not args.quiet:
         for note in filter(None, ds.attrs.get("undefined_channels", "").split(" | ")):
-            print(f"note: not defined: {note}", file=sys.stderr)
+            print(f"note: not defined: {say(args, note)}", file=sys.stderr)
         flags = ds["qc_flag"].values.ravel()
         bad = [str(f) for f in flags if str(f) != "ok"]
         if bad:

@@ -26,8 +26,11 @@ from .options import (  # noqa: F401  (re-exported for the command modules)
     check_output,
     check_output_paths,
     check_physical_options,
+    command_flags,
     progress,
+    say,
     scheduler_runner,
+    translate_message,
 )
 
 __all__ = ["main"]
@@ -133,7 +136,7 @@ def cmd_features(args: argparse.Namespace) -> int:
     if not args.quiet or (plan.reason != "").any():
         print(f"brushmap features: {plan.summary()}", file=sys.stderr)
     for note in ft.notes:  # NaN channels are never silent
-        print(f"brushmap features: note: {note}", file=sys.stderr)
+        print(f"brushmap features: note: {say(args, note)}", file=sys.stderr)
     return 0
 
 
@@ -315,6 +318,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
+    # library messages name parameters (chains, draws_out); the user sees the flags
+    args.cli_flags = command_flags(ap, args)
     try:
         check_physical_options(ap, args)  # every physical option against brushmap.fields
         check_output_paths(ap, args)  # outputs writable before any work (issue 23)
@@ -323,6 +328,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if os.environ.get("BRUSHMAP_DEBUG"):
             raise
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        msg = translate_message(msg, args.cli_flags)
         print(f"brushmap {args.command}: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

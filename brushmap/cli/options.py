@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -21,8 +22,11 @@ __all__ = [
     "check_output",
     "check_output_folder",
     "check_output_paths",
+    "command_flags",
     "progress",
+    "say",
     "scheduler_runner",
+    "translate_message",
 ]
 
 
@@ -253,3 +257,92 @@ def _command_parser(parser: argparse.ArgumentParser, args: argparse.Namespace):
         if isinstance(action, argparse._SubParsersAction):
             return action.choices.get(getattr(args, "command", None))
     return None
+
+
+# --------------------------------------------------------------------------- parameter → flag
+#: Library parameters whose flag is not the parameter's name with dashes. Every other
+#: option of a command translates its own ``dest`` (``draws_out`` → ``--draws-out``);
+#: an entry is used only by a command that has the flag.
+PARAMETER_FLAGS: dict[str, str] = {
+    "n_workers": "--cores",  # brushmap.batch.Runner(n_workers=) is infer --cores
+    "png_dir": "--png",  # classify_files(png_dir=)
+    "png_path": "--png",  # classify_file(png_path=)
+    "out_dir": "--out",
+    "with_": "--with",  # bench accuracy --with
+    "prior_name": "--prior",
+}
+
+
+def command_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, str]:
+    """Parameter name → flag of the chosen command: every option's ``dest`` → its long
+    flag, plus the :data:`PARAMETER_FLAGS` whose flag the command has."""
+    sub = _command_parser(parser, args)
+    if sub is None:
+        return {}
+    out: dict[str, str] = {}
+    for action in sub._actions:
+        if not action.option_strings or action.dest in ("help", argparse.SUPPRESS):
+            continue
+        if action.dest.startswith(_RENAMED_DEST):
+            continue
+        out[action.dest] = action.option_strings[-1]
+    flags = set(out.values())
+    out.update({k: v for k, v in PARAMETER_FLAGS.items() if v in flags and k not in out})
+    return out
+
+
+_CLAUSE_START = re.compile(r"(^|[:;(]\s*|\s(and|or)\s)$")
+_AFTER_BARE = re.compile(r"\s*=\s|:(\s|$)|\s+(and|or)\s|,\s|\s+\S+:(\s|$)")
+
+
+def translate_message(msg: str, flags: dict[str, str]) -> str:
+    """A library message with the parameters it names replaced by the command's flags.
+
+    Decision (library messages name parameters, the CLI translates): a library message
+    names a parameter by its Python name, in one of three forms, and only these are
+    translated (so that ordinary words and scene keys stay as they are):
+
+    - ``name=value`` anywhere (a hint: ``use route='exact'``) → ``--route exact``
+      (``spatial=True`` → ``--spatial``);
+    - a name with an underscore anywhere (``draws_out``, ``tip_radius_m``) → its flag,
+      except a scene key after ``]`` (``[measured] qs_indentation_m`` stays);
+    - a plain name at the start of a clause (the message's start, or after ``:``, ``;``,
+      ``(``, ``and`` or ``or``) followed by `` = ``, ``:``, `` and ``/`` or ``, ``, ``,``
+      or by one value and ``:`` — the subject of a message: ``chains = 1: must be ≥ 2``
+      → ``--chains = 1: must be ≥ 2``, ``scheduler 'x': expected …`` → ``--scheduler
+      'x': expected …``.
+
+    ``flags`` is :func:`command_flags` of the command that ran.
+    """
+    if not flags or not msg:
+        return msg
+    names = sorted(flags, key=len, reverse=True)
+    alt = "|".join(re.escape(n) for n in names)
+    kwarg = re.compile(rf"(?<![\w\-./\[\]])({alt})=('[^']*'|\"[^\"]*\"|[^\s,;:)]+)")
+
+    def sub_kwarg(m: re.Match) -> str:
+        value = m.group(2)
+        if value[:1] in "'\"" and value[-1:] == value[:1]:
+            value = value[1:-1]
+        if value == "True":  # a switch: spatial=True → --spatial
+            return flags[m.group(1)]
+        return f"{flags[m.group(1)]} {value}"
+
+    msg = kwarg.sub(sub_kwarg, msg)
+    word = re.compile(rf"(?<![\w\-./\[\]'\"])({alt})(?![\w\-/'\"]|\.\w)")
+
+    def sub_word(m: re.Match) -> str:
+        name, start = m.group(1), m.start()
+        before = msg[:start]
+        if "_" in name:
+            return m.group(0) if before.endswith("] ") else flags[name]
+        if _CLAUSE_START.search(before) and _AFTER_BARE.match(msg, m.end()):
+            return flags[name]
+        return m.group(0)
+
+    return word.sub(sub_word, msg)
+
+
+def say(args: argparse.Namespace, msg: str) -> str:
+    """``msg`` (a library note or warning) in the flags of the command that runs."""
+    return translate_message(msg, getattr(args, "cli_flags", {}))

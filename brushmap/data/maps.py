@@ -57,7 +57,7 @@ __all__ = ["MAX_PIXELS", "cancer_mask", "parse_shape", "simulate_map", "smooth_r
 MAX_PIXELS = 16_777_216
 
 
-def parse_shape(text: str, flag: str = "--shape") -> tuple[int, int]:
+def parse_shape(text: str, flag: str = "shape") -> tuple[int, int]:
     """Parse ``"NYxNX"`` (e.g. ``"64x64"``: 64 rows along y, 64 columns along x).
 
     Raises

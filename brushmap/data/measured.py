@@ -774,8 +774,8 @@ def read_measured_map(
         else:
             here = f" ({np.median(ends[ok]):.3g} N here), the same for every curve by construction"
         undefined["qs_force_N"] = (
-            "no indentation to read it at (give --scene with [measured] qs_indentation_m, or "
-            f"--qs-indentation-m); the end-of-approach force is the trigger setpoint{here}, "
+            "no indentation to read it at (give scene=SCENE with [measured] qs_indentation_m, or "
+            f"qs_indentation_m=…); the end-of-approach force is the trigger setpoint{here}, "
             "kept as approach_end_force_N"
         )
     if not has_hold:
@@ -856,7 +856,7 @@ def read_measured_map(
 
 #: Why the products that need a tip are missing.
 NO_TIP_REASON = (
-    "no tip geometry (give --scene with [contact] shape = sphere, cone or pyramid and its "
+    "no tip geometry (give scene=SCENE with [contact] shape = sphere, cone or pyramid and its "
     "radius_m / half_angle_deg; the column contact has no Young's modulus)"
 )
 

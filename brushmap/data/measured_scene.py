@@ -70,12 +70,13 @@ __all__ = [
 DRAG_MAX_FRACTION = 0.25
 
 
-#: ``brushmap scene`` option of each ``[contact]`` key (the parser's ranges, named for the CLI).
+#: :func:`derive_scene` parameter of each ``[contact]`` key (messages name the parameter;
+#: the CLI translates it into its flag, ``tip_radius_m`` → ``--tip-radius-m``).
 TIP_OPTIONS = {
-    "radius_m": "--tip-radius-m",
-    "half_angle_deg": "--tip-half-angle-deg",
-    "poisson_ratio": "--poisson-ratio",
-    "shape": "--tip-shape",
+    "radius_m": "tip_radius_m",
+    "half_angle_deg": "tip_half_angle_deg",
+    "poisson_ratio": "poisson_ratio",
+    "shape": "tip_shape",
 }
 
 
@@ -131,7 +132,7 @@ def tip_spec(
     if shape is None:
         shape = "sphere" if radius_m is not None else ("cone" if half_angle_deg else "column")
     if shape not in CONTACT_SHAPES:
-        raise SceneError(f"--tip-shape = {shape!r}: expected one of {', '.join(CONTACT_SHAPES)}")
+        raise SceneError(f"tip_shape = {shape!r}: expected one of {', '.join(CONTACT_SHAPES)}")
     for key, v in (
         ("radius_m", radius_m),
         ("half_angle_deg", half_angle_deg),
@@ -146,15 +147,15 @@ def tip_spec(
                 f"{TIP_OPTIONS[key]} = {v!r}: expected {r['lo']:g} to {r['hi']:g}{unit}"
             )
     if shape == "sphere" and radius_m is None:
-        raise SceneError("--tip-shape sphere needs --tip-radius-m")
+        raise SceneError("tip_shape 'sphere': needs tip_radius_m")
     if shape in ("cone", "pyramid") and half_angle_deg is None:
-        raise SceneError(f"--tip-shape {shape} needs --tip-half-angle-deg")
+        raise SceneError(f"tip_shape {shape!r}: needs tip_half_angle_deg")
     if shape != "sphere" and radius_m is not None:
-        raise SceneError(f"--tip-radius-m is for --tip-shape sphere, not {shape}")
+        raise SceneError(f"tip_radius_m: is for tip_shape='sphere', not {shape}")
     if shape not in ("cone", "pyramid") and half_angle_deg is not None:
-        raise SceneError(f"--tip-half-angle-deg is for --tip-shape cone or pyramid, not {shape}")
+        raise SceneError(f"tip_half_angle_deg: is for tip_shape='cone' or 'pyramid', not {shape}")
     if shape != "column" and contact_area_m2 is not None:
-        raise SceneError(f"--contact-area-m2 is for --tip-shape column, not {shape}")
+        raise SceneError(f"contact_area_m2: is for tip_shape='column', not {shape}")
     return TipSpec(shape, radius_m, half_angle_deg, poisson_ratio)
 
 
@@ -365,17 +366,17 @@ def derive_scene(
     if not paths:
         raise ValueError("paths: at least one AFM file is required")
     if tip_radius_m is not None and contact_area_m2 is not None:
-        raise ValueError("give --tip-radius-m or --contact-area-m2, not both")
+        raise ValueError("tip_radius_m and contact_area_m2: give one of them, not both")
     for key, v in (
-        ("--contact-area-m2", contact_area_m2),
-        ("--cell-length-m", cell_length_m),
-        ("--qs-indentation-m", qs_indentation_m),
+        ("contact_area_m2", contact_area_m2),
+        ("cell_length_m", cell_length_m),
+        ("qs_indentation_m", qs_indentation_m),
     ):
         if v is not None and not (math.isfinite(v) and v > 0):
             raise SceneError(f"{key} = {v!r}: expected a positive, finite number (SI units)")
     tip = tip_spec(tip_shape, tip_radius_m, tip_half_angle_deg, poisson_ratio, contact_area_m2)
     if lever not in ("lumped", "beam"):
-        raise SceneError(f"--lever = {lever!r}: expected 'lumped' or 'beam'")
+        raise SceneError(f"lever = {lever!r}: expected 'lumped' or 'beam'")
     steric_lines = _steric_lines(brush_model, temperature_K, tip_radius_m)
     base_scene = load_scene(base)  # fails early, naming the base
     from .jpk_archive import has_modulation_segments
@@ -389,7 +390,7 @@ def derive_scene(
             raise MeasuredFileError(f"{paths[0]}: derive the scene of a microrheology file alone")
         if steric_lines[0] or steric_lines[1]:
             raise SceneError(
-                f"{paths[0]}: --brush-model/--temperature-K are for force curves; the steric "
+                f"{paths[0]}: brush_model and temperature_K are for force curves; the steric "
                 "fit of a microrheology file's approach is not implemented"
             )
         return _derive_microrheology(
@@ -682,23 +683,23 @@ def _steric_lines(brush_model, temperature_K, tip_radius_m) -> tuple[list[str], 
         return [], []
     model = brush_model or "none"
     if model not in ("none", "steric"):
-        raise SceneError(f"--brush-model {model!r}: expected none or steric")
+        raise SceneError(f"brush_model {model!r}: expected none or steric")
     measured, contact = [], []
     if temperature_K is not None:
         lo, hi = _TEMPERATURE_RANGE_K
         if not (math.isfinite(temperature_K) and lo <= temperature_K <= hi):
             raise SceneError(
-                f"--temperature-K {temperature_K!r}: expected a temperature in [{lo:g}, {hi:g}] K"
+                f"temperature_K {temperature_K!r}: expected a temperature in [{lo:g}, {hi:g}] K"
             )
     if model == "steric":
         if tip_radius_m is None:
             raise SceneError(
-                "--brush-model steric needs --tip-radius-m (the steric law is for a sphere)"
+                "brush_model 'steric': needs tip_radius_m (the steric law is for a sphere)"
             )
         lo, hi = _RADIUS_RANGE_M
         if not lo <= tip_radius_m <= hi:
             raise SceneError(
-                f"--tip-radius-m {tip_radius_m!r}: expected a sphere radius in [{lo:g}, {hi:g}] m"
+                f"tip_radius_m {tip_radius_m!r}: expected a sphere radius in [{lo:g}, {hi:g}] m"
             )
         measured.append(_line("brush_model", "steric", "option --brush-model"))
         contact = [

@@ -676,8 +676,8 @@ def read_microrheology(
     undefined = {}
     if qs_indentation_m is None:
         undefined["qs_force_N"] = (
-            "no indentation to read it at (give --scene with [measured] qs_indentation_m, or "
-            "--qs-indentation-m); the end of the approach is the trigger setpoint and the "
+            "no indentation to read it at (give scene=SCENE with [measured] qs_indentation_m, or "
+            "qs_indentation_m=…); the end of the approach is the trigger setpoint and the "
             f"{protocol.pause_mode} pause holds "
             + ("that setpoint" if protocol.pause_mode == "constant-force" else "the height")
             + " (pause_force_end_N is kept as a diagnostic)"

@@ -99,8 +99,8 @@ def _segmented(scene, cell, cell_id, route: str, progress) -> xr.Dataset:
     """Signals of a measured (segmented) protocol: one block of variables per segment."""
     if route != "exact":
         raise ValueError(
-            f"--route {route}: a segmented (measured) protocol's time series come from the "
-            "exact route (--route exact)"
+            f"route {route!r}: a segmented (measured) protocol's time series come from the "
+            "exact route (route='exact')"
         )
     chunks = _chunks(cell.n_cells, SIGNAL_CHUNK // 4)
     parts = [

@@ -357,7 +357,7 @@ def natural_frequencies(c: Cantilever, n_modes: int, n_points: int = 21) -> dict
     if n_modes > beam.n_interior:
         raise ValueError(
             f"modes = {n_modes}: DQM with N = {n_points} points resolves at most "
-            f"{beam.n_interior} modes (N − 4); raise --dqm-points"
+            f"{beam.n_interior} modes (N − 4); raise dqm_points"
         )
     ev = np.linalg.eigvals(beam.K)
     ev = np.sort(ev.real[np.abs(ev.imag) <= 1e-9 * np.abs(ev)])

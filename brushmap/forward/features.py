@@ -287,8 +287,8 @@ def _refuse_exact(scene: Scene) -> None:
     if law is not None:
         raise RouteError(
             f"exact route: the {law.shape} contact is nonlinear (F ∝ δ^{law.exponent:g}) and "
-            "the exact LTI route serves only the column contact; use --route steady, "
-            "reference or auto"
+            "the exact LTI route serves only the column contact; use route='steady', "
+            "route='reference' or route='auto'"
         )
 
 
@@ -372,8 +372,8 @@ def _refusal(
     who = f"cell {np.asarray(names, dtype=object)[i]!r}" if names is not None else f"cell {i}"
     n, k = validity.ok.size, validity.n_refused
     return RouteError(
-        f"steady route: {who}: {validity.reason[i]}; {k} of {n} cells refused; use --route "
-        f"auto (steady where valid, {fallback} elsewhere) or --route {fallback}"
+        f"steady route: {who}: {validity.reason[i]}; {k} of {n} cells refused; use "
+        f"route='auto' (steady where valid, {fallback} elsewhere) or route='{fallback}'"
     )
 
 
@@ -485,7 +485,7 @@ def _segmented(scene: Scene, cell: CellParams, route: str):
     if route == "reference":
         raise RouteError(
             "reference route: not available for a segmented (measured) protocol; use "
-            "--route exact (the time-domain route) or auto"
+            "route='exact' (the time-domain route) or route='auto'"
         )
     if route == "exact":
         return segmented_features(scene, cell, "exact"), "exact", None

@@ -240,7 +240,7 @@ def quasistatic_response(
             i = int(np.argmax(active))
             raise RouteError(
                 f"closed-form route: cell {i} switches stage more than "
-                f"{MAX_CLOSED_FORM_SWITCHES} times in the quasi-static record; use --route exact"
+                f"{MAX_CLOSED_FORM_SWITCHES} times in the quasi-static record; use route='exact'"
             )
         act = np.nonzero(active)[0]
         beta, c0, c1 = _coeffs(ops, stage, h, step_m, velocity_m_per_s)

@@ -316,7 +316,7 @@ def _reference_adaptive(
     if est > max_steps:
         raise RouteError(
             f"reference route: this record needs about {est:,} implicit steps at rtol = {rtol:g} "
-            f"(bound max_steps = {max_steps:,}); use --route exact, which is exact at the "
+            f"(bound max_steps = {max_steps:,}); use route='exact', which is exact at the "
             f"samples for any record length, or raise solver.max_steps"
         )
     bp = beam_properties(cantilever)
@@ -409,7 +409,7 @@ def _reference_adaptive(
                     if n_sw[ci] > max_switches:
                         raise RouteError(
                             f"reference route: more than {max_switches} stage switches; "
-                            "use --route exact (switches located by Newton on e^{Mτ}x)"
+                            "use route='exact' (switches located by Newton on e^{Mτ}x)"
                         )
                     continue
                 break
@@ -420,7 +420,7 @@ def _reference_adaptive(
             full = np.vstack([yy, np.stack([gen(t) for t in t_eval], axis=1)])
             Y[ci, :, rr] = sysm.out @ full
     if not np.isfinite(Y).all():
-        raise RouteError("reference route: non-finite signal; use --route exact")
+        raise RouteError("reference route: non-finite signal; use route='exact'")
     return pack_signals(drive, Y, runs, n_sw, "reference")
 
 

@@ -863,7 +863,7 @@ def solve_piecewise(
                 f"{q_eff:.3g} > {SWITCHING_MAX_Q:g}: its ringing can cross the critical stress "
                 "several times within one sample, which sample-end switch detection misses "
                 f"({int(crosses.any(axis=1).sum())} such cells); raise the damping or use "
-                "--route reference (adaptive, with switch events)"
+                "route='reference' (adaptive, with switch events)"
             )
         ci_run, rr_run = np.nonzero(crosses)
         uc, run_cell = np.unique(ci_run, return_inverse=True)

@@ -405,7 +405,7 @@ def validity_crossings(df: pd.DataFrame) -> dict[str, float]:
 def _external(name: str, root: Path, out_dir: Path, quick: bool) -> pd.DataFrame:
     path = root / EXTERNAL[name]
     if not path.is_file():
-        raise FileNotFoundError(f"--with {name}: {path} not found")
+        raise FileNotFoundError(f"with_ {name}: {path} not found")
     spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
     mod = importlib.util.module_from_spec(spec)
     assert spec.loader is not None

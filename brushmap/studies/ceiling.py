@@ -403,7 +403,7 @@ def ceiling_study(
     if test is None:
         if test_seed == model.meta.get("seed"):
             raise ValueError(
-                f"--test-seed {test_seed} is the training seed; held-out cells need another"
+                f"test_seed {test_seed}: is the training seed; held-out cells need another"
             )
         test = make_population(scene, n_test, test_seed)
     y = truth_from_table(test, "held-out cells")

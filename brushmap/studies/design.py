@@ -140,7 +140,7 @@ class DesignSettings:
 
     def __post_init__(self) -> None:
         if self.n_cells < 50:
-            raise DesignError(f"--n-cells {self.n_cells}: need at least 50 held-out cells")
+            raise DesignError(f"n_cells {self.n_cells}: need at least 50 held-out cells")
         if self.repeats < 1 or self.n_draws < 2 or self.n_fisher < 2:
             raise DesignError("repeats ≥ 1, n_draws ≥ 2 and n_fisher ≥ 2 are needed")
 
@@ -151,7 +151,7 @@ def _canonical_key(key: str) -> str:
         k = f"protocol.{k}"
     if k not in _NUMERIC_KEYS:
         raise DesignError(
-            f"--vary {key}: unknown key; known: "
+            f"vary {key}: unknown key; known: "
             + ", ".join(sorted(n.split(".", 1)[1] for n in _NUMERIC_KEYS if n.startswith("prot")))
             + " (protocol) and cantilever.<key>"
         )
@@ -170,20 +170,20 @@ def parse_vary(items: Sequence[str]) -> dict[str, tuple[float, ...]]:
     out: dict[str, tuple[float, ...]] = {}
     for item in items:
         if "=" not in item:
-            raise DesignError(f"--vary {item!r}: expected KEY=v1,v2,…")
+            raise DesignError(f"vary {item!r}: expected KEY=v1,v2,…")
         key, values = item.split("=", 1)
         k = _canonical_key(key)
         if k in out:
-            raise DesignError(f"--vary {item!r}: {k} is given twice")
+            raise DesignError(f"vary {item!r}: {k} is given twice")
         parts = [v.strip() for v in values.split(",")]
         if not parts or any(v == "" for v in parts):
-            raise DesignError(f"--vary {item!r}: empty value list")
+            raise DesignError(f"vary {item!r}: empty value list")
         try:
             vals = tuple(float(v) for v in parts)
         except ValueError:
-            raise DesignError(f"--vary {item!r}: values must be numbers") from None
+            raise DesignError(f"vary {item!r}: values must be numbers") from None
         if not all(math.isfinite(v) for v in vals):
-            raise DesignError(f"--vary {item!r}: values must be finite")
+            raise DesignError(f"vary {item!r}: values must be finite")
         out[k] = vals
     return out
 
@@ -513,7 +513,8 @@ def run_design(
     grid = design_grid(scene, vary)
     if len(grid) > MAX_PROTOCOLS and not allow_large:
         raise DesignError(
-            f"the grid has {len(grid)} protocols (> {MAX_PROTOCOLS}); pass --yes to run it"
+            f"the grid has {len(grid)} protocols (> {MAX_PROTOCOLS}); pass allow_large=True to "
+            "run it"
         )
     for g in grid:
         protocol_variant(scene, g)  # every protocol valid before any work

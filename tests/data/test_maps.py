@@ -172,9 +172,12 @@ def test_parse_shape(text: str, shape: tuple[int, int]) -> None:
 
 
 @pytest.mark.parametrize("text", ["64", "64x", "x64", "0x4", "-1x4", "4x4x4", "ax4", "1.5x2"])
-def test_parse_shape_rejects_naming_the_flag(text: str) -> None:
-    with pytest.raises(ValueError, match="--shape"):
+def test_parse_shape_rejects_naming_the_parameter(text: str) -> None:
+    """The library names its parameter (the CLI names --shape:
+    test_simulate_map_bad_shape_names_the_flag)."""
+    with pytest.raises(ValueError, match=r"^shape ") as err:
         parse_shape(text)
+    assert "--" not in str(err.value)
 
 
 def test_scene_without_cancer_class_is_an_error(tmp_path: Path) -> None:

@@ -83,8 +83,9 @@ def test_options_and_their_errors():
     assert d.scene.cell.cell_length_m == 5e-6 and d.scene.measured.qs_indentation_m == 5e-8
     with pytest.raises(ValueError, match="not both"):
         derive_scene([MAP], contact_area_m2=1e-12, tip_radius_m=1e-6)
-    with pytest.raises(SceneError, match="--cell-length-m"):
+    with pytest.raises(SceneError, match=r"^cell_length_m = -1\.0: ") as err:
         derive_scene([MAP], cell_length_m=-1.0)
+    assert "--" not in str(err.value)  # the CLI says --cell-length-m (tests/test_cli_messages.py)
     with pytest.raises(MeasuredFileError, match="mix"):
         derive_scene([MAP, SR])
 

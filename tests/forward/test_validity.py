@@ -9,7 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from brushmap.cli import main
+from brushmap.cli import build_parser, main
+from brushmap.cli.options import command_flags, translate_message
 from brushmap.forward.cantilever import beam_properties
 from brushmap.forward.exact import exact_lti
 from brushmap.forward.features import (
@@ -49,8 +50,14 @@ def test_review_cases_refused_by_steady_and_exact_under_auto(scene, cell, reason
     cells = make_cells(cell)
     with pytest.raises(RouteError, match="steady route: cell 0: ") as err:
         scene_features(scene, cells, "steady")
-    assert reason in str(err.value) and "--route auto" in str(err.value)
-    assert "\n" not in str(err.value)
+    assert reason in str(err.value) and "route='auto'" in str(err.value)
+    assert "\n" not in str(err.value) and "--" not in str(err.value)
+    # the CLI says it in its flags
+    ap = build_parser()
+    flags = command_flags(ap, ap.parse_args(["features", "--scene", "s", "--params", "p",
+                                             "--out", "o.csv"]))  # fmt: skip
+    said = translate_message(str(err.value), flags)
+    assert "--route auto (steady where valid" in said and said.endswith("or --route exact")
     auto, plan = scene_features_routed(scene, cells, "auto")
     exact = scene_features(scene, cells, "exact")
     assert plan.split() == {"exact": 1}
