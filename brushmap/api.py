@@ -68,10 +68,18 @@ def load_scene(name_or_path: str | Path) -> Scene:
 
 
 def simulate_population(
-    scene: Scene | str, n: int, seed: int, *, noisy: bool = True, route: str = "auto"
+    scene: Scene | str,
+    n: int,
+    seed: int,
+    *,
+    noisy: bool = True,
+    route: str = "auto",
+    progress=None,
 ):
     """Synthetic normal and cancerous cells (MODEL.md §7): a DataFrame with ``cell_id``,
     ``label``, the true parameters, the derived moduli and the (noisy) features.
+
+    ``progress(chunks, total)`` may wrap the feature chunks (a progress bar; the CLI's).
 
     Example
     -------
@@ -82,7 +90,7 @@ def simulate_population(
     """
     from .data.population import make_population
 
-    return make_population(_scene(scene), n, seed, noisy=noisy, route=route)
+    return make_population(_scene(scene), n, seed, noisy=noisy, route=route, progress=progress)
 
 
 def simulate_map(
@@ -93,11 +101,15 @@ def simulate_map(
     noisy: bool = True,
     route: str = "auto",
     pixel_size_m: float | None = None,
+    progress=None,
+    runner=None,
 ):
     """A simulated map (xarray Dataset, dims ``(y, x)``) with coherent cancerous regions;
     the truth is kept as ``true_*`` variables and ``is_cancer``.
 
-    ``shape`` is ``(ny, nx)`` or ``"64x64"``.
+    ``shape`` is ``(ny, nx)`` or ``"64x64"``. ``progress(chunks, total)`` may wrap the
+    feature chunks; ``runner`` (a :class:`brushmap.batch.Runner`) runs them on a Dask
+    scheduler (default: in this process). Neither changes the result.
 
     Example
     -------
@@ -112,17 +124,33 @@ def simulate_map(
     if isinstance(shape, str):
         shape = parse_shape(shape, "shape")
     return _simulate_map(
-        _scene(scene), tuple(shape), seed, noisy=noisy, route=route, pixel_size_m=pixel_size_m
+        _scene(scene),
+        tuple(shape),
+        seed,
+        noisy=noisy,
+        route=route,
+        pixel_size_m=pixel_size_m,
+        progress=progress,
+        runner=runner,
     )
 
 
 def _cells(params, scene: Scene):
+    """(table, CellParams) of a DataFrame, a dict of columns or a table file (.csv or
+    .parquet; its errors name the file)."""
     import pandas as pd
 
     from .data.params import cell_params_from_table
 
-    df = params if isinstance(params, pd.DataFrame) else pd.DataFrame(params)
-    return df, cell_params_from_table(df, scene.cell, src="params")
+    src = "params"
+    if isinstance(params, str | Path):
+        from .data.io import read_table
+
+        src = str(params)
+        df = read_table(params)
+    else:
+        df = params if isinstance(params, pd.DataFrame) else pd.DataFrame(params)
+    return df, cell_params_from_table(df, scene.cell, src=src)
 
 
 def compute_features(params, scene: Scene | str, route: str = "auto"):
@@ -152,9 +180,11 @@ def compute_features(params, scene: Scene | str, route: str = "auto"):
     return out
 
 
-def simulate_signals(params, scene: Scene | str, route: str = "exact"):
+def simulate_signals(params, scene: Scene | str, route: str = "exact", *, progress=None):
     """The time series (dynamic and quasi-static deflection, force; per segment for a
-    measured protocol) of every row of ``params``, as an xarray Dataset."""
+    measured protocol) of every row of ``params`` (a DataFrame, a dict of columns or a
+    .csv/.parquet table), as an xarray Dataset with a ``cell`` dimension (``cell_id``
+    where the table has it). ``progress(chunks, total=, desc=)`` may wrap the chunks."""
     import numpy as np
 
     from .data.signals import signals_dataset
@@ -162,7 +192,8 @@ def simulate_signals(params, scene: Scene | str, route: str = "exact"):
     sc = _scene(scene)
     df, cell = _cells(params, sc)
     ids = df["cell_id"].to_numpy() if "cell_id" in df else np.arange(len(df))
-    return signals_dataset(sc, cell, ids, route)
+    kw = {} if progress is None else {"progress": progress}
+    return signals_dataset(sc, cell, ids, route, **kw)
 
 
 def scene_from_file(
@@ -323,14 +354,30 @@ def classify(
 
 
 def design(
-    scene: Scene | str, vary: dict | None = None, *, n_cells: int | None = None, seed: int = 0
+    scene: Scene | str,
+    vary: dict | None = None,
+    *,
+    n_cells: int | None = None,
+    seed: int = 0,
+    runner=None,
+    allow_large: bool = False,
 ):
     """Which protocol separates the classes best: one row per protocol of the grid
     (``vary``: key → values; default grid of :func:`brushmap.studies.design.design_grid`),
-    ranked by the Bayes-ceiling AUC, with the Fisher contraction of log λE_b."""
+    ranked by the Bayes-ceiling AUC, with the Fisher contraction of log λE_b.
+
+    ``runner`` (a :class:`brushmap.batch.Runner`) evaluates the protocols on a Dask
+    scheduler (default: in this process); ``allow_large`` runs grids of more than
+    :data:`brushmap.studies.design.MAX_PROTOCOLS` protocols."""
     from .studies.design import DesignSettings, run_design
 
     kw = {"seed": seed}
     if n_cells is not None:
         kw["n_cells"] = n_cells
-    return run_design(_scene(scene), vary=vary, settings=DesignSettings(**kw))
+    return run_design(
+        _scene(scene),
+        vary=vary,
+        settings=DesignSettings(**kw),
+        runner=runner,
+        allow_large=allow_large,
+    )

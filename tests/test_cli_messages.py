@@ -112,8 +112,8 @@ def test_infer_messages_both_sides(call, library, cli):
         ),
         (
             {"shape": "column", "radius_m": 1e-6},
-            "tip_radius_m: is for tip_shape='sphere', not column",
-            "--tip-radius-m: is for --tip-shape sphere, not column",
+            "tip_radius_m is for tip_shape='sphere', not column",
+            "--tip-radius-m is for --tip-shape sphere, not column",
         ),
         (
             {"shape": "sphere", "radius_m": 1.0},

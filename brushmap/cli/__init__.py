@@ -1,5 +1,14 @@
-"""The ``brushmap`` command line (a package: one module per command group)."""
+"""The ``brushmap`` command line, a package over the library and :mod:`brushmap.api`.
 
-from .forward import build_parser, main
+:mod:`~brushmap.cli.main` holds the parser and :func:`main` (the console script
+``brushmap = "brushmap.cli:main"``); one module per command group registers its
+commands (:mod:`~brushmap.cli.forward`, :mod:`~brushmap.cli.data`,
+:mod:`~brushmap.cli.classify`, :mod:`~brushmap.cli.infer`, :mod:`~brushmap.cli.bench`,
+:mod:`~brushmap.cli.demo`, :mod:`~brushmap.cli.design`); the options they share, the
+output checks and the parameter → flag translation of library messages live in
+:mod:`~brushmap.cli.options`. Nothing in the library imports this package.
+"""
+
+from .main import build_parser, main
 
 __all__ = ["build_parser", "main"]

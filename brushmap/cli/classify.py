@@ -14,7 +14,7 @@ import argparse
 import sys
 import time
 
-from .options import add_common, add_scheduler, progress, say, scheduler_runner
+from .options import add_common, add_scheduler, add_seed, progress, say, scheduler_runner
 
 __all__ = ["register"]
 
@@ -238,7 +238,7 @@ def register(sub) -> None:
         "Brier score and expected calibration error, and saves them as JSON.",
     )
     p.add_argument("--scene", required=True, help="built-in scene name or TOML file")
-    p.add_argument("--seed", type=int, default=0, help="seed of the population and the folds")
+    add_seed(p, help="seed of the population and the folds")
     p.add_argument("--out", required=True, help="model file (.skops)")
     p.add_argument("--n", type=int, default=10000, help="training cells drawn (default 10000)")
     p.add_argument(
@@ -314,7 +314,7 @@ def register(sub) -> None:
     g.add_argument(
         "--workers", type=int, default=1, help="processes running the chains (default 1)"
     )
-    g.add_argument("--seed", type=int, default=0, help="seed of the spatial sampler")
+    add_seed(g, help="seed of the spatial sampler")
     add_common(p)
     add_scheduler(p)
     p.set_defaults(func=cmd_classify)
@@ -338,7 +338,7 @@ def register(sub) -> None:
         default="sweep",
         help="scene whose sweep protocol adds the sweep channels (default sweep; none to skip)",
     )
-    p.add_argument("--seed", type=int, default=0)
+    add_seed(p)
     add_common(p)
     p.set_defaults(func=cmd_importance)
 
@@ -351,10 +351,10 @@ def register(sub) -> None:
     p.add_argument("--model", required=True)
     p.add_argument("--scene", help="scene (default: the one stored in the model)")
     p.add_argument("--n-test", type=int, default=4000)
-    p.add_argument("--test-seed", type=int, default=12345)
+    add_seed(p, 12345, "seed of the held-out cells (not the model's training seed)", "--test-seed")
     p.add_argument("--draws", type=int, default=2**18, help="draws per class (default 2^18)")
     p.add_argument("--repeats", type=int, default=3, help="independent estimates (MC error)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    add_seed(p, help="seed of the draws")
     p.add_argument("--no-qmc", action="store_true", help="pseudo-random instead of Sobol draws")
     p.add_argument("--out", help="summary table (.csv)")
     p.add_argument("--cells", help="per-cell table (.csv): truth, mapping index, p_bayes, ESS")

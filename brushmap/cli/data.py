@@ -16,6 +16,7 @@ from .options import (
     add_common,
     add_renamed,
     add_scheduler,
+    add_seed,
     check_output,
     progress,
     say,
@@ -34,32 +35,22 @@ def _bar(args: argparse.Namespace, desc: str):
     return wrap
 
 
-def _check_out(path: str, suffixes: tuple[str, ...], flag: str = "--out") -> None:
-    """Fail fast (before computing) on an output path that cannot be written."""
-    check_output(path, suffixes, flag)
-
-
-def _seed(value: int) -> int:
-    if not 0 <= value < 2**63:
-        raise CLIError(f"--seed {value}: expected a whole number in [0, 2**63)")
-    return value
-
-
 def cmd_population(args: argparse.Namespace) -> int:
-    """``brushmap population``: synthetic cells as a CSV/Parquet table."""
+    """``brushmap population``: synthetic cells as a CSV/Parquet table
+    (:func:`brushmap.api.simulate_population`)."""
+    from ..api import simulate_population
     from ..data.io import write_table
-    from ..data.population import make_population
     from ..data.schema import validate_table
     from ..scene import load_scene
 
-    _check_out(args.out, (".csv", ".parquet"))
+    check_output(args.out, (".csv", ".parquet"))
     if args.n < 1:
         raise CLIError(f"--n {args.n}: a population needs at least one cell")
     scene = load_scene(args.scene)
-    df = make_population(
+    df = simulate_population(
         scene,
         args.n,
-        _seed(args.seed),
+        args.seed,
         noisy=not args.noise_free,
         route=args.route,
         progress=_bar(args, f"population ({args.route})"),
@@ -99,20 +90,21 @@ def _log(args: argparse.Namespace, scene, inputs) -> None:
 
 
 def cmd_simulate_map(args: argparse.Namespace) -> int:
-    """``brushmap simulate-map``: a simulated map as NetCDF."""
+    """``brushmap simulate-map``: a simulated map as NetCDF (:func:`brushmap.api.simulate_map`)."""
+    from ..api import simulate_map
     from ..data.io import write_netcdf
-    from ..data.maps import parse_shape, simulate_map
+    from ..data.maps import parse_shape
     from ..data.schema import validate_map
     from ..scene import load_scene
 
-    _check_out(args.out, (".nc",))
+    check_output(args.out, (".nc",))
     shape = parse_shape(args.shape, "--shape")
     pixel = args.pixel_size_m  # range-checked against brushmap.fields (cli.options)
     scene = load_scene(args.scene)
     ds = simulate_map(
         scene,
         shape,
-        _seed(args.seed),
+        args.seed,
         noisy=not args.noise_free,
         route=args.route,
         pixel_size_m=pixel,
@@ -128,25 +120,23 @@ def cmd_simulate_map(args: argparse.Namespace) -> int:
 
 
 def cmd_read(args: argparse.Namespace) -> int:
-    """``brushmap read``: featurise real AFM files into a measured map (NetCDF)."""
+    """``brushmap read``: featurise real AFM files into a measured map (NetCDF;
+    :func:`brushmap.api.read_afm`)."""
+    from ..api import read_afm
     from ..data.io import write_netcdf
-    from ..data.measured import read_measured_map
     from ..data.schema import validate_map
 
-    _check_out(args.out, (".nc",))
+    check_output(args.out, (".nc",))
     scene = None
     if args.scene is not None:
         from ..scene import load_scene
 
         scene = load_scene(args.scene)
     qs_m = args.qs_indentation_m  # range-checked against brushmap.fields (cli.options)
-    ds = read_measured_map([Path(f) for f in args.files], qs_indentation_m=qs_m, scene=scene)
-    if scene is not None:
-        from ..scene import scene_to_toml
-
-        ds.attrs["scene"] = scene_to_toml(scene)
-        if Path(args.scene).is_file():  # the file itself: its comments are the provenance
-            ds.attrs["scene_text"] = Path(args.scene).read_text(encoding="utf-8")
+    ds = read_afm([Path(f) for f in args.files], scene, qs_indentation_m=qs_m)
+    if scene is not None and Path(args.scene).is_file():
+        # the file itself: its comments are the provenance (attrs["scene"]: its TOML)
+        ds.attrs["scene_text"] = Path(args.scene).read_text(encoding="utf-8")
     if not args.quiet:
         for note in filter(None, ds.attrs.get("undefined_channels", "").split(" | ")):
             print(f"note: not defined: {say(args, note)}", file=sys.stderr)
@@ -168,22 +158,20 @@ def cmd_read(args: argparse.Namespace) -> int:
 
 
 def cmd_scene(args: argparse.Namespace) -> int:
-    """``brushmap scene``: a scene whose instrument and protocol come from AFM files."""
-    from ..data.io import write_text
-    from ..data.measured_scene import derive_scene
+    """``brushmap scene``: a scene whose instrument and protocol come from AFM files
+    (:func:`brushmap.api.scene_from_file`, which writes the commented TOML)."""
+    from ..api import scene_from_file
 
-    _check_out(args.out, (".toml",))
-    if args.tip_radius_m is not None and args.contact_area_m2 is not None:
-        raise CLIError("--tip-radius-m and --contact-area-m2: give one of them, not both")
-    derived = derive_scene(
+    check_output(args.out, (".toml",))
+    sc = scene_from_file(
         [Path(f) for f in args.files],
+        out=args.out,
         base=args.base,
         tip_radius_m=args.tip_radius_m,
         contact_area_m2=args.contact_area_m2,
         cell_length_m=args.cell_length_m,
         qs_indentation_m=args.qs_indentation_m,
         name=args.name,
-        base_dir=Path(args.out).resolve().parent,
         tip_shape=args.tip_shape,
         tip_half_angle_deg=args.tip_half_angle_deg,
         poisson_ratio=args.poisson_ratio,
@@ -191,9 +179,7 @@ def cmd_scene(args: argparse.Namespace) -> int:
         brush_model=args.brush_model,
         temperature_K=args.temperature_K,
     )
-    write_text(derived.toml, args.out)
     if not args.quiet:
-        sc = derived.scene
         print(
             f"wrote {args.out}: {sc.protocol.kind} protocol of {len(sc.protocol.segments)} "
             f"segment(s); channels: {', '.join(sc.features)}; qs_force_N read at "
@@ -217,7 +203,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--scene", default="cervical", help="built-in scene or TOML (default: cervical)")
     p.add_argument("--n", type=int, required=True, help="number of cells")
-    p.add_argument("--seed", type=int, default=0, help="random seed ≥ 0 (default 0)")
+    add_seed(p)
     p.add_argument("--out", required=True, help="output table (.csv or .parquet)")
     p.add_argument(
         "--route",
@@ -239,7 +225,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--scene", default="cervical", help="built-in scene or TOML (default: cervical)")
     p.add_argument("--shape", required=True, help="NYxNX, e.g. 64x64")
-    p.add_argument("--seed", type=int, default=0, help="random seed ≥ 0 (default 0)")
+    add_seed(p)
     p.add_argument("--out", required=True, help="output NetCDF (.nc)")
     p.add_argument("--pixel-size-m", type=float, help="pixel spacing in m (adds x_m, y_m)")
     add_renamed(p, "--pixel-size-um", "--pixel-size-m", 1e-6)

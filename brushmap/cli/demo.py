@@ -11,13 +11,13 @@ __all__ = ["register"]
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from ..studies.demo import run_demo
-    from .options import progress
+    from .options import progress_for
 
     idx = run_demo(
         args.out,
         quick=args.quick,
         seed=args.seed,
-        progress=lambda it, **kw: progress(it, args=args, **kw),
+        progress=progress_for(args),
         quiet=True,
         full_draws=args.full_draws,
     )
@@ -34,7 +34,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    from .options import add_common
+    from .options import add_common, add_seed
 
     p = sub.add_parser(
         "demo",
@@ -46,7 +46,7 @@ def register(sub) -> None:
     )
     p.add_argument("--out", type=Path, default=Path("demo"), help="output folder (default demo)")
     p.add_argument("--quick", action="store_true", help="small budgets (used by the tests)")
-    p.add_argument("--seed", type=int, default=0)
+    add_seed(p)
     p.add_argument(
         "--full-draws",
         action="store_true",

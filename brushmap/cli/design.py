@@ -6,12 +6,15 @@ import argparse
 import sys
 from pathlib import Path
 
-from .options import CLIError, add_common, add_scheduler, scheduler_runner
+from .options import CLIError, add_common, add_scheduler, add_seed, scheduler_runner
 
 __all__ = ["register"]
 
 
 def cmd_design(args: argparse.Namespace) -> int:
+    """``brushmap design`` (:func:`brushmap.api.design`, then its table, figure and
+    summary)."""
+    from ..api import design
     from ..data.io import atomic_path, write_table, write_text
     from ..scene import load_scene
     from ..studies.design import (
@@ -22,7 +25,6 @@ def cmd_design(args: argparse.Namespace) -> int:
         parse_vary,
         plot_design,
         protocol_variant,
-        run_design,
     )
 
     out = Path(args.out)
@@ -43,10 +45,11 @@ def cmd_design(args: argparse.Namespace) -> int:
         raise CLIError(str(e)) from None
     if not args.quiet:
         print(f"design: {len(grid)} protocols of scene {scene.name!r}", file=sys.stderr)
-    df = run_design(
+    df = design(
         scene,
-        vary=vary or None,
-        settings=settings,
+        vary or None,
+        n_cells=settings.n_cells,
+        seed=settings.seed,
         runner=scheduler_runner(args, "protocols"),
         allow_large=args.yes,
     )
@@ -137,7 +140,7 @@ def register(sub) -> None:
         "e.g. step_m=0,4e-6 velocity_m_per_s=25e-9,2.5e-6",
     )
     p.add_argument("--n-cells", type=int, default=2000, help="held-out cells per protocol")
-    p.add_argument("--seed", type=int, default=2026, help="seed of the held-out cells")
+    add_seed(p, 2026, "seed of the held-out cells")
     p.add_argument("--yes", action="store_true", help="run grids of more than 10 000 protocols")
     add_scheduler(p)
     add_common(p)

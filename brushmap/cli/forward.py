@@ -1,42 +1,26 @@
-"""The ``brushmap`` command line. Nothing imports this module.
-
-Every command has ``--help``. Bad input (files, columns, scene keys, ranges)
-ends with one line on stderr naming the input and exit code 2, without a
-traceback; set ``BRUSHMAP_DEBUG=1`` to see the traceback. Outputs are written
-atomically. Heavy libraries (PyMC, scikit-learn, Dask) are imported inside the
-commands that need them, so ``brushmap --help`` and the forward commands start fast.
-"""
+"""Forward commands of the ``brushmap`` CLI: ``features``, ``signals``, ``cantilever``,
+``modulus`` (registered by :mod:`brushmap.cli.main` through :func:`register`)."""
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from .. import __version__
-from .options import (  # noqa: F401  (re-exported for the command modules)
+from .options import (
     CLIError,
+    add_batch,
     add_common,
-    add_scheduler,
     check_output,
-    check_output_paths,
-    check_physical_options,
-    command_flags,
-    progress,
+    progress_for,
     say,
     scheduler_runner,
-    translate_message,
 )
 
-__all__ = ["main"]
-
-#: Modules that add subcommands: each has ``register(subparsers)``.
-COMMAND_MODULES = ("data", "classify", "infer", "bench", "demo", "design")
+__all__ = ["register"]
 
 
 # --------------------------------------------------------------------------- forward commands
@@ -47,28 +31,6 @@ def _load_params(path: str, scene):
     df = read_table(path)
     cell = cell_params_from_table(df, scene.cell, src=path)
     return df, cell
-
-
-def add_batch(p: argparse.ArgumentParser, chunk: int | None = None) -> None:
-    """Options shared by batch commands (Dask scheduler, chunking, resumable run folder)."""
-    g = p.add_argument_group("batch")
-    g.add_argument(
-        "--scheduler",
-        default="local",
-        help="local (embedded Dask LocalCluster, default), sync (in-process) or "
-        "the address of a Dask scheduler, tcp://host:port",
-    )
-    g.add_argument(
-        "--chunk-size", type=int, default=chunk, help="cells per chunk (default: chosen per route)"
-    )
-    g.add_argument(
-        "--run-dir",
-        type=Path,
-        default=None,
-        help="folder for finished chunks; rerunning the same command resumes "
-        "(default: .OUT.run beside the output)",
-    )
-    g.add_argument("--keep-run", action="store_true", help="keep the run folder afterwards")
 
 
 def cmd_features(args: argparse.Namespace) -> int:
@@ -147,24 +109,14 @@ def _checksum(path: str) -> str:
 
 
 def cmd_signals(args: argparse.Namespace) -> int:
+    """``brushmap signals`` (:func:`brushmap.api.simulate_signals`)."""
+    from ..api import simulate_signals
     from ..data.io import write_netcdf
-    from ..data.signals import signals_dataset
     from ..scene import load_scene
 
     check_output(args.out, (".nc",))
     scene = load_scene(args.scene)
-    df, cell = _load_params(args.params, scene)
-    cell_id = df["cell_id"].to_numpy() if "cell_id" in df else np.arange(len(df))
-    try:
-        ds = signals_dataset(
-            scene,
-            cell,
-            cell_id,
-            args.route,
-            progress=lambda it, **kw: progress(it, args=args, **kw),
-        )
-    except ValueError as e:
-        raise CLIError(str(e)) from None
+    ds = simulate_signals(args.params, scene, args.route, progress=progress_for(args))
     write_netcdf(ds, args.out)
     return 0
 
@@ -223,15 +175,8 @@ def cmd_modulus(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- parser
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="brushmap",
-        description="Tell cancerous from normal cells by the mechanics of their surface brush, "
-        "from multi-channel AFM dynamic force-clamp signals.",
-    )
-    ap.add_argument("--version", action="version", version=f"brushmap {__version__}")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
-
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the forward commands to the ``brushmap`` parser."""
     p = sub.add_parser(
         "features",
         help="feature table from a parameter table",
@@ -290,57 +235,3 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", default="force-clamp", help="scene whose [cell] gives defaults")
     p.add_argument("--out", help="output table (default: CSV on stdout)")
     p.set_defaults(func=cmd_modulus)
-
-    import importlib
-
-    for name in COMMAND_MODULES:  # a command module that fails to import is an error
-        mod = importlib.import_module(f".{name}", __package__)
-        mod.register(sub)
-    return ap
-
-
-def _user_errors() -> tuple[type[BaseException], ...]:
-    from ..forward.system import RouteError
-
-    # OSError: every file-system refusal (NotADirectoryError, FileExistsError, a read-only
-    # or special file system) is one line naming the path, like a missing file (issue 23)
-    return (ValueError, RouteError, OSError)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``brushmap`` console script."""
-    import warnings
-
-    # sampling runs through numba, so PyTensor's C-BLAS link is never on the hot path
-    warnings.filterwarnings(
-        "ignore", message="PyTensor could not link to a BLAS", category=UserWarning
-    )
-    ap = build_parser()
-    args = ap.parse_args(argv)
-    func: Callable[[argparse.Namespace], int] = args.func
-    # library messages name parameters (chains, draws_out); the user sees the flags
-    args.cli_flags = command_flags(ap, args)
-    try:
-        check_physical_options(ap, args)  # every physical option against brushmap.fields
-        check_output_paths(ap, args)  # outputs writable before any work (issue 23)
-        return int(func(args) or 0)
-    except _user_errors() as e:
-        if os.environ.get("BRUSHMAP_DEBUG"):
-            raise
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        msg = translate_message(msg, args.cli_flags)
-        print(f"brushmap {args.command}: error: {msg}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        # commands with a run folder keep their finished chunks: say how to go on
-        resumable = hasattr(args, "run_dir")
-        tail = "; rerun the same command to resume" if resumable else ""
-        print(f"brushmap {args.command}: interrupted{tail}", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
-
-
-_ = Path  # re-exported for command modules' type hints

@@ -82,7 +82,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
 
 def register(sub) -> None:
     """Add the ``infer`` subcommand to ``sub`` (argparse subparsers)."""
-    from .options import add_common
+    from .options import add_common, add_run_dir, add_scheduler, add_seed
 
     p = sub.add_parser(
         "infer",
@@ -106,24 +106,15 @@ def register(sub) -> None:
     )
     p.add_argument("--tune", type=int, default=200, help="tuning steps per chain (default 200)")
     p.add_argument("--chains", type=int, default=4, help="chains per cell (default 4)")
-    from .options import add_scheduler
-
     add_scheduler(p)
-    p.add_argument(
-        "--run-dir",
-        type=Path,
-        default=None,
-        help="folder for finished chunks of cells; rerunning resumes (default: "
-        ".OUT.run beside the output)",
-    )
-    p.add_argument("--keep-run", action="store_true", help="keep the run folder afterwards")
+    add_run_dir(p, "chunks of cells")
     p.add_argument(
         "--cores",
         type=int,
         default=2,
         help="worker processes of the local scheduler for large inputs (default 2)",
     )
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    add_seed(p, help="random seed (default 0)")
     p.add_argument("--hdi-prob", type=float, default=0.94, help="HDI probability (default 0.94)")
     keep = p.add_mutually_exclusive_group()
     keep.add_argument(

@@ -15,15 +15,20 @@ from pathlib import Path
 
 __all__ = [
     "CLIError",
+    "add_batch",
     "add_common",
     "add_renamed",
-    "check_physical_options",
+    "add_run_dir",
     "add_scheduler",
+    "add_seed",
+    "check_physical_options",
+    "check_seed_options",
     "check_output",
     "check_output_folder",
     "check_output_paths",
     "command_flags",
     "progress",
+    "progress_for",
     "say",
     "scheduler_runner",
     "translate_message",
@@ -51,9 +56,13 @@ def scheduler_runner(args: argparse.Namespace, desc: str):
     the results are in task order and identical to a sync run."""
     from ..batch import Runner  # the one way the library reaches Dask
 
-    return Runner(
-        args.scheduler, progress=lambda it, **kw: progress(it, args=args, **kw), desc=desc
-    )
+    return Runner(args.scheduler, progress=progress_for(args), desc=desc)
+
+
+def progress_for(args: argparse.Namespace):
+    """``progress(iterable, total=, desc=)`` of the library's callbacks: a bar on stderr
+    unless ``--quiet`` (see :func:`progress`)."""
+    return lambda it, **kw: progress(it, args=args, **kw)
 
 
 def add_scheduler(p) -> None:
@@ -64,6 +73,59 @@ def add_scheduler(p) -> None:
         help="local (embedded Dask LocalCluster, default), sync (in-process) or the "
         "address of a Dask scheduler, tcp://host:port",
     )
+
+
+def add_run_dir(p, what: str = "chunks") -> None:
+    """``--run-dir`` and ``--keep-run`` of every resumable command (brushmap.batch)."""
+    p.add_argument(
+        "--run-dir",
+        type=Path,
+        default=None,
+        help=f"folder for finished {what}; rerunning the same command resumes "
+        "(default: .OUT.run beside the output)",
+    )
+    p.add_argument("--keep-run", action="store_true", help="keep the run folder afterwards")
+
+
+def add_batch(p: argparse.ArgumentParser, chunk: int | None = None) -> None:
+    """Options of a chunked batch command, as one help group: ``--scheduler``,
+    ``--chunk-size``, ``--run-dir``, ``--keep-run``."""
+    g = p.add_argument_group("batch")
+    add_scheduler(g)
+    g.add_argument(
+        "--chunk-size", type=int, default=chunk, help="cells per chunk (default: chosen per route)"
+    )
+    add_run_dir(g)
+
+
+#: The range of every seed option (NumPy's SeedSequence takes any integer ≥ 0).
+SEED_MAX = 2**63
+
+
+def add_seed(p, default: int = 0, help: str | None = None, flag: str = "--seed") -> None:
+    """A seed option (``--seed``; ``flag`` for another, e.g. ``--test-seed``), checked by
+    :func:`check_seed_options` to be a whole number in [0, 2**63)."""
+    p.add_argument(
+        flag, type=int, default=default, help=help or f"random seed ≥ 0 (default {default})"
+    )
+
+
+def check_seed_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Every seed option of the chosen command (``seed`` or ``*_seed``) in [0, 2**63):
+    one line naming the flag, e.g. ``--seed -1: expected a whole number in [0, 2**63)``."""
+    sub = _command_parser(parser, args)
+    if sub is None:
+        return
+    for action in sub._actions:
+        if not action.option_strings or action.type is not int:
+            continue
+        if action.dest != "seed" and not action.dest.endswith("_seed"):
+            continue
+        v = getattr(args, action.dest, None)
+        if v is not None and not 0 <= v < SEED_MAX:
+            raise CLIError(
+                f"{action.option_strings[-1]} {v}: expected a whole number in [0, 2**63)"
+            )
 
 
 def add_common(p: argparse.ArgumentParser) -> None:

@@ -151,11 +151,11 @@ def tip_spec(
     if shape in ("cone", "pyramid") and half_angle_deg is None:
         raise SceneError(f"tip_shape {shape!r}: needs tip_half_angle_deg")
     if shape != "sphere" and radius_m is not None:
-        raise SceneError(f"tip_radius_m: is for tip_shape='sphere', not {shape}")
+        raise SceneError(f"tip_radius_m is for tip_shape='sphere', not {shape}")
     if shape not in ("cone", "pyramid") and half_angle_deg is not None:
-        raise SceneError(f"tip_half_angle_deg: is for tip_shape='cone' or 'pyramid', not {shape}")
+        raise SceneError(f"tip_half_angle_deg is for tip_shape='cone' or 'pyramid', not {shape}")
     if shape != "column" and contact_area_m2 is not None:
-        raise SceneError(f"contact_area_m2: is for tip_shape='column', not {shape}")
+        raise SceneError(f"contact_area_m2 is for tip_shape='column', not {shape}")
     return TipSpec(shape, radius_m, half_angle_deg, poisson_ratio)
 
 

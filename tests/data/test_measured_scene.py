@@ -293,12 +293,20 @@ def test_speed_spread_takes_the_median_and_records_it(monkeypatch):
 
 
 def test_tip_spec_names_the_option_and_range_in_the_library():
+    """The library names derive_scene's parameter and the range; the CLI line names the
+    flag (the same message through brushmap.cli.options.translate_message)."""
+    from brushmap.cli import build_parser
+    from brushmap.cli.options import command_flags, translate_message
     from brushmap.data.measured_scene import tip_spec
 
+    ap = build_parser()
+    flags = command_flags(ap, ap.parse_args(["scene", "f.jpk-force", "--out", "s.toml"]))
     for args, msg in (
-        (("sphere", 5.0, None, None), "--tip-radius-m = 5.0: expected 1e-09 to 0.0001 m"),
-        (("cone", None, 90.0, None), "--tip-half-angle-deg = 90.0: expected 1 to 85 deg"),
-        (("sphere", 5e-6, None, 0.7), "--poisson-ratio = 0.7: expected 0 to 0.5"),
+        (("sphere", 5.0, None, None), "tip_radius_m = 5.0: expected 1e-09 to 0.0001 m"),
+        (("cone", None, 90.0, None), "tip_half_angle_deg = 90.0: expected 1 to 85 deg"),
+        (("sphere", 5e-6, None, 0.7), "poisson_ratio = 0.7: expected 0 to 0.5"),
     ):
-        with pytest.raises(SceneError, match=msg.replace("+", r"\+")):
+        with pytest.raises(SceneError, match=msg.replace("+", r"\+")) as err:
             tip_spec(*args)
+        flag = "--" + msg.split(" ")[0].replace("_", "-")
+        assert translate_message(str(err.value), flags) == flag + msg[msg.index(" ") :]
