@@ -1,6 +1,6 @@
 """The ``brushmap`` command line, a package over the library and :mod:`brushmap.api`.
 
-:mod:`~brushmap.cli.main` holds the parser and :func:`main` (the console script
+:mod:`~brushmap.cli.app` holds the parser and :func:`main` (the console script
 ``brushmap = "brushmap.cli:main"``); one module per command group registers its
 commands (:mod:`~brushmap.cli.forward`, :mod:`~brushmap.cli.data`,
 :mod:`~brushmap.cli.classify`, :mod:`~brushmap.cli.infer`, :mod:`~brushmap.cli.bench`,
@@ -9,6 +9,6 @@ output checks and the parameter → flag translation of library messages live in
 :mod:`~brushmap.cli.options`. Nothing in the library imports this package.
 """
 
-from .main import build_parser, main
+from .app import build_parser, main
 
 __all__ = ["build_parser", "main"]

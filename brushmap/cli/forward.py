@@ -1,5 +1,5 @@
 """Forward commands of the ``brushmap`` CLI: ``features``, ``signals``, ``cantilever``,
-``modulus`` (registered by :mod:`brushmap.cli.main` through :func:`register`)."""
+``modulus`` (registered by :mod:`brushmap.cli.app` through :func:`register`)."""
 
 from __future__ import annotations
 
