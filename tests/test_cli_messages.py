@@ -137,13 +137,18 @@ def test_design_message_both_sides():
 
 
 def test_translation_leaves_words_and_scene_keys_alone():
-    flags = _flags(*SCENE)  # has --out, --base, --name, --lever, --qs-indentation-m, ...
+    flags = {
+        **_flags(*SCENE),  # --out, --base, --name, --lever, --qs-indentation-m, ...
+        **_flags("classify", "m.nc", "--model", "m.skops", "--out", "o.nc"),  # --model
+    }
     for text in (
         "the base scene's lever has no beam geometry",  # plain words, not subjects
         "read with [measured] qs_indentation_m set",  # a scene key after ]
         "f.jpk-force: out of range",  # a word at a clause start but not a subject
         "'tip_radius_m' is a column name",  # quoted
         "/tmp/out/name.toml: no such file",  # paths
+        "x.nc: lacks qs_force_N (model channels: qs_force_N)",  # a word after the name
+        "name cervical: a plain word is not a value",
     ):
         assert translate_message(text, flags) == text
     assert translate_message("give scene=S.toml or qs_indentation_m=1e-7", _flags(*SCENE)) == (

@@ -425,7 +425,7 @@ def importance_study(
 
     settings = settings or ImportanceSettings()
     if not scene.populations:
-        raise ValueError(f"scene {scene.name}: has no [population.*] tables")
+        raise ValueError(f"scene {scene.name!r}: has no [population.*] tables")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     table, channels, floors = importance_population(scene, settings.n_cells, settings.seed, sweep)

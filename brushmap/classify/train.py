@@ -102,7 +102,7 @@ def train_model(
     """
     out = Path(out)
     if out.suffix.lower() != ".skops":
-        raise ValueError(f"out {out}: a model file ends in .skops")
+        raise ValueError(f"out {str(out)!r}: a model file ends in .skops")
     if not out.parent.exists():
         raise ValueError(f"out {out}: folder {out.parent} does not exist")
     model, n_train = train_scene_model(
@@ -167,7 +167,7 @@ def train_scene_model(
             raise ValueError(f"n = {n}: train on at least 100 cells")
         if not scene.populations:
             raise ValueError(
-                f"scene {scene.name}: has no [population.*] tables to draw cells from; "
+                f"scene {scene.name!r}: has no [population.*] tables to draw cells from; "
                 "give population=POP.csv or a scene with populations (e.g. cervical)"
             )
         chans = _channels(

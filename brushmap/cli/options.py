@@ -353,8 +353,14 @@ def command_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> 
     return out
 
 
-_CLAUSE_START = re.compile(r"(^|[:;(]\s*|\s(and|or)\s)$")
-_AFTER_BARE = re.compile(r"\s*=\s|:(\s|$)|\s+(and|or)\s|,\s|\s+\S+:(\s|$)")
+_CLAUSE_START = re.compile(r"(^|[:;]\s*|\s(and|or)\s)$")
+#: what follows a plain name that is the subject: `` = ``, ``:``, `` and ``/`` or ``,
+#: ``, `` ,`` or one value and ``:``, the value quoted or not a plain word (a number, a
+#: path, an address: ``scheduler tcp://h:1:``), so that ``model channels:`` stays
+_AFTER_BARE = re.compile(
+    r"\s*=\s|:(\s|$)|\s+(and|or)\s|,\s"
+    r"|\s+('[^']*'|\"[^\"]*\"|\S*[^A-Za-z\s:]\S*?):(\s|$)"
+)
 
 
 def translate_message(msg: str, flags: dict[str, str]) -> str:
@@ -369,10 +375,10 @@ def translate_message(msg: str, flags: dict[str, str]) -> str:
     - a name with an underscore anywhere (``draws_out``, ``tip_radius_m``) → its flag,
       except a scene key after ``]`` (``[measured] qs_indentation_m`` stays);
     - a plain name at the start of a clause (the message's start, or after ``:``, ``;``,
-      ``(``, ``and`` or ``or``) followed by `` = ``, ``:``, `` and ``/`` or ``, ``, ``,``
-      or by one value and ``:`` — the subject of a message: ``chains = 1: must be ≥ 2``
-      → ``--chains = 1: must be ≥ 2``, ``scheduler 'x': expected …`` → ``--scheduler
-      'x': expected …``.
+      ``and`` or ``or``) followed by `` = ``, ``:``, `` and ``/`` or ``, ``, ``,`` or by
+      one value (quoted, or not a plain word) and ``:`` — the subject of a message:
+      ``chains = 1: must be ≥ 2`` → ``--chains = 1: must be ≥ 2``, ``scheduler 'x':
+      expected …`` → ``--scheduler 'x': expected …``.
 
     ``flags`` is :func:`command_flags` of the command that ran.
     """

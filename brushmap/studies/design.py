@@ -151,7 +151,7 @@ def _canonical_key(key: str) -> str:
         k = f"protocol.{k}"
     if k not in _NUMERIC_KEYS:
         raise DesignError(
-            f"vary {key}: unknown key; known: "
+            f"vary {key!r}: unknown key; known: "
             + ", ".join(sorted(n.split(".", 1)[1] for n in _NUMERIC_KEYS if n.startswith("prot")))
             + " (protocol) and cantilever.<key>"
         )
