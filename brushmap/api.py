@@ -268,7 +268,9 @@ def infer(
     scene
         The scene the data were measured or simulated under.
     method, seed, draws, tune, chains
-        Sampler settings (defaults: 4 chains × 1000 draws after 200 warm-up).
+        Sampler settings (defaults: 4 chains × 1000 draws after 200 warm-up); ``method``
+        names a sampler type of :data:`brushmap.inference.sampling.SAMPLERS` (``nuts``,
+        ``nutpie``, ``laplace``).
     prior
         ``broad`` or ``population``.
     channels
