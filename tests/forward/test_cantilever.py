@@ -82,6 +82,13 @@ def test_static_tip_compliance_is_l3_over_3EI():
         assert b.a.sum() + b.c == pytest.approx(1.0, abs=1e-12)
 
 
-def test_too_many_modes_is_a_clear_error():
-    with pytest.raises(ValueError, match="dqm-points"):
+def test_too_many_modes_is_a_clear_error(capsys):
+    """The library names its parameters; `brushmap cantilever` names its flags."""
+    with pytest.raises(ValueError, match="^modes = 6: .*raise dqm_points$"):
         natural_frequencies(Cantilever(), 6, 9)
+    from brushmap.cli import main
+
+    assert main(["cantilever", "--modes", "6", "--dqm-points", "9"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("brushmap cantilever: error: --modes = 6: DQM with N = 9 points")
+    assert err.endswith("raise --dqm-points")
