@@ -1,6 +1,7 @@
-"""Data commands of the ``brushmap`` CLI: ``population``, ``simulate-map``, ``read``.
+"""Data commands of the ``brushmap`` CLI: ``population``, ``simulate-map``, ``read``,
+``scene`` — thin wrappers over :mod:`brushmap.api` that add the files, run logs and bars.
 
-Registered by :mod:`brushmap.cli` through :func:`register`. Bad input ends with a
+Registered by :mod:`brushmap.cli.app` through :func:`register`. Bad input ends with a
 one-line message naming the flag or file (exit code 2); outputs are validated
 against :mod:`brushmap.data.schema` and written atomically.
 """
