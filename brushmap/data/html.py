@@ -11,6 +11,13 @@ The one HTML writer of the project: the map reports and the demo
 (:mod:`brushmap.studies`) and the posterior report (:mod:`brushmap.inference.report`)
 all write through :func:`write_report`, which escapes every text it is given except
 the paragraphs a module writes itself (which may hold ``<b>`` and the like).
+
+Figures are shown at their own size (``REPORT_DPI`` pixels an inch, at most the page's
+content width, 1068 px): a report's plots are drawn for that width with text of at least
+7 pt, every axis labelled with its unit in brackets (``[nN]``, ``[pixel]``, ``[1]`` for a
+unitless quantity) and no offset text — the scale goes into the label
+(:func:`si_scale`, :func:`colorbar`, :func:`pixel_axes`). ``tests/report_figures.py``
+checks every figure a report saves against these rules.
 """
 
 from __future__ import annotations
@@ -24,7 +31,19 @@ import pandas as pd
 
 from .io import write_text
 
-__all__ = ["Figure", "Section", "markdown_html", "write_report"]
+__all__ = [
+    "REPORT_DPI",
+    "Figure",
+    "Section",
+    "colorbar",
+    "markdown_html",
+    "pixel_axes",
+    "si_scale",
+    "write_report",
+]
+
+#: dots per inch of a report's PNGs: a figure w inches wide is shown w × 100 CSS pixels
+REPORT_DPI = 100
 
 
 @dataclass(frozen=True)
@@ -53,8 +72,9 @@ body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em a
 max-width:1100px;color:#222;line-height:1.45;padding:0 1em}
 h1{font-size:1.6em} h2{font-size:1.25em;border-bottom:1px solid #ddd;padding-bottom:.2em;
 margin-top:2em} figure{display:inline-block;margin:.5em 1em .5em 0;vertical-align:top}
-figure img{max-width:520px;border:1px solid #eee} figcaption{font-size:.85em;color:#555;
+figure img{max-width:100%;border:1px solid #eee} figcaption{font-size:.85em;color:#555;
 max-width:520px} table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
+.tw{overflow-x:auto;max-width:100%}
 td,th{border:1px solid #ddd;padding:.25em .5em;text-align:right} th{background:#f6f6f6}
 nav a{margin-right:1em} .meta{color:#666;font-size:.85em}
 .pre{background:#f7f7f7;border:1px solid #ddd;padding:.6em;font-size:.78em;overflow-x:auto;
@@ -148,6 +168,59 @@ def markdown_html(text: str, heading_level: int = 3) -> str:
     return "\n".join(out)
 
 
+_PREFIXES = {-12: "p", -9: "n", -6: "µ", -3: "m", 0: "", 3: "k", 6: "M", 9: "G"}
+#: units that take an SI prefix (the others get a power of ten in the label)
+_PREFIXABLE = {"m", "N", "Pa", "s", "Hz", "N/m", "m/s", "Pa s"}
+
+
+def si_scale(values, unit: str) -> tuple[float, str]:
+    """``(factor, unit label)`` to plot ``values`` (in ``unit``) as ``values * factor`` with
+    no offset or scale text on the axis: an SI prefix where the unit takes one
+    (1.2e-10 N → ``(1e9, "nN")``), else the power of ten in the label
+    (3e14 1/m2 → ``(1e-14, "1e14 1/m2")``). A unitless quantity is ``"1"``; values of
+    order 1 (or none finite) keep their unit."""
+    import numpy as np
+
+    v = np.abs(np.asarray(values, dtype=float))
+    v = v[np.isfinite(v) & (v > 0)]
+    unit = unit or "1"
+    if v.size == 0:
+        return 1.0, unit
+    k = int(np.floor(np.log10(float(np.max(v))) / 3) * 3)
+    if unit in _PREFIXABLE:
+        k = min(max(k, -12), 9)
+        return 10.0**-k, _PREFIXES[k] + unit
+    if k == 0:
+        return 1.0, unit
+    return 10.0**-k, f"1e{k} {unit}" if unit != "1" else f"1e{k}"
+
+
+def colorbar(fig, mappable, ax, label: str, **kwargs):
+    """A colorbar with ``label`` (which carries the unit, e.g. ``"force [nN]"``) and plain
+    tick labels: no offset text drawn over it (scale the data with :func:`si_scale`)."""
+    from matplotlib.ticker import ScalarFormatter
+
+    cb = fig.colorbar(mappable, ax=ax, **kwargs)
+    cb.set_label(label, fontsize=8)
+    fmt = ScalarFormatter(useOffset=False)
+    fmt.set_scientific(False)
+    axis = cb.ax.yaxis if cb.orientation == "vertical" else cb.ax.xaxis
+    axis.set_major_formatter(fmt)
+    cb.ax.tick_params(labelsize=7)
+    return cb
+
+
+def pixel_axes(ax, what: str = "pixel") -> None:
+    """Label a map's axes ``x [pixel]``/``y [pixel]`` with integer ticks."""
+    from matplotlib.ticker import MaxNLocator
+
+    ax.set_xlabel(f"x [{what}]", fontsize=8)
+    ax.set_ylabel(f"y [{what}]", fontsize=8)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True, nbins=6))
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True, nbins=6))
+    ax.tick_params(labelsize=7)
+
+
 def _table_html(df: pd.DataFrame) -> str:
     return df.to_html(
         index=False, float_format=lambda x: f"{x:.4g}", border=0, classes="data", escape=True
@@ -203,7 +276,7 @@ def write_report(
                 f"<figcaption>{html.escape(f.caption)}</figcaption></figure>"
             )
         for cap, df in s.tables:
-            parts.append(f"<h3>{html.escape(cap)}</h3>{_table_html(df)}")
+            parts.append(f"<h3>{html.escape(cap)}</h3><div class='tw'>{_table_html(df)}</div>")
         if s.preformatted:
             parts.append(f"<pre class='pre'>{html.escape(s.preformatted)}</pre>")
         parts.append("</section>")

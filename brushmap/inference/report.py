@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.html import REPORT_DPI, colorbar, pixel_axes, si_scale
 from ..data.io import atomic_path
 from .posterior import INFORMED_CONTRACTION
 from .ppc import PPC_PROB, circular_offsets, ppc_table
@@ -40,7 +41,23 @@ _FREQ = re.compile(r"^hf_(amplitude|phase)_([0-9p.e+-]+)Hz_(m|rad)$")
 
 def _save(fig, path: Path) -> None:
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=80)
+        fig.savefig(tmp, format="png", dpi=REPORT_DPI)
+
+
+def _unit(q: str) -> str:
+    """The unit of quantity or channel ``q`` from the field registry ("1" if unitless)."""
+    from ..fields import lookup
+
+    try:
+        return lookup(q).unit or "1"
+    except (KeyError, ValueError):
+        return "1"
+
+
+def _log_label(q: str) -> str:
+    """Axis label of ``log10`` of ``q``: the bracket holds the unit of ``q`` itself
+    (Decision: a log axis says the unit its values are the logarithm of)."""
+    return f"log10 {q} [{_unit(q)}]"
 
 
 def _cell_figures(idata, i: int, cid, out: Path, likelihood=()) -> list[str]:
@@ -48,9 +65,9 @@ def _cell_figures(idata, i: int, cid, out: Path, likelihood=()) -> list[str]:
 
     post, prior = idata.posterior, idata.prior
     names = []
-    # pairs
+    # pairs: histograms (no density axis: its numbers say nothing) on the diagonal
     k = len(_PAIRS)
-    fig, ax = plt.subplots(k, k, figsize=(8, 8))
+    fig, ax = plt.subplots(k, k, figsize=(8.5, 8.5))
     for a, qa in enumerate(_PAIRS):
         xa = np.log10(post[qa].isel(cell=i).values.ravel())
         for b, qb in enumerate(_PAIRS):
@@ -60,25 +77,31 @@ def _cell_figures(idata, i: int, cid, out: Path, likelihood=()) -> list[str]:
                     np.log10(prior[qb].values.ravel()), 40, density=True, alpha=0.4, color="grey"
                 )
                 axx.hist(xa, 40, density=True, alpha=0.7)
+                axx.set_yticks([])
             elif a > b:
                 axx.plot(np.log10(post[qb].isel(cell=i).values.ravel()), xa, ".", ms=1, alpha=0.3)
             else:
                 axx.axis("off")
             if a == k - 1:
-                axx.set_xlabel(f"log10 {qb}", fontsize=7)
-            if b == 0:
-                axx.set_ylabel(f"log10 {qa}", fontsize=7)
-            axx.tick_params(labelsize=6)
-    fig.suptitle(f"cell {cid}: posterior pairs (grey: prior)")
+                axx.set_xlabel(_log_label(qb), fontsize=7)
+            else:
+                axx.tick_params(labelbottom=False)
+            if b == 0 and a > 0:
+                axx.set_ylabel(_log_label(qa), fontsize=7)
+            elif a != b:  # the row's quantity, labelled in its first panel (same range)
+                axx.tick_params(labelleft=False)
+            axx.tick_params(labelsize=7)
+    fig.suptitle(f"cell {cid}: posterior pairs (grey: prior)", fontsize=10)
+    fig.tight_layout()
     n1 = f"cell_{i:05d}_pairs.png"
     _save(fig, out / n1)
     plt.close(fig)
     names.append(n1)
-    # prior vs posterior
+    # prior vs posterior: four panels a row at the report's width
     names_q = [q for q in post.data_vars if q not in ("psi", "z") and q in prior]
-    ncol = 6
+    ncol = 4
     nrow = -(-len(names_q) // ncol)
-    fig, ax = plt.subplots(nrow, ncol, figsize=(2.6 * ncol, 2.3 * nrow), squeeze=False)
+    fig, ax = plt.subplots(nrow, ncol, figsize=(10.4, 2.3 * nrow + 0.4), squeeze=False)
     for axx, q in zip(ax.ravel(), names_q, strict=False):
         pv = prior[q].values.ravel()
         qv = post[q].isel(cell=i).values.ravel()
@@ -86,11 +109,13 @@ def _cell_figures(idata, i: int, cid, out: Path, likelihood=()) -> list[str]:
         tr = np.log10 if lg else (lambda v: v)
         axx.hist(tr(pv), 40, density=True, alpha=0.4, color="grey", label="prior")
         axx.hist(tr(qv), 40, density=True, alpha=0.7, label="posterior")
-        axx.set_title(("log10 " if lg else "") + q, fontsize=7)
-        axx.tick_params(labelsize=6)
+        axx.set_title(q, fontsize=8)
+        axx.set_xlabel(("log10 " if lg else "") + f"[{_unit(q)}]", fontsize=7)
+        axx.set_yticks([])
+        axx.tick_params(labelsize=7)
     for axx in ax.ravel()[len(names_q) :]:
         axx.axis("off")
-    fig.suptitle(f"cell {cid}: prior vs posterior")
+    fig.suptitle(f"cell {cid}: prior (grey) vs posterior (blue)", fontsize=10)
     fig.tight_layout()
     n2 = f"cell_{i:05d}_prior_posterior.png"
     _save(fig, out / n2)
@@ -135,8 +160,9 @@ def _ppc_figure(idata, i: int, cid, out: Path, likelihood) -> str:
     others = [f for f in feats if f not in in_spec and np.isfinite(obs[f])]
     ncols = (2 if multi else 0) + len(others) + 1
     widths = ([3] * 2 if multi else []) + [1] * len(others) + [2.5]
+    # at most the report's width (10.6 in at REPORT_DPI)
     fig, ax = plt.subplots(
-        1, ncols, figsize=(1.6 * sum(widths), 3.8), squeeze=False, width_ratios=widths
+        1, ncols, figsize=(min(10.6, 1.6 * sum(widths)), 4.2), squeeze=False, width_ratios=widths
     )
     ax = ax[0]
     k = 0
@@ -166,20 +192,24 @@ def _ppc_figure(idata, i: int, cid, out: Path, likelihood) -> str:
             axx.set_xlabel("frequency [Hz]", fontsize=8)
             axx.set_ylabel(f"HF {kind} [{unit}]", fontsize=8)
             axx.tick_params(labelsize=7)
-            axx.legend(fontsize=6)
+            axx.legend(fontsize=7)
     for f in others:
         # every other channel: its band and the measurement, in its own units
         axx = ax[k]
         k += 1
         lo, md, hi = _band(pp[f], obs[f], f.endswith("_rad"))
         col = "k" if f in likelihood else "r"
-        axx.plot([0, 0], [lo, hi], "-", color="C0", lw=10, alpha=0.4, label=f"{PPC_PROB:.0%}")
-        axx.plot([-0.2, 0.2], [md, md], "-", color="C0", lw=1)
-        axx.plot(0, obs[f], "o", color=col, ms=7, label="measured")
+        # the channel's unit, SI-prefixed, in the label: no offset text on the axis
+        sc, unit = si_scale([lo, md, hi, obs[f]], _unit(f))
+        axx.plot([0, 0], [lo * sc, hi * sc], "-", color="C0", lw=10, alpha=0.4)
+        axx.plot([-0.2, 0.2], [md * sc, md * sc], "-", color="C0", lw=1)
+        axx.plot(0, obs[f] * sc, "o", color=col, ms=7)
         axx.set_xlim(-1, 1)
         axx.set_xticks([])
-        axx.set_title(f, fontsize=7)
-        axx.tick_params(labelsize=6)
+        axx.yaxis.get_major_formatter().set_useOffset(False)
+        axx.set_title(f.replace("_", " ", 1), fontsize=7.5)
+        axx.set_ylabel(f"[{unit}]", fontsize=7, labelpad=1)
+        axx.tick_params(labelsize=7)
     axx = ax[k]
     pits, labels, colors = [], [], []
     for f in feats:
@@ -198,13 +228,15 @@ def _ppc_figure(idata, i: int, cid, out: Path, likelihood) -> str:
     lo_q, hi_q = 0.5 * (1 - PPC_PROB), 0.5 * (1 + PPC_PROB)
     axx.axvspan(lo_q, hi_q, color="C0", alpha=0.2)
     axx.scatter(pits, yy, c=colors, s=18, zorder=3)
-    axx.set_yticks(yy, labels, fontsize=6)
+    axx.set_yticks(yy, labels, fontsize=7)
     axx.set_xlim(-0.02, 1.02)
-    axx.set_xlabel("PIT: predictive draws below the measurement (band: 5-95 %)", fontsize=7)
-    axx.tick_params(labelsize=6)
+    axx.set_xlabel(
+        "PIT [1]: fraction of predictive draws\nbelow the measurement (band 5–95 %)", fontsize=7
+    )
+    axx.tick_params(labelsize=7)
     fig.suptitle(
-        f"cell {cid}: posterior predictive check — bands/bars: {PPC_PROB:.0%} predictive "
-        "interval, line: median, dots: measured (black: in the likelihood, red: predicted only)",
+        f"cell {cid}: posterior predictive check — bars: {PPC_PROB:.0%} predictive interval, "
+        "line: median,\ndots: measured (black: in the likelihood, red: predicted only)",
         fontsize=9,
     )
     fig.tight_layout()
@@ -227,13 +259,16 @@ def _map_figures(summary, shape, out: Path) -> list[str]:
         mean = summary[f"{q}_mean"].to_numpy(dtype=float).reshape(shape)
         width = (summary[f"{q}_hdi_high"] - summary[f"{q}_hdi_low"]).to_numpy(dtype=float)
         for arr, nm, title in (
-            (mean, f"map_{short}_mean.png", f"posterior mean of {label} [Pa]"),
-            (width.reshape(shape), f"map_{short}_hdi_width.png", f"HDI width of {label} [Pa]"),
+            (mean, f"map_{short}_mean.png", f"posterior mean of {label}"),
+            (width.reshape(shape), f"map_{short}_hdi_width.png", f"HDI width of {label}"),
         ):
-            fig, ax = plt.subplots(figsize=(5, 4))
-            im = ax.imshow(arr, origin="lower")
-            fig.colorbar(im, ax=ax)
-            ax.set_title(title)
+            fig, ax = plt.subplots(figsize=(5.2, 4.0))
+            sc, unit = si_scale(arr, "Pa")
+            im = ax.imshow(arr * sc, origin="lower")
+            colorbar(fig, im, ax, f"{title} [{unit}]")
+            pixel_axes(ax)
+            ax.set_title(title, fontsize=9)
+            fig.tight_layout()
             _save(fig, out / nm)
             plt.close(fig)
             names.append(nm)

@@ -30,7 +30,7 @@ import matplotlib.pyplot as plt
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from ..data.html import markdown_html  # noqa: E402
+from ..data.html import REPORT_DPI, colorbar, markdown_html, pixel_axes, si_scale  # noqa: E402
 from ..data.io import read_netcdf, read_table  # noqa: E402
 from ..scene import load_scene  # noqa: E402
 from .report import Figure, Section, write_report  # noqa: E402
@@ -75,22 +75,24 @@ class DemoSettings:
 
 
 def _plot_feature_maps(ds, names: Sequence[str], path: Path, title: str) -> None:
+    """One map per channel, three to a row at the report's width; each colorbar says
+    the channel's unit (SI-prefixed or with its power of ten: no offset text)."""
     n = len(names)
     cols = min(n, 3)
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.4 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.5 * cols, 3.0 * rows + 0.4), squeeze=False)
     for ax, name in zip(axes.flat, names, strict=False):
         v = ds[name].values.astype(float)
-        im = ax.imshow(v, origin="lower", cmap="viridis")
-        ax.set_title(f"{name} [{ds[name].attrs.get('units', '')}]", fontsize=9)
-        ax.set_xlabel("x (pixel)")
-        ax.set_ylabel("y (pixel)")
-        fig.colorbar(im, ax=ax, shrink=0.8)
+        scale, unit = si_scale(v, str(ds[name].attrs.get("units", "")))
+        im = ax.imshow(v * scale, origin="lower", cmap="viridis")
+        ax.set_title(name, fontsize=8)
+        pixel_axes(ax)
+        colorbar(fig, im, ax, f"[{unit}]", shrink=0.85)
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
-    fig.suptitle(title)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=REPORT_DPI)
     plt.close(fig)
 
 
@@ -105,12 +107,12 @@ def _roc(ds, path: Path) -> float:
     fig, ax = plt.subplots(figsize=(4, 4))
     ax.plot(fpr, tpr, label=f"mapping index, AUC = {auc:.3f}")
     ax.plot([0, 1], [0, 1], "k:", lw=0.8)
-    ax.set_xlabel("false-positive rate")
-    ax.set_ylabel("true-positive rate")
+    ax.set_xlabel("false-positive rate [1]")
+    ax.set_ylabel("true-positive rate [1]")
     ax.set_title("ROC against the map's truth")
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=REPORT_DPI)
     plt.close(fig)
     return auc
 
@@ -359,16 +361,16 @@ def _posterior_maps(summary: pd.DataFrame, shape: tuple[int, int], path: Path) -
     width[y, x] = summary[f"{q}_hdi_high"] - summary[f"{q}_hdi_low"]
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.8))
     for ax, v, t in (
-        (axes[0], grid, "posterior mean λE_b [Pa]"),
-        (axes[1], width, "HDI width of λE_b [Pa]"),
+        (axes[0], grid, "posterior mean of λE_b"),
+        (axes[1], width, "HDI width of λE_b"),
     ):
-        im = ax.imshow(v, origin="lower", cmap="magma")
+        scale, unit = si_scale(v, "Pa")
+        im = ax.imshow(v * scale, origin="lower", cmap="magma")
         ax.set_title(t, fontsize=10)
-        ax.set_xlabel("x (pixel)")
-        ax.set_ylabel("y (pixel)")
-        fig.colorbar(im, ax=ax, shrink=0.85)
+        pixel_axes(ax)
+        colorbar(fig, im, ax, f"{t} [{unit}]", shrink=0.85)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=REPORT_DPI)
     plt.close(fig)
 
 
@@ -497,7 +499,7 @@ def _accuracy_section(work: Path, out: Path) -> Section:
         (
             "Error of every feature against a converged reference (exact LTI at N = 21) "
             "and wall time per cell, for each solver route and setting (quick "
-            "budget; `brushmap bench accuracy` for the full report).",
+            "budget; <code>brushmap bench accuracy</code> for the full report).",
         ),
         tuple(figs),
         tuple(tables),
@@ -546,12 +548,12 @@ def _reliability(ds, path: Path, cell_ds=None, train_prior: float | None = None)
         keep = cnt > 0
         ax.plot(mp[keep], fy[keep], "o-", ms=3, label=f"{label} (ECE {m['ece']:.3f})")
     ax.plot([0, 1], [0, 1], "k:", lw=0.8)
-    ax.set_xlabel("predicted P(cancer)")
-    ax.set_ylabel("observed fraction cancerous")
+    ax.set_xlabel("predicted P(cancer) [1]")
+    ax.set_ylabel("observed fraction cancerous [1]")
     ax.set_title("calibration against the truth")
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=REPORT_DPI)
     plt.close(fig)
     return pd.DataFrame(rows)
 

@@ -36,9 +36,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..data.html import REPORT_DPI, colorbar, pixel_axes
 from .report import Figure, Section
 
-__all__ = ["MAX_CURVES", "measured_sections"]
+__all__ = ["MAX_CURVES", "drawn_sentence", "measured_sections"]
 
 #: Pixels drawn with their curves (a map of thousands of curves would not be read).
 MAX_CURVES = 16
@@ -70,12 +71,12 @@ def _fit_panels(ax_top, ax_res, x, y, fit, xlabel: str, ylabel: str, title: str)
     ax_top.plot(x, y, ".", ms=1.5, color="0.4", label="data")
     ax_top.plot(x, fit, "-", color="C3", lw=1.2, label="fit")
     ax_top.set_ylabel(ylabel, fontsize=8)
-    ax_top.set_title(title, fontsize=7)
+    ax_top.set_title(title, fontsize=8)
     ax_top.tick_params(labelbottom=False, labelsize=7)
     ax_res.plot(x, y - fit, ".", ms=1.0, color="C0")
     ax_res.axhline(0, color="0.5", lw=0.6)
-    ax_res.set_xlabel(xlabel, fontsize=7)
-    ax_res.set_ylabel(f"residual {_unit(ylabel)}".strip(), fontsize=7)
+    ax_res.set_xlabel(xlabel, fontsize=8)
+    ax_res.set_ylabel(f"residual {_unit(ylabel)}".strip(), fontsize=8)
     ax_res.tick_params(labelsize=7)
 
 
@@ -155,7 +156,7 @@ def _approach_figures(ds, pixels, out: Path, qs_m: float | None) -> list[Figure]
         fig, grid = plt.subplots(
             rows,
             1,
-            figsize=(4.8, 8.0 if has_hold else 4.2),
+            figsize=(5.2, 8.4 if has_hold else 4.6),
             gridspec_kw={"height_ratios": [3, 1] * (rows // 2)},
             squeeze=False,
         )
@@ -172,7 +173,7 @@ def _approach_figures(ds, pixels, out: Path, qs_m: float | None) -> list[Figure]
                 color="C2",
                 label="qs_force_N at δ*",
             )
-        axes[0, 0].legend(fontsize=6)
+        axes[0, 0].legend(fontsize=7)
         if "creep" in tr:
             cr = tr["creep"]
             t, dh = cr.time_s, cr.indentation_m
@@ -199,10 +200,12 @@ def _approach_figures(ds, pixels, out: Path, qs_m: float | None) -> list[Figure]
                 fit_h = finf + (f0 - finf) * np.exp(-rate * t)
             else:
                 fit_h = np.full_like(fh, np.nan)
-            title = "hold: Eq. 17 fit"
+            # the title names what is drawn (the Eq. 17 exponential); the BIC winner of the
+            # relaxation models is named as such, its fit is not drawn here
+            title = "hold: Eq. 17 fit F∞ + (F₀ − F∞) e^(−βt)"
             comp = tr.get("comparison")
             if comp is not None:
-                title += f"; best model {comp.best}"
+                title += f"\nBIC-best relaxation model (not drawn): {comp.best}"
             _fit_panels(
                 axes[0, 1],
                 axes[1, 1],
@@ -214,7 +217,7 @@ def _approach_figures(ds, pixels, out: Path, qs_m: float | None) -> list[Figure]
                 title,
             )
         fig.tight_layout()
-        fig.savefig(out / name, dpi=90)
+        fig.savefig(out / name, dpi=REPORT_DPI)
         plt.close(fig)
         figs.append(Figure(name, f"pixel (y={ds['y'].values[iy]}, x={ds['x'].values[ix]})"))
     return figs
@@ -241,7 +244,7 @@ def _modulation_figures(ds, pixels, out: Path) -> list[Figure]:
         fig, grid = plt.subplots(
             2 * nrow,
             ncol,
-            figsize=(3.0 * ncol, 3.3 * nrow),
+            figsize=(3.4 * ncol, 3.3 * nrow),
             gridspec_kw={"height_ratios": [3, 1] * nrow},
             squeeze=False,
         )
@@ -266,10 +269,10 @@ def _modulation_figures(ds, pixels, out: Path) -> list[Figure]:
                 "deflection [nm]",
                 f"{f:g} Hz: {dm.amplitude_m * 1e9:.2f} nm, {float(dm.phase_rad):.2f} rad",
             )
-        fig.suptitle(f"pixel (y={ds['y'].values[iy]}, x={ds['x'].values[ix]}), {flag}", fontsize=8)
+        fig.suptitle(f"pixel (y={ds['y'].values[iy]}, x={ds['x'].values[ix]}), {flag}", fontsize=9)
         fig.tight_layout()
         name = f"modulation_y{int(ds['y'].values[iy])}_x{int(ds['x'].values[ix])}.png"
-        fig.savefig(out / name, dpi=72)
+        fig.savefig(out / name, dpi=REPORT_DPI)
         plt.close(fig)
         figs.append(Figure(name, f"modulation segments and their fits, pixel ({iy}, {ix})"))
     return figs
@@ -278,24 +281,55 @@ def _modulation_figures(ds, pixels, out: Path) -> list[Figure]:
 def _flag_maps(ds, out: Path) -> Figure:
     plt = _plt()
     names = ["qc_flag"] + (["in_domain"] if "in_domain" in ds else [])
-    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(names), figsize=(5.0 * len(names), 3.4), squeeze=False)
     flags = ds["qc_flag"].values.astype(str)
     cats = sorted(set(flags.ravel()))
     codes = np.vectorize(cats.index)(flags)
     im = axes[0, 0].imshow(codes, cmap="tab10", vmin=0, vmax=9, origin="lower")
     axes[0, 0].set_title("qc_flag", fontsize=9)
     for ax in axes[0]:
-        ax.set_xlabel("x [pixel]", fontsize=8)
-        ax.set_ylabel("y [pixel]", fontsize=8)
+        pixel_axes(ax)
     handles = [plt.Rectangle((0, 0), 1, 1, color=im.cmap(im.norm(i))) for i in range(len(cats))]
-    axes[0, 0].legend(handles, cats, fontsize=6, loc="upper left", bbox_to_anchor=(1, 1))
+    axes[0, 0].legend(handles, cats, fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
     if "in_domain" in ds:
         axes[0, 1].imshow(ds["in_domain"].values, cmap="RdYlGn", vmin=0, vmax=1, origin="lower")
         axes[0, 1].set_title("in_domain (green: inside the model's domain)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(out / "flags.png", dpi=90)
+    fig.savefig(out / "flags.png", dpi=REPORT_DPI)
     plt.close(fig)
-    return Figure("flags.png", "qc_flag and in_domain per pixel")
+    # the caption says what is drawn: in_domain only where the map has it
+    return Figure("flags.png", " and ".join(names) + " per pixel")
+
+
+#: figure-name prefix → what such a figure draws (the sentence above the curves)
+_DRAWN = (
+    ("curve", "the approach (and hold) of {n}"),
+    ("approach", "the approach of {n}"),
+    ("modulation", "the modulation segments of {n}"),
+)
+
+
+def drawn_sentence(figs, n_shown: int) -> str:
+    """What the curves section draws, counted from its figures (issue 22 §5: never "the
+    first 16 are drawn" where 4 are, never "the first 1 are drawn" over no figure).
+
+    The figures are named ``<kind>_y<y>_x<x>.png``; each kind is counted on its own
+    (a microrheology map draws the approach of fewer pixels than their modulations)."""
+    counts = {k: sum(f.path.startswith(k + "_") for f in figs) for k, _ in _DRAWN}
+    parts = [what.format(n=counts[k]) for k, what in _DRAWN if counts[k]]
+    if not parts:
+        return (
+            f"none of the first {n_shown} is drawn (no contact part to draw; "
+            "their qc_flag says why)."
+        )
+    missing = any(0 < counts[k] < n_shown for k in ("curve", "modulation"))
+    return (
+        f"of the first {n_shown} (row-major order) these are drawn with the fits their "
+        "channels were read from (data grey, fit red, residual blue): "
+        + ", ".join(parts)
+        + (" (the others have no contact part to draw; their qc_flag says why)" if missing else "")
+        + "."
+    )
 
 
 def measured_sections(ds, out: Path) -> list[Section]:
@@ -315,19 +349,8 @@ def measured_sections(ds, out: Path) -> list[Section]:
     )
     if modulated:
         figs = _approach_figures_microrheology(ds, shown, out, qs_m) + figs
-    # the pixels actually drawn (a curve without a contact part has no figure): the
-    # sentence counts them, never "the first 1 are drawn" over no figure (issue 23)
-    drawn = len({f.path.split("_", 1)[1] for f in figs})
-    if drawn == len(shown):
-        which = f"the first {drawn} are drawn"
-    else:
-        which = (
-            f"{drawn} of the first {len(shown)} are drawn (the others have no contact "
-            "part to draw; their qc_flag says why)"
-        )
     para = [
-        f"{len(pixels)} curves; {which} with the fits their channels "
-        "were read from (data grey, fit red, residual blue). qs_force_N: "
+        f"{len(pixels)} curves; " + drawn_sentence(figs, len(shown)) + " qs_force_N: "
         f"{html.escape(qs or 'not defined')}.",
     ]
     if ds.attrs.get("undefined_channels"):
@@ -392,13 +415,13 @@ def _approach_figures_microrheology(ds, pixels, out: Path, qs_m) -> list[Figure]
         tr = cf.trace
         if "indentation_m" not in tr:
             continue
-        fig, axes = plt.subplots(2, 1, figsize=(4.6, 4.2), gridspec_kw={"height_ratios": [3, 1]})
+        fig, axes = plt.subplots(2, 1, figsize=(5.2, 4.6), gridspec_kw={"height_ratios": [3, 1]})
         _approach_panel(axes[0], axes[1], tr, flag)
         if qs_m is not None and np.isfinite(cf.values.get("qs_force_N", np.nan)):
             axes[0].plot([qs_m * 1e9], [cf.values["qs_force_N"] * 1e9], "o", color="C2")
         fig.tight_layout()
         name = f"approach_y{int(ds['y'].values[iy])}_x{int(ds['x'].values[ix])}.png"
-        fig.savefig(out / name, dpi=90)
+        fig.savefig(out / name, dpi=REPORT_DPI)
         plt.close(fig)
         figs.append(Figure(name, f"approach, pixel ({iy}, {ix})"))
     return figs
@@ -413,21 +436,19 @@ def _grid_extent(ds):
 def _modulus_map(ds, out: Path) -> Figure:
     plt = _plt()
     e = ds["youngs_modulus_Pa"].values
-    fig, ax = plt.subplots(figsize=(4.6, 3.6))
+    fig, ax = plt.subplots(figsize=(5.2, 3.8))
     extent, x, y = _grid_extent(ds)
     kpa = bool(np.nanmedian(e) >= 1e3) if np.isfinite(e).any() else False
     scale, unit = (1e-3, "kPa") if kpa else (1.0, "Pa")
     im = ax.imshow(e * scale, origin="lower", cmap="viridis", extent=extent, aspect="auto")
-    cb = fig.colorbar(im, ax=ax)
-    cb.set_label(f"Young's modulus E [{unit}]", fontsize=8)
-    cb.ax.tick_params(labelsize=7)
+    colorbar(fig, im, ax, f"Young's modulus E [{unit}]")
     ax.set_xticks(range(x.size), [str(v) for v in x], fontsize=7)
     ax.set_yticks(range(y.size), [str(v) for v in y], fontsize=7)
     ax.set_xlabel("x [grid index]", fontsize=8)
     ax.set_ylabel("y [grid index]", fontsize=8)
-    ax.set_title(str(ds.attrs.get("hertz_tip", "")), fontsize=8)
+    ax.set_title(str(ds.attrs.get("hertz_tip", "")), fontsize=9)
     fig.tight_layout()
-    fig.savefig(out / "youngs_modulus.png", dpi=90)
+    fig.savefig(out / "youngs_modulus.png", dpi=REPORT_DPI)
     plt.close(fig)
     return Figure("youngs_modulus.png", "Young's modulus per pixel (tip law's fit of the approach)")
 
@@ -443,7 +464,7 @@ def _moduli_vs_frequency(ds, out: Path, freqs) -> list[Figure]:
         "loss": "loss modulus E″ (drag-corrected), every pixel ± se",
     }
     for name, sym in (("storage", "E′"), ("loss", "E″")):
-        fig, ax = plt.subplots(figsize=(4.8, 3.8))
+        fig, ax = plt.subplots(figsize=(5.2, 3.8))
         vals = np.column_stack(
             [ds[f"{name}_modulus_{frequency_tag(f)}_Pa"].values.ravel() for f in freqs]
         )
@@ -472,7 +493,7 @@ def _moduli_vs_frequency(ds, out: Path, freqs) -> list[Figure]:
         ax.legend(fontsize=7)
         ax.set_title(titles[name], fontsize=8)
         fig.tight_layout()
-        fig.savefig(out / f"{name}_modulus_frequency.png", dpi=90)
+        fig.savefig(out / f"{name}_modulus_frequency.png", dpi=REPORT_DPI)
         plt.close(fig)
         figs.append(
             Figure(

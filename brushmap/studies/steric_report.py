@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.html import REPORT_DPI, colorbar, pixel_axes
 from .report import Figure, Section
 
 __all__ = ["steric_sections"]
@@ -85,7 +86,7 @@ def _curve_figures(ds, pixels, out: Path) -> list[Figure]:
         sig_b = batch.noise_N[j] / np.sqrt(np.maximum(W, 1.0))
         use = (W > 0) & (F > 3 * sig_b)
         fig, (ax, axr) = plt.subplots(
-            2, 1, figsize=(4.8, 4.4), gridspec_kw={"height_ratios": [3, 1]}, sharex=True
+            2, 1, figsize=(5.2, 4.8), gridspec_kw={"height_ratios": [3, 1]}, sharex=True
         )
         ax.plot(sep[use] * 1e6, np.log(F[use] * 1e9), ".", ms=3, color="0.4", label="bins")
         h_lo = min(float(sep[use].min()), 0.0) if use.any() else 0.0
@@ -123,20 +124,22 @@ def _curve_figures(ds, pixels, out: Path) -> list[Figure]:
         if use.any():
             lo = float(np.log(F[use].min() * 1e9)) - 0.5
             ax.set_ylim(lo, float(np.log(F[use].max() * 1e9)) + 0.5)
-        ax.set_ylabel("ln(F / nN)")
+        ax.set_ylabel("ln(F / nN) [1]", fontsize=8)
+        ax.tick_params(labelsize=7)
         flag = fit.flags[j]
         ax.set_title(
-            f"pixel ({iy}, {ix}): {cnt} brush(es), E = {E / 1e3:.3g} kPa; {flag}", fontsize=7
+            f"pixel ({iy}, {ix}): {cnt} brush(es), body E = {E / 1e3:.3g} kPa\n{flag}", fontsize=8
         )
-        ax.legend(fontsize=5)
+        ax.legend(fontsize=7)
         axr.plot(sep[W > 0] * 1e6, (F - fhat)[W > 0] * 1e12, ".", ms=2, color="C0")
         axr.axhline(0, color="0.5", lw=0.6)
-        axr.set_xlabel("separation h [µm] (h = H − H0 + δ + F/k)", fontsize=7)
-        axr.set_ylabel("residual [pN]", fontsize=7)
+        axr.set_xlabel("separation h [µm] (h = H − H0 + δ + F/k)", fontsize=8)
+        axr.set_ylabel("residual [pN]", fontsize=8)
+        axr.tick_params(labelsize=7)
         axr.set_xlim(h_lo * 1e6, h_hi * 1e6)
         fig.tight_layout()
         name = f"steric_y{int(ds['y'].values[iy])}_x{int(ds['x'].values[ix])}.png"
-        fig.savefig(out / name, dpi=90)
+        fig.savefig(out / name, dpi=REPORT_DPI)
         plt.close(fig)
         figs.append(Figure(name, f"ln F against h with the fitted brushes, pixel ({iy}, {ix})"))
     return figs
@@ -145,19 +148,22 @@ def _curve_figures(ds, pixels, out: Path) -> list[Figure]:
 def _maps(ds, out: Path) -> Figure:
     plt = _plt()
     items = (
-        ("steric_brush_length_m", 1e6, "L of the longer brush [µm]"),
-        ("steric_brush_density_per_m2", 1e-12, "N of the longer brush [µm⁻²]"),
-        ("brush_count", 1.0, "brush count (BIC)"),
+        ("steric_brush_length_m", 1e6, "L of the longer brush", "µm"),
+        ("steric_brush_density_per_m2", 1e-12, "N of the longer brush", "µm⁻²"),
+        ("brush_count", 1.0, "brush count (BIC)", "1"),
     )
-    fig, axes = plt.subplots(1, 3, figsize=(11, 3.2))
-    for ax, (name, scale, title) in zip(axes, items, strict=True):
+    fig, axes = plt.subplots(1, 3, figsize=(10.5, 3.2))
+    for ax, (name, scale, title, unit) in zip(axes, items, strict=True):
         v = ds[name].values * scale
         kw = {"vmin": 0, "vmax": 2, "cmap": "viridis"} if name == "brush_count" else {}
         im = ax.imshow(v, origin="lower", **kw)
         ax.set_title(title, fontsize=9)
-        fig.colorbar(im, ax=ax, shrink=0.8)
+        pixel_axes(ax)
+        cb = colorbar(fig, im, ax, f"{title} [{unit}]", shrink=0.8)
+        if name == "brush_count":
+            cb.set_ticks([0, 1, 2])
     fig.tight_layout()
-    fig.savefig(out / "steric_maps.png", dpi=90)
+    fig.savefig(out / "steric_maps.png", dpi=REPORT_DPI)
     plt.close(fig)
     return Figure("steric_maps.png", "brush length, density and count per pixel")
 
