@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..data.html import REPORT_DPI
 from ..data.io import atomic_path, write_table, write_text
 from ..data.noise import add_feature_noise
 from ..data.params import cell_params_from_table
@@ -298,15 +299,20 @@ def plot_importance(ablation: pd.DataFrame, permutation: pd.DataFrame, path: str
     groups = list(permutation["group"])
     single = ablation[ablation["n_groups"] == 1].set_index("subset").loc[groups]
     top = ablation.sort_values("auc_mean", ascending=False).head(12)[::-1]
-    fig, axes = plt.subplots(1, 3, figsize=(17, 5.2), constrained_layout=True)
+    # at the report's width (10.6 in at REPORT_DPI): the single groups and the permutation
+    # importance side by side, the best subsets (long names) below across the figure
+    fig = plt.figure(figsize=(10.6, 8.4), constrained_layout=True)
+    gs = fig.add_gridspec(2, 2, height_ratios=[1, 1.3])
+    axes = [fig.add_subplot(gs[0, 0]), fig.add_subplot(gs[1, :]), fig.add_subplot(gs[0, 1])]
 
     def bars(ax, labels, mean, lo, hi, xlabel, title, ref=None):
         yy = np.arange(len(labels))
         err = np.vstack([mean - lo, hi - mean])
         ax.barh(yy, mean, xerr=err, color="#4c78a8", ecolor="k", capsize=3)
-        ax.set_yticks(yy, labels)
-        ax.set_xlabel(xlabel)
-        ax.set_title(title)
+        ax.set_yticks(yy, labels, fontsize=8)
+        ax.set_xlabel(xlabel, fontsize=9)
+        ax.set_title(title, fontsize=10)
+        ax.tick_params(axis="x", labelsize=8)
         if ref is not None:
             ax.axvline(ref, color="0.4", ls="--", lw=1)
 
@@ -316,7 +322,7 @@ def plot_importance(ablation: pd.DataFrame, permutation: pd.DataFrame, path: str
         single["auc_mean"].to_numpy(),
         single["auc_lo"].to_numpy(),
         single["auc_hi"].to_numpy(),
-        "held-out ROC AUC",
+        "held-out ROC AUC [1]",
         "one channel group alone",
         ref=0.5,
     )
@@ -327,7 +333,7 @@ def plot_importance(ablation: pd.DataFrame, permutation: pd.DataFrame, path: str
         top["auc_mean"].to_numpy(),
         top["auc_lo"].to_numpy(),
         top["auc_hi"].to_numpy(),
-        "held-out ROC AUC",
+        "held-out ROC AUC [1]",
         "best channel subsets",
     )
     lo_ = float(top["auc_lo"].min())
@@ -338,14 +344,14 @@ def plot_importance(ablation: pd.DataFrame, permutation: pd.DataFrame, path: str
         permutation["importance_mean"].to_numpy(),
         permutation["importance_lo"].to_numpy(),
         permutation["importance_hi"].to_numpy(),
-        "AUC drop when the group is permuted",
+        "AUC drop when the group is permuted [1]",
         "permutation importance (all groups)",
         ref=0.0,
     )
     n = int(ablation["n_splits"].iloc[0])
-    fig.suptitle(f"channel importance, 95 % corrected CV intervals over {n} splits")
+    fig.suptitle(f"channel importance, 95 % corrected CV intervals over {n} splits", fontsize=11)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
+        fig.savefig(tmp, format="png", dpi=REPORT_DPI)
     plt.close(fig)
 
 

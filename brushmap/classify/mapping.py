@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..data.html import REPORT_DPI
 from ..data.io import InputError, atomic_path, read_netcdf, read_table, write_netcdf, write_table
 from ..data.schema import validate_table
 from .domain import DomainCheck, check_compatible
@@ -211,7 +212,8 @@ def _extent(ds) -> tuple[list[float] | None, str, str]:
         ux = ds["x"].attrs.get("units", "")
         uy = ds["y"].attrs.get("units", "")
         ext = [x[0] - dx / 2, x[-1] + dx / 2, y[-1] + dy / 2, y[0] - dy / 2]
-        return ext, f"x [{ux}]" if ux else "x", f"y [{uy}]" if uy else "y"
+        # coordinates without units are grid indices
+        return ext, f"x [{ux or 'pixel'}]", f"y [{uy or 'pixel'}]"
     return None, "x [pixel]", "y [pixel]"
 
 
@@ -222,6 +224,7 @@ def plot_map(ds, path: str | Path, title: str = "") -> None:
 
     truth = map_truth(ds)
     n = 2 if truth is not None else 1
+    # drawn for the report's width (REPORT_DPI; at most 10.6 in)
     fig, axes = plt.subplots(1, n, figsize=(5.2 * n, 4.4), squeeze=False, constrained_layout=True)
     ext, xl, yl = _extent(ds)
     ax = axes[0, 0]
@@ -234,7 +237,7 @@ def plot_map(ds, path: str | Path, title: str = "") -> None:
         extent=ext,
         interpolation="nearest",
     )
-    fig.colorbar(im, ax=ax, label="mapping index P(cancer | features)")
+    fig.colorbar(im, ax=ax, label="mapping index P(cancer | features) [1]")
     n_nan = int(np.isnan(ds[INDEX_NAME].values).sum())
     ax.set_title("mapping index" + (f" (grey: {n_nan} without index)" if n_nan else ""))
     ax.set_xlabel(xl)
@@ -252,7 +255,7 @@ def plot_map(ds, path: str | Path, title: str = "") -> None:
         fig.suptitle(title)
     path = Path(path)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
+        fig.savefig(tmp, format="png", dpi=REPORT_DPI)
     plt.close(fig)
 
 
@@ -477,7 +480,7 @@ def plot_pooled(ds, path: str | Path, title: str = "") -> None:
 
     truth = map_truth(ds)
     n = 3 if truth is not None else 2
-    fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.4), squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(1, n, figsize=(3.5 * n, 3.6), squeeze=False, constrained_layout=True)
     ext, xl, yl = _extent(ds)
     cmap = plt.get_cmap("magma").with_extremes(bad="#9e9e9e")
     a = ds[INDEX_NAME].attrs
@@ -493,10 +496,10 @@ def plot_pooled(ds, path: str | Path, title: str = "") -> None:
         im = ax.imshow(
             ds[name].values, vmin=0, vmax=1, cmap=cmap, extent=ext, interpolation="nearest"
         )
-        ax.set_title(ttl)
+        ax.set_title(ttl, fontsize=9)
         ax.set_xlabel(xl)
         ax.set_ylabel(yl)
-    fig.colorbar(im, ax=axes[0, :2].tolist(), label="P(cancer)", shrink=0.9)
+    fig.colorbar(im, ax=axes[0, :2].tolist(), label="P(cancer) [1]", shrink=0.9)
     if truth is not None:
         ax = axes[0, 2]
         im = ax.imshow(
@@ -515,7 +518,7 @@ def plot_pooled(ds, path: str | Path, title: str = "") -> None:
     if title:
         fig.suptitle(title)
     with atomic_path(Path(path)) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
+        fig.savefig(tmp, format="png", dpi=REPORT_DPI)
     plt.close(fig)
 
 
