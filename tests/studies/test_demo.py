@@ -9,6 +9,7 @@ import pytest
 from brushmap.cli import main
 from tests.browser import render
 from tests.conftest import AFM_DIR
+from tests.report_figures import audited_savefig, raw_markdown
 
 DEMO_SECTIONS = [
     "map",
@@ -21,11 +22,25 @@ DEMO_SECTIONS = [
 ]
 
 
+#: what the audit of every figure the demo saved found (tests/report_figures.py)
+_DEMO_FIGURES: dict[str, list[str]] = {"problems": [], "saved": []}
+
+
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    assert main(["demo", "--quick", "--out", str(out), "--quiet"]) == 0
+    with audited_savefig(_DEMO_FIGURES["problems"], _DEMO_FIGURES["saved"]):
+        assert main(["demo", "--quick", "--out", str(out), "--quiet"]) == 0
     return out
+
+
+def test_demo_figures_and_page_are_readable(demo_dir):
+    """Issue 22 §5: every axis with its unit, no offset text, nothing clipped, text large
+    enough at the report's width; no raw Markdown on the page."""
+    assert len(_DEMO_FIGURES["saved"]) >= 8
+    assert not _DEMO_FIGURES["problems"], "\n".join(_DEMO_FIGURES["problems"])
+    raw = raw_markdown((demo_dir / "index.html").read_text(encoding="utf-8"))
+    assert not raw, "\n".join(raw)
 
 
 def test_demo_report_renders_with_every_section_and_image(demo_dir):
