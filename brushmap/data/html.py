@@ -190,17 +190,24 @@ def si_scale(values, unit: str) -> tuple[float, str]:
     if unit in _PREFIXABLE:
         k = min(max(k, -12), 9)
         return 10.0**-k, _PREFIXES[k] + unit
-    if k == 0:
+    if 1e-2 <= float(np.max(v)) < 1e4:  # plain numbers read best
         return 1.0, unit
     return 10.0**-k, f"1e{k} {unit}" if unit != "1" else f"1e{k}"
 
 
 def colorbar(fig, mappable, ax, label: str, **kwargs):
     """A colorbar with ``label`` (which carries the unit, e.g. ``"force [nN]"``) and plain
-    tick labels: no offset text drawn over it (scale the data with :func:`si_scale`)."""
+    tick labels: no offset text drawn over it (scale the data with :func:`si_scale`).
+
+    Beside a map (an Axes holding an image) the colorbar is as tall as the drawn map, also
+    for a map of one row; ``kwargs`` go to :meth:`matplotlib.figure.Figure.colorbar`
+    otherwise."""
     from matplotlib.ticker import ScalarFormatter
 
-    cb = fig.colorbar(mappable, ax=ax, **kwargs)
+    if getattr(ax, "images", None):
+        cb = fig.colorbar(mappable, cax=ax.inset_axes([1.04, 0.0, 0.05, 1.0]))
+    else:
+        cb = fig.colorbar(mappable, ax=ax, **kwargs)
     cb.set_label(label, fontsize=8)
     fmt = ScalarFormatter(useOffset=False)
     fmt.set_scientific(False)
@@ -216,8 +223,12 @@ def pixel_axes(ax, what: str = "pixel") -> None:
 
     ax.set_xlabel(f"x [{what}]", fontsize=8)
     ax.set_ylabel(f"y [{what}]", fontsize=8)
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True, nbins=6))
-    ax.yaxis.set_major_locator(MaxNLocator(integer=True, nbins=6))
+    ny, nx = ax.images[0].get_array().shape[:2] if ax.images else (99, 99)
+    for axis, n in ((ax.xaxis, nx), (ax.yaxis, ny)):
+        if n <= 8:  # every index of a small map (a locator would put ticks between them)
+            axis.set_ticks(range(n))
+        else:
+            axis.set_major_locator(MaxNLocator(integer=True, nbins=6))
     ax.tick_params(labelsize=7)
 
 

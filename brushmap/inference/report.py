@@ -222,7 +222,7 @@ def _ppc_figure(idata, i: int, cid, out: Path, likelihood) -> str:
             x, o = d[0], oo[0]
         x = x[np.isfinite(x)]
         pits.append(float(np.mean(x < o) + 0.5 * np.mean(x == o)) if x.size else np.nan)
-        labels.append(f.replace("hf_", "").replace("amplitude", "amp"))
+        labels.append(f.replace("amplitude", "amp"))
         colors.append("k" if f in likelihood else "r")
     yy = np.arange(len(pits))
     lo_q, hi_q = 0.5 * (1 - PPC_PROB), 0.5 * (1 + PPC_PROB)

@@ -20,6 +20,7 @@ run are in the README.
 
 from __future__ import annotations
 
+import re
 import shutil
 import sys
 import time
@@ -80,7 +81,9 @@ def _plot_feature_maps(ds, names: Sequence[str], path: Path, title: str) -> None
     n = len(names)
     cols = min(n, 3)
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.5 * cols, 3.0 * rows + 0.4), squeeze=False)
+    ny, nx = ds[names[0]].shape[-2:] if n else (1, 1)
+    row_in = min(3.0, 0.9 + 2.3 * ny / max(nx, 1))  # a strip of a map gets a low row
+    fig, axes = plt.subplots(rows, cols, figsize=(3.5 * cols, row_in * rows + 0.4), squeeze=False)
     for ax, name in zip(axes.flat, names, strict=False):
         v = ds[name].values.astype(float)
         scale, unit = si_scale(v, str(ds[name].attrs.get("units", "")))
@@ -379,7 +382,15 @@ def _posterior_section(work: Path, out: Path) -> Section:
         Figure("posterior_map.png", "posterior of the effective brush modulus over the map")
     ]
     cells = _copy_pngs(work / "posterior_sample", out, "posterior_cell_", limit=8)
-    figs += [Figure(n, n.replace("posterior_cell_", "").replace(".png", "")) for n in cells]
+    kinds = {
+        "pairs": "posterior pairs",
+        "ppc": "posterior predictive check",
+        "prior_posterior": "prior vs posterior",
+    }
+    for n in cells:  # posterior_cell_cell_00001_ppc.png: the sample's cell 1
+        m = re.match(r"posterior_cell_cell_(\d+)_(\w+)\.png$", n)
+        cap = f"sampled cell {int(m.group(1))}: {kinds.get(m.group(2), m.group(2))}" if m else n
+        figs.append(Figure(n, cap))
     summ = read_table(work / "posterior_sample.csv")
     keep = [
         c

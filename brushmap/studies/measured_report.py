@@ -159,6 +159,7 @@ def _approach_figures(ds, pixels, out: Path, qs_m: float | None) -> list[Figure]
             figsize=(5.2, 8.4 if has_hold else 4.6),
             gridspec_kw={"height_ratios": [3, 1] * (rows // 2)},
             squeeze=False,
+            layout="constrained",  # per-row spacing: a two-line title does not pad every row
         )
         # axes[row, col] as before: col 0 the approach, col 1 the hold
         axes = np.array([[grid[0, 0], grid[2 % rows, 0]], [grid[1, 0], grid[3 % rows, 0]]])
@@ -216,7 +217,6 @@ def _approach_figures(ds, pixels, out: Path, qs_m: float | None) -> list[Figure]
                 "force [nN]",
                 title,
             )
-        fig.tight_layout()
         fig.savefig(out / name, dpi=REPORT_DPI)
         plt.close(fig)
         figs.append(Figure(name, f"pixel (y={ds['y'].values[iy]}, x={ds['x'].values[ix]})"))
@@ -303,7 +303,7 @@ def _flag_maps(ds, out: Path) -> Figure:
 
 #: figure-name prefix → what such a figure draws (the sentence above the curves)
 _DRAWN = (
-    ("curve", "the approach (and hold) of {n}"),
+    ("curve", "the approach (and the hold, where there is one) of {n}"),
     ("approach", "the approach of {n}"),
     ("modulation", "the modulation segments of {n}"),
 )

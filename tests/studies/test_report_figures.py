@@ -96,7 +96,7 @@ def test_raw_markdown_is_found_and_markdown_html_leaves_none():
 
 def test_the_curves_sentence_says_what_is_drawn():
     four = [Figure(f"curve_y0_x{i}.png") for i in range(4)]
-    assert "the approach (and hold) of 4" in drawn_sentence(four, 4)
+    assert "the approach (and the hold, where there is one) of 4" in drawn_sentence(four, 4)
     assert "the others" not in drawn_sentence(four, 4)
     assert "of 4" in drawn_sentence(four, 16) and "the others" in drawn_sentence(four, 16)
     assert drawn_sentence([], 1).startswith("none of the first 1 is drawn")
