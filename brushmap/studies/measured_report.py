@@ -247,6 +247,7 @@ def _modulation_figures(ds, pixels, out: Path) -> list[Figure]:
             figsize=(3.4 * ncol, 3.3 * nrow),
             gridspec_kw={"height_ratios": [3, 1] * nrow},
             squeeze=False,
+            layout="constrained",
         )
         for j in range(len(mods), nrow * ncol):
             grid[2 * (j // ncol), j % ncol].set_visible(False)
@@ -270,7 +271,6 @@ def _modulation_figures(ds, pixels, out: Path) -> list[Figure]:
                 f"{f:g} Hz: {dm.amplitude_m * 1e9:.2f} nm, {float(dm.phase_rad):.2f} rad",
             )
         fig.suptitle(f"pixel (y={ds['y'].values[iy]}, x={ds['x'].values[ix]}), {flag}", fontsize=9)
-        fig.tight_layout()
         name = f"modulation_y{int(ds['y'].values[iy])}_x{int(ds['x'].values[ix])}.png"
         fig.savefig(out / name, dpi=REPORT_DPI)
         plt.close(fig)
