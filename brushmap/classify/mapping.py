@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..data.output.html import REPORT_DPI
 from ..data.output.io import (
     InputError,
     atomic_path,
@@ -218,7 +219,8 @@ def _extent(ds) -> tuple[list[float] | None, str, str]:
         ux = ds["x"].attrs.get("units", "")
         uy = ds["y"].attrs.get("units", "")
         ext = [x[0] - dx / 2, x[-1] + dx / 2, y[-1] + dy / 2, y[0] - dy / 2]
-        return ext, f"x [{ux}]" if ux else "x", f"y [{uy}]" if uy else "y"
+        # coordinates without units are grid indices
+        return ext, f"x [{ux or 'pixel'}]", f"y [{uy or 'pixel'}]"
     return None, "x [pixel]", "y [pixel]"
 
 
@@ -229,6 +231,7 @@ def plot_map(ds, path: str | Path, title: str = "") -> None:
 
     truth = map_truth(ds)
     n = 2 if truth is not None else 1
+    # drawn for the report's width (REPORT_DPI; at most 10.6 in)
     fig, axes = plt.subplots(1, n, figsize=(5.2 * n, 4.4), squeeze=False, constrained_layout=True)
     ext, xl, yl = _extent(ds)
     ax = axes[0, 0]
@@ -241,7 +244,7 @@ def plot_map(ds, path: str | Path, title: str = "") -> None:
         extent=ext,
         interpolation="nearest",
     )
-    fig.colorbar(im, ax=ax, label="mapping index P(cancer | features)")
+    fig.colorbar(im, ax=ax, label="mapping index P(cancer | features) [1]")
     n_nan = int(np.isnan(ds[INDEX_NAME].values).sum())
     ax.set_title("mapping index" + (f" (grey: {n_nan} without index)" if n_nan else ""))
     ax.set_xlabel(xl)
@@ -259,7 +262,7 @@ def plot_map(ds, path: str | Path, title: str = "") -> None:
         fig.suptitle(title)
     path = Path(path)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
+        fig.savefig(tmp, format="png", dpi=REPORT_DPI)
     plt.close(fig)
 
 
@@ -315,9 +318,9 @@ def parse_prevalence(text: str | float | None) -> str | float | None:
     try:
         v = float(text)
     except (TypeError, ValueError):
-        raise ValueError(f"--prevalence {text!r}: expected auto or a number in (0, 1)") from None
+        raise ValueError(f"prevalence {text!r}: expected auto or a number in (0, 1)") from None
     if not (math.isfinite(v) and 0.0 < v < 1.0):
-        raise ValueError(f"--prevalence {text!r}: expected auto or a number in (0, 1)")
+        raise ValueError(f"prevalence {text!r}: expected auto or a number in (0, 1)")
     return v
 
 
@@ -333,7 +336,7 @@ def _grid_of_table(table: pd.DataFrame, src: str) -> tuple[np.ndarray, np.ndarra
     missing = [c for c in ("x", "y") if c not in table.columns]
     if missing:
         raise InputError(
-            f"{src}: --spatial needs the grid position of every row (integer columns x and y); "
+            f"{src}: spatial=True needs the grid position of every row (integer columns x and y); "
             f"it lacks {', '.join(missing)}"
         )
     xy = {}
@@ -349,8 +352,8 @@ def _grid_of_table(table: pd.DataFrame, src: str) -> tuple[np.ndarray, np.ndarra
     shape = (int(xy["y"].max()) + 1, int(xy["x"].max()) + 1)
     if shape[0] * shape[1] > 16 * len(table) + 64:
         raise InputError(
-            f"{src}: the rows fill only {len(table)} of a {shape[0]}x{shape[1]} grid; --spatial "
-            "needs rows on a (mostly filled) grid of x, y indices"
+            f"{src}: the rows fill only {len(table)} of a {shape[0]}x{shape[1]} grid; "
+            "spatial=True needs rows on a (mostly filled) grid of x, y indices"
         )
     flat = xy["y"] * shape[1] + xy["x"]
     dup = pd.Series(flat).duplicated().to_numpy()
@@ -366,17 +369,17 @@ def _check_pool_input(opts: PoolOptions, columns, src: str, kind: str) -> None:
     """Refuse bad options before any work (exit 2 at the CLI, nothing written)."""
     if opts.spatial and opts.group is not None:
         raise InputError(
-            f"{src}: --group pools the pixels of one cell and --spatial pools neighbouring "
-            "cells; use one of them"
+            f"{src}: group and spatial: use one of them (group pools the pixels of one cell, "
+            "spatial neighbouring cells)"
         )
     if opts.group is not None and opts.group not in columns:
         what = "column" if kind == "table" else "variable"
-        raise InputError(f"{src}: --group {opts.group!r} is not a {what} of the input")
+        raise InputError(f"{src}: group {opts.group!r}: not a {what} of the input")
     if opts.spatial and kind == "table":
         missing = [c for c in ("x", "y") if c not in columns]
         if missing:
             raise InputError(
-                f"{src}: --spatial needs the grid position of every row (integer columns x "
+                f"{src}: spatial=True needs the grid position of every row (integer columns x "
                 f"and y); it lacks {', '.join(missing)}"
             )
 
@@ -484,7 +487,7 @@ def plot_pooled(ds, path: str | Path, title: str = "") -> None:
 
     truth = map_truth(ds)
     n = 3 if truth is not None else 2
-    fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.4), squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(1, n, figsize=(3.5 * n, 3.6), squeeze=False, constrained_layout=True)
     ext, xl, yl = _extent(ds)
     cmap = plt.get_cmap("magma").with_extremes(bad="#9e9e9e")
     a = ds[INDEX_NAME].attrs
@@ -500,10 +503,10 @@ def plot_pooled(ds, path: str | Path, title: str = "") -> None:
         im = ax.imshow(
             ds[name].values, vmin=0, vmax=1, cmap=cmap, extent=ext, interpolation="nearest"
         )
-        ax.set_title(ttl)
+        ax.set_title(ttl, fontsize=9)
         ax.set_xlabel(xl)
         ax.set_ylabel(yl)
-    fig.colorbar(im, ax=axes[0, :2].tolist(), label="P(cancer)", shrink=0.9)
+    fig.colorbar(im, ax=axes[0, :2].tolist(), label="P(cancer) [1]", shrink=0.9)
     if truth is not None:
         ax = axes[0, 2]
         im = ax.imshow(
@@ -522,7 +525,7 @@ def plot_pooled(ds, path: str | Path, title: str = "") -> None:
     if title:
         fig.suptitle(title)
     with atomic_path(Path(path)) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
+        fig.savefig(tmp, format="png", dpi=REPORT_DPI)
     plt.close(fig)
 
 
@@ -594,7 +597,7 @@ def classify_data(
         tab = flat
         if opts.group is not None:
             if tuple(ds[opts.group].dims) != MAP_DIMS:
-                raise InputError(f"{src}: --group {opts.group!r} must have dims {MAP_DIMS}")
+                raise InputError(f"{src}: group {opts.group!r}: must have dims {MAP_DIMS}")
             tab = flat.assign(**{opts.group: np.asarray(ds[opts.group].values).ravel()})
         cols, attrs, spatial = pool_index(
             model,
@@ -681,7 +684,7 @@ def classify_file(
         raise InputError(f"{out}: a table input ({inp}) is written as .csv or .parquet, not .nc")
     if png_path is not None and kind_in != "map":
         raise InputError(
-            f"{png_path}: --png needs a map input (.nc with dims y, x); {inp} is a table"
+            f"png_path {png_path}: needs a map input (.nc with dims y, x); {inp} is a table"
         )
     data = read_table(inp) if kind_in == "table" else read_netcdf(inp)
     c = classify_data(model, data, str(inp), runner, opts)
@@ -742,9 +745,9 @@ def classify_files(
     """
     out = Path(out_dir)
     if not out.is_dir():
-        raise InputError(f"--out {out}: with several inputs, --out must be an existing folder")
+        raise InputError(f"out_dir {out}: with several inputs, must be an existing folder")
     if png_dir is not None and not Path(png_dir).is_dir():
-        raise InputError(f"--png {png_dir}: with several inputs, --png must be an existing folder")
+        raise InputError(f"png_dir {png_dir}: with several inputs, must be an existing folder")
     paths = [Path(p) for p in inputs]
     for p in paths:
         _kind(p)
@@ -756,7 +759,7 @@ def classify_files(
         raise InputError(f"{dup[0]}: two inputs have this name; their outputs would collide")
     clash = [p for p in paths if (out / p.name).resolve() == p.resolve()]
     if clash:
-        raise InputError(f"--out {out}: would overwrite the input {clash[0]}")
+        raise InputError(f"out_dir {out}: would overwrite the input {clash[0]}")
     tasks = [
         (
             model,

@@ -35,11 +35,11 @@ cubic Hermite interpolant of σ over the sample, and takes the per-cell search's
 bracketed Newton with its stopping criteria (plus: |σ − level| at the rounding
 scale of σ); Newton iterates within ‖M̃δ‖₁ ≤ 0.5 of the last one are stepped on by
 a Taylor series (exact propagators only), the others evaluated by the route's
-batched P(τ). The per-cell loop it replaces is kept as
-:func:`_solve_piecewise_loop` (the reference of tests/forward/test_switching.py
-and of benchmarks/bench_forward.py): signals agree to ≤ 6e-13 of their range, the
-same switches, on a dithered ramp across ε_c, a tensile ramp, a switch back during
-a hold and the stability matrix's chattering cell (at N = 21 the loop's own scipy
+batched P(τ). The per-cell loop it replaces is kept as ``solve_piecewise_loop`` in
+tests/oracles.py (the reference of tests/forward/test_switching.py and of
+benchmarks/bench_forward.py): signals agree to ≤ 6e-13 of their range, the same
+switches, on a dithered ramp across ε_c, a tensile ramp, a switch back during a hold
+and the stability matrix's chattering cell (at N = 21 the loop's own scipy
 e^{Mτ} moves it by 2e-12). Measured in one run (``benchmarks/bench_forward.py``):
 0.068 → 0.0038 s per switching cell (18×) on the 131 cells that ``auto`` sends to
 exact in the cervical scene pulled at 2.5 µm/s (≈ 3 switches each), 0.147 →
@@ -863,7 +863,7 @@ def solve_piecewise(
                 f"{q_eff:.3g} > {SWITCHING_MAX_Q:g}: its ringing can cross the critical stress "
                 "several times within one sample, which sample-end switch detection misses "
                 f"({int(crosses.any(axis=1).sum())} such cells); raise the damping or use "
-                "--route reference (adaptive, with switch events)"
+                "route='reference' (adaptive, with switch events)"
             )
         ci_run, rr_run = np.nonzero(crosses)
         uc, run_cell = np.unique(ci_run, return_inverse=True)
@@ -937,175 +937,3 @@ def _switching_propagators(
         if need.any():
             Phi[s, need] = one_sample(sysm.M[s, cells[need]], h)
     return Phi
-
-
-# --------------------------------------------------------------------------- reference loop
-def _locate_switch_loop(
-    prop, M: FloatArray, x: FloatArray, i_sig: int, level: float, tau_hi: float
-) -> float:
-    """First τ in (0, tau_hi] with σ(τ) = level, σ(τ) = [prop(τ) x]_σ (bracketed Newton).
-
-    ``prop(τ)`` is the stage propagator (exact or the integrator's), M the stage
-    matrix (σ̇ = [M x]_σ gives the Newton slope).
-    """
-    lo, hi = 0.0, tau_hi
-    flo = x[i_sig] - level
-    tau = 0.5 * hi
-    for _ in range(200):
-        xt = prop(tau) @ x
-        ft, dft = xt[i_sig] - level, M[i_sig] @ xt
-        if (ft > 0) == (flo > 0):
-            lo, flo = tau, ft
-        else:
-            hi = tau
-        tn = tau - ft / dft if dft != 0 else 0.5 * (lo + hi)
-        if not (lo < tn < hi):
-            tn = 0.5 * (lo + hi)
-        if abs(tn - tau) <= 4 * np.finfo(float).eps * tau_hi or hi - lo <= 4e-16 * tau_hi:
-            return tn
-        tau = tn
-    return tau
-
-
-def _step_with_switches_loop(
-    Ms: FloatArray,
-    props: Callable[[int], Callable[[float], FloatArray]],
-    Phis: Callable[[int], FloatArray],
-    x0: FloatArray,
-    stage0: int,
-    bounds: FloatArray,
-    i_sig: int,
-    h: float,
-    n_times: int,
-    out: FloatArray,
-    max_switches: int,
-    route: str,
-) -> tuple[FloatArray, int]:
-    """Step one run through ``n_times`` samples, switching stage where σ leaves its stage.
-
-    ``Phis(s)`` is the one-sample propagator of stage s and ``props(s)(τ)`` its
-    propagator over τ ≤ h (exact or the fixed-step integrator's); ``bounds[s]``
-    the scaled stress interval (lower, upper) of stage s. From stage 1 the
-    upper bound leads to stage 2 in compression and the lower one to stage 2 in
-    tension; from either stage 2 back to stage 1.
-    """
-    y = np.empty((2, n_times))
-    x = x0.copy()
-    st = stage0
-    n_sw = 0
-    for k in range(n_times):
-        y[:, k] = out @ x
-        if k == n_times - 1:
-            break
-        xn = Phis(st) @ x
-        remaining = h
-        sub = 0
-        while not (bounds[st, 0] <= xn[i_sig] <= bounds[st, 1]):
-            upward = bool(xn[i_sig] > bounds[st, 1])
-            level = float(bounds[st, 1] if upward else bounds[st, 0])
-            tau = _locate_switch_loop(props(st), Ms[st], x, i_sig, level, remaining)
-            x = props(st)(tau) @ x
-            x[i_sig] = level
-            st = int(StageOperators.next_stage(np.array(st), np.array(upward)))
-            n_sw += 1
-            remaining -= tau
-            sub += 1
-            if n_sw > max_switches or sub > 16:
-                raise RouteError(
-                    f"{route} route: more than {max_switches} stage switches (or chattering "
-                    f"at t = {k * h:.6g} s); the brush law sits on its critical stress"
-                )
-            xn = props(st)(remaining) @ x if remaining > 0 else x.copy()
-        x = xn
-    return y, n_sw
-
-
-def _solve_piecewise_loop(
-    cell: CellParams,
-    cantilever: Cantilever,
-    drive: Drive,
-    *,
-    dqm_points: int,
-    dynamic: bool,
-    quasistatic: bool,
-    max_switches: int,
-    route: str,
-    one_sample: Callable[[FloatArray, float], FloatArray],
-    stage_propagator: Callable[[FloatArray], Callable[[float], FloatArray]],
-    law: CellLaw | None = None,
-) -> Signals:
-    """:func:`solve_piecewise` as it was before the switching runs were batched: each
-    switching run stepped on its own in a Python loop over the samples, each switch by a
-    scalar bracketed Newton (every iterate ``stage_propagator(M_s)(τ)``, one matrix).
-
-    Kept as the reference of tests/forward/test_switching.py and of the before/after
-    figure in benchmarks/bench_forward.py; not used by any route.
-
-    Parameters
-    ----------
-    one_sample
-        ``one_sample(M, h)`` → the one-sample propagator Φ of every matrix in the
-        batch ``M`` (…, d, d), e.g. e^{Mh} (exact LTI) or R(hM/m)ᵐ (Radau IIA).
-    stage_propagator
-        ``stage_propagator(M_s)`` → P with ``P(τ)`` the propagator of one stage
-        over 0 < τ ≤ h (to locate a stage switch inside a sample), one matrix.
-    law
-        The scene's :class:`~brushmap.forward.cell.CellLaw` (default: printed).
-    """
-    fp = _first_pass(
-        cell, cantilever, drive, dqm_points, dynamic, quasistatic, one_sample, law, pad=0
-    )
-    sysm, h, ns, runs, X0s = fp.sysm, fp.h, fp.ns, fp.runs, fp.X0s
-    stage_mat, Phi, Y, crosses = fp.stage_mat, fp.Phi, fp.Y, fp.crosses
-    n_sw = np.zeros(cell.n_cells, dtype=np.int64)
-    for ci, rr in zip(*np.nonzero(crosses), strict=True):
-        Ms = sysm.M[:, ci]
-        phis = _StagePropagatorsLoop(ci, Ms, Phi, one_sample, h)
-        cache_prop: dict[int, Callable[[float], FloatArray]] = {}
-
-        def props(s: int, Ms=Ms, cache_prop=cache_prop) -> Callable[[float], FloatArray]:
-            if s not in cache_prop:
-                cache_prop[s] = stage_propagator(Ms[s])
-            return cache_prop[s]
-
-        y, k = _step_with_switches_loop(
-            Ms,
-            props,
-            phis,
-            X0s[rr][ci],
-            int(stage_mat[ci, rr]),
-            sysm.bounds(ci),
-            sysm.i_sigma,
-            h,
-            ns + 1,
-            sysm.out,
-            max_switches,
-            route,
-        )
-        Y[ci, :, rr] = y
-        n_sw[ci] += k
-    if not np.isfinite(Y).all():
-        raise RouteError(
-            f"{route} route: non-finite signal (DQM N = {dqm_points}); "
-            "the case is outside what this route can represent"
-        )
-    return pack_signals(drive, Y, runs, n_sw, route)
-
-
-class _StagePropagatorsLoop:
-    """One-sample propagators of one cell's stages: from the batch where computed, else on
-    first use (a cell that switches needs the stages it visits only)."""
-
-    def __init__(self, ci: int, Ms: FloatArray, batch: dict, one_sample: Callable, h: float):
-        self.ci, self.Ms, self.batch, self.one_sample, self.h = ci, Ms, batch, one_sample, h
-        self.cache: dict[int, FloatArray] = {}
-
-    def __call__(self, s: int) -> FloatArray:
-        if s not in self.cache:
-            cells, phi = self.batch.get(s, (np.empty(0, dtype=np.int64), None))
-            j = int(np.searchsorted(cells, self.ci))
-            if j < cells.size and cells[j] == self.ci:
-                self.cache[s] = phi[j]
-            else:
-                self.cache[s] = self.one_sample(self.Ms[s][None], self.h)[0]
-        return self.cache[s]

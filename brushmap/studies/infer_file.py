@@ -1,7 +1,7 @@
 """The library function behind ``brushmap infer``: a feature table or map in, a posterior
 file, a summary table, a run log (and optionally an HTML report) out.
 
-The CLI (:mod:`brushmap.cli_infer`) parses its options into these arguments and prints
+The CLI (:mod:`brushmap.cli.infer`) parses its options into these arguments and prints
 the messages; the demo (:mod:`brushmap.studies.demo`) calls the same function, so the
 two cannot drift apart (issue 16 §3).
 """
@@ -64,7 +64,7 @@ def select_channels(scene: Scene, channels: Sequence[str] | None) -> tuple[list[
     bad = [c for c in channels if c not in allowed]
     if bad:
         raise ValueError(
-            f"--channels: {bad[0]!r} is not a likelihood channel of scene "
+            f"channels: {bad[0]!r} is not a likelihood channel of scene "
             f"{scene.name!r}; allowed: {', '.join(allowed)}"
         )
     return allowed, list(channels)
@@ -99,7 +99,7 @@ def infer_file(
     """
     started = time.time()
     run_dir = outputs.run_dir or run_dir_for(outputs.posterior)
-    nuts = settings.method in ("nuts", "nutpie")
+    nuts = settings.sampler.markov  # a run folder serves the chunked chain samplers
     manifest = {
         "command": "infer",
         "input": str(Path(input_path).resolve()),

@@ -84,8 +84,9 @@ def test_options_and_their_errors():
     assert d.scene.cell.cell_length_m == 5e-6 and d.scene.measured.qs_indentation_m == 5e-8
     with pytest.raises(ValueError, match="not both"):
         derive_scene([MAP], contact_area_m2=1e-12, tip_radius_m=1e-6)
-    with pytest.raises(SceneError, match="--cell-length-m"):
+    with pytest.raises(SceneError, match=r"^cell_length_m = -1\.0: ") as err:
         derive_scene([MAP], cell_length_m=-1.0)
+    assert "--" not in str(err.value)  # the CLI says --cell-length-m (tests/test_cli_messages.py)
     with pytest.raises(MeasuredFileError, match="mix"):
         derive_scene([MAP, SR])
 
@@ -297,12 +298,20 @@ def test_speed_spread_takes_the_median_and_records_it(monkeypatch):
 
 
 def test_tip_spec_names_the_option_and_range_in_the_library():
+    """The library names derive_scene's parameter and the range; the CLI line names the
+    flag (the same message through brushmap.cli.options.translate_message)."""
+    from brushmap.cli import build_parser
+    from brushmap.cli.options import command_flags, translate_message
     from brushmap.data.afm.measured_scene import tip_spec
 
+    ap = build_parser()
+    flags = command_flags(ap, ap.parse_args(["scene", "f.jpk-force", "--out", "s.toml"]))
     for args, msg in (
-        (("sphere", 5.0, None, None), "--tip-radius-m = 5.0: expected 1e-09 to 0.0001 m"),
-        (("cone", None, 90.0, None), "--tip-half-angle-deg = 90.0: expected 1 to 85 deg"),
-        (("sphere", 5e-6, None, 0.7), "--poisson-ratio = 0.7: expected 0 to 0.5"),
+        (("sphere", 5.0, None, None), "tip_radius_m = 5.0: expected 1e-09 to 0.0001 m"),
+        (("cone", None, 90.0, None), "tip_half_angle_deg = 90.0: expected 1 to 85 deg"),
+        (("sphere", 5e-6, None, 0.7), "poisson_ratio = 0.7: expected 0 to 0.5"),
     ):
-        with pytest.raises(SceneError, match=msg.replace("+", r"\+")):
+        with pytest.raises(SceneError, match=msg.replace("+", r"\+")) as err:
             tip_spec(*args)
+        flag = "--" + msg.split(" ")[0].replace("_", "-")
+        assert translate_message(str(err.value), flags) == flag + msg[msg.index(" ") :]

@@ -1,6 +1,6 @@
 """Helpers shared by the ``brushmap`` command modules (imports nothing of the commands).
 
-:mod:`brushmap.cli` and the ``cli_*`` command modules import from here, so no command
+:mod:`brushmap.cli` and its command modules (``brushmap.cli.*``) import from here, so no command
 module needs to import :mod:`brushmap.cli` back.
 """
 
@@ -8,21 +8,30 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 __all__ = [
     "CLIError",
+    "add_batch",
     "add_common",
     "add_renamed",
-    "check_physical_options",
+    "add_run_dir",
     "add_scheduler",
+    "add_seed",
+    "check_physical_options",
+    "check_seed_options",
     "check_output",
     "check_output_folder",
     "check_output_paths",
+    "command_flags",
     "progress",
+    "progress_for",
+    "say",
     "scheduler_runner",
+    "translate_message",
 ]
 
 
@@ -45,11 +54,15 @@ def progress(iterable, *, total: int | None = None, desc: str = "", args=None, e
 def scheduler_runner(args: argparse.Namespace, desc: str):
     """``runner(fn, tasks)`` running chunk tasks on ``--scheduler`` (see brushmap.batch);
     the results are in task order and identical to a sync run."""
-    from .batch import Runner  # the one way the library reaches Dask
+    from ..batch import Runner  # the one way the library reaches Dask
 
-    return Runner(
-        args.scheduler, progress=lambda it, **kw: progress(it, args=args, **kw), desc=desc
-    )
+    return Runner(args.scheduler, progress=progress_for(args), desc=desc)
+
+
+def progress_for(args: argparse.Namespace):
+    """``progress(iterable, total=, desc=)`` of the library's callbacks: a bar on stderr
+    unless ``--quiet`` (see :func:`progress`)."""
+    return lambda it, **kw: progress(it, args=args, **kw)
 
 
 def add_scheduler(p) -> None:
@@ -60,6 +73,59 @@ def add_scheduler(p) -> None:
         help="local (embedded Dask LocalCluster, default), sync (in-process) or the "
         "address of a Dask scheduler, tcp://host:port",
     )
+
+
+def add_run_dir(p, what: str = "chunks") -> None:
+    """``--run-dir`` and ``--keep-run`` of every resumable command (brushmap.batch)."""
+    p.add_argument(
+        "--run-dir",
+        type=Path,
+        default=None,
+        help=f"folder for finished {what}; rerunning the same command resumes "
+        "(default: .OUT.run beside the output)",
+    )
+    p.add_argument("--keep-run", action="store_true", help="keep the run folder afterwards")
+
+
+def add_batch(p: argparse.ArgumentParser, chunk: int | None = None) -> None:
+    """Options of a chunked batch command, as one help group: ``--scheduler``,
+    ``--chunk-size``, ``--run-dir``, ``--keep-run``."""
+    g = p.add_argument_group("batch")
+    add_scheduler(g)
+    g.add_argument(
+        "--chunk-size", type=int, default=chunk, help="cells per chunk (default: chosen per route)"
+    )
+    add_run_dir(g)
+
+
+#: The range of every seed option (NumPy's SeedSequence takes any integer ≥ 0).
+SEED_MAX = 2**63
+
+
+def add_seed(p, default: int = 0, help: str | None = None, flag: str = "--seed") -> None:
+    """A seed option (``--seed``; ``flag`` for another, e.g. ``--test-seed``), checked by
+    :func:`check_seed_options` to be a whole number in [0, 2**63)."""
+    p.add_argument(
+        flag, type=int, default=default, help=help or f"random seed ≥ 0 (default {default})"
+    )
+
+
+def check_seed_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Every seed option of the chosen command (``seed`` or ``*_seed``) in [0, 2**63):
+    one line naming the flag, e.g. ``--seed -1: expected a whole number in [0, 2**63)``."""
+    sub = _command_parser(parser, args)
+    if sub is None:
+        return
+    for action in sub._actions:
+        if not action.option_strings or action.type is not int:
+            continue
+        if action.dest != "seed" and not action.dest.endswith("_seed"):
+            continue
+        v = getattr(args, action.dest, None)
+        if v is not None and not 0 <= v < SEED_MAX:
+            raise CLIError(
+                f"{action.option_strings[-1]} {v}: expected a whole number in [0, 2**63)"
+            )
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -199,7 +265,7 @@ def _option_field(action: argparse.Action):
     without a list per command, and a new option is covered by being named like its
     column.
     """
-    from .fields import lookup
+    from ..fields import lookup
 
     if action.type not in (float, int) or not action.option_strings:
         return None
@@ -253,3 +319,98 @@ def _command_parser(parser: argparse.ArgumentParser, args: argparse.Namespace):
         if isinstance(action, argparse._SubParsersAction):
             return action.choices.get(getattr(args, "command", None))
     return None
+
+
+# --------------------------------------------------------------------------- parameter → flag
+#: Library parameters whose flag is not the parameter's name with dashes. Every other
+#: option of a command translates its own ``dest`` (``draws_out`` → ``--draws-out``);
+#: an entry is used only by a command that has the flag.
+PARAMETER_FLAGS: dict[str, str] = {
+    "n_workers": "--cores",  # brushmap.batch.Runner(n_workers=) is infer --cores
+    "png_dir": "--png",  # classify_files(png_dir=)
+    "png_path": "--png",  # classify_file(png_path=)
+    "out_dir": "--out",
+    "with_": "--with",  # bench accuracy --with
+    "prior_name": "--prior",
+}
+
+
+def command_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, str]:
+    """Parameter name → flag of the chosen command: every option's ``dest`` → its long
+    flag, plus the :data:`PARAMETER_FLAGS` whose flag the command has."""
+    sub = _command_parser(parser, args)
+    if sub is None:
+        return {}
+    out: dict[str, str] = {}
+    for action in sub._actions:
+        if not action.option_strings or action.dest in ("help", argparse.SUPPRESS):
+            continue
+        if action.dest.startswith(_RENAMED_DEST):
+            continue
+        out[action.dest] = action.option_strings[-1]
+    flags = set(out.values())
+    out.update({k: v for k, v in PARAMETER_FLAGS.items() if v in flags and k not in out})
+    return out
+
+
+_CLAUSE_START = re.compile(r"(^|[:;]\s*|\s(and|or)\s)$")
+#: what follows a plain name that is the subject: `` = ``, ``:``, `` and ``/`` or ``,
+#: ``, `` ,`` or one value and ``:``, the value quoted or not a plain word (a number, a
+#: path, an address: ``scheduler tcp://h:1:``), so that ``model channels:`` stays
+_AFTER_BARE = re.compile(
+    r"\s*=\s|:(\s|$)|\s+(and|or)\s|,\s"
+    r"|\s+('[^']*'|\"[^\"]*\"|\S*[^A-Za-z\s:]\S*?):(\s|$)"
+)
+
+
+def translate_message(msg: str, flags: dict[str, str]) -> str:
+    """A library message with the parameters it names replaced by the command's flags.
+
+    Decision (library messages name parameters, the CLI translates): a library message
+    names a parameter by its Python name, in one of three forms, and only these are
+    translated (so that ordinary words and scene keys stay as they are):
+
+    - ``name=value`` anywhere (a hint: ``use route='exact'``) → ``--route exact``
+      (``spatial=True`` → ``--spatial``);
+    - a name with an underscore anywhere (``draws_out``, ``tip_radius_m``) → its flag,
+      except a scene key after ``]`` (``[measured] qs_indentation_m`` stays);
+    - a plain name at the start of a clause (the message's start, or after ``:``, ``;``,
+      ``and`` or ``or``) followed by `` = ``, ``:``, `` and ``/`` or ``, ``, ``,`` or by
+      one value (quoted, or not a plain word) and ``:`` — the subject of a message:
+      ``chains = 1: must be ≥ 2`` → ``--chains = 1: must be ≥ 2``, ``scheduler 'x':
+      expected …`` → ``--scheduler 'x': expected …``.
+
+    ``flags`` is :func:`command_flags` of the command that ran.
+    """
+    if not flags or not msg:
+        return msg
+    names = sorted(flags, key=len, reverse=True)
+    alt = "|".join(re.escape(n) for n in names)
+    kwarg = re.compile(rf"(?<![\w\-./\[\]])({alt})=('[^']*'|\"[^\"]*\"|[^\s,;:)]+)")
+
+    def sub_kwarg(m: re.Match) -> str:
+        value = m.group(2)
+        if value[:1] in "'\"" and value[-1:] == value[:1]:
+            value = value[1:-1]
+        if value == "True":  # a switch: spatial=True → --spatial
+            return flags[m.group(1)]
+        return f"{flags[m.group(1)]} {value}"
+
+    msg = kwarg.sub(sub_kwarg, msg)
+    word = re.compile(rf"(?<![\w\-./\[\]'\"])({alt})(?![\w\-/'\"]|\.\w)")
+
+    def sub_word(m: re.Match) -> str:
+        name, start = m.group(1), m.start()
+        before = msg[:start]
+        if "_" in name:
+            return m.group(0) if before.endswith("] ") else flags[name]
+        if _CLAUSE_START.search(before) and _AFTER_BARE.match(msg, m.end()):
+            return flags[name]
+        return m.group(0)
+
+    return word.sub(sub_word, msg)
+
+
+def say(args: argparse.Namespace, msg: str) -> str:
+    """``msg`` (a library note or warning) in the flags of the command that runs."""
+    return translate_message(msg, getattr(args, "cli_flags", {}))

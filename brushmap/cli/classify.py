@@ -14,7 +14,7 @@ import argparse
 import sys
 import time
 
-from .cli_common import add_common, add_scheduler, progress, scheduler_runner
+from .options import add_common, add_scheduler, add_seed, progress, say, scheduler_runner
 
 __all__ = ["register"]
 
@@ -26,9 +26,9 @@ def _channel_list(value: str | None) -> tuple[str, ...] | None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from .classify.model import TrainSettings
-    from .classify.train import train_model
-    from .scene import load_scene
+    from ..classify.model import TrainSettings
+    from ..classify.train import train_model
+    from ..scene import load_scene
 
     scene = load_scene(args.scene)
     settings = TrainSettings(
@@ -72,10 +72,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_classify(args: argparse.Namespace) -> int:
-    from .batch import write_run_log
-    from .classify.mapping import PoolOptions, classify_file, parse_prevalence
-    from .classify.model import load_model
-    from .classify.spatial import SpatialSettings
+    from ..batch import write_run_log
+    from ..classify.mapping import PoolOptions, classify_file, parse_prevalence
+    from ..classify.model import load_model
+    from ..classify.spatial import SpatialSettings
 
     opts = PoolOptions(
         spatial=args.spatial,
@@ -94,7 +94,7 @@ def cmd_classify(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     t0 = time.perf_counter()
     if len(args.input) > 1:  # many maps: one task each on the scheduler
-        from .classify.mapping import classify_files
+        from ..classify.mapping import classify_files
 
         rows = classify_files(
             model,
@@ -134,7 +134,7 @@ def cmd_classify(args: argparse.Namespace) -> int:
     )
     total = time.perf_counter() - t0
     for note in res.notes:
-        print(f"brushmap classify: note: {note}", file=sys.stderr)
+        print(f"brushmap classify: note: {say(args, note)}", file=sys.stderr)
     if res.domain is not None and res.domain.n_out:
         print(f"brushmap classify: warning: {res.domain.summary()}", file=sys.stderr)
     a = res.attrs
@@ -156,7 +156,10 @@ def cmd_classify(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         if res.spatial.warning():
-            print(f"brushmap classify: warning: {res.spatial.warning()}", file=sys.stderr)
+            print(
+                f"brushmap classify: warning: {say(args, res.spatial.warning())}",
+                file=sys.stderr,
+            )
     if not args.quiet:
         print(
             f"{res.out}: mapping_index for {res.n_classified} of {res.n_cells} cells "
@@ -168,8 +171,8 @@ def cmd_classify(args: argparse.Namespace) -> int:
 
 
 def cmd_importance(args: argparse.Namespace) -> int:
-    from .classify.importance import ImportanceSettings, importance_study
-    from .scene import load_scene
+    from ..classify.importance import ImportanceSettings, importance_study
+    from ..scene import load_scene
 
     settings = ImportanceSettings(
         n_cells=args.n,
@@ -190,10 +193,10 @@ def cmd_importance(args: argparse.Namespace) -> int:
 
 
 def cmd_ceiling(args: argparse.Namespace) -> int:
-    from .classify.model import load_model
-    from .data.output.io import write_table
-    from .scene import load_scene
-    from .studies.ceiling import CeilingSettings, ceiling_study
+    from ..classify.model import load_model
+    from ..data.output.io import write_table
+    from ..scene import load_scene
+    from ..studies.ceiling import CeilingSettings, ceiling_study
 
     model = load_model(args.model)
     scene = load_scene(args.scene) if args.scene else None
@@ -224,7 +227,7 @@ def cmd_ceiling(args: argparse.Namespace) -> int:
 
 def register(sub) -> None:
     """Add the classify commands to the ``brushmap`` parser."""
-    from .classify.model import CANDIDATES
+    from ..classify.model import CANDIDATES
 
     p = sub.add_parser(
         "train",
@@ -235,7 +238,7 @@ def register(sub) -> None:
         "Brier score and expected calibration error, and saves them as JSON.",
     )
     p.add_argument("--scene", required=True, help="built-in scene name or TOML file")
-    p.add_argument("--seed", type=int, default=0, help="seed of the population and the folds")
+    add_seed(p, help="seed of the population and the folds")
     p.add_argument("--out", required=True, help="model file (.skops)")
     p.add_argument("--n", type=int, default=10000, help="training cells drawn (default 10000)")
     p.add_argument(
@@ -311,7 +314,7 @@ def register(sub) -> None:
     g.add_argument(
         "--workers", type=int, default=1, help="processes running the chains (default 1)"
     )
-    g.add_argument("--seed", type=int, default=0, help="seed of the spatial sampler")
+    add_seed(g, help="seed of the spatial sampler")
     add_common(p)
     add_scheduler(p)
     p.set_defaults(func=cmd_classify)
@@ -335,7 +338,7 @@ def register(sub) -> None:
         default="sweep",
         help="scene whose sweep protocol adds the sweep channels (default sweep; none to skip)",
     )
-    p.add_argument("--seed", type=int, default=0)
+    add_seed(p)
     add_common(p)
     p.set_defaults(func=cmd_importance)
 
@@ -348,10 +351,10 @@ def register(sub) -> None:
     p.add_argument("--model", required=True)
     p.add_argument("--scene", help="scene (default: the one stored in the model)")
     p.add_argument("--n-test", type=int, default=4000)
-    p.add_argument("--test-seed", type=int, default=12345)
+    add_seed(p, 12345, "seed of the held-out cells (not the model's training seed)", "--test-seed")
     p.add_argument("--draws", type=int, default=2**18, help="draws per class (default 2^18)")
     p.add_argument("--repeats", type=int, default=3, help="independent estimates (MC error)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    add_seed(p, help="seed of the draws")
     p.add_argument("--no-qmc", action="store_true", help="pseudo-random instead of Sobol draws")
     p.add_argument("--out", help="summary table (.csv)")
     p.add_argument("--cells", help="per-cell table (.csv): truth, mapping index, p_bayes, ESS")
