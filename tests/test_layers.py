@@ -233,14 +233,7 @@ def test_function_level_imports_are_edges():
 
 #: Cycles known and waiting for their fix, each with why it exists and how it goes away.
 #: Every other cycle fails; a known one that is gone fails too (remove it here).
-KNOWN_CYCLES = {
-    frozenset({"brushmap.inference.feature_op", "brushmap.inference.steady_pt"}): (
-        "steady_pt.series_features hands a curved tip's PyTensor features to the Op of "
-        "feature_op, whose NumPy forward is steady_pt.series_features again (function-level "
-        "imports both ways); goes away when the NumPy forward of the steady route is a "
-        "module of its own that both import"
-    ),
-}
+KNOWN_CYCLES: dict[frozenset, str] = {}
 
 
 def test_import_graph_has_no_cycle():

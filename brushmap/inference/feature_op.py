@@ -43,28 +43,22 @@ from pytensor.gradient import grad_undefined
 from pytensor.graph.basic import Apply
 from pytensor.graph.op import Op
 
-__all__ = ["CurvedTipFeatures", "RELATIVE_STEP", "curved_tip_features", "numpy_features"]
+__all__ = ["CurvedTipFeatures", "RELATIVE_STEP", "curved_tip_features", "features_and_jacobian"]
 
 #: Relative central-difference step ε^{1/3} (module docstring)
 RELATIVE_STEP = float(np.finfo(np.float64).eps ** (1.0 / 3.0))
-
-
-def numpy_features(a, g, ai, c, names) -> dict:
-    """The likelihood's features of series moduli (a, g, αᵢ) by the NumPy forward
-    (:func:`brushmap.inference.steady_pt.series_features` with ``xp=numpy``)."""
-    from .steady_pt import series_features
-
-    return series_features(a, g, ai, c, names=names, xp=np)
 
 
 def _wrapped(d: np.ndarray) -> np.ndarray:
     return np.mod(d + np.pi, 2.0 * np.pi) - np.pi
 
 
-def features_and_jacobian(a, g, ai, c, names) -> tuple[dict, dict]:
+def features_and_jacobian(forward, a, g, ai, c, names) -> tuple[dict, dict]:
     """Features (b,) and their Jacobian (b, 3) with respect to (a, g, αᵢ).
 
-    One forward call on the 7·b rows (x, x ± h_k e_k for k = 1…3).
+    ``forward(a, g, ai, c, names)`` is the NumPy forward (the likelihood's
+    :func:`brushmap.inference.steady_pt.series_features` with ``xp=numpy``). One call on
+    the 7·b rows (x, x ± h_k e_k for k = 1…3).
     """
     x = np.stack([np.asarray(v, dtype=np.float64) for v in (a, g, ai)])  # (3, b)
     b = x.shape[1]
@@ -77,7 +71,7 @@ def features_and_jacobian(a, g, ai, c, names) -> tuple[dict, dict]:
     step = np.stack([pts[k, 1 + 2 * k] - pts[k, 2 + 2 * k] for k in range(3)])  # (3, b)
     flat = pts.reshape(3, 7 * b)
     with np.errstate(all="ignore"):
-        f = numpy_features(flat[0], flat[1], flat[2], c, names)
+        f = forward(flat[0], flat[1], flat[2], c, names)
     values, jac = {}, {}
     for name in names:
         v = np.asarray(f[name], dtype=np.float64).reshape(7, b)
@@ -98,15 +92,19 @@ class CurvedTipFeatures(Op):
 
     Parameters
     ----------
+    forward
+        The NumPy forward ``forward(a, g, ai, constants, names) -> dict`` (a module-level
+        function: the Op is pickled with the compiled density).
     constants
         :func:`brushmap.inference.steady_pt.steady_constants` of a curved-tip scene.
     names
         Feature names, in output order.
     """
 
-    __props__ = ("constants", "names")
+    __props__ = ("forward", "constants", "names")
 
-    def __init__(self, constants, names) -> None:
+    def __init__(self, forward, constants, names) -> None:
+        self.forward = forward
         self.constants = constants
         self.names = tuple(names)
 
@@ -120,7 +118,7 @@ class CurvedTipFeatures(Op):
 
     def perform(self, node, inputs, output_storage) -> None:
         a, g, ai = np.broadcast_arrays(*inputs)
-        values, jac = features_and_jacobian(a, g, ai, self.constants, self.names)
+        values, jac = features_and_jacobian(self.forward, a, g, ai, self.constants, self.names)
         n = len(self.names)
         for i, name in enumerate(self.names):
             output_storage[i][0] = values[name]
@@ -148,10 +146,11 @@ def _disconnected(v) -> bool:
     return isinstance(v.type, DisconnectedType)
 
 
-def curved_tip_features(a, g, ai, c, names) -> dict:
-    """PyTensor features of a curved-tip scene for tensors of any (common) shape."""
+def curved_tip_features(forward, a, g, ai, c, names) -> dict:
+    """PyTensor features of a curved-tip scene for tensors of any (common) shape, by the
+    NumPy ``forward`` (see :class:`CurvedTipFeatures`)."""
     a, g, ai = pt.broadcast_arrays(*(pt.as_tensor_variable(v) for v in (a, g, ai)))
     shape = a.shape
-    op = CurvedTipFeatures(c, names)
+    op = CurvedTipFeatures(forward, c, names)
     outs = op(a.ravel(), g.ravel(), ai.ravel())
     return {name: outs[i].reshape(shape, ndim=a.ndim) for i, name in enumerate(op.names)}

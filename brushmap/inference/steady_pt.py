@@ -291,11 +291,16 @@ def series_features(a, g, ai, c: SteadyConstants, names=None, xp=np) -> dict:
     if xp is not np and is_curved_tip(c):  # one Op: the NumPy forward and its Jacobian
         from .feature_op import curved_tip_features  # imports PyTensor
 
-        return curved_tip_features(a, g, ai, c, names)
+        return curved_tip_features(_numpy_series_features, a, g, ai, c, names)
     p1 = 1.0 / ai
     q0 = a
     q1 = g / ai
     return _features(p1, q0, q1, c.cell_length_m, c, names, xp)
+
+
+def _numpy_series_features(a, g, ai, c, names) -> dict:
+    """:func:`series_features` in NumPy: the forward the curved-tip Op evaluates."""
+    return series_features(a, g, ai, c, names=names, xp=np)
 
 
 def is_curved_tip(c) -> bool:

@@ -20,7 +20,12 @@ from brushmap.inference import batched
 from brushmap.inference.feature_op import RELATIVE_STEP, features_and_jacobian
 from brushmap.inference.model import likelihood_features, log_posterior_psi
 from brushmap.inference.priors import make_prior, psi_from_z, z_parts_from_psi
-from brushmap.inference.steady_pt import is_curved_tip, series_features, steady_constants
+from brushmap.inference.steady_pt import (
+    _numpy_series_features,
+    is_curved_tip,
+    series_features,
+    steady_constants,
+)
 from brushmap.scene import load_scene
 
 from .test_segmented_likelihood import segmented_scene
@@ -96,7 +101,7 @@ def test_jacobian_equals_the_symbolic_one_on_the_column():
     a = 10 ** rng.uniform(1.5, 3, 16)
     g = a * 10 ** rng.uniform(0.1, 1.5, 16)
     ai = 10 ** rng.uniform(-2, 1, 16)
-    vals, jac = features_and_jacobian(a, g, ai, c, names)
+    vals, jac = features_and_jacobian(_numpy_series_features, a, g, ai, c, names)
     x = pt.dvector("x")  # one cell at a time: the column graph is closed-form
     f = series_features(x[0], x[1], x[2], c, names=names, xp=pt)
     jf = pytensor.function([x], [pytensor.gradient.grad(f[n], x) for n in names])
@@ -123,7 +128,9 @@ def test_phase_at_the_wrap_has_the_unwrapped_derivative():
     phi = series_features(a, g, ai, c, names=names)["hf_phase_rad"]
     i = int(np.argmin(np.pi - np.abs(phi)))  # the cell whose phase is nearest ±π
     assert np.pi - abs(phi[i]) < 1e-2
-    _, jac = features_and_jacobian(a[i : i + 1], g[i : i + 1], ai[i : i + 1], c, names)
+    _, jac = features_and_jacobian(
+        _numpy_series_features, a[i : i + 1], g[i : i + 1], ai[i : i + 1], c, names
+    )
     h = 1e-4 * ai[i]
     up = series_features(a[i], g[i], ai[i] + h, c, names=names)["hf_phase_rad"]
     dn = series_features(a[i], g[i], ai[i] - h, c, names=names)["hf_phase_rad"]
