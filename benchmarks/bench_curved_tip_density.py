@@ -21,57 +21,37 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 os.environ["BRUSHMAP_CACHE_DIR"] = "off"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test's batch in tests/
 
 from brushmap.data.synthetic.noise import with_partners  # noqa: E402
 from brushmap.inference import batched  # noqa: E402
-from brushmap.inference.model import likelihood_features, log_posterior_psi  # noqa: E402
-from brushmap.inference.priors import make_prior, psi_from_z, z_parts_from_psi  # noqa: E402
-from brushmap.inference.steady_pt import series_features, steady_constants  # noqa: E402
 from brushmap.scene import load_scene  # noqa: E402
 
 MR = (
     Path(__file__).resolve().parents[2]
     / "shared/data/afm/microrheology_map4x4_2021-11-05.jpk-force-map"
 )
-TRI = [(i, j) for i in range(4) for j in range(i + 1)]
 
 
-def _inputs(scene, b, seed=0):
-    prior = make_prior(scene, "broad")
-    ch = likelihood_features(scene)
-    c = steady_constants(scene)
-    rng = np.random.default_rng(seed)
-    m0, _ = prior.moments()
-    centre = psi_from_z(m0)[None, :] + 0.3 * rng.normal(size=(b, 4))
-    chol = np.zeros((b, 10))
-    for i in range(4):
-        chol[:, TRI.index((i, i))] = 0.2
-    _, _, (a, g, ai) = z_parts_from_psi(*(centre[:, i] for i in range(4)))
-    f = series_features(a, g, ai, c, names=with_partners(ch))
-    obs = {k: np.asarray(f[k]) * 1.01 for k in ch}
-    return prior, ch, c, centre, chol, obs, rng.normal(size=(b, 4))
+def _inputs(scene, b):
+    """The test's batch (tests/inference/test_feature_op.py): centres about the broad
+    prior's mean, a diagonal whitening, observations 1 % off the forward, positions ξ."""
+    from tests.inference.test_feature_op import _batch
+
+    return _batch(scene, b, seed=0)
 
 
 def _grad_error(scene, prior, ch, c, centre, chol, obs, xi, grad):
-    def lp(x):
-        psi = tuple(centre[:, i] + 0.2 * x[:, i] for i in range(4))
-        return log_posterior_psi(psi, obs, ch, prior, c, scene.noise)
+    from tests.inference.test_feature_op import _numpy_logp, _richardson_grad
 
-    num = np.zeros_like(xi)
-    for k in range(4):
-
-        def d(h, k=k):
-            e = np.zeros_like(xi)
-            e[:, k] = h
-            return (lp(xi + e) - lp(xi - e)) / (2 * h)
-
-        num[:, k] = (4 * d(1e-4) - d(2e-4)) / 3
+    num = _richardson_grad(lambda x: _numpy_logp(scene, prior, ch, c, centre, obs, x), xi)
     return float(np.max(np.abs(grad - num)) / np.max(np.abs(num)))
 
 
