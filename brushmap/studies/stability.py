@@ -192,7 +192,7 @@ def _dither_cell() -> dict[str, Any]:
 #: Step of the two-stage dithering row (v = 0).
 DITHER_STEP_M = 30e-9
 
-_REFUSE_STEPS = ("raises", RouteError, "use --route exact")
+_REFUSE_STEPS = ("raises", RouteError, "use route='exact'")
 #: The steady route's refusals (validity Decision, MODEL.md §5; brushmap.forward.validity).
 _REFUSE_RINGDOWN = ("raises", RouteError, "rings down over 2Q/ω₁")
 _REFUSE_STAGE = ("raises", RouteError, "changes stage")
@@ -287,7 +287,7 @@ CASES: tuple[Case, ...] = (
         "T-600s",
         "record 600 s (1.2 M samples)",
         protocol={"record_s": 600.0},
-        tol={"reference": ("raises", RouteError, "use --route exact")},
+        tol={"reference": ("raises", RouteError, "use route='exact'")},
         slow=False,
     ),
     Case("v-0", "no ramp, v = 0", protocol={"velocity_m_per_s": 0.0}),
