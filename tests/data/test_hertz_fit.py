@@ -360,3 +360,24 @@ def test_moduli_edge_cases_are_nan_or_refused() -> None:
 
     with pytest.raises(ValueError, match="column"):
         youngs_moduli_Pa(-0.2, 0.01, 0.01, 10.0, 0.0, contact_law(Contact(), 1e-12, 1e-5), 1e-6)
+
+
+def test_an_indentation_past_the_tip_radius_is_flagged() -> None:
+    """A 1 nm sphere pressed ~1 µm deep: Hertz (δ ≪ R) does not hold; the modulus is
+    flagged, while the 5 µm sphere of the same curve is not."""
+    from brushmap.data.afm.measured_scene import derive_scene
+    from brushmap.data.afm.readers import read_measured_map
+
+    path = (
+        Path(__file__).resolve().parents[2].parent
+        / "shared/data/afm/fmt-jpk-fd_spot3-0192.jpk-force"
+    )
+    if not path.is_file():
+        pytest.skip("shared AFM files absent")
+    flags = {}
+    for r in (1e-9, 5e-6):
+        ds = read_measured_map([path], scene=derive_scene([path], tip_radius_m=r).scene)
+        flags[r] = str(ds["hertz_qc_flag"].values.ravel()[0])
+        assert float(ds["hertz_fit_range_end_m"].values.ravel()[0]) > 1e-9
+    assert "indentation_exceeds_tip_radius" in flags[1e-9]
+    assert "indentation_exceeds_tip_radius" not in flags[5e-6]

@@ -432,6 +432,10 @@ def _featurise_hertz(h, fc, k: float, law, i_fit: int, out: CurveFeatures) -> No
     )
     if fit.systematic:
         out.hertz_flags.append("systematic_residuals")
+    if law.shape == "sphere" and fit.fit_range_end_m > law.area_coeff / np.pi:
+        # Hertz's sphere is a paraboloid: valid for δ ≪ R; past δ = R (a 1 nm "sphere"
+        # pressed 1 µm deep gave 1.5 MPa) the modulus is not a sphere's
+        out.hertz_flags.append("indentation_exceeds_tip_radius")
 
 
 def _featurise_creep(curve: Curve, i_appr: int, i_hold, base, law, out: CurveFeatures) -> None:
