@@ -61,6 +61,17 @@ _RADAU_C = int(np.argmax(np.abs(_RADAU_ROOTS.imag)))  # one root of the complex 
 _RADAU_R = int(np.argmin(np.abs(_RADAU_ROOTS.imag)))  # the real root
 
 
+def _stitched_output(ts, ys, gen, t_eval, sysm) -> np.ndarray:
+    """The outputs at ``t_eval`` of a run integrated in pieces between stage switches:
+    the pieces' states joined (a sample on a piece boundary kept once) with the drive's
+    generalised coordinates ``gen(t)``, through the system's output matrix."""
+    tt = np.concatenate(ts)
+    yy = np.concatenate(ys, axis=1)
+    _, keep = np.unique(tt, return_index=True)
+    full = np.vstack([yy[:, keep], np.stack([gen(t) for t in t_eval], axis=1)])
+    return sysm.out @ full
+
+
 def radau_increment(Z: FloatArray) -> FloatArray:
     """E = R(Z) − I of one Radau IIA step for the linear system ẋ = Mx, Z = hM (batched).
 
@@ -413,12 +424,7 @@ def _reference_adaptive(
                         )
                     continue
                 break
-            tt = np.concatenate(ts)
-            yy = np.concatenate(ys, axis=1)
-            _, keep = np.unique(tt, return_index=True)
-            yy = yy[:, keep]
-            full = np.vstack([yy, np.stack([gen(t) for t in t_eval], axis=1)])
-            Y[ci, :, rr] = sysm.out @ full
+            Y[ci, :, rr] = _stitched_output(ts, ys, gen, t_eval, sysm)
     if not np.isfinite(Y).all():
         raise RouteError("reference route: non-finite signal; use route='exact'")
     return pack_signals(drive, Y, runs, n_sw, "reference")
@@ -580,12 +586,7 @@ def _reference_contact(
                         )
                     continue
                 break
-            tt = np.concatenate(ts)
-            yy = np.concatenate(ys, axis=1)
-            _, keep = np.unique(tt, return_index=True)
-            yy = yy[:, keep]
-            full = np.vstack([yy, np.stack([gen(t) for t in t_eval], axis=1)])
-            Y[ci, :, rr] = sysm.out @ full
+            Y[ci, :, rr] = _stitched_output(ts, ys, gen, t_eval, sysm)
     if not np.isfinite(Y).all():
         raise RouteError("reference route: non-finite signal under the curved contact")
     return pack_signals(drive, Y, runs, n_sw, "reference")
