@@ -219,6 +219,11 @@ class CellDefaults:
     ``intracellular`` — ``"sls"`` (Eqs. 2–3) or ``"power_law"`` (MODEL.md §12);
     ``max_indentation_fraction`` — the largest indentation over l_b + l_v a protocol or
     a measured curve may reach and stay inside the small-strain model (MODEL.md §11).
+
+    The power law's ``power_law_modulus_Pa`` (E₀), ``power_law_exponent`` (β) and
+    ``newtonian_viscosity_Pa_s`` (μ) are ``None`` for an SLS cell (they may not be given
+    then, and an SLS scene's TOML and tables stay as they were) and default to
+    :data:`POWER_LAW_DEFAULTS` for ``intracellular = "power_law"``.
     """
 
     brush_density_per_m2: float = 300e12
@@ -237,6 +242,36 @@ class CellDefaults:
     critical_brush_strain_tensile: float | None = None
     intracellular: str = "sls"
     max_indentation_fraction: float = 0.2
+    power_law_modulus_Pa: float | None = None
+    power_law_exponent: float | None = None
+    newtonian_viscosity_Pa_s: float | None = None
+
+    def __post_init__(self):
+        if self.intracellular != "power_law":
+            return
+        for k, v in POWER_LAW_DEFAULTS.items():
+            if getattr(self, k) is None:
+                object.__setattr__(self, k, v)
+
+    @property
+    def power_law(self) -> bool:
+        """True for ``intracellular = "power_law"`` (MODEL.md §12)."""
+        return self.intracellular == "power_law"
+
+
+#: Defaults of the intracellular power law (MODEL.md §12), used where a power-law scene
+#: leaves them out. **Decision:** E₀ = 300 Pa — the relaxation modulus at 1 s of the
+#: default SLS (e₀ + e₁e^{−α·1 s} ≈ 415 Pa) and the shared microrheology map's E′ at
+#: 1 Hz (≈ 200 Pa, Hertz-linearised, R = 5 µm) bracket it; β = 0.15 — E′ of that map
+#: rises ≈ ω^0.14 (MODEL.md §12) and cells cluster at β ≈ 0.1–0.3 (Fabry et al. 2001);
+#: μ = 0 — no Newtonian term unless the scene asks for one (it matters above ≈ 100 Hz).
+POWER_LAW_DEFAULTS = {
+    "power_law_modulus_Pa": 300.0,
+    "power_law_exponent": 0.15,
+    "newtonian_viscosity_Pa_s": 0.0,
+}
+#: The ``[cell]`` keys of the power law (given only with ``intracellular = "power_law"``).
+POWER_LAW_KEYS = tuple(POWER_LAW_DEFAULTS)
 
 
 @dataclass(frozen=True)
@@ -479,7 +514,30 @@ _CELL_RANGES = {
     "critical_brush_strain_tensile": {"lo": 0.0, "lo_open": True, "allow_inf": True},
     "intracellular": {"choices": ("sls", "power_law")},
     "max_indentation_fraction": {"lo": 0.0, "lo_open": True, "hi": 1.0},
+    # the power law (MODEL.md §12): E₀ > 0, β in [0, 1) (the open end checked in
+    # _check_power_law), μ ≥ 0
+    "power_law_modulus_Pa": {"lo": 0.0, "lo_open": True, "hi": 1e12},
+    "power_law_exponent": {"lo": 0.0, "hi": 1.0},
+    "newtonian_viscosity_Pa_s": {"lo": 0.0, "hi": 1e9},
 }
+
+
+def _check_power_law(src: str, data: Any, cell: CellDefaults) -> None:
+    """The power-law keys of ``[cell]``: only with ``intracellular = "power_law"``, and
+    β < 1 (β = 1 is a liquid: Γ(1 − β) diverges)."""
+    given = [k for k in POWER_LAW_KEYS if isinstance(data, dict) and k in data]
+    if given and not cell.power_law:
+        raise _err(
+            src,
+            f"cell.{given[0]}",
+            "is a parameter of the power law; give it with [cell] intracellular = "
+            "'power_law' (this scene's cell is the SLS)",
+        )
+    b = cell.power_law_exponent
+    if b is not None and not b < 1.0:
+        raise _err(src, "cell.power_law_exponent", f"= {b!r} is out of range; expected [0, 1)")
+
+
 _NOISE_RANGES = {
     k: {"lo": 0.0}
     for k in ("relative", "force_N", "amplitude_m", "phase_rad", "frequency_Hz", "rate_per_s")
@@ -745,6 +803,7 @@ def scene_from_dict(data: dict[str, Any], src: str = "<scene>") -> Scene:
     check_protocol(prot, src)
     solver = _section(src, "solver", Solver, data.get("solver", {}), _SOLVER_RANGES)
     cell = _section(src, "cell", CellDefaults, data.get("cell", {}), _CELL_RANGES)
+    _check_power_law(src, data.get("cell", {}), cell)
     noise = _section(src, "noise", Noise, data.get("noise", {}), _NOISE_RANGES)
     pops = _populations(src, data["population"]) if "population" in data else ()
     measured = _section(

@@ -75,6 +75,7 @@ FloatArray = NDArray[np.float64]
 __all__ = [
     "CellLaw",
     "CellParams",
+    "POWER_LAW_FIELDS",
     "STAGE_1",
     "STAGE_2_COMPRESSION",
     "STAGE_2_TENSION",
@@ -334,6 +335,10 @@ class CellLaw:
 
 
 # --------------------------------------------------------------------------- parameter set
+#: Optional per-cell arrays of the intracellular power law (MODEL.md §12).
+POWER_LAW_FIELDS = ("power_law_modulus_Pa", "power_law_exponent", "newtonian_viscosity_Pa_s")
+
+
 @dataclass(frozen=True)
 class CellParams:
     """Parameters of a set of cells (arrays broadcast to one shape ``(n_cells,)``).
@@ -355,11 +360,17 @@ class CellParams:
     e0_Pa: FloatArray
     e1_Pa: FloatArray
     alpha_per_s: FloatArray
+    #: the intracellular power law per cell (MODEL.md §12), ``None`` for SLS cells: only
+    #: the power-law route reads them (:mod:`brushmap.forward.power_law_segmented`)
+    power_law_modulus_Pa: FloatArray | None = None
+    power_law_exponent: FloatArray | None = None
+    newtonian_viscosity_Pa_s: FloatArray | None = None
 
     @classmethod
     def from_arrays(cls, **kw: ArrayLike) -> CellParams:
         """Build from keyword arrays; ``brush_stiffness_stage2_N_per_m`` defaults to
-        ``brush_stiffness_N_per_m`` and ``critical_brush_strain`` to ∞."""
+        ``brush_stiffness_N_per_m`` and ``critical_brush_strain`` to ∞. The power-law
+        arrays (:data:`POWER_LAW_FIELDS`) are optional and stay ``None`` when not given."""
         kw = dict(kw)
         kw.setdefault("brush_stiffness_stage2_N_per_m", kw["brush_stiffness_N_per_m"])
         kw.setdefault("critical_brush_strain", np.inf)
@@ -367,6 +378,7 @@ class CellParams:
         unknown = set(kw) - set(names)
         if unknown:
             raise TypeError(f"unknown cell parameters: {sorted(unknown)}")
+        names = [n for n in names if n not in POWER_LAW_FIELDS or kw.get(n) is not None]
         arrs = np.broadcast_arrays(*[np.atleast_1d(_f(kw[n])) for n in names])
         return cls(**{n: np.array(a, dtype=np.float64) for n, a in zip(names, arrs, strict=True)})
 
@@ -374,12 +386,24 @@ class CellParams:
     def n_cells(self) -> int:
         return int(self.e0_Pa.shape[0])
 
+    @property
+    def has_power_law(self) -> bool:
+        """The cells carry power-law parameters (MODEL.md §12)."""
+        return self.power_law_modulus_Pa is not None
+
     def take(self, index: ArrayLike) -> CellParams:
         """The cells at ``index`` (integer or boolean array)."""
-        return CellParams(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+        return CellParams(
+            **{
+                f.name: (None if getattr(self, f.name) is None else getattr(self, f.name)[index])
+                for f in fields(self)
+            }
+        )
 
     def as_dict(self) -> dict[str, FloatArray]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return {
+            f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None
+        }
 
     @property
     def has_brush(self) -> NDArray[np.bool_]:

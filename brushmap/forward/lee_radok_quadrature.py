@@ -54,6 +54,7 @@ MODEL.md §10) is :func:`lee_radok_brush_force`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -71,7 +72,12 @@ __all__ = [
     "lee_radok_brush_force",
     "lee_radok_force",
     "lee_radok_indentation",
+    "lee_radok_series_path",
     "model_grid",
+    "NODE_FORCE",
+    "NODE_HOLD",
+    "NODE_INDENTATION",
+    "SeriesPath",
     "quadrature_weights",
 ]
 
@@ -804,3 +810,381 @@ def model_grid(
             last_u = u[:, i].copy()
     keep.append(t.size - 1)
     return np.asarray(keep, dtype=np.int64)
+
+
+# --------------------------------------------------------------------------- series path
+#: Node kinds of :func:`lee_radok_series_path`: the indentation δ is prescribed (the
+#: node's time follows), the force is prescribed (the approach to a trigger), or the
+#: force of the previous node is held for a prescribed time (a constant-force pause).
+NODE_INDENTATION, NODE_FORCE, NODE_HOLD = 1, 2, 0
+#: Iterations of the bracketed scalar solve of one node (Illinois regula falsi).
+_NODE_ITERATIONS = 200
+
+
+@numba.njit(cache=True, nogil=True)
+def _phi1(s, e_inf, arms, rates, E0, q, mu):  # pragma: no cover - numba
+    """Φ(s) = ∫₀ˢ E of one curve's kernel (s > 0; 0 at s ≤ 0), q = 1 − β."""
+    if s <= 0.0:
+        return 0.0
+    out = e_inf * s + mu
+    for i in range(arms.shape[0]):
+        a = rates[i]
+        out += arms[i] * (-np.expm1(-a * s)) / a
+    if E0 > 0.0:
+        out += E0 * REFERENCE_TIME_S / q * (s / REFERENCE_TIME_S) ** q
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _hist_cw(tn, T, Xv, k, e_inf, arms, rates, E0, q, mu):  # pragma: no cover - numba
+    """(H, w) at the trial time tn of node k: H = Σ_(j<k) W_kj ΔX_v,j (the history) and
+    w = Φ(tn − t_(k−1))/(tn − t_(k−1)) (the weight of the new interval)."""
+    hist = 0.0
+    prev = _phi1(tn - T[0], e_inf, arms, rates, E0, q, mu)
+    for j in range(1, k):
+        cur = _phi1(tn - T[j], e_inf, arms, rates, E0, q, mu)
+        hist += (prev - cur) / (T[j] - T[j - 1]) * (Xv[j] - Xv[j - 1])
+        prev = cur
+    return hist, prev / (tn - T[k - 1])
+
+
+@numba.njit(cache=True, nogil=True)
+def _node_residual(
+    kind, tn, target, T, Xv, k, v, c, ne, inv_k, invK, e_inf, arms, rates, E0, q, mu
+):  # noqa: E501  # pragma: no cover
+    """Residual G(tn) of node k (increasing in tn through the root) and its s, X_v."""
+    hist, w = _hist_cw(tn, T, Xv, k, e_inf, arms, rates, E0, q, mu)
+    if kind == NODE_INDENTATION:
+        D = target**ne
+        s = (v * tn - target) / (c * inv_k)
+        xv = D - s * invK
+        return s - hist - w * (xv - Xv[k - 1]), s, xv
+    # NODE_FORCE: s prescribed
+    s = target
+    xv = Xv[k - 1] + (s - hist) / w
+    d = max(v * tn - c * s * inv_k, 0.0)
+    return d**ne - s * invK - xv, s, xv
+
+
+@numba.njit(cache=True, nogil=True)
+def _series_path_kernel(
+    kinds, targets, v, c, ne, inv_k, invK, e_inf, arms, rates, E0, beta, mu, T, S, X, ok, resid
+):  # pragma: no cover - numba
+    """Node-by-node product integration of the brush + kernel + lever series (docstring
+    of :func:`lee_radok_series_path`); per curve r its own node times T[r]."""
+    n, M = targets.shape
+    for r in range(n):
+        q = 1.0 - beta[r]
+        Tr = T[r]
+        Xv = np.zeros(M)
+        Tr[0] = 0.0
+        S[r, 0] = 0.0
+        X[r, 0] = 0.0
+        good = True
+        res = 0.0
+        t_hold0 = 0.0
+        for k in range(1, M):
+            kd = kinds[k]
+            tgt = targets[r, k]
+            if kd == NODE_HOLD:
+                if kinds[k - 1] != NODE_HOLD:
+                    t_hold0 = Tr[k - 1]
+                tn = t_hold0 + tgt
+                s = S[r, k - 1]
+                hist, w = _hist_cw(tn, Tr, Xv, k, e_inf[r], arms[r], rates[r], E0[r], q, mu[r])
+                Xv[k] = Xv[k - 1] + (s - hist) / w
+                Tr[k] = tn
+                S[r, k] = s
+                X[r, k] = Xv[k] + s * invK[r]
+                continue
+            if kd == NODE_INDENTATION and inv_k[r] == 0.0:
+                tn = tgt / v
+                hist, w = _hist_cw(tn, Tr, Xv, k, e_inf[r], arms[r], rates[r], E0[r], q, mu[r])
+                D = tgt**ne
+                s = (hist + w * (D - Xv[k - 1])) / (1.0 + w * invK[r])
+                Tr[k] = tn
+                S[r, k] = s
+                Xv[k] = D - s * invK[r]
+                X[r, k] = D
+                continue
+            t0 = Tr[k - 1]
+            span = t0 - Tr[k - 2] if k >= 2 else 0.0
+            lo = t0 * (1.0 + 1e-14) + 1e-300
+            if kd == NODE_INDENTATION:
+                lo = max(lo, tgt / v)
+            g_lo, _, _ = _node_residual(
+                kd,
+                lo,
+                tgt,
+                Tr,
+                Xv,
+                k,
+                v,
+                c,
+                ne,
+                inv_k[r],
+                invK[r],
+                e_inf[r],
+                arms[r],
+                rates[r],
+                E0[r],
+                q,
+                mu[r],
+            )
+            # the upper end: the previous step's length, doubled until the sign changes
+            h = span if span > 0.0 else max(lo, 1e-9)
+            if kd == NODE_FORCE:
+                h = max(h, (c * tgt * inv_k[r]) / v - t0 + 1e-300)
+            hi = lo + h
+            g_hi = 0.0
+            found = False
+            for _ in range(200):
+                g_hi, _, _ = _node_residual(
+                    kd,
+                    hi,
+                    tgt,
+                    Tr,
+                    Xv,
+                    k,
+                    v,
+                    c,
+                    ne,
+                    inv_k[r],
+                    invK[r],
+                    e_inf[r],
+                    arms[r],
+                    rates[r],
+                    E0[r],
+                    q,
+                    mu[r],
+                )
+                if g_hi >= 0.0:
+                    found = True
+                    break
+                lo, g_lo = hi, g_hi
+                h *= 2.0
+                hi = lo + h
+            if not found or g_lo > 0.0:
+                good = False
+                for kk in range(k, M):
+                    Tr[kk] = np.nan
+                    S[r, kk] = np.nan
+                    X[r, kk] = np.nan
+                break
+            # Illinois regula falsi on the bracket [lo, hi]
+            side = 0
+            tn = hi
+            gn = g_hi
+            for _ in range(_NODE_ITERATIONS):
+                tn = (lo * g_hi - hi * g_lo) / (g_hi - g_lo)
+                if not (lo < tn < hi):
+                    tn = 0.5 * (lo + hi)
+                gn, _, _ = _node_residual(
+                    kd,
+                    tn,
+                    tgt,
+                    Tr,
+                    Xv,
+                    k,
+                    v,
+                    c,
+                    ne,
+                    inv_k[r],
+                    invK[r],
+                    e_inf[r],
+                    arms[r],
+                    rates[r],
+                    E0[r],
+                    q,
+                    mu[r],
+                )
+                if gn == 0.0:
+                    break
+                if gn > 0.0:
+                    hi, g_hi = tn, gn
+                    if side == 1:
+                        g_lo *= 0.5
+                    side = 1
+                else:
+                    lo, g_lo = tn, gn
+                    if side == -1:
+                        g_hi *= 0.5
+                    side = -1
+                if hi - lo <= 4e-16 * hi:
+                    break
+            gn, s, xv = _node_residual(
+                kd,
+                tn,
+                tgt,
+                Tr,
+                Xv,
+                k,
+                v,
+                c,
+                ne,
+                inv_k[r],
+                invK[r],
+                e_inf[r],
+                arms[r],
+                rates[r],
+                E0[r],
+                q,
+                mu[r],
+            )
+            Tr[k] = tn
+            S[r, k] = s
+            Xv[k] = xv
+            X[r, k] = xv + s * invK[r]
+            res = max(res, abs(gn) / max(abs(X[r, k]), 1e-300))
+        ok[r] = good
+        resid[r] = res
+
+
+@dataclass(frozen=True)
+class SeriesPath:
+    """Node times, force and indentation of :func:`lee_radok_series_path` (n, M).
+
+    ``ok`` is False for a curve whose node could not be bracketed (its later nodes NaN);
+    ``max_residual`` the largest residual of a node equation relative to δⁿ there.
+    """
+
+    t_s: FloatArray
+    force_N: FloatArray
+    indentation_m: FloatArray
+    ok: NDArray[np.bool_]
+    max_residual: FloatArray
+
+
+def lee_radok_series_path(
+    kinds: ArrayLike,
+    targets: ArrayLike,
+    kernel: RelaxationKernel,
+    prefactor: float,
+    exponent: float,
+    velocity_m_per_s: float,
+    spring_constant_N_per_m: ArrayLike = np.inf,
+    series_modulus_Pa: ArrayLike = np.inf,
+) -> SeriesPath:
+    """A loading path from the contact point of a brush spring in series with a general
+    relaxation kernel under a tip, the lever in series (MODEL.md §10, §12).
+
+    In Lee–Radok variables (s = F/c, X = δⁿ; c, n of the tip) the cell is the brush
+    spring K (stage 1) in series with the kernel E(t) of :class:`RelaxationKernel`:
+
+        X = s/K + X_v,    s(t) = ∫₀ᵗ E(t − τ) dX_v(τ)        (Eq. 8's series, MODEL.md §12)
+
+    and the lever adds δ = vt − F/k (piezo at velocity v from the contact at t = 0, the
+    cell at rest there). X_v is taken piecewise linear between the nodes, which makes the
+    integral the product integration of :func:`lee_radok_force` (analytic weights from
+    Φ = ∫E): s_k = H_k(t_k) + w_k(t_k)(X_v,k − X_v,k−1). Each node prescribes one thing
+    and its time t_k is the unknown of one scalar equation, solved by bracketing and
+    Illinois regula falsi to rounding (each trial time recomputes the O(k) history):
+
+    ``NODE_INDENTATION``
+        δ_k given (so X_k): s = (vt − δ_k)k/c, G(t) = s − H(t) − w(t)(X_k − s/K − X_v,k−1),
+        increasing in t (s rises, H and w fall with t for a non-increasing E). A rigid
+        lever (k = ∞) fixes t = δ_k/v and s follows in closed form.
+    ``NODE_FORCE``
+        F_k given (the approach to a trigger): G(t) = (vt − F_k/k)ⁿ − s/K − X_v(t).
+    ``NODE_HOLD``
+        the previous node's force held (a constant-force pause, feedback on), the target
+        the time since the pause began: X_v,k = X_v,k−1 + (s − H)/w explicitly (the creep
+        of :func:`lee_radok_indentation`), X = X_v + s/K.
+
+    K = ∞ (no brush) and an SLS kernel (e_∞ + one arm) reduce this to the approach of
+    :mod:`brushmap.forward.segmented_steady` (tested against it). The cost is
+    O(M²·iterations) per curve, compiled with numba over curves and nodes.
+
+    Parameters
+    ----------
+    kinds : int array (M,)
+        Node kinds (node 0 is the contact point; its kind and target are ignored).
+    targets : ndarray (n, M) or (M,)
+        δ [m], F [N] or the hold's elapsed time [s] per node.
+    kernel : RelaxationKernel
+        E(t) per curve (n rows), in the tip's modulus convention.
+    prefactor, exponent : float
+        c and n of the tip (F = c E δⁿ).
+    velocity_m_per_s : float
+        v > 0.
+    spring_constant_N_per_m : float or ndarray (n,)
+        Lever k (``inf``: rigid).
+    series_modulus_Pa : float or ndarray (n,)
+        K of the brush (``inf``: no brush).
+
+    Returns
+    -------
+    SeriesPath
+
+    Raises
+    ------
+    ValueError
+        Node kinds that are not the three above, a velocity or spring constant ≤ 0, a
+        series modulus ≤ 0, a vanishing kernel.
+    """
+    kd = np.ascontiguousarray(np.asarray(kinds, dtype=np.int64))
+    if kd.ndim != 1 or kd.size < 2:
+        raise ValueError("kinds must be a 1-D array of at least 2 nodes")
+    if not np.isin(kd[1:], (NODE_HOLD, NODE_INDENTATION, NODE_FORCE)).all():
+        raise ValueError("kinds must be NODE_HOLD, NODE_INDENTATION or NODE_FORCE")
+    n = kernel.n_curves
+    tg = np.ascontiguousarray(np.broadcast_to(np.asarray(targets, dtype=float), (n, kd.size)))
+    if not np.isfinite(tg[:, 1:]).all():
+        raise ValueError("targets must be finite")
+    v = float(velocity_m_per_s)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"velocity_m_per_s must be finite and > 0, got {v!r}")
+    k = np.broadcast_to(np.asarray(spring_constant_N_per_m, dtype=float), (n,))
+    K = np.broadcast_to(np.asarray(series_modulus_Pa, dtype=float), (n,))
+    if (k <= 0).any() or np.isnan(k).any():
+        raise ValueError("spring_constant_N_per_m must be > 0")
+    if (K <= 0).any() or np.isnan(K).any():
+        raise ValueError("series_modulus_Pa must be > 0 (inf: no brush)")
+    kr = kernel
+    if not (
+        kr.relaxed_Pa
+        + kr.arm_moduli_Pa.sum(axis=1)
+        + kr.power_law_modulus_Pa
+        + kr.newtonian_viscosity_Pa_s
+        > 0
+    ).all():
+        raise ValueError("the kernel must not vanish (no modulus and no viscosity)")
+    inv_k = np.ascontiguousarray(np.where(np.isinf(k), 0.0, 1.0 / k))
+    invK = np.ascontiguousarray(np.where(np.isinf(K), 0.0, 1.0 / K))
+    c = float(prefactor)
+    ne = float(exponent)
+    tg = tg.copy()
+    tg[:, kd == NODE_FORCE] /= c  # the kernel's unknown is s = F/c
+    T = np.empty((n, kd.size))
+    S = np.empty((n, kd.size))
+    X = np.empty((n, kd.size))
+    ok = np.empty(n, dtype=np.bool_)
+    resid = np.empty(n)
+    _series_path_kernel(
+        kd,
+        tg,
+        v,
+        c,
+        ne,
+        inv_k,
+        invK,
+        *(
+            np.ascontiguousarray(a, dtype=float)
+            for a in (
+                kr.relaxed_Pa,
+                kr.arm_moduli_Pa,
+                kr.arm_rates_per_s,
+                kr.power_law_modulus_Pa,
+                kr.power_law_exponent,
+                kr.newtonian_viscosity_Pa_s,
+            )
+        ),
+        T,
+        S,
+        X,
+        ok,
+        resid,
+    )
+    with np.errstate(invalid="ignore"):
+        delta = np.where(X >= 0, np.maximum(X, 0.0) ** (1.0 / ne), np.nan)
+    return SeriesPath(T, c * S, delta, ok, resid)

@@ -24,7 +24,7 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
-from ...forward.cell import CellParams, double_brush
+from ...forward.cell import POWER_LAW_FIELDS, CellParams, double_brush
 from ...scene import CellDefaults
 from ..output.schema import FIELDS, SchemaError, check_values, parameter_names
 
@@ -74,11 +74,21 @@ def cell_params_from_table(
     df = pd.DataFrame(table) if not isinstance(table, pd.DataFrame) else table
     if len(df) == 0:
         raise ParamTableError(f"{src}: the table has no rows")
-    unknown = [c for c in df.columns if c not in PARAM_COLUMNS and c not in CARRIED_COLUMNS]
+    unknown = [
+        c
+        for c in df.columns
+        if c not in PARAM_COLUMNS and c not in CARRIED_COLUMNS and c not in POWER_LAW_FIELDS
+    ]
     if unknown and not allow_extra:
         raise ParamTableError(
             f"{src}: unknown column {unknown[0]!r}; known parameter columns: "
             f"{', '.join(PARAM_COLUMNS)} (and carried: {', '.join(CARRIED_COLUMNS)})"
+        )
+    pl_given = [c for c in POWER_LAW_FIELDS if c in df.columns]
+    if pl_given and not defaults.power_law:
+        raise ParamTableError(
+            f"{src}: column {pl_given[0]!r} is a parameter of the intracellular power law; "
+            "the scene's [cell] intracellular is 'sls' (set it to 'power_law')"
         )
     n = len(df)
     cols: dict[str, np.ndarray] = {}
@@ -138,7 +148,37 @@ def cell_params_from_table(
         e0_Pa=cols["e0_Pa"],
         e1_Pa=cols["e1_Pa"],
         alpha_per_s=cols["alpha_per_s"],
+        **_power_law_columns(df, defaults, src),
     )
+
+
+def _power_law_columns(df: pd.DataFrame, defaults: CellDefaults, src: str) -> dict:
+    """Per-cell E₀, β, μ of a power-law scene (MODEL.md §12): the table's columns where it
+    has them (checked: E₀ > 0, β in [0, 1), μ ≥ 0), else the scene's ``[cell]`` values;
+    nothing for an SLS scene (its CellParams and tables carry no power-law columns)."""
+    if not defaults.power_law:
+        return {}
+    n = len(df)
+    out = {}
+    for name in POWER_LAW_FIELDS:
+        if name in df.columns:
+            v = check_values(FIELDS[name], df[name], src, error=ParamTableError)
+        else:
+            v = np.full(n, float(getattr(defaults, name)), dtype=np.float64)
+        if not np.isfinite(v).all():
+            i = int(np.argmax(~np.isfinite(v)))
+            raise ParamTableError(f"{src}: column {name!r}, row {i}: must be finite, got {v[i]!r}")
+        out[name] = v
+    for name, bad, rng in (
+        ("power_law_modulus_Pa", out["power_law_modulus_Pa"] <= 0, "(0, 1e12]"),
+        ("power_law_exponent", out["power_law_exponent"] >= 1, "[0, 1)"),
+    ):
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ParamTableError(
+                f"{src}: column {name!r}, row {i}: {out[name][i]!r} is out of range; expected {rng}"
+            )
+    return out
 
 
 def derived_columns(cell: CellParams) -> dict[str, np.ndarray]:
