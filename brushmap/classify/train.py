@@ -145,6 +145,14 @@ def train_scene_model(
 
     As :func:`train_model` without the files: ``population`` may also be a DataFrame.
     """
+    from ..forward.power_law_segmented import refuse_power_law
+
+    refuse_power_law(
+        scene,
+        "train",
+        "the populations and the classifier model the SLS cell of Eqs. 2-3",
+        route_hint=False,
+    )
     if population is not None:
         if isinstance(population, pd.DataFrame):
             table, src = population, "<population table>"

@@ -115,6 +115,8 @@ def max_indentation_m(scene: Scene, cell: CellParams) -> np.ndarray:
     """
     p = scene.protocol
     column = scene.contact.shape == "column"
+    if scene.cell.power_law:
+        return _power_law(scene, cell)
     if p.kind == "segmented":
         return _segmented_column(scene, cell) if column else _segmented_curved(scene, cell)
     if not column:
@@ -132,6 +134,26 @@ def max_indentation_m(scene: Scene, cell: CellParams) -> np.ndarray:
     z = p.step_m + p.velocity_m_per_s * t
     dd = z[None, :] - qs.force_N / qs.spring_constant_N_per_m
     return dd.max(axis=1)
+
+
+def _power_law(scene: Scene, cell: CellParams) -> np.ndarray:
+    """A power-law cell on its segmented steady route (MODEL.md §12): the larger of the
+    indentation at the trigger and the crept δ₀ at the end of the constant-force pauses
+    (:mod:`brushmap.forward.power_law_segmented`). **Decision:** the modulations' mean
+    height is held after the pause, where the force relaxes and δ = H − F/k rises by
+    less than F_sp/k; that rise is not followed (the route linearises about δ₀). Other
+    protocols raise the route's refusal."""
+    from .power_law_segmented import power_law_segmented_features
+    from .system import RouteError
+
+    if scene.protocol.kind != "segmented":
+        raise RouteError(
+            "the indentation of a power-law cell is computed on measured (segmented) "
+            "protocols only (MODEL.md §12)"
+        )
+    ex: dict = {}
+    power_law_segmented_features(scene, cell, names=[], extras=ex)
+    return np.maximum(ex["trigger_indentation_m"], ex["operating_indentation_m"])
 
 
 def indentation_fraction(scene: Scene, cell: CellParams) -> np.ndarray:

@@ -185,6 +185,13 @@ def exact_lti(
         Exact at the sample times (up to rounding); stage switches located to
         machine precision.
     """
+    if cell.has_power_law:
+        from .system import RouteError
+
+        raise RouteError(
+            "route 'exact' cannot serve [cell] intracellular = 'power_law' (MODEL.md §12: "
+            "no ODE form); use route='steady' on a measured (segmented) protocol"
+        )
     return solve_piecewise(
         cell,
         cantilever,

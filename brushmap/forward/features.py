@@ -390,6 +390,9 @@ def plan_routes(
     route = resolve_route(scene, route)
     n = cell.n_cells
     none = np.full(n, "", dtype=object)
+    if scene.cell.power_law:
+        _power_law_route(scene, route)
+        return RoutePlan(route, np.full(n, "steady", dtype=object), none)
     if scene.protocol.kind == "segmented":
         if route in ("exact", "reference"):
             return RoutePlan(route, np.full(n, route, dtype=object), none)
@@ -526,11 +529,38 @@ def _segmented(scene: Scene, cell: CellParams, route: str):
     return FlaggedFeatures(feats, flags, notes), served, val
 
 
+def _power_law_route(scene: Scene, route: str) -> None:
+    """The routes of a power-law cell (MODEL.md §12): the steady route of a measured
+    (segmented) protocol, which ``auto`` takes; every other route or protocol refuses in
+    one line naming the law and the route."""
+    from .power_law_segmented import refuse_power_law
+
+    if scene.protocol.kind != "segmented":
+        refuse_power_law(
+            scene,
+            f"route {route!r} of a {scene.protocol.kind} protocol",
+            "MODEL.md §12: the paper's protocols run the SLS closed forms, the DQM beam's "
+            "ODE routes and a steady route whose slow transient is the SLS's pole",
+        )
+    if route not in ("steady", "auto"):
+        why = (
+            "MODEL.md §12: no ODE form"
+            if route == "exact"
+            else "MODEL.md §12: the reference route integrates the ODE form"
+        )
+        refuse_power_law(scene, f"route {route!r}", why)
+
+
 def _features(
     scene: Scene, cell: CellParams, route: str
 ) -> tuple[dict[str, FloatArray], str, SteadyValidity | None]:
     """Features, the route that served every cell (or ``steady|exact`` per the validity)."""
     p = scene.protocol
+    if scene.cell.power_law:
+        from .power_law_segmented import power_law_segmented_features
+
+        _power_law_route(scene, route)
+        return power_law_segmented_features(scene, cell), "steady", None
     if p.kind == "segmented":
         return _segmented(scene, cell, route)
     wanted = scene.features
@@ -585,6 +615,8 @@ def exact_lenient(
     :class:`RouteError` its cells are run one by one, so only the refused ones are lost.
     Returns the features and one reason per cell ("" where served).
     """
+    if scene.cell.power_law:
+        _power_law_route(scene, route)
     try:
         return _time_domain_features(scene, cell, route), [""] * cell.n_cells
     except RouteError:
@@ -605,6 +637,8 @@ def exact_lenient(
 def _time_domain_features(scene: Scene, cell: CellParams, route: str) -> dict[str, FloatArray]:
     """Features from the exact or reference route's time series (FFT, MODEL.md §6)."""
     p = scene.protocol
+    if scene.cell.power_law:
+        _power_law_route(scene, route)
     spectral, qs_force = [], None
     for i, dr in enumerate(drives(p)):
         sig = _signals_for(scene, cell, route, dr, dynamic=True, quasistatic=(i == 0))
@@ -662,6 +696,15 @@ def scene_signals(scene: Scene, cell: CellParams, route: str = "exact") -> list[
     (its segments, like a measured curve's) instead of a list of :class:`Signals`.
     """
     p = scene.protocol
+    if scene.cell.power_law:
+        from .power_law_segmented import refuse_power_law
+
+        refuse_power_law(
+            scene,
+            f"the time series (route {route!r})",
+            "MODEL.md §12: the time-domain routes integrate the ODE form, which the power "
+            "law does not have; its steady route gives features only",
+        )
     if p.kind == "segmented":
         from .segmented import segmented_signals
 

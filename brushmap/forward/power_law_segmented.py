@@ -109,20 +109,23 @@ class PowerLawGrid:
             raise ValueError("approach_nodes must be >= 2, pause_nodes >= 1 and pause_grading >= 1")
 
 
-def refuse_power_law(scene: Scene, what: str, why: str | None = None) -> None:
+def refuse_power_law(scene: Scene, what: str, why: str | None = None, *, route_hint=True) -> None:
     """Raise a :class:`RouteError` if ``scene`` has the power-law cell (MODEL.md §12).
 
     ``what`` names the route or command that cannot serve it, ``why`` the reason (default:
     the route has no ODE form for it); the message is one line and names the law.
+    ``route_hint`` adds where the power law is served (a route's refusal; not a command's).
     """
     if scene.cell.intracellular != "power_law":
         return
     reason = why or "MODEL.md §12: the power law has no ODE form"
-    raise RouteError(
-        f"{what} cannot serve [cell] intracellular = 'power_law' ({reason}); the power law "
-        "is served by the steady route of a measured (segmented) protocol: use "
-        "route='steady'"
+    hint = (
+        "; the power law is served by the steady route of a measured (segmented) protocol: "
+        "use route='steady'"
+        if route_hint
+        else ""
     )
+    raise RouteError(f"{what} cannot serve [cell] intracellular = 'power_law' ({reason}){hint}")
 
 
 def power_law_cells(scene: Scene, cell: CellParams) -> tuple[FloatArray, FloatArray, FloatArray]:

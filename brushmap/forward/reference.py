@@ -263,6 +263,12 @@ def reference(
         of the contact routes, MODEL.md §10); the fixed-step method, a matrix
         recursion of a linear system, refuses it.
     """
+    if cell.has_power_law:
+        raise RouteError(
+            "route 'reference' cannot serve [cell] intracellular = 'power_law' (MODEL.md §12: "
+            "the reference route integrates the ODE form, which the power law does not "
+            "have); use route='steady' on a measured (segmented) protocol"
+        )
     if contact is not None and not contact.is_column:
         if method != "adaptive":
             raise RouteError(

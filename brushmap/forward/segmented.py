@@ -913,11 +913,18 @@ def stage_change_after_modulation(scene: Scene, cell: CellParams) -> NDArray[np.
     whole batch.
     """
     _check_scene(scene)
+    _refuse_power_law(scene, "the SLS segmented routes (stage_change_after_modulation)")
     if scene.contact.shape != "column":
         return _contact_pressure_bad(scene, cell)[0]
     bp = beam_properties(scene.cantilever)
     plan = _plan(scene, cell, _law(cell, bp, _lever_k(scene)))
     return np.asarray(plan.switches_after_mod > 0, dtype=bool)
+
+
+def _refuse_power_law(scene: Scene, what: str) -> None:
+    from .power_law_segmented import refuse_power_law
+
+    refuse_power_law(scene, what, "MODEL.md §12: no ODE form")
 
 
 def _check_scene(scene: Scene) -> None:
@@ -1050,6 +1057,7 @@ def segmented_signals(scene: Scene, cell: CellParams, route: str = "exact") -> S
     """
     if route != "exact":
         raise ValueError(f"route {route!r} gives no segmented time series; use 'exact'")
+    _refuse_power_law(scene, "exact segmented route (time series)")
     _check_scene(scene)
     _refuse_shape(scene, "exact")
     _refuse_lumped_exact(scene)
@@ -1131,6 +1139,12 @@ def segmented_features(
     if route not in ("exact", "steady"):
         raise ValueError(f"route {route!r}: the segmented protocol has routes exact and steady")
     _check_scene(scene)
+    if scene.cell.power_law:
+        if route == "exact":
+            _refuse_power_law(scene, "route 'exact'")
+        from .power_law_segmented import power_law_segmented_features
+
+        return power_law_segmented_features(scene, cell)
     if scene.contact.shape != "column":
         if route == "exact":
             _refuse_shape(scene, "exact")
@@ -1276,6 +1290,7 @@ def segmented_steady_valid(
         raises a RouteError for them).
     """
     _check_scene(scene)
+    _refuse_power_law(scene, "the SLS segmented steady validity (segmented_steady_valid)")
     if scene.contact.shape != "column":
         bad, _ = _contact_pressure_bad(scene, cell)
         reasons = np.where(

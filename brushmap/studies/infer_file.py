@@ -265,8 +265,15 @@ def infer_data(
     the channels and call :func:`~brushmap.inference.run.infer_cells`. Returns
     ``(result, cell_input, features, likelihood_channels)``.
     """
+    from ..forward.power_law_segmented import refuse_power_law
     from ..inference.inputs import cell_input
 
+    refuse_power_law(
+        scene,
+        "infer",
+        "the likelihood and its priors model the SLS cell of Eqs. 2-3",
+        route_hint=False,
+    )
     prior = make_prior(scene, prior_name)
     allowed, lik_all = select_channels(scene, channels)
     # every channel of the protocol is read and checked by posterior prediction; only the

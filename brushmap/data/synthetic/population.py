@@ -78,7 +78,16 @@ def sample_parameters(
 
     Returns a DataFrame with ``cell_id``, ``label`` and every parameter column.
     ``labels`` (array of class labels) fixes the classes instead of drawing them.
+    A power-law scene is refused (MODEL.md §7's populations are SLS cells).
     """
+    from ...forward.power_law_segmented import refuse_power_law
+
+    refuse_power_law(
+        scene,
+        "the synthetic populations",
+        "MODEL.md §7: the populations draw the SLS e0, e1, alpha of JJ012",
+        route_hint=False,
+    )
     pops = scene.populations
     if not pops:
         raise SceneError(f"{scene.source}: scene {scene.name!r} has no [population.*] tables")
