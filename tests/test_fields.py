@@ -14,6 +14,9 @@ from brushmap.fields import FIELDS, lookup, parameter_names, unit_of
 
 def test_scene_cell_keys_are_the_registry_parameters():
     names = [f.name for f in dataclasses.fields(scene.CellDefaults)]
+    # the power law's keys (MODEL.md §12) are per-cell columns of power-law scenes only:
+    # registered as derived, so that the SLS parameter columns stay as they were
+    names = [n for n in names if n not in scene.POWER_LAW_KEYS]
     assert tuple(n for n in names if n in FIELDS) == parameter_names()
     assert scene.POPULATION_PARAMS == parameter_names()
 

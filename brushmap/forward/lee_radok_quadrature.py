@@ -836,34 +836,54 @@ def _phi1(s, e_inf, arms, rates, E0, q, mu):  # pragma: no cover - numba
 
 
 @numba.njit(cache=True, nogil=True)
-def _hist_cw(tn, T, Xv, k, e_inf, arms, rates, E0, q, mu):  # pragma: no cover - numba
+def _hist_cw(tn, T, Xv, k, e_inf, arms, rates, E0, q, mu, bdf):  # pragma: no cover - numba
     """(H, w) at the trial time tn of node k: H = Σ_(j<k) W_kj ΔX_v,j (the history) and
-    w = Φ(tn − t_(k−1))/(tn − t_(k−1)) (the weight of the new interval)."""
+    w = Φ(tn − t_(k−1))/(tn − t_(k−1)) (the weight of the new interval).
+
+    The Newtonian term μ Ẋ_v is local: product integration would take the last
+    interval's mean slope (first order); with ``bdf`` it is the two-step backward
+    difference a₀ΔX_k − a₂ΔX_(k−1) at t_k (second order), a₀ = (2h₁ + h₂)/(h₁(h₁ + h₂)),
+    a₂ = h₁/(h₂(h₁ + h₂)) (the callers use it except at the first node of a segment,
+    where Ẋ_v jumps)."""
     hist = 0.0
-    prev = _phi1(tn - T[0], e_inf, arms, rates, E0, q, mu)
+    prev = _phi1(tn - T[0], e_inf, arms, rates, E0, q, 0.0)
     for j in range(1, k):
-        cur = _phi1(tn - T[j], e_inf, arms, rates, E0, q, mu)
+        cur = _phi1(tn - T[j], e_inf, arms, rates, E0, q, 0.0)
         hist += (prev - cur) / (T[j] - T[j - 1]) * (Xv[j] - Xv[j - 1])
         prev = cur
-    return hist, prev / (tn - T[k - 1])
+    h1 = tn - T[k - 1]
+    w = prev / h1
+    if mu > 0.0:
+        if bdf and k >= 2:
+            h2 = T[k - 1] - T[k - 2]
+            w += mu * (2.0 * h1 + h2) / (h1 * (h1 + h2))
+            hist -= mu * h1 / (h2 * (h1 + h2)) * (Xv[k - 1] - Xv[k - 2])
+        else:
+            w += mu / h1
+    return hist, w
 
 
 @numba.njit(cache=True, nogil=True)
 def _node_residual(
-    kind, tn, target, T, Xv, k, v, c, ne, inv_k, invK, e_inf, arms, rates, E0, q, mu
-):  # noqa: E501  # pragma: no cover
-    """Residual G(tn) of node k (increasing in tn through the root) and its s, X_v."""
-    hist, w = _hist_cw(tn, T, Xv, k, e_inf, arms, rates, E0, q, mu)
+    kind, x, target, T, Xv, k, v, c, ne, inv_k, invK, e_inf, arms, rates, E0, q, mu, bdf
+):  # pragma: no cover - numba
+    """Residual G(x) of node k, increasing in x through the root, and its s, X_v, t.
+
+    The unknown x is s = F/c for an indentation node (its time t = (δ_k + F/k)/v follows
+    without cancellation however stiff the lever), the time t for a force node."""
     if kind == NODE_INDENTATION:
-        D = target**ne
-        s = (v * tn - target) / (c * inv_k)
-        xv = D - s * invK
-        return s - hist - w * (xv - Xv[k - 1]), s, xv
-    # NODE_FORCE: s prescribed
+        s = x
+        tn = (target + c * s * inv_k) / v
+        hist, w = _hist_cw(tn, T, Xv, k, e_inf, arms, rates, E0, q, mu, bdf)
+        xv = target**ne - s * invK
+        return s - hist - w * (xv - Xv[k - 1]), s, xv, tn
+    # NODE_FORCE: s prescribed, x = t
+    tn = x
+    hist, w = _hist_cw(tn, T, Xv, k, e_inf, arms, rates, E0, q, mu, bdf)
     s = target
     xv = Xv[k - 1] + (s - hist) / w
     d = max(v * tn - c * s * inv_k, 0.0)
-    return d**ne - s * invK - xv, s, xv
+    return d**ne - s * invK - xv, s, xv, tn
 
 
 @numba.njit(cache=True, nogil=True)
@@ -886,12 +906,15 @@ def _series_path_kernel(
         for k in range(1, M):
             kd = kinds[k]
             tgt = targets[r, k]
+            bdf = k >= 2 and kinds[k - 1] == kd
             if kd == NODE_HOLD:
                 if kinds[k - 1] != NODE_HOLD:
                     t_hold0 = Tr[k - 1]
                 tn = t_hold0 + tgt
                 s = S[r, k - 1]
-                hist, w = _hist_cw(tn, Tr, Xv, k, e_inf[r], arms[r], rates[r], E0[r], q, mu[r])
+                hist, w = _hist_cw(
+                    tn, Tr, Xv, k, e_inf[r], arms[r], rates[r], E0[r], q, mu[r], bdf
+                )
                 Xv[k] = Xv[k - 1] + (s - hist) / w
                 Tr[k] = tn
                 S[r, k] = s
@@ -899,7 +922,9 @@ def _series_path_kernel(
                 continue
             if kd == NODE_INDENTATION and inv_k[r] == 0.0:
                 tn = tgt / v
-                hist, w = _hist_cw(tn, Tr, Xv, k, e_inf[r], arms[r], rates[r], E0[r], q, mu[r])
+                hist, w = _hist_cw(
+                    tn, Tr, Xv, k, e_inf[r], arms[r], rates[r], E0[r], q, mu[r], bdf
+                )
                 D = tgt**ne
                 s = (hist + w * (D - Xv[k - 1])) / (1.0 + w * invK[r])
                 Tr[k] = tn
@@ -908,11 +933,13 @@ def _series_path_kernel(
                 X[r, k] = D
                 continue
             t0 = Tr[k - 1]
-            span = t0 - Tr[k - 2] if k >= 2 else 0.0
-            lo = t0 * (1.0 + 1e-14) + 1e-300
-            if kd == NODE_INDENTATION:
-                lo = max(lo, tgt / v)
-            g_lo, _, _ = _node_residual(
+            if kd == NODE_INDENTATION:  # x = s, from the previous node's force
+                lo = S[r, k - 1]
+                step = S[r, k - 1] - S[r, k - 2] if k >= 2 else 0.0
+            else:  # x = t, from just after the previous node
+                lo = t0 * (1.0 + 1e-14) + 1e-300
+                step = t0 - Tr[k - 2] if k >= 2 else 0.0
+            g_lo, _, _, _ = _node_residual(
                 kd,
                 lo,
                 tgt,
@@ -930,16 +957,19 @@ def _series_path_kernel(
                 E0[r],
                 q,
                 mu[r],
+                bdf,
             )
-            # the upper end: the previous step's length, doubled until the sign changes
-            h = span if span > 0.0 else max(lo, 1e-9)
-            if kd == NODE_FORCE:
+            # the upper end: the previous step, doubled until the sign changes
+            if kd == NODE_INDENTATION:
+                h = step if step > 0.0 else max(abs(g_lo), 1e-300)
+            else:
+                h = step if step > 0.0 else max(lo, 1e-9)
                 h = max(h, (c * tgt * inv_k[r]) / v - t0 + 1e-300)
             hi = lo + h
             g_hi = 0.0
             found = False
             for _ in range(200):
-                g_hi, _, _ = _node_residual(
+                g_hi, _, _, _ = _node_residual(
                     kd,
                     hi,
                     tgt,
@@ -957,6 +987,7 @@ def _series_path_kernel(
                     E0[r],
                     q,
                     mu[r],
+                    bdf,
                 )
                 if g_hi >= 0.0:
                     found = True
@@ -979,7 +1010,7 @@ def _series_path_kernel(
                 tn = (lo * g_hi - hi * g_lo) / (g_hi - g_lo)
                 if not (lo < tn < hi):
                     tn = 0.5 * (lo + hi)
-                gn, _, _ = _node_residual(
+                gn, _, _, _ = _node_residual(
                     kd,
                     tn,
                     tgt,
@@ -997,6 +1028,7 @@ def _series_path_kernel(
                     E0[r],
                     q,
                     mu[r],
+                    bdf,
                 )
                 if gn == 0.0:
                     break
@@ -1010,9 +1042,9 @@ def _series_path_kernel(
                     if side == -1:
                         g_hi *= 0.5
                     side = -1
-                if hi - lo <= 4e-16 * hi:
+                if hi - lo <= 4e-16 * max(abs(hi), abs(lo)):
                     break
-            gn, s, xv = _node_residual(
+            gn, s, xv, tn = _node_residual(
                 kd,
                 tn,
                 tgt,
@@ -1030,6 +1062,7 @@ def _series_path_kernel(
                 E0[r],
                 q,
                 mu[r],
+                bdf,
             )
             Tr[k] = tn
             S[r, k] = s
@@ -1077,13 +1110,14 @@ def lee_radok_series_path(
     cell at rest there). X_v is taken piecewise linear between the nodes, which makes the
     integral the product integration of :func:`lee_radok_force` (analytic weights from
     Φ = ∫E): s_k = H_k(t_k) + w_k(t_k)(X_v,k − X_v,k−1). Each node prescribes one thing
-    and its time t_k is the unknown of one scalar equation, solved by bracketing and
-    Illinois regula falsi to rounding (each trial time recomputes the O(k) history):
+    and one scalar equation gives the rest, solved by bracketing and Illinois regula
+    falsi to rounding (each trial recomputes the O(k) history):
 
     ``NODE_INDENTATION``
-        δ_k given (so X_k): s = (vt − δ_k)k/c, G(t) = s − H(t) − w(t)(X_k − s/K − X_v,k−1),
-        increasing in t (s rises, H and w fall with t for a non-increasing E). A rigid
-        lever (k = ∞) fixes t = δ_k/v and s follows in closed form.
+        δ_k given (so X_k), the unknown s: t = (δ_k + cs/k)/v, G(s) = s − H(t) −
+        w(t)(X_k − s/K − X_v,k−1), increasing in s (t rises with s; H and w fall with t
+        for a non-increasing E). A rigid lever (k = ∞) fixes t = δ_k/v and s follows in
+        closed form.
     ``NODE_FORCE``
         F_k given (the approach to a trigger): G(t) = (vt − F_k/k)ⁿ − s/K − X_v(t).
     ``NODE_HOLD``

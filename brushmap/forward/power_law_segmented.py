@@ -86,14 +86,16 @@ __all__ = [
     "refuse_power_law",
 ]
 
-#: Nodes of each approach run (to δ* and to the trigger). Measured (docs/power_law.md):
-#: the error falls as M⁻² (second order); M = 64 errs by ≲ 1e-4 relative in qs_force_N.
+#: Nodes of each approach run (to δ* and to the trigger), uniform in δ or in F. Measured
+#: (``benchmarks/bench_power_law.py``, docs/power_law.md): the error falls as M^−(2−β)
+#: (the kernel's singularity at lag 0 against a history that is not smooth at the
+#: contact); M = 64 errs by ≈ 5e-5 in ``qs_force_N`` at β = 0.25.
 APPROACH_NODES = 64
-#: Hold nodes of a constant-force pause, τ_i = T (i/N)^g.
-PAUSE_NODES = 32
-#: Grading exponent g of the hold nodes (the creep rate of a power law is singular at
-#: the pause's start).
-PAUSE_GRADING = 3.0
+#: Hold nodes of a constant-force pause, τ_i = T (i/N)^g (measured: 3.7e-5 in δ₀ with 64).
+PAUSE_NODES = 64
+#: Grading exponent g of the hold nodes toward the pause's start, where the power law
+#: creeps fastest (measured at β = 0.25: g = 1.5 errs 1.9× less than g = 3).
+PAUSE_GRADING = 1.5
 
 
 @dataclass(frozen=True)

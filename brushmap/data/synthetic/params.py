@@ -176,7 +176,8 @@ def _power_law_columns(df: pd.DataFrame, defaults: CellDefaults, src: str) -> di
         if bad.any():
             i = int(np.argmax(bad))
             raise ParamTableError(
-                f"{src}: column {name!r}, row {i}: {out[name][i]!r} is out of range; expected {rng}"
+                f"{src}: column {name!r}, row {i}: {float(out[name][i])!r} is out of range; "
+                f"expected {rng}"
             )
     return out
 
