@@ -922,9 +922,15 @@ def stage_change_after_modulation(scene: Scene, cell: CellParams) -> NDArray[np.
 
 
 def _refuse_power_law(scene: Scene, what: str) -> None:
-    from .power_law_segmented import refuse_power_law
-
-    refuse_power_law(scene, what, "MODEL.md §12: no ODE form")
+    """The SLS segmented routes of this module refuse a power-law cell (MODEL.md §12; its
+    steady route is :mod:`brushmap.forward.power_law_segmented`, which imports this
+    module, so the message is written here)."""
+    if scene.cell.intracellular == "power_law":
+        raise RouteError(
+            f"{what} cannot serve [cell] intracellular = 'power_law' (MODEL.md §12: no ODE "
+            "form); the power law is served by the steady route of a measured (segmented) "
+            "protocol: use route='steady'"
+        )
 
 
 def _check_scene(scene: Scene) -> None:
@@ -1139,12 +1145,9 @@ def segmented_features(
     if route not in ("exact", "steady"):
         raise ValueError(f"route {route!r}: the segmented protocol has routes exact and steady")
     _check_scene(scene)
-    if scene.cell.power_law:
-        if route == "exact":
-            _refuse_power_law(scene, "route 'exact'")
-        from .power_law_segmented import power_law_segmented_features
-
-        return power_law_segmented_features(scene, cell)
+    # a power-law cell: its steady route is brushmap.forward.power_law_segmented (the
+    # dispatch of brushmap.forward.features), not these SLS closed forms
+    _refuse_power_law(scene, f"route {route!r} of the SLS segmented routes")
     if scene.contact.shape != "column":
         if route == "exact":
             _refuse_shape(scene, "exact")

@@ -417,8 +417,9 @@ def test_other_routes_refuse_the_power_law():
             scene_features(sc, cell, route)
         with pytest.raises(RouteError, match="power_law"):
             plan_routes(sc, cell, route)
-    with pytest.raises(RouteError, match="route 'exact' cannot serve"):
-        segmented_features(sc, cell, "exact")
+    for route in ("exact", "steady"):  # the SLS closed forms (features.py dispatches)
+        with pytest.raises(RouteError, match=f"route '{route}' of the SLS segmented routes"):
+            segmented_features(sc, cell, route)
     with pytest.raises(RouteError, match="time series"):
         scene_signals(sc, cell, "exact")
     # auto takes the power-law steady route, and says so
