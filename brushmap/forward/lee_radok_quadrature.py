@@ -1006,10 +1006,14 @@ def _series_path_kernel(
             side = 0
             tn = hi
             gn = g_hi
+            x_prev = lo
             for _ in range(_NODE_ITERATIONS):
                 tn = (lo * g_hi - hi * g_lo) / (g_hi - g_lo)
                 if not (lo < tn < hi):
                     tn = 0.5 * (lo + hi)
+                if abs(tn - x_prev) <= 1e-15 * abs(tn):  # converged to rounding
+                    break
+                x_prev = tn
                 gn, _, _, _ = _node_residual(
                     kd,
                     tn,

@@ -89,7 +89,7 @@ __all__ = [
 #: Nodes of each approach run (to δ* and to the trigger), uniform in δ or in F. Measured
 #: (``benchmarks/bench_power_law.py``, docs/power_law.md): the error falls as M^−(2−β)
 #: (the kernel's singularity at lag 0 against a history that is not smooth at the
-#: contact); M = 64 errs by ≈ 5e-5 in ``qs_force_N`` at β = 0.25.
+#: contact); M = 64 errs by 7e-5 in ``qs_force_N`` on the shared map's scene.
 APPROACH_NODES = 64
 #: Hold nodes of a constant-force pause, τ_i = T (i/N)^g (measured: 3.7e-5 in δ₀ with 64).
 PAUSE_NODES = 64
