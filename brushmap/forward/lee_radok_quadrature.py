@@ -912,9 +912,7 @@ def _series_path_kernel(
                     t_hold0 = Tr[k - 1]
                 tn = t_hold0 + tgt
                 s = S[r, k - 1]
-                hist, w = _hist_cw(
-                    tn, Tr, Xv, k, e_inf[r], arms[r], rates[r], E0[r], q, mu[r], bdf
-                )
+                hist, w = _hist_cw(tn, Tr, Xv, k, e_inf[r], arms[r], rates[r], E0[r], q, mu[r], bdf)
                 Xv[k] = Xv[k - 1] + (s - hist) / w
                 Tr[k] = tn
                 S[r, k] = s
@@ -922,9 +920,7 @@ def _series_path_kernel(
                 continue
             if kd == NODE_INDENTATION and inv_k[r] == 0.0:
                 tn = tgt / v
-                hist, w = _hist_cw(
-                    tn, Tr, Xv, k, e_inf[r], arms[r], rates[r], E0[r], q, mu[r], bdf
-                )
+                hist, w = _hist_cw(tn, Tr, Xv, k, e_inf[r], arms[r], rates[r], E0[r], q, mu[r], bdf)
                 D = tgt**ne
                 s = (hist + w * (D - Xv[k - 1])) / (1.0 + w * invK[r])
                 Tr[k] = tn
