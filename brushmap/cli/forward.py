@@ -145,6 +145,13 @@ def cmd_modulus(args: argparse.Namespace) -> int:
     if not np.all(np.isfinite(freqs)) or np.any(freqs < 0):
         raise CLIError(f"--freq-Hz {args.freq_Hz}: frequencies must be finite and ≥ 0")
     law = CellLaw.of(scene.cell)
+    if scene.cell.power_law:
+        out = _power_law_modulus(scene, df, cell, freqs, law)
+        if args.out:
+            write_table(out, args.out)
+        else:
+            out.to_csv(sys.stdout, index=False, float_format="%.10g")
+        return 0
     ops = cell.stage_operators(law)
     p1, q0, q1 = ops.p1_s[0], ops.q0_Pa[0], ops.q1_Pa_s[0]
     e0i, e1i, ai = relaxation_parameters(p1, q0, q1)
@@ -172,6 +179,46 @@ def cmd_modulus(args: argparse.Namespace) -> int:
     else:
         out.to_csv(sys.stdout, index=False, float_format="%.10g")
     return 0
+
+
+def _power_law_modulus(scene, df, cell, freqs, law) -> pd.DataFrame:
+    """E′, E″ of the power law in series with the brush (MODEL.md §12, Eq. 8's strain over
+    l_b + l_v, as the SLS rows): no e0i/e1i/alphai (the power law has no relaxation
+    time)."""
+    from ..forward.cell import series_brush_modulus
+    from ..forward.power_law import complex_modulus_Pa, series_complex_modulus_Pa
+    from ..forward.power_law_segmented import power_law_cells
+
+    E0, beta, mu = power_law_cells(scene, cell)
+    has = cell.has_brush
+    lb = np.where(has, cell.brush_length_m, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        K = np.where(
+            has,
+            series_brush_modulus(
+                cell.effective_brush_modulus_Pa, lb, cell.cell_length_m, law.series_strain
+            ),
+            np.inf,
+        )
+    ids = df["cell_id"].to_numpy() if "cell_id" in df else np.arange(len(df))
+    rows = []
+    for f in freqs:
+        E = series_complex_modulus_Pa(
+            complex_modulus_Pa(2 * np.pi * f, E0, beta, mu), K, lb, cell.cell_length_m
+        )
+        rows.append(
+            pd.DataFrame(
+                {
+                    "cell_id": ids,
+                    "frequency_Hz": f,
+                    "storage_modulus_Pa": E.real,
+                    "loss_modulus_Pa": E.imag,
+                    "series_strain": law.series_strain,
+                    "intracellular": "power_law",
+                }
+            )
+        )
+    return pd.concat(rows, ignore_index=True)
 
 
 # --------------------------------------------------------------------------- parser

@@ -580,3 +580,54 @@ def test_cli_refusal_is_one_line(tmp_path):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "intracellular = 'power_law'" in lines[0], r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_cli_modulus_of_a_power_law_scene(tmp_path):
+    """``brushmap modulus`` gives the power law in series with the brush (not the SLS of
+    the scene's unused e0/e1/alpha), against the real-arithmetic closed form."""
+    import subprocess
+    import sys
+
+    toml = tmp_path / "pl.toml"
+    toml.write_text('base = "cervical"\n[cell]\nintracellular = "power_law"\n')
+    params = tmp_path / "p.csv"
+    params.write_text("cell_id,power_law_exponent\n0,0.1\n1,0.4\n")
+    out = tmp_path / "m.csv"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "brushmap",
+            "modulus",
+            "--scene",
+            str(toml),
+            "--params",
+            str(params),
+            "--freq-Hz",
+            "1",
+            "100",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    df = pd.read_csv(out)
+    assert "e0i_Pa" not in df.columns
+    sc = loads_scene(toml.read_text(), "<t>")
+    cell = cell_params_from_table(pd.read_csv(params), sc.cell)
+    K = cell.effective_brush_modulus_Pa
+    for f in (1.0, 100.0):
+        d = df[df["frequency_Hz"] == f]
+        Ep, Epp = series_storage_loss_modulus_Pa(
+            2 * np.pi * f,
+            300.0,
+            cell.power_law_exponent,
+            0.0,
+            K,
+            cell.brush_length_m,
+            cell.cell_length_m,
+        )
+        np.testing.assert_allclose(d["storage_modulus_Pa"], Ep, rtol=1e-9)
+        np.testing.assert_allclose(d["loss_modulus_Pa"], Epp, rtol=1e-9)
