@@ -170,9 +170,11 @@ _FIELD_LIST: tuple[Field, ...] = (
     _p("e0_Pa", "Pa", 0.0, 1e12, True, description="SLS relaxed modulus e0 (Eq. 3)"),
     _p("e1_Pa", "Pa", 0.0, 1e12, description="SLS relaxing modulus e1 (Eq. 3)"),
     _p("alpha_per_s", "1/s", 0.0, 1e12, True, description="SLS relaxation rate alpha (Eq. 3)"),
-    # the intracellular power law (MODEL.md §12; brushmap.forward.power_law). Not (yet)
+    # the intracellular power law (MODEL.md §12; brushmap.forward.power_law). Not
     # population columns: kind "derived" keeps parameter_names(), the population tables
-    # and their random streams unchanged; fits of measured data report them.
+    # and their random streams unchanged; fits of measured data report them, and the
+    # parameter table of a power-law scene may carry them per cell
+    # (brushmap.data.synthetic.params; the scene's [cell] keys of the same names).
     Field(
         "power_law_modulus_Pa",
         "derived",

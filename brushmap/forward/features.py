@@ -32,6 +32,12 @@ exact`` on such a scene is a :class:`RouteError` naming the shape and the route.
 Quasi-static-only scenes of a curved tip (relaxation, ``qs_force_N`` alone) take
 the Lee–Radok path solver :func:`brushmap.forward.lee_radok.lee_radok_path`.
 
+Intracellular power law (MODEL.md §12, ``[cell] intracellular = "power_law"``): the
+steady route of a measured (segmented) protocol serves it
+(:mod:`brushmap.forward.power_law_segmented`, Lee–Radok quadrature), and ``auto`` takes
+it; every other route and protocol raises a one-line :class:`RouteError` naming the law
+and the route (:func:`_power_law_route`), before any work.
+
 Steady-state route (features only, no time series): Δu over the record is the
 steady sinusoid Im(U e^{iωt}) plus the slow transient c e^{s_p t}; both have
 closed-form DFTs (:mod:`brushmap.forward.steady`, written once for NumPy and
