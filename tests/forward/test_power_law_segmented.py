@@ -631,3 +631,18 @@ def test_cli_modulus_of_a_power_law_scene(tmp_path):
         )
         np.testing.assert_allclose(d["storage_modulus_Pa"], Ep, rtol=1e-9)
         np.testing.assert_allclose(d["loss_modulus_Pa"], Epp, rtol=1e-9)
+
+
+@pytest.mark.parametrize("shape", ["column", "sphere"])
+def test_series_strain_consistent_is_printed_with_scaled_brush(shape):
+    """``[cell] series_strain = "consistent"`` reaches the power-law route: K = λC k_b l_v
+    equals the printed K = λC k_b l_b with k_b scaled by l_v/l_b (MODEL.md §3)."""
+    pl = dict(power_law_exponent=0.2, power_law_modulus_Pa=300.0, newtonian_viscosity_Pa_s=0.0)
+    cons = scene(shape, extra='series_strain = "consistent"')
+    prin = scene(shape)
+    a = power_law_segmented_features(cons, cells(**pl))
+    b = power_law_segmented_features(prin, cells(**pl, brush_stiffness_N_per_m=0.01 * 8 / 2.4))
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-15, err_msg=k)
+    c = power_law_segmented_features(prin, cells(**pl))
+    assert not np.allclose(a["hf_amplitude_1Hz_m"], c["hf_amplitude_1Hz_m"], rtol=1e-6, atol=0)
