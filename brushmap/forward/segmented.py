@@ -112,7 +112,7 @@ from numpy.typing import NDArray
 
 from ..scene import Scene, Segment, sweep_feature_names
 from .cantilever import BeamProperties, beam_properties
-from .cell import CellParams, StageOperators
+from .cell import CellLaw, CellParams, StageOperators
 from .curve_features import (
     DEFAULT_DRIFT_ORDER,
     force_at_indentation,
@@ -239,8 +239,12 @@ class _Law:
         return getattr(self, name)[stage, np.arange(stage.shape[0])]
 
 
-def _law(cell: CellParams, bp: BeamProperties, k: float | None = None) -> _Law:
-    ops = cell.stage_operators()
+def _law(
+    cell: CellParams, bp: BeamProperties, k: float | None = None, law: CellLaw | None = None
+) -> _Law:
+    """Both stages' constants under the scene's cell law ``law`` (``[cell] series_strain``
+    and the tensile critical strain: :meth:`CellLaw.of`; None is the printed default)."""
+    ops = cell.stage_operators(law)
     S = bp.contact_area_m2
     k = bp.spring_constant_N_per_m if k is None else k
     L = ops.total_length_m
@@ -733,7 +737,7 @@ def _steady_responses(scene: Scene, cell: CellParams, stage: NDArray) -> list[_S
     bp = beam_properties(scene.cantilever)
     omegas = np.array([2 * np.pi * m.frequency_Hz for m in mods])
     coeffs = lever_coefficients(scene.cantilever, omegas, scene.solver.dqm_points)
-    ops: StageOperators = cell.stage_operators()
+    ops: StageOperators = cell.stage_operators(CellLaw.of(scene.cell))
     idx = np.arange(cell.n_cells)
     S = bp.contact_area_m2
     L = ops.total_length_m
@@ -817,7 +821,10 @@ def _response(cell_lin, scene, A, f, age, fs, n, t, ss, G, dqm, j, k):
     if age <= 1e-12 * max(1.0, 1.0 / fs) or (age < G and abs(m - round(m)) <= 1e-9 * max(1.0, m)):
         mi = int(round(m)) if age > 0 else 0
         dr = Drive(0.0, 0.0, A, f, (mi + n) / fs, fs)
-        sig = exact_lti(cell_lin, scene.cantilever, dr, dqm_points=dqm, quasistatic=False)
+        sig = exact_lti(
+            cell_lin, scene.cantilever, dr, dqm_points=dqm, quasistatic=False,
+            law=CellLaw.of(scene.cell),
+        )  # fmt: skip
         return sig.u_dynamic_m[:, mi : mi + n], sig.force_dynamic_N[:, mi : mi + n]
     if age < G:
         tau_r = beam_properties(scene.cantilever).ringdown_s
@@ -916,7 +923,7 @@ def stage_change_after_modulation(scene: Scene, cell: CellParams) -> NDArray[np.
     if scene.contact.shape != "column":
         return _contact_pressure_bad(scene, cell)[0]
     bp = beam_properties(scene.cantilever)
-    plan = _plan(scene, cell, _law(cell, bp, _lever_k(scene)))
+    plan = _plan(scene, cell, _law(cell, bp, _lever_k(scene), CellLaw.of(scene.cell)))
     return np.asarray(plan.switches_after_mod > 0, dtype=bool)
 
 
@@ -952,7 +959,7 @@ def _contact_pressure_bad(scene: Scene, cell: CellParams) -> tuple[NDArray[np.bo
     from .contact import contact_law, mean_pressure_Pa
     from .segmented_steady import lee_radok_to_force, operating_indentation, segmented_setup
 
-    ops = cell.stage_operators()
+    ops = cell.stage_operators(CellLaw.of(scene.cell))
     sc_ = np.asarray(
         ops.critical_stress_Pa[0] if ops.critical_stress_Pa.ndim > 1 else ops.critical_stress_Pa
     )
@@ -1007,7 +1014,7 @@ def _contact_features(scene: Scene, cell: CellParams) -> FlaggedFeatures:
         raise RouteError(
             f"steady route: {msg} ({int(bad.sum())} such cells): the route serves stage 1"
         )
-    ops = cell.stage_operators()
+    ops = cell.stage_operators(CellLaw.of(scene.cell))
     p1, q0, q1, L = ops.p1_s[0], ops.q0_Pa[0], ops.q1_Pa_s[0], ops.total_length_m
     f = segmented_steady_features(p1, q0, q1, L, c, names=list(wanted))
     flags, notes = {}, {}
@@ -1055,7 +1062,7 @@ def segmented_signals(scene: Scene, cell: CellParams, route: str = "exact") -> S
     _refuse_lumped_exact(scene)
     segs = scene.protocol.segments
     bp = beam_properties(scene.cantilever)
-    law = _law(cell, bp, _lever_k(scene))
+    law = _law(cell, bp, _lever_k(scene), CellLaw.of(scene.cell))
     plan = _plan(scene, cell, law)
     _check_plan(plan)
     first_mod = next((k for k, s in enumerate(segs) if s.type == "modulation"), None)
@@ -1139,7 +1146,7 @@ def segmented_features(
     segs = p.segments
     wanted = scene.features
     bp = beam_properties(scene.cantilever)
-    law = _law(cell, bp, _lever_k(scene))
+    law = _law(cell, bp, _lever_k(scene), CellLaw.of(scene.cell))
     plan = _plan(scene, cell, law)
     target = scene.measured.qs_indentation_m
     feats: dict[str, FloatArray] = {}
@@ -1287,7 +1294,7 @@ def segmented_steady_valid(
     wanted = scene.features
     n = cell.n_cells
     bp = beam_properties(scene.cantilever)
-    law = _law(cell, bp, _lever_k(scene))
+    law = _law(cell, bp, _lever_k(scene), CellLaw.of(scene.cell))
     plan = _plan(scene, cell, law)
     why: list[list[str]] = [[] for _ in range(n)]
 
@@ -1352,7 +1359,7 @@ def _reference_ring_errors(scene, cell, plan, steady, hf, ok, drift_order):
     order = np.argsort(Z)
     refs = np.unique(idx[[order[0], order[len(order) // 2], order[-1]]])
     sub = cell.take(refs)
-    law = _law(sub, bp, _lever_k(scene))
+    law = _law(sub, bp, _lever_k(scene), CellLaw.of(scene.cell))
     plan_r = _plan(scene, sub, law)
     steady_r = _steady_responses(scene, sub, plan_r.stage_at_first_mod)
     try:

@@ -738,3 +738,34 @@ def test_young_on_grid_response_is_exact_lti_and_equals_the_closed_form(monkeypa
     exact = segmented_signals(sc, cells).segments[3]
     assert np.abs(exact.deflection_m - closed.deflection_m).max() <= 1e-9 * 1.1e-8
     assert np.abs(exact.force_N - closed.force_N).max() <= 1e-9 * np.abs(closed.force_N).max()
+
+
+@pytest.mark.parametrize("route", ["exact", "steady"])
+def test_consistent_series_strain_is_served_by_the_segmented_routes(tmp_path, route):
+    """``[cell] series_strain = "consistent"`` reaches the segmented routes (it was ignored:
+    their operators took the printed law). Independent identity: the consistent brush
+    modulus λ C k_b l_v equals the printed λ C k_b' l_b at k_b' = k_b l_v/l_b (both stages);
+    the second cell has two stages but stays in stage 1 (σ_c would differ with k_b')."""
+    from dataclasses import replace as dc_replace
+
+    base = derived_scene(tmp_path, SIX_FREQ[:2])
+    sc = dc_replace(
+        base,
+        cell=dc_replace(base.cell, series_strain="consistent"),
+        solver=dc_replace(base.solver, route=route),
+    )
+    two = dict(NORMAL, brush_stiffness_stage2_N_per_m=0.05, critical_brush_strain=0.8)
+    cells = make_cells(NORMAL, two)
+    s = NORMAL["cell_length_m"] / NORMAL["brush_length_m"]
+    printed = make_cells(
+        dict(NORMAL, brush_stiffness_N_per_m=0.01 * s),
+        dict(two, brush_stiffness_N_per_m=0.01 * s, brush_stiffness_stage2_N_per_m=0.05 * s),
+    )
+    f_cons = segmented_features(sc, cells, route=route)
+    f_ref = segmented_features(dc_replace(sc, cell=base.cell), printed, route=route)
+    f_print = segmented_features(dc_replace(sc, cell=base.cell), cells, route=route)
+    for k in f_cons:
+        np.testing.assert_allclose(f_cons[k], f_ref[k], rtol=1e-10, atol=0, err_msg=k)
+    # and the law matters (the test can fail): printed with the same cells differs
+    for k in ("qs_force_N", "hf_amplitude_300Hz_m", "hf_amplitude_3Hz_m"):
+        assert not np.allclose(f_cons[k], f_print[k], rtol=1e-3, atol=0), k
