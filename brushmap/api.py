@@ -201,6 +201,7 @@ def scene_from_file(
     *,
     out: str | Path | None = None,
     base: str = "cervical",
+    screen: bool = True,
     **options: Any,
 ) -> Scene:
     """A scene whose instrument and protocol come from AFM files (MODEL.md §9–10).
@@ -209,6 +210,13 @@ def scene_from_file(
     (``tip_radius_m``, ``contact_area_m2``, ``cell_length_m``, ``qs_indentation_m``,
     ``name``, …). With ``out`` the TOML — every line commented with where its value
     came from — is also written there (atomically).
+
+    ``screen`` (microrheology maps): the map is read with the derived scene and every
+    channel that lies outside the ``broad`` prior predictive in every pixel is left out
+    of ``channels``, with the measured reason on the ``channels`` line and in
+    ``[measured] left_out_note`` (:func:`brushmap.inference.domain.screen_channels`;
+    issue 20 §2). ``screen=False`` keeps every channel (``infer`` then refuses with the
+    same reason).
     """
     from .data.afm.measured_scene import derive_scene
     from .data.output.io import write_text
@@ -216,9 +224,48 @@ def scene_from_file(
     ps = [Path(paths)] if isinstance(paths, str | Path) else [Path(p) for p in paths]
     base_dir = Path(out).resolve().parent if out is not None else None
     derived = derive_scene(ps, base=base, base_dir=base_dir, **options)
+    if screen and derived.scene.protocol.modulations:
+        derived = _screen_derived_channels(derived, ps, base_dir)
     if out is not None:
         write_text(derived.toml, out)
     return derived.scene
+
+
+def _screen_derived_channels(derived, paths: list[Path], base_dir):
+    """The prior-predictive screen of :func:`scene_from_file` (its docstring)."""
+    import numpy as np
+
+    from .data.afm.measured_scene import leave_out_channels
+    from .data.output.io import library_output
+    from .inference.domain import screen_channels
+    from .inference.inputs import cell_input
+    from .inference.priors import make_prior
+
+    scene = derived.scene
+    with library_output(str(paths[0])):
+        ds = read_afm(paths, scene)
+    feats = cell_input(ds, list(scene.features), str(paths[0])).features
+    sc = screen_channels(scene, feats, make_prior(scene, "broad"))
+    if not sc.left_out:
+        return derived
+    tangents = []
+    for m in sorted(scene.protocol.modulations, key=lambda m: m.frequency_Hz):
+        tag = f"{m.frequency_Hz:g}Hz"
+        e1, e2 = (ds.get(f"{k}_modulus_{tag}_Pa") for k in ("storage", "loss"))
+        if e1 is not None and e2 is not None:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                tangents.append(f"{tag[:-2]} Hz {np.nanmedian(e2.values / e1.values):.2g}")
+    note = sc.reason
+    if tangents:
+        note += "; measured loss tangent E''/E' (median over pixels): " + ", ".join(tangents)
+    if "spectrum_best_model" in ds:
+        best = ds["spectrum_best_model"].values.ravel().astype(str)
+        n_pl = int((best == "power_law").sum())
+        note += (
+            f"; the read's spectrum fit prefers the power law (MODEL.md §12) to the SLS by "
+            f"BIC in {n_pl} of {int((best != '').sum())} pixels"
+        )
+    return leave_out_channels(derived, sc.kept, note, base_dir)
 
 
 def read_afm(

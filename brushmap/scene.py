@@ -277,11 +277,14 @@ class Measured:
     """How measured curves are featurised: ``qs_indentation_m`` is the indentation at
     which ``qs_force_N`` is read (``None``: at the end of the approach);
     ``brush_model`` — ``"none"`` or ``"steric"`` (the steric brush fit of each approach,
-    MODEL.md §13) at ``temperature_K``."""
+    MODEL.md §13) at ``temperature_K``; ``left_out_note`` — why channels the file
+    gives are not in ``channels`` (written by ``brushmap scene``, shown by the reports;
+    ``None``: none left out, or no reason recorded)."""
 
     qs_indentation_m: float | None = None
     brush_model: str = "none"
     temperature_K: float = 310.15
+    left_out_note: str | None = None
 
 
 @dataclass(frozen=True)
@@ -747,17 +750,26 @@ def scene_from_dict(data: dict[str, Any], src: str = "<scene>") -> Scene:
     cell = _section(src, "cell", CellDefaults, data.get("cell", {}), _CELL_RANGES)
     noise = _section(src, "noise", Noise, data.get("noise", {}), _NOISE_RANGES)
     pops = _populations(src, data["population"]) if "population" in data else ()
+    measured_data = data.get("measured", {})
+    note = None
+    if isinstance(measured_data, dict) and "left_out_note" in measured_data:
+        measured_data = dict(measured_data)
+        note = measured_data.pop("left_out_note")
+        if not isinstance(note, str):
+            raise _err(src, "measured.left_out_note", f"must be a string, got {note!r}")
     measured = _section(
         src,
         "measured",
         Measured,
-        data.get("measured", {}),
+        measured_data,
         {
             "qs_indentation_m": _registry_range("qs_indentation_m"),
             "brush_model": {"choices": ("none", "steric")},
             "temperature_K": _registry_range("temperature_K"),
         },
     )
+    if note is not None:
+        measured = replace(measured, left_out_note=note)
     mp = data.get("map", {})
     if not isinstance(mp, dict) or set(mp) - {"cancer_fraction", "correlation_px"}:
         raise _err(src, "map", "keys: cancer_fraction, correlation_px")

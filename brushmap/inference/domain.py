@@ -78,6 +78,8 @@ __all__ = [
     "channels_outside",
     "check_domain",
     "prior_predictive_reference",
+    "ChannelScreen",
+    "screen_channels",
 ]
 
 #: a cell is in domain when its smallest tail probability is at least this
@@ -246,3 +248,55 @@ def range_text(reference: dict[str, np.ndarray], channel: str, alpha: float = DO
     """The central 1 − alpha range of a channel's reference draws, as text."""
     lo, hi = np.nanquantile(reference[channel], [alpha / 2, 1 - alpha / 2])
     return f"[{lo:.3g}, {hi:.3g}]"
+
+
+@dataclass(frozen=True)
+class ChannelScreen:
+    """What :func:`screen_channels` found: the channels ``kept`` and ``left_out``, the
+    cells with channels (``n_cells``) and those in domain on the kept ones
+    (``n_in_domain``), and a one-line ``reason`` naming the worst left-out channel's
+    value in its first cell against its prior-predictive range ("" when none is out)."""
+
+    kept: tuple[str, ...]
+    left_out: tuple[str, ...]
+    n_cells: int
+    n_in_domain: int
+    reason: str
+
+
+def screen_channels(
+    scene: Scene, features: pd.DataFrame, prior: Prior, seed: int = 0
+) -> ChannelScreen:
+    """The scene's channels that its ``prior``'s predictive cannot produce in any cell.
+
+    Decision (what ``brushmap scene`` does with a measured map, issue 20 §2): a channel
+    that lies outside the prior predictive in *every* pixel that has it
+    (:func:`channels_outside`, with its HF partner) cannot be described by the scene's
+    model under that prior; when the remaining channels put cells in domain, the derived
+    scene leaves it out of ``channels`` and says why (its TOML comment and
+    ``[measured] left_out_note``, which the reports show). When every channel is out, or
+    none, nothing is left out (``infer`` then refuses, or runs, as before). The user
+    may put a channel back; ``infer`` then refuses with the same reason.
+    """
+    from ..fields import lookup
+
+    chans = [c for c in scene.features if c in features.columns]
+    if not chans:
+        return ChannelScreen((), (), 0, 0, "")
+    reference = prior_predictive_reference(scene, prior, chans, seed=seed)
+    out, rest_in = channels_outside(features[chans], reference)
+    n_cells = int(np.isfinite(features[chans].to_numpy(dtype=np.float64)).any(axis=1).sum())
+    keep = tuple(c for c in chans if c not in out)
+    if not out or not keep or rest_in == 0:
+        return ChannelScreen(tuple(chans), (), n_cells, rest_in, "")
+    c = out[0]
+    x = features[c].to_numpy(dtype=np.float64)
+    i = int(np.flatnonzero(np.isfinite(x))[0])
+    unit = lookup(c).unit if lookup(c) else ""
+    reason = (
+        f"{', '.join(out)} lie outside the {prior.kind} prior predictive in every one of the "
+        f"{int(np.isfinite(x).sum())} pixels that have them (pixel {i}: {c} = {x[i]:.3g} "
+        f"{unit} against the {1 - DOMAIN_ALPHA:.1%} range {range_text(reference, c)}); "
+        f"without them {rest_in} of {n_cells} pixels are in domain"
+    )
+    return ChannelScreen(keep, tuple(out), n_cells, rest_in, reason)

@@ -441,6 +441,12 @@ def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.
             "Channels measured but left out of the likelihood (predicted and checked only): "
             f"{html.escape(', '.join(left))}."
         )
+    note = scene.measured.left_out_note
+    if note:  # the measured reason `brushmap scene` kept channels of the file out for
+        overview.append(
+            "Channels of the file the scene leaves out (its <code>[measured] left_out_note"
+            f"</code>, measured by <code>brushmap scene</code>): {html.escape(note)}."
+        )
     sections = [
         Section("overview", "Overview", tuple(overview)),
         Section(

@@ -315,3 +315,21 @@ def test_tip_spec_names_the_option_and_range_in_the_library():
             tip_spec(*args)
         flag = "--" + msg.split(" ")[0].replace("_", "-")
         assert translate_message(str(err.value), flags) == flag + msg[msg.index(" ") :]
+
+
+def test_leave_out_channels_keeps_the_reason_twice(tmp_path):
+    """The channels line loses the left-out channels and gains the reason; [measured]
+    gets left_out_note; the text parses back to the same reduced scene."""
+    from brushmap.data.afm.measured_scene import leave_out_channels
+    from brushmap.scene import loads_scene
+
+    d = derive_scene([MR], tip_radius_m=5e-6, base_dir=tmp_path)
+    keep = [c for c in d.scene.features if "300Hz" not in c]
+    out = leave_out_channels(d, keep, 'the 300 Hz pair: "why"', tmp_path)
+    assert out.scene.features == tuple(keep)
+    assert out.scene.measured.left_out_note == 'the 300 Hz pair: "why"'
+    line = next(ln for ln in out.toml.splitlines() if ln.startswith("channels = ["))
+    assert line.endswith('left out by `brushmap scene`: the 300 Hz pair: "why"')
+    assert loads_scene(out.toml, out.scene.source) == out.scene
+    # everything else is unchanged
+    assert out.scene.protocol == d.scene.protocol and out.scene.cantilever == d.scene.cantilever

@@ -182,3 +182,37 @@ def test_posteriors_of_the_16_pixels_and_their_predictive_check(measured):
     html = (rep / "index.html").read_text()
     assert "series_strain = printed" in html and "predicted and checked only" in html
     assert (rep / "cell_00015_ppc.png").is_file()
+
+
+@pytest.mark.slow  # ≈ 40 s: the map is read twice and two prior predictives drawn
+def test_scene_leaves_out_the_channels_no_pixel_can_have_and_says_why(tmp_path):
+    """Issue 20 §2: `brushmap scene` (api.scene_from_file) reads the map with the derived
+    scene and leaves out the channels outside the broad prior predictive in every pixel
+    — on the shared map with the file's sphere and the lumped lever, the 300 Hz pair —
+    keeping the measured reason on the channels line and in [measured] left_out_note.
+    Independent: the unscreened scene's refusal (infer's domain check) names the same
+    pair, and the note's loss tangent is the read's E''/E' median."""
+    from brushmap import api
+    from brushmap.data.afm.measured_scene import derive_scene
+    from brushmap.inference.inputs import cell_input
+
+    out = tmp_path / "mr.toml"
+    sc = api.scene_from_file(MR, out=out, tip_radius_m=5e-6)
+    full = derive_scene([MR], tip_radius_m=5e-6, base_dir=tmp_path).scene
+    assert len(full.features) == 13
+    assert sc.features == tuple(c for c in full.features if "300Hz" not in c)
+    note = sc.measured.left_out_note
+    assert note.startswith("hf_amplitude_300Hz_m, hf_phase_300Hz_rad lie outside the broad")
+    assert "16 of 16 pixels are in domain" in note
+    ds = api.read_afm(MR, full)
+    tan300 = float(np.nanmedian(ds["loss_modulus_300Hz_Pa"] / ds["storage_modulus_300Hz_Pa"]))
+    assert f"300 Hz {tan300:.2g}" in note
+    # the file round-trips: the note and the reduced channels are read back
+    back = load_scene(out)
+    assert back.features == sc.features and back.measured.left_out_note == note
+    assert "left out by `brushmap scene`" in out.read_text()
+    # the same pair is what infer's domain check names for the unscreened scene
+    feats = cell_input(ds, list(full.features)).features
+    ref = prior_predictive_reference(full, make_prior(full, "broad"), list(full.features))
+    left, n_in = channels_outside(feats, ref)
+    assert left == ["hf_amplitude_300Hz_m", "hf_phase_300Hz_rad"] and n_in == 16

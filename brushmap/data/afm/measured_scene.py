@@ -60,6 +60,7 @@ __all__ = [
     "FreePartDrag",
     "derive_scene",
     "free_part_drag",
+    "leave_out_channels",
     "speed_spread_effect",
 ]
 
@@ -959,3 +960,34 @@ def _pause_rate(path: Path, k: int) -> float:
     from .jpk_archive import read_archive
 
     return float(read_archive(path)[0].segments[k].sample_rate_Hz)
+
+
+def leave_out_channels(
+    derived: DerivedScene, keep: Sequence[str], note: str, base_dir: Path | None = None
+) -> DerivedScene:
+    """``derived`` with ``channels`` reduced to ``keep`` and the reason kept twice: on the
+    ``channels`` line's comment and as ``[measured] left_out_note`` (which the reports
+    show). The caller measures the reason (``brushmap.api.scene_from_file`` screens the
+    channels by the prior predictive, :func:`brushmap.inference.domain.screen_channels`).
+    """
+    out, done_ch, done_m = [], False, False
+    for line in derived.toml.splitlines():
+        if not done_ch and line.startswith("channels = ["):
+            comment = line.split("  # ", 1)[1] if "  # " in line else ""
+            line = f"channels = [{', '.join(_fmt(n) for n in keep)}]  # {comment}" + (
+                f"; left out by `brushmap scene`: {note}"
+            )
+            done_ch = True
+        out.append(line)
+        if not done_m and line.strip() == "[measured]":
+            out.append(
+                _line("left_out_note", note, "brushmap scene: why channels of the file are out")
+            )
+            done_m = True
+    if not done_ch:
+        raise ValueError("the derived scene has no channels line")
+    if not done_m:
+        out += ["", "[measured]", _line("left_out_note", note, "brushmap scene")]
+    text = "\n".join(out) + "\n"
+    src = str((base_dir or Path.cwd()) / f"{derived.scene.name}.toml")
+    return DerivedScene(text, loads_scene(text, src))
