@@ -611,6 +611,32 @@ _FIELD_LIST: tuple[Field, ...] = (
         )
         for name in ("sls", "power_law")
     ),
+    *(
+        Field(
+            f"spectrum_chi2_per_dof_{name}",
+            "diagnostic",
+            "1",
+            nan_ok=True,
+            description=f"chi2 per degree of freedom of the {name} fit to E'(f), E''(f)",
+        )
+        for name in ("sls", "power_law")
+    ),
+    *(
+        Field(
+            f"spectrum_{name}{se}",
+            "diagnostic",
+            unit,
+            nan_ok=True,
+            description=f"{what} of the power law fitted to the pixel's E'(f), E''(f) "
+            f"(MODEL.md §12){' (standard error)' if se else ''}",
+        )
+        for name, unit, what in (
+            ("power_law_modulus_Pa", "Pa", "E0, relaxation modulus at 1 s"),
+            ("power_law_exponent", "1", "exponent beta"),
+            ("newtonian_viscosity_Pa_s", "Pa s", "Newtonian viscosity mu"),
+        )
+        for se in ("", "_se")
+    ),
     Field(
         "curve_rating",
         "diagnostic",

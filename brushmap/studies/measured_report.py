@@ -454,6 +454,45 @@ def _modulus_map(ds, out: Path) -> Figure:
     return Figure("youngs_modulus.png", "Young's modulus per pixel (tip law's fit of the approach)")
 
 
+def _spectrum_table(ds, n_freq: int) -> tuple[pd.DataFrame, str]:
+    """Per pixel: the spectrum comparison of ``read`` (SLS against the power law with a
+    Newtonian term on E′(f), E″(f); :mod:`brushmap.data.afm.spectrum_models`) and the
+    power law's parameters, with a sentence that counts the winners."""
+    shape = ds["spectrum_best_model"].shape
+
+    def col(name):
+        return ds[name].values.ravel() if name in ds else np.full(int(np.prod(shape)), np.nan)
+
+    best = ds["spectrum_best_model"].values.ravel().astype(str)
+    dbic = col("spectrum_bic_sls") - col("spectrum_bic_power_law")
+    rows = {
+        "y": np.broadcast_to(ds["y"].values[:, None], shape).ravel(),
+        "x": np.broadcast_to(ds["x"].values[None, :], shape).ravel(),
+        "best (BIC)": best,
+        "BIC SLS − power law": dbic,
+        "χ²/dof SLS": col("spectrum_chi2_per_dof_sls"),
+        "χ²/dof power law": col("spectrum_chi2_per_dof_power_law"),
+        "E₀ [Pa]": col("spectrum_power_law_modulus_Pa"),
+        "β [1]": col("spectrum_power_law_exponent"),
+        "β se [1]": col("spectrum_power_law_exponent_se"),
+        "μ [Pa s]": col("spectrum_newtonian_viscosity_Pa_s"),
+    }
+    compared = best != ""
+    n_pl = int((best == "power_law").sum())
+    med = {k: float(np.nanmedian(rows[k][compared])) if compared.any() else np.nan
+           for k in ("E₀ [Pa]", "β [1]", "μ [Pa s]", "χ²/dof SLS", "χ²/dof power law")}  # fmt: skip
+    text = (
+        f"Spectrum models (MODEL.md §12): on each pixel's E′(f), E″(f) at {n_freq} "
+        "frequencies the SLS (e₀, e₁, α) and the power law E₀Γ(1−β)(iωt₀)^β + iωμ "
+        "(t₀ = 1 s) are fitted by weighted least squares and compared by BIC (3 parameters "
+        f"each): the power law is preferred in <b>{n_pl} of {int(compared.sum())}</b> "
+        f"pixels; median χ²/dof {med['χ²/dof SLS']:.3g} (SLS) against "
+        f"{med['χ²/dof power law']:.3g} (power law); median E₀ = {med['E₀ [Pa]']:.3g} Pa, "
+        f"β = {med['β [1]']:.3g}, μ = {med['μ [Pa s]']:.3g} Pa s."
+    )
+    return pd.DataFrame(rows), text
+
+
 def _moduli_vs_frequency(ds, out: Path, freqs) -> list[Figure]:
     from ..fields import frequency_tag
 
@@ -565,6 +604,10 @@ def _moduli_section(ds, out: Path) -> Section | None:
             + html.escape(str(ds.attrs.get("drag_source", "")))
             + ")."
         )
+    if freqs and "spectrum_best_model" in ds:
+        tab, text = _spectrum_table(ds, len(freqs))
+        tables.append(("Spectrum models per pixel: the SLS against the power law", tab))
+        para.append(text)
     return Section(
         "moduli",
         "Young's modulus and viscoelastic moduli",

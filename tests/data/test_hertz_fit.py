@@ -332,6 +332,29 @@ def test_shared_microrheology_map_moduli() -> None:
     for m, fit in cmp.fits.items():
         np.testing.assert_allclose(ds[f"spectrum_bic_{m}"].values.ravel(), fit.bic, rtol=1e-12)
     assert (ds["spectrum_best_model"].values == "power_law").all()
+    # the power law's parameters per pixel: an independent weighted fit of the closed form
+    # E' = E0 Γ(1−β) cos(πβ/2) ω^β, E'' = E0 Γ(1−β) sin(πβ/2) ω^β + ωμ (t0 = 1 s) on pixel 0
+    import math
+
+    from scipy.optimize import least_squares
+
+    w = 2 * np.pi * np.asarray(freqs)
+    e1, e2, s0 = (stack(f)[0] for f in ("storage_modulus_{}_Pa", "loss_modulus_{}_Pa",
+                                        "storage_modulus_{}_se_Pa"))  # fmt: skip
+
+    def resid(p):
+        E0, beta, mu = p
+        g = E0 * math.gamma(1 - beta) * w**beta
+        return np.r_[(g * np.cos(np.pi * beta / 2) - e1) / s0,
+                     (g * np.sin(np.pi * beta / 2) + w * mu - e2) / s0]  # fmt: skip
+
+    x = least_squares(resid, [150.0, 0.15, 0.3], x_scale=[100.0, 0.1, 0.1], xtol=1e-14).x
+    got = [ds[f"spectrum_{k}"].values.ravel()[0] for k in
+           ("power_law_modulus_Pa", "power_law_exponent", "newtonian_viscosity_Pa_s")]  # fmt: skip
+    np.testing.assert_allclose(got, x, rtol=1e-5)
+    chi = float(np.sum(resid(x) ** 2)) / (2 * len(freqs) - 3)
+    assert ds["spectrum_chi2_per_dof_power_law"].values.ravel()[0] == pytest.approx(chi, rel=1e-5)
+    assert (ds["spectrum_power_law_exponent_se"].values > 0).all()
 
 
 def test_a_fit_without_contact_is_flagged_not_zero() -> None:

@@ -152,7 +152,7 @@ from brushmap.data.afm.measured import (
     check_microrheology_scene,
 )
 from brushmap.data.afm.recipe import ReaderRecipe
-from brushmap.fields import frequency_tag
+from brushmap.fields import frequency_tag, lookup
 from brushmap.forward.curve_features import (
     DEFAULT_DRIFT_ORDER,
     SIDE_BINS,
@@ -568,6 +568,8 @@ def _spectrum_columns(products: dict, freqs) -> dict[str, np.ndarray]:
     use &= np.isfinite(se).all(1) & (se > 0).all(1)
     best = np.full(n, "", dtype=object)
     bic = {m: np.full(n, np.nan) for m in ("sls", "power_law")}
+    chi = {m: np.full(n, np.nan) for m in ("sls", "power_law")}
+    pl = {f"spectrum_{k}{e}": np.full(n, np.nan) for k in _PL_PARAMS for e in ("", "_se")}
     if use.any():
         cmp = compare_spectra(
             np.asarray(freqs, float), arr["storage"][use], arr["loss"][use], se[use], se[use]
@@ -575,7 +577,22 @@ def _spectrum_columns(products: dict, freqs) -> dict[str, np.ndarray]:
         best[use] = cmp.best
         for m, fit in cmp.fits.items():
             bic[m][use] = fit.bic
-    return {"spectrum_best_model": best, **{f"spectrum_bic_{m}": v for m, v in bic.items()}}
+            chi[m][use] = fit.chi2_per_dof
+        fit = cmp.fits["power_law"]
+        for k in _PL_PARAMS:
+            if k in fit.params:
+                pl[f"spectrum_{k}"][use] = fit.params[k]
+                pl[f"spectrum_{k}_se"][use] = fit.errors[k]
+    return {
+        "spectrum_best_model": best,
+        **{f"spectrum_bic_{m}": v for m, v in bic.items()},
+        **{f"spectrum_chi2_per_dof_{m}": v for m, v in chi.items()},
+        **pl,
+    }
+
+
+#: The power law's parameters written per pixel by :func:`_spectrum_columns` (MODEL.md §12).
+_PL_PARAMS = ("power_law_modulus_Pa", "power_law_exponent", "newtonian_viscosity_Pa_s")
 
 
 def read_microrheology(
@@ -696,7 +713,7 @@ def read_microrheology(
         if name == "spectrum_best_model":
             data_vars[name] = xr.Variable(("y", "x"), grid(list(values), "", object))
         else:
-            data_vars[name] = fvar(values, "1")
+            data_vars[name] = fvar(values, lookup(name).unit)
     data_vars["pause_force_mean_N"] = fvar([v["mean"] for v, _ in pause_feats], "N")
     data_vars["pause_height_change_m"] = fvar([v["dh"] for v, _ in pause_feats], "m")
     flags = []
