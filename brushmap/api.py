@@ -157,8 +157,10 @@ def compute_features(params, scene: Scene | str, route: str = "auto"):
     """The scene's noise-free features of every row of ``params`` (a DataFrame or a dict
     of columns; missing parameter columns take the scene's ``[cell]`` defaults).
 
-    Returns a copy of ``params`` with one column per feature; ``attrs["route_split"]``
-    says how many cells each route served and ``attrs["notes"]`` why a channel is NaN.
+    Returns a copy of ``params`` with one column per feature and the admissibility
+    columns of MODEL.md §11 (``indentation_fraction``, ``admissible``) — the table
+    ``brushmap features`` writes, column for column; ``attrs["route_split"]`` says how
+    many cells each route served and ``attrs["notes"]`` why a channel is NaN.
 
     Example
     -------
@@ -172,11 +174,21 @@ def compute_features(params, scene: Scene | str, route: str = "auto"):
     sc = _scene(scene)
     df, cell = _cells(params, sc)
     ft = features_table(sc, cell, route=route)
+    out = features_frame(df, ft, sc)
+    out.attrs["route_split"] = ft.plan.split()
+    out.attrs["notes"] = list(ft.notes)
+    return out
+
+
+def features_frame(df, ft, scene: Scene):
+    """``df`` with the features of ``ft`` (``data.synthetic.population.features_table``)
+    and their admissibility columns (MODEL.md §11): what ``compute_features`` returns and
+    ``brushmap features`` writes."""
     out = df.copy()
     for k, v in ft.features.items():
         out[k] = v
-    out.attrs["route_split"] = ft.plan.split()
-    out.attrs["notes"] = list(ft.notes)
+    for k, v in ft.admissibility_columns(scene).items():
+        out[k] = v
     return out
 
 

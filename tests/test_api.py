@@ -71,8 +71,11 @@ def test_compute_features_equals_cli(tmp_path):
     )
     cli = pd.read_csv(tmp_path / "f.csv")
     api = brushmap.compute_features(params, "cervical")
-    for c in brushmap.load_scene("cervical").features:
-        np.testing.assert_array_equal(api[c].to_numpy(), cli[c].to_numpy())
+    # the same table, column for column (the admissibility columns of MODEL.md §11 too)
+    assert list(api.columns) == list(cli.columns)
+    assert {"indentation_fraction", "admissible"} <= set(api.columns)
+    for c in cli.columns:
+        np.testing.assert_array_equal(api[c].to_numpy(), cli[c].to_numpy(), err_msg=c)
 
 
 @pytest.mark.slow

@@ -36,6 +36,7 @@ def _load_params(path: str, scene):
 def cmd_features(args: argparse.Namespace) -> int:
     import time
 
+    from ..api import features_frame
     from ..batch import finish_run_dir, run_dir_for, write_run_log
     from ..data.output.io import write_table
     from ..data.synthetic.population import features_table
@@ -75,11 +76,7 @@ def cmd_features(args: argparse.Namespace) -> int:
         manifest=manifest,
     )
     plan = ft.plan
-    out = df.copy()
-    for k, v in ft.features.items():
-        out[k] = v
-    for k, v in ft.admissibility_columns(scene).items():  # MODEL.md §11
-        out[k] = v
+    out = features_frame(df, ft, scene)  # the features and MODEL.md §11's columns
     write_table(out, args.out)
     write_run_log(
         args.out,
