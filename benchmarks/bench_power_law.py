@@ -100,6 +100,80 @@ def errors(pl, cell, Ms, ref_M=1024):
     return rows
 
 
+def fast_arm(sls) -> None:
+    """The SLS route against scipy's Radau for a fast arm (α = 1000 /s), beside the
+    quadrature with an SLS kernel: why the test uses Radau as the oracle there."""
+    from scipy.integrate import solve_ivp
+
+    import brushmap.forward.segmented_steady as ss
+    from brushmap.forward.cell import CellParams
+    from brushmap.forward.lee_radok_quadrature import RelaxationKernel
+    from brushmap.forward.power_law import sls_complex_modulus_Pa
+    from brushmap.forward.power_law_segmented import kernel_segmented_features
+    from brushmap.forward.segmented import segmented_features
+
+    e0, e1, al = 50.0, 2000.0, 1e3
+    cell = CellParams.from_arrays(
+        brush_density_per_m2=300e12,
+        brush_stiffness_N_per_m=0.01,
+        brush_length_m=2.4e-6,
+        area_ratio=1e-4,
+        cell_length_m=8e-6,
+        e0_Pa=e0,
+        e1_Pa=e1,
+        alpha_per_s=al,
+    )
+    sc = replace(sls, channels=("qs_force_N",))
+    c = ss.segmented_setup(sc)
+    ops = cell.stage_operators()
+    A0, Ag, p1 = (
+        float(x[0])
+        for x in ss.young_moduli(ops.p1_s[0], ops.q0_Pa[0], ops.q1_Pa_s[0], ops.total_length_m, c)
+    )
+    n, k, v, d = (
+        c.contact_exponent,
+        c.spring_constant_N_per_m,
+        c.velocity_m_per_s,
+        c.qs_indentation_m,
+    )
+
+    def f(t, y):
+        dl = max(v * t - y[0] / k, 0.0)
+        g = p1 * Ag * n * dl ** (n - 1)
+        return [(A0 * dl**n - y[0] + g * v) / (p1 + g / k)]
+
+    def hit(t, y):
+        return v * t - y[0] / k - d
+
+    hit.terminal = True
+    ref = solve_ivp(f, (0, 100.0), [0.0], method="Radau", rtol=1e-12, atol=1e-24, events=hit)
+    F_ref = ref.y_events[0][0][0]
+    print(f"\nfast SLS arm (e0 {e0:g} Pa, e1 {e1:g} Pa, alpha {al:g} /s), qs_force_N vs Radau:")
+    print("| route | nodes | relative error |")
+    print("|---|---|---|")
+    saved = ss.LEE_RADOK_NODES
+    try:
+        for M in (4, 64, 256, 1024):
+            ss.LEE_RADOK_NODES = M
+            F = segmented_features(sc, cell, "steady")["qs_force_N"][0]
+            print(
+                f"| SLS route (exponential integrator, Richardson) | {M} + {2 * M} | "
+                f"{abs(F / F_ref - 1):.2e} |"
+            )
+    finally:
+        ss.LEE_RADOK_NODES = saved
+    ker = RelaxationKernel.make(1, relaxed_Pa=e0, arm_moduli_Pa=[[e1]], arm_rates_per_s=[[al]])
+
+    def mod(w):
+        return sls_complex_modulus_Pa(w[None, :], e0, e1, al)
+
+    for M in (64, 256, 1024):
+        F = kernel_segmented_features(
+            sc, cell, ker, mod, grid=PowerLawGrid(M, 16), names=["qs_force_N"]
+        )["qs_force_N"][0]
+        print(f"| quadrature, SLS kernel | {M} | {abs(F / F_ref - 1):.2e} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cells", type=int, default=400)
@@ -130,6 +204,7 @@ def main() -> None:
     a = [np.log2(x[2] / y[2]) for x, y in zip(rows[:-1], rows[1:], strict=True)]
     print("observed order, qs_force_N: " + ", ".join(f"{x:.2f}" for x in q))
     print("observed order, amplitudes: " + ", ".join(f"{x:.2f}" for x in a))
+    fast_arm(sls)
 
 
 if __name__ == "__main__":
