@@ -821,7 +821,7 @@ NODE_INDENTATION, NODE_FORCE, NODE_HOLD = 1, 2, 0
 _NODE_ITERATIONS = 200
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _phi1(s, e_inf, arms, rates, E0, q, mu):  # pragma: no cover - numba
     """Φ(s) = ∫₀ˢ E of one curve's kernel (s > 0; 0 at s ≤ 0), q = 1 − β."""
     if s <= 0.0:
@@ -835,7 +835,7 @@ def _phi1(s, e_inf, arms, rates, E0, q, mu):  # pragma: no cover - numba
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _hist_cw(tn, T, Xv, k, e_inf, arms, rates, E0, q, mu, bdf):  # pragma: no cover - numba
     """(H, w) at the trial time tn of node k: H = Σ_(j<k) W_kj ΔX_v,j (the history) and
     w = Φ(tn − t_(k−1))/(tn − t_(k−1)) (the weight of the new interval).
@@ -863,7 +863,7 @@ def _hist_cw(tn, T, Xv, k, e_inf, arms, rates, E0, q, mu, bdf):  # pragma: no co
     return hist, w
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _node_residual(
     kind, x, target, T, Xv, k, v, c, ne, inv_k, invK, e_inf, arms, rates, E0, q, mu, bdf
 ):  # pragma: no cover - numba
@@ -886,7 +886,7 @@ def _node_residual(
     return d**ne - s * invK - xv, s, xv, tn
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _series_path_kernel(
     kinds, targets, v, c, ne, inv_k, invK, e_inf, arms, rates, E0, beta, mu, T, S, X, ok, resid
 ):  # pragma: no cover - numba
@@ -955,16 +955,50 @@ def _series_path_kernel(
                 mu[r],
                 bdf,
             )
+            found = False
+            g_hi = 0.0
+            if kd == NODE_INDENTATION and g_lo > 0.0:
+                # the force falls at this node (a viscous start-up): search below s_(k−1),
+                # down to the force at which the node's time would be t_(k−1)
+                hi, g_hi = lo, g_lo
+                s_min = (v * t0 - tgt) / (c * inv_k[r])
+                h = abs(step) if step != 0.0 else max(abs(g_lo), 1e-300)
+                for _ in range(200):
+                    lo = max(hi - h, s_min + 1e-9 * (hi - s_min))
+                    g_lo, _, _, _ = _node_residual(
+                        kd,
+                        lo,
+                        tgt,
+                        Tr,
+                        Xv,
+                        k,
+                        v,
+                        c,
+                        ne,
+                        inv_k[r],
+                        invK[r],
+                        e_inf[r],
+                        arms[r],
+                        rates[r],
+                        E0[r],
+                        q,
+                        mu[r],
+                        bdf,
+                    )
+                    if g_lo < 0.0:
+                        found = True
+                        break
+                    hi, g_hi = lo, g_lo
+                    h *= 2.0
             # the upper end: the previous step, doubled until the sign changes
             if kd == NODE_INDENTATION:
                 h = step if step > 0.0 else max(abs(g_lo), 1e-300)
             else:
                 h = step if step > 0.0 else max(lo, 1e-9)
                 h = max(h, (c * tgt * inv_k[r]) / v - t0 + 1e-300)
-            hi = lo + h
-            g_hi = 0.0
-            found = False
-            for _ in range(200):
+            if not found:
+                hi = lo + h
+            for _ in range(0 if found else 200):
                 g_hi, _, _, _ = _node_residual(
                     kd,
                     hi,

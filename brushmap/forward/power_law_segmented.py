@@ -257,12 +257,19 @@ def _scaled(kernel: RelaxationKernel, f: FloatArray) -> RelaxationKernel:
 
 
 def _check_path(path, what: str) -> None:
+    """A node without a root, or a path that leaves the floating-point range (e.g. an
+    approach that needs 1e14 s to reach the trigger: a pause of 0.5 s no longer moves its
+    time), is a route error naming the cell and where its path stopped."""
     bad = ~path.ok | ~np.isfinite(path.force_N[:, -1]) | ~np.isfinite(path.indentation_m[:, -1])
     if bad.any():
         i = int(np.argmax(bad))
+        fin = np.isfinite(path.t_s[i]) & np.isfinite(path.indentation_m[i])
+        j = int(np.nonzero(fin)[0][-1])
         raise RouteError(
-            f"power-law steady route: cell {i}: the Lee–Radok quadrature of the {what} found "
-            f"no root for a node ({int(bad.sum())} such cells)"
+            f"power-law steady route: cell {i}: the Lee–Radok quadrature of the {what} "
+            f"stopped at node {j + 1} of {path.t_s.shape[1]} (t = {path.t_s[i, j]:.4g} s, "
+            f"indentation {path.indentation_m[i, j]:.4g} m, force {path.force_N[i, j]:.4g} N): "
+            f"no root for the next node ({int(bad.sum())} such cells)"
         )
 
 

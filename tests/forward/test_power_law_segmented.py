@@ -646,3 +646,39 @@ def test_series_strain_consistent_is_printed_with_scaled_brush(shape):
         np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-15, err_msg=k)
     c = power_law_segmented_features(prin, cells(**pl))
     assert not np.allclose(a["hf_amplitude_1Hz_m"], c["hf_amplitude_1Hz_m"], rtol=1e-6, atol=0)
+
+
+def test_viscous_start_up_and_random_cells_are_finite_or_flagged():
+    """A Newtonian-dominated column cell whose force dips at the third node (the
+    two-step backward difference's start-up; the node search goes below the previous
+    force), and 150 random sphere cells over E₀ 1–1e5 Pa, β 0–0.95, μ 0–10 Pa s, brushes
+    from none to λE_b ≈ 1e5 Pa: every feature finite or NaN flagged."""
+    sc = scene("column")
+    one = cells(
+        brush_density_per_m2=0.0,
+        power_law_modulus_Pa=2.46,
+        power_law_exponent=0.343,
+        newtonian_viscosity_Pa_s=3.54,
+    ).take([0])
+    f = power_law_segmented_features(sc, one)
+    assert all(np.isfinite(v).all() or f.flags.get(k, [False])[0] for k, v in f.items())
+    rng = np.random.default_rng(1)
+    n = 150
+    many = CellParams.from_arrays(
+        brush_density_per_m2=np.where(rng.random(n) < 0.2, 0, 10 ** rng.uniform(12, 16, n)),
+        brush_stiffness_N_per_m=0.01,
+        brush_length_m=2.4e-6,
+        area_ratio=1e-4,
+        cell_length_m=8e-6,
+        e0_Pa=230.0,
+        e1_Pa=210.0,
+        alpha_per_s=0.125,
+        power_law_modulus_Pa=10 ** rng.uniform(0, 5, n),
+        power_law_exponent=rng.uniform(0, 0.95, n),
+        newtonian_viscosity_Pa_s=np.where(rng.random(n) < 0.5, 0, 10 ** rng.uniform(-3, 1, n)),
+    )
+    f = power_law_segmented_features(scene("sphere"), many)
+    for k, v in f.items():
+        flagged = f.flags.get(k, np.zeros(n, dtype=bool))
+        assert (np.isfinite(v) | flagged).all(), k
+        assert np.isfinite(v[~flagged]).all() and (~flagged).sum() > n // 2, k
