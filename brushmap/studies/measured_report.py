@@ -479,8 +479,10 @@ def _spectrum_table(ds, n_freq: int) -> tuple[pd.DataFrame, str]:
     }
     compared = best != ""
     n_pl = int((best == "power_law").sum())
-    med = {k: float(np.nanmedian(rows[k][compared])) if compared.any() else np.nan
-           for k in ("E₀ [Pa]", "β [1]", "μ [Pa s]", "χ²/dof SLS", "χ²/dof power law")}  # fmt: skip
+    med = {}
+    for k in ("E₀ [Pa]", "β [1]", "μ [Pa s]", "χ²/dof SLS", "χ²/dof power law"):
+        v = np.asarray(rows[k], dtype=float)[compared]
+        med[k] = float(np.median(v[np.isfinite(v)])) if np.isfinite(v).any() else np.nan
     text = (
         f"Spectrum models (MODEL.md §12): on each pixel's E′(f), E″(f) at {n_freq} "
         "frequencies the SLS (e₀, e₁, α) and the power law E₀Γ(1−β)(iωt₀)^β + iωμ "
