@@ -179,7 +179,10 @@ def cmd_scene(args: argparse.Namespace) -> int:
         lever=args.lever,
         brush_model=args.brush_model,
         temperature_K=args.temperature_K,
+        screen=not args.keep_all_channels,
     )
+    if sc.measured.left_out_note:  # a modelling choice made for the user: always said
+        print(f"brushmap scene: note: left out: {sc.measured.left_out_note}", file=sys.stderr)
     if not args.quiet:
         print(
             f"wrote {args.out}: {sc.protocol.kind} protocol of {len(sc.protocol.segments)} "
@@ -334,6 +337,13 @@ def register_scene(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--temperature-K", type=float, help="temperature of the steric law [K] (default 310.15)"
+    )
+    p.add_argument(
+        "--keep-all-channels",
+        action="store_true",
+        help="microrheology maps: keep every channel (default: a channel outside the broad "
+        "prior predictive in every pixel is left out, the measured reason written beside it "
+        "and in [measured] left_out_note)",
     )
     add_common(p)
     p.set_defaults(func=cmd_scene)

@@ -232,3 +232,20 @@ def test_read_refuses_broken_measured_files_in_one_line(tmp_path: Path, capsys) 
     out = tmp_path / "w.nc"
     err = _error(capsys, ["read", str(src), "--scene", str(scene), "--out", str(out)])
     assert "spring_constant_N_per_m" in err and str(src) in err and not out.exists()
+
+
+def test_scene_keep_all_channels_skips_the_screen(tmp_path, capsys):
+    """``--keep-all-channels``: the microrheology scene keeps all 13 channels and no
+    left_out_note (the screen itself: tests/inference/test_measured_map.py, slow)."""
+    from brushmap.scene import load_scene
+
+    mr = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "afm"
+    mr = mr / "microrheology_map4x4_2021-11-05.jpk-force-map"
+    if not mr.is_file():
+        pytest.skip(f"{mr} not present")
+    out = tmp_path / "k.toml"
+    argv = ["scene", str(mr), "--out", str(out), "--tip-radius-m", "5e-6", "--quiet"]
+    assert main([*argv, "--keep-all-channels"]) == 0
+    sc = load_scene(out)
+    assert len(sc.features) == 13 and sc.measured.left_out_note is None
+    assert "left_out" not in capsys.readouterr().err
