@@ -603,22 +603,13 @@ _FIELD_LIST: tuple[Field, ...] = (
     ),
     *(
         Field(
-            f"spectrum_bic_{name}",
+            f"spectrum_{stat}_{name}",
             "diagnostic",
             "1",
             nan_ok=True,
-            description=f"BIC of the {name} fit to the pixel's E'(f), E''(f) spectrum",
+            description=f"{what} of the {name} fit to the pixel's E'(f), E''(f) spectrum",
         )
-        for name in ("sls", "power_law")
-    ),
-    *(
-        Field(
-            f"spectrum_chi2_per_dof_{name}",
-            "diagnostic",
-            "1",
-            nan_ok=True,
-            description=f"chi2 per degree of freedom of the {name} fit to E'(f), E''(f)",
-        )
+        for stat, what in (("bic", "BIC"), ("chi2_per_dof", "chi2 per degree of freedom"))
         for name in ("sls", "power_law")
     ),
     *(
