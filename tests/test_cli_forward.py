@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
 
@@ -40,6 +41,35 @@ def test_every_command_has_help():
         with pytest.raises(SystemExit) as e:
             main([name, "--help"])
         assert e.value.code == 0
+
+
+def _command_paths(parser, path=()):
+    """Every command path of the parser, nested groups (``bench accuracy``) included."""
+    yield path
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for name, sub in a.choices.items():
+                yield from _command_paths(sub, (*path, name))
+
+
+def test_no_help_prints_a_doubled_percent(capsys):
+    """argparse %-formats ``help=`` strings but prints a ``description`` as written: a
+    "95 %%" in a description reached the user as "95 %%" (issue 21). Every --help output,
+    the top level and every nested command, is checked as the user sees it."""
+    paths = list(_command_paths(build_parser()))
+    assert len(paths) > 20  # the walk reaches the nested commands
+    for path in paths:
+        with pytest.raises(SystemExit) as e:
+            main([*path, "--help"])
+        assert e.value.code == 0, path
+        out = capsys.readouterr().out
+        assert "usage:" in out, path
+        assert "%%" not in out, f"brushmap {' '.join(path)} --help prints '%%'"
+    # the two that printed it
+    for cmd in (("design",), ("importance",)):
+        with pytest.raises(SystemExit):
+            main([*cmd, "--help"])
+        assert "95 % interval" in " ".join(capsys.readouterr().out.split())
 
 
 def test_features_table(params, tmp_path):

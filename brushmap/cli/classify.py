@@ -323,7 +323,7 @@ def register(sub) -> None:
         "importance",
         help="channel ablation and permutation importance",
         description="Held-out ROC AUC of every subset of channel groups (ablation) and "
-        "permutation importance, with corrected repeated-CV 95 %% intervals; writes "
+        "permutation importance, with corrected repeated-CV 95 % intervals; writes "
         "ablation.csv, permutation.csv, importance.png and findings.md to DIR.",
     )
     p.add_argument("--scene", required=True)

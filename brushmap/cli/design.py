@@ -125,7 +125,7 @@ def register(sub) -> None:
         description="Evaluate a grid of protocols (indentation step, approach speed, dither "
         "frequency and amplitude, record length; default: 40 protocols including the "
         "scene's own) by the Bayes-optimal AUC between the scene's populations under each "
-        "protocol's features and noise, with a 95 %% interval, and by the posterior "
+        "protocol's features and noise, with a 95 % interval, and by the posterior "
         "contraction of log lambda*E_b. Writes DIR/design.csv, DIR/design.png (the ceiling "
         "over the two most influential keys) and DIR/design.md (best protocol, the stage "
         "it engages).",
