@@ -25,6 +25,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         parse_vary,
         plot_design,
         protocol_variant,
+        ranked_rows,
     )
 
     out = Path(args.out)
@@ -68,24 +69,40 @@ def cmd_design(args: argparse.Namespace) -> int:
     ]
     with atomic_path(out / "design.png") as tmp:
         kx, ky = plot_design(df, keys, tmp, title=f"{scene.name}")
-    ok = df[df["admissible"].astype(bool)]
-    if ok.empty:
+    adm = df["admissible"].astype(bool)
+    if not adm.any():
         raise CLIError(
             f"design: none of the {len(df)} protocols is admissible (largest indentation over "
             f"l_b + l_v ≤ {scene.cell.max_indentation_fraction:g}, MODEL.md §11; smallest "
             f"{df['max_indentation_fraction'].min():.3g}); design.csv lists them"
         )
+    rk = ranked_rows(df)
+    refused = df[adm & ~rk]  # admissible, but the steady route refuses too many draws
+    lim = settings.max_refused_fraction
+    if not rk.any():
+        raise CLIError(
+            f"design: none of the {int(adm.sum())} admissible protocols is ranked: the steady "
+            f"route refuses more than {lim:.0%} of the ceiling's draws or held-out cells of "
+            "each (the reference route is not used under a curved tip); design.csv lists them"
+        )
+    ok = df[rk]
     best = ok.loc[ok["auc_ceiling"].idxmax()]
     default = df[df["is_default"]].iloc[0]
     inf = influence(df, keys)
-    bad = df[~df["admissible"].astype(bool)]
+    bad = df[~adm]
     lines = [
         f"# Protocol design: scene {scene.name}",
         "",
         f"{len(df)} protocols, {settings.n_cells} held-out cells each, Bayes ceiling "
-        f"with {settings.n_draws} draws per class; {len(ok)} admissible (largest "
+        f"with {settings.n_draws} draws per class; {int(adm.sum())} admissible (largest "
         f"indentation ≤ {scene.cell.max_indentation_fraction:g} of l_b + l_v, MODEL.md §11), "
-        f"{len(bad)} inadmissible and not ranked.",
+        f"{len(bad)} inadmissible and not ranked"
+        + (
+            f", {len(refused)} admissible but not ranked (steady route refuses > {lim:.0%})"
+            if len(refused)
+            else ""
+        )
+        + ".",
         "",
         f"- default protocol: AUC {default.auc_ceiling:.3f} "
         f"({default.auc_ceiling_lo:.3f}–{default.auc_ceiling_hi:.3f}), contraction of "
@@ -103,6 +120,22 @@ def cmd_design(args: argparse.Namespace) -> int:
         "- best admissible protocol's largest indentation: "
         f"{best.max_indentation_fraction:.3f} of l_b + l_v",
     ]
+    if "refused_fraction_cancer" in df:  # under a curved tip (studies.design, Decision)
+        left = df[["refused_fraction_normal", "refused_fraction_cancer"]].sum(axis=1)
+        part = df[adm & ((left > 0) | (df["n_refused_cells"] > 0))]
+    else:
+        part = df.iloc[:0]
+    if len(part):
+        lines.append(
+            "- left out (outside the steady route's validity; the reference route is not "
+            "used under a curved tip; share of the normal / cancer prior, held-out cells): "
+            + "; ".join(
+                ", ".join(f"{k} = {r[k]:g}" for k in keys)
+                + f": {r.refused_fraction_normal:.2%} / {r.refused_fraction_cancer:.2%}, "
+                f"{int(r.n_refused_cells)} cells" + ("" if r.ranked else " (not ranked)")
+                for _, r in part.iterrows()
+            )
+        )
     if len(bad):
         lines.append(
             "- inadmissible (largest indentation over l_b + l_v): "

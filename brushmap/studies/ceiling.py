@@ -34,6 +34,17 @@ stage's weighted moments was tried and dropped: the posterior in z-space is a
 thin curved ridge and the Gaussian proposal had a lower ESS than the prior.
 
 
+Draws the steady route refuses (``CeilingSettings.fallback``). By default they take
+``auto``'s fallback route (exact for the column; the reference route, the nonlinear
+contact in full, under a curved tip). With ``fallback=False`` they are left out: zero
+kernel weight, still counted in M, so p̂(x | c) estimates p(x, θ ∈ V | c) with V the
+steady route's domain of validity, and the posterior is the exact Bayes posterior of a
+cell *known to lie in V*: the ceiling of the sub-population the steady route serves.
+Their share per class is reported (``attrs["refused_draw_fraction"]`` of
+:func:`bayes_posterior`); a caller applies it only to held-out cells in V as well
+(:func:`features_without_fallback` marks them) and says how much of the prior that
+leaves out (``brushmap design`` under a curved tip, :mod:`brushmap.studies.design`).
+
 A check with a closed-form answer (tests): when f is linear in Gaussian θ and the
 noise is homoscedastic, p(x|c) is Gaussian, N(A μ_c + b, A Σ_c Aᵀ + σ² I).
 """
@@ -53,7 +64,8 @@ from ..classify.model import NEGATIVE_LABEL, POSITIVE_LABEL, ClassifierModel, tr
 from ..data.synthetic.noise import feature_noise_sd
 from ..data.synthetic.params import PARAM_COLUMNS, cell_params_from_table
 from ..data.synthetic.population import make_population
-from ..forward.features import scene_features
+from ..forward.cell import CellParams
+from ..forward.features import plan_routes, scene_features
 from ..scene import Scene, SceneError
 
 __all__ = [
@@ -62,6 +74,7 @@ __all__ = [
     "bayes_posterior",
     "ceiling_study",
     "class_parameters",
+    "features_without_fallback",
     "mc_log_likelihood",
     "scene_feature_draws",
     "varying_parameters",
@@ -84,6 +97,10 @@ class CeilingSettings:
         Kernel matrix entries (cells × draws) evaluated at once (memory bound).
     seed : int
         Seed of the draws (the scrambling with ``qmc``).
+    fallback : bool
+        Draws the steady route refuses take ``auto``'s fallback route (True, the default:
+        exact for the column, reference under a curved tip), or are left out with zero
+        weight and counted (False; module docstring, "Draws the steady route refuses").
     """
 
     n_draws: int = 2**18
@@ -91,6 +108,7 @@ class CeilingSettings:
     float32: bool = True
     chunk_elements: int = 2**23
     seed: int = 0
+    fallback: bool = True
 
     def __post_init__(self) -> None:
         if self.n_draws < 2:
@@ -100,11 +118,14 @@ class CeilingSettings:
 @dataclass(frozen=True)
 class FeatureDraws:
     """Noiseless features ``mean`` (M × d), their noise sd (M × d) and the standard
-    normals ``z`` (M × k) behind them, of M draws of a class."""
+    normals ``z`` (M × k) behind them, of M draws of a class; ``n_refused`` of the M
+    draws lie outside the steady route's validity and were left out (NaN means, zero
+    weight; ``CeilingSettings.fallback = False``)."""
 
     mean: np.ndarray
     sd: np.ndarray
     z: np.ndarray | None = None
+    n_refused: int = 0
 
 
 def _population(scene: Scene, label: str):
@@ -160,16 +181,61 @@ def _standard_normals(n: int, d: int, seed: int, qmc: bool) -> np.ndarray:
     return norm.ppf(np.clip(u, 1e-16, 1 - 1e-16))
 
 
-def _scene_features_of_z(scene: Scene, label: str, channels: Sequence[str], chunk: int = 200_000):
-    """z ↦ (noiseless features, noise sd) of class ``label``: the generative map in z-space."""
+def features_without_fallback(
+    scene: Scene, cell: CellParams
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The scene's noiseless features where the steady route serves a cell, NaN elsewhere.
 
-    def fn(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ``auto`` without its fallback (:func:`brushmap.forward.features.plan_routes`): the
+    cells the steady route refuses (the stage changes during the record, the cantilever
+    rings down, a curved tip's dither is not small against its operating indentation)
+    get NaN features instead of going to the exact or reference route. Where no cell is
+    refused this is ``scene_features(scene, cell, "auto")`` itself (the same call, the
+    same numbers); otherwise the served cells are computed together on ``auto``, which
+    takes the steady route for every one of them (the validity is per cell).
+
+    Returns
+    -------
+    features : dict of ndarray (n,)
+    refused : ndarray of bool (n,)
+        The cells left out.
+    """
+    plan = plan_routes(scene, cell, "auto")
+    refused = np.isin(plan.route.astype(str), ("exact", "reference"))
+    if not refused.any():
+        return scene_features(scene, cell, "auto"), refused
+    n = cell.n_cells
+    feats = {}
+    if (~refused).any():
+        part = scene_features(scene, cell.take(np.flatnonzero(~refused)), "auto")
+        for k, v in part.items():
+            feats[k] = np.full(n, np.nan)
+            feats[k][~refused] = v
+    else:
+        feats = {k: np.full(n, np.nan) for k in scene.features}
+    return feats, refused
+
+
+def _scene_features_of_z(
+    scene: Scene,
+    label: str,
+    channels: Sequence[str],
+    chunk: int = 200_000,
+    *,
+    fallback: bool = True,
+):
+    """z ↦ (noiseless features, noise sd, refused) of class ``label``: the generative map
+    in z-space; ``refused`` marks the draws left out (``fallback=False``: the steady
+    route refuses them, :func:`features_without_fallback`)."""
+
+    def fn(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         z = np.asarray(z, dtype=np.float64)
         z = z.reshape(len(z), len(varying_parameters(scene, label)))
         table = class_parameters(scene, label, z)
         d = len(channels)
         F = np.full((len(table), d), np.nan)
         S = np.ones((len(table), d))
+        refused = np.zeros(len(table), dtype=bool)
         # a double brush whose short brush outgrows the long one is no valid cell
         # (cell_params_from_table refuses it; make_population would fail on it): such
         # draws, vanishingly rare under the prior, get zero likelihood (NaN features).
@@ -182,7 +248,10 @@ def _scene_features_of_z(scene: Scene, label: str, channels: Sequence[str], chun
             rows = idx[i : i + chunk]
             part = table.iloc[rows]
             cell = cell_params_from_table(part, scene.cell, src=f"ceiling draws ({label})")
-            f = scene_features(scene, cell, "auto")  # steady where valid (MODEL.md §5)
+            if fallback:
+                f = scene_features(scene, cell, "auto")  # steady where valid (MODEL.md §5)
+            else:  # steady where valid, the others left out (NaN: zero weight)
+                f, refused[rows] = features_without_fallback(scene, cell)
             missing = [c for c in channels if c not in f]
             if missing:
                 raise SceneError(
@@ -191,7 +260,8 @@ def _scene_features_of_z(scene: Scene, label: str, channels: Sequence[str], chun
                 )
             F[rows] = np.column_stack([f[c] for c in channels])
             S[rows] = np.column_stack([feature_noise_sd(c, f[c], scene.noise, f) for c in channels])
-        return F, S
+        S[refused] = 1.0  # left out by their NaN means (mc_log_likelihood: zero weight)
+        return F, S, refused
 
     return fn
 
@@ -204,11 +274,13 @@ def scene_feature_draws(
     seed: int,
     *,
     qmc: bool = True,
+    fallback: bool = True,
 ) -> FeatureDraws:
-    """Noiseless steady-route features and noise sd of ``n_draws`` cells of class ``label``."""
+    """Noiseless features and noise sd of ``n_draws`` cells of class ``label`` (steady
+    where valid; elsewhere the fallback route, or left out with ``fallback=False``)."""
     z = _standard_normals(n_draws, len(varying_parameters(scene, label)), seed, qmc)
-    F, S = _scene_features_of_z(scene, label, channels)(z)
-    return FeatureDraws(F, S, z)
+    F, S, refused = _scene_features_of_z(scene, label, channels, fallback=fallback)(z)
+    return FeatureDraws(F, S, z, int(refused.sum()))
 
 
 def _diag_gauss_logpdf(x: np.ndarray, mu: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -317,7 +389,9 @@ def bayes_posterior(
     -------
     DataFrame
         ``p_bayes``, ``log_odds``, ``loglik_normal``, ``loglik_cancer``,
-        ``ess_normal``, ``ess_cancer``.
+        ``ess_normal``, ``ess_cancer``; ``attrs["refused_draw_fraction"]`` is the share
+        of each class's draws left out (``{"normal": …, "cancer": …}``, zeros unless
+        ``settings.fallback`` is False and the steady route refuses some).
     """
     settings = settings or CeilingSettings()
     channels = list(channels)
@@ -327,10 +401,18 @@ def bayes_posterior(
     if not all(lab in prior for lab in (NEGATIVE_LABEL, POSITIVE_LABEL)):
         raise SceneError(f"{scene.source}: needs populations {NEGATIVE_LABEL} and {POSITIVE_LABEL}")
     out: dict[str, np.ndarray] = {}
+    refused: dict[str, float] = {}
     for j, label in enumerate((NEGATIVE_LABEL, POSITIVE_LABEL)):
         dr = scene_feature_draws(
-            scene, label, channels, settings.n_draws, settings.seed + 7919 * j, qmc=settings.qmc
+            scene,
+            label,
+            channels,
+            settings.n_draws,
+            settings.seed + 7919 * j,
+            qmc=settings.qmc,
+            fallback=settings.fallback,
         )
+        refused[label] = dr.n_refused / dr.mean.shape[0]
         ll, ess = mc_log_likelihood(
             X,
             dr,
@@ -345,13 +427,15 @@ def bayes_posterior(
         + np.log(prior[POSITIVE_LABEL])
         - np.log(prior[NEGATIVE_LABEL])
     )
-    return pd.DataFrame(
+    post = pd.DataFrame(
         {
             "p_bayes": expit(lo),
             "log_odds": lo,
             **{k: out[k] for k in sorted(out)},
         }
     )
+    post.attrs["refused_draw_fraction"] = refused
+    return post
 
 
 def ceiling_study(

@@ -29,7 +29,31 @@ and ranked; an inadmissible one is listed with NaN scores and drawn grey
 
 Cells that no route serves under a protocol (the exact route refuses a brush chattering
 on its critical stress) leave its held-out set and its Fisher cells; ``n_unserved`` counts
-them. Every protocol also reports ``stage2_fraction_cancer`` / ``_normal``: the share of cells
+them.
+
+Under a curved tip the design does not use the reference route (**Decision**, issue 21
+§1): ``auto`` would send every cell and ceiling draw the steady route refuses (e.g. a
+dither not small against the operating indentation, :func:`~brushmap.forward.validity.
+contact_steady_validity`) to the nonlinear contact in full, seconds to minutes a cell —
+one protocol of the sphere's grid ran for over an hour on 44 such draws. Instead those
+draws and held-out cells are left out (:func:`brushmap.studies.ceiling.
+features_without_fallback`; the ceiling's draws keep zero weight and count in M, so the
+posterior is the exact Bayes posterior of a cell known to lie in the steady route's
+domain V, and only held-out cells in V are scored). The score is then the ceiling of the
+sub-population in V, and the row says how much it leaves out: ``refused_fraction_normal``
+/ ``_cancer`` (the share of each class's prior outside V, from the ceiling's draws, mean
+over the repeats) and ``n_refused_cells`` (held-out cells left out). A protocol is
+**ranked** (``ranked``) only when it is admissible and both refused fractions, and the
+share of held-out cells left out, are at most ``DesignSettings.max_refused_fraction``
+(default 0.01); one whose draws are mostly
+refused is listed with its sub-population score and not ranked. Why 1 %: the AUC is a
+mean over (cancer, normal) pairs, so removing shares ε_c and ε_n of the classes moves it
+by at most the share of pairs touched, 1 − (1 − ε_c)(1 − ε_n) ≤ 0.02 at the limit, below
+the ≈ ±0.02 bootstrap half-width of 2000 held-out cells. The column keeps ``auto`` (its
+fallback, the exact route, is affordable), so its fractions are 0 and its results are
+unchanged.
+
+Every protocol also reports ``stage2_fraction_cancer`` / ``_normal``: the share of cells
 whose brush reaches its second stage during the record (quasi-static closed form):
 the short brush of the cancerous cells (Sokolov's double brush, MODEL.md §3) engages
 only at ≈ 390 Pa, far above the few Pa of the default record, so under the default
@@ -65,7 +89,7 @@ import numpy as np
 import pandas as pd
 
 from ..classify.metrics import classification_metrics
-from ..data.synthetic.noise import feature_noise_sd
+from ..data.synthetic.noise import add_feature_noise, feature_noise_sd
 from ..data.synthetic.params import cell_params_from_table
 from ..data.synthetic.population import make_population, sample_parameters
 from ..forward.admissible import contact_quasistatic_path, indentation_fraction
@@ -73,7 +97,13 @@ from ..forward.cantilever import beam_properties
 from ..forward.features import scene_features
 from ..forward.quasistatic import quasistatic_response
 from ..scene import Cantilever, Protocol, Scene, SceneError, check_protocol
-from .ceiling import CeilingSettings, bayes_posterior, class_parameters, varying_parameters
+from .ceiling import (
+    CeilingSettings,
+    bayes_posterior,
+    class_parameters,
+    features_without_fallback,
+    varying_parameters,
+)
 
 __all__ = [
     "DEFAULT_GRID",
@@ -150,6 +180,10 @@ class DesignSettings:
     a bootstrap half-width of ≈ 0.02, and 2¹⁴ draws a repeat moved the AUC of the
     default, the z₀ = 0 / v = 2.5 µm/s and the best protocol by 0.0010, 0.0017 and
     0.0006 while costing 1.6 × the time (the switching cells of the exact route dominate).
+
+    ``max_refused_fraction``: under a curved tip, the largest share of either class's
+    prior outside the steady route's validity with which a protocol is still ranked
+    (module docstring, Decision: 0.01).
     """
 
     n_cells: int = 2000
@@ -158,12 +192,17 @@ class DesignSettings:
     n_fisher: int = 200
     seed: int = 2026
     n_boot: int = 400
+    max_refused_fraction: float = 0.01
 
     def __post_init__(self) -> None:
         if self.n_cells < 50:
             raise DesignError(f"n_cells {self.n_cells}: need at least 50 held-out cells")
         if self.repeats < 1 or self.n_draws < 2 or self.n_fisher < 2:
             raise DesignError("repeats ≥ 1, n_draws ≥ 2 and n_fisher ≥ 2 are needed")
+        if not 0.0 <= self.max_refused_fraction < 1.0:
+            raise DesignError(
+                f"max_refused_fraction = {self.max_refused_fraction}: must be in [0, 1)"
+            )
 
 
 def _canonical_key(key: str) -> str:
@@ -315,7 +354,9 @@ def _contraction(scene: Scene, label: str, channels: list[str], n: int, seed: in
     def feats(z: np.ndarray) -> dict[str, np.ndarray]:
         table = class_parameters(scene, label, z)
         cell = cell_params_from_table(table, scene.cell, src="design")
-        return scene_features(scene, cell, ROUTE)
+        if _uses_fallback(scene):
+            return scene_features(scene, cell, ROUTE)
+        return features_without_fallback(scene, cell)[0]  # refused cells: NaN, dropped
 
     h = 1e-4
     base = feats(z0)
@@ -361,6 +402,42 @@ class ProtocolTask:
     overrides: dict
     settings: DesignSettings
     channels: tuple[str, ...]
+
+
+def _uses_fallback(scene: Scene) -> bool:
+    """Whether ``auto`` may send refused cells to its fallback route: the column's exact
+    route, yes; a curved tip's reference route, no (module docstring, Decision)."""
+    return scene.contact.shape == "column"
+
+
+def held_out_cells(scene: Scene, n_cells: int, seed: int) -> tuple[pd.DataFrame, np.ndarray]:
+    """The protocol's held-out cells, and which of them the steady route refuses.
+
+    The column (and any scene whose fallback is the exact route): ``make_population(scene,
+    n_cells, seed, route="auto")``, nothing refused. A curved tip: the same parameters
+    and the same noise draws — the table ``make_population`` gives, cell for cell (the
+    noise is drawn per cell from one stream, and a refused cell's NaN features stay NaN)
+    — but the cells the steady route refuses are not sent to the reference route: they
+    are dropped from the returned table, and ``refused`` (one entry per drawn cell) marks
+    them.
+
+    Returns
+    -------
+    table : DataFrame
+        ``cell_id``, ``label``, the parameters and the noisy features of the served cells.
+    refused : ndarray of bool (n_cells,)
+    """
+    if _uses_fallback(scene) or scene.measured.brush_model == "steric":
+        return make_population(scene, n_cells, seed, route=ROUTE), np.zeros(n_cells, bool)
+    ss = np.random.SeedSequence(int(seed))
+    rng_pop, rng_noise = (np.random.default_rng(x) for x in ss.spawn(2))
+    df = sample_parameters(scene, int(n_cells), rng_pop)  # make_population's streams
+    cell = cell_params_from_table(df.drop(columns=["label"]), scene.cell, src="design")
+    feats, refused = features_without_fallback(scene, cell)
+    out = df.copy()
+    for k, v in add_feature_noise(feats, scene.noise, rng_noise).items():
+        out[k] = v
+    return out[~refused].reset_index(drop=True), refused
 
 
 def protocol_indentation_fraction(scene: Scene, n_cells: int, seed: int) -> float:
@@ -409,19 +486,28 @@ def evaluate_protocol(task: ProtocolTask) -> dict:
             "is_default": not task.overrides,
             "max_indentation_fraction": frac,
             "admissible": False,
+            "refused_fraction_normal": nan,
+            "refused_fraction_cancer": nan,
+            "n_refused_cells": 0,
+            "ranked": False,
         }
-    test = make_population(sc, s.n_cells, s.seed, route=ROUTE)
+    fallback = _uses_fallback(sc)
+    test, refused_cells = held_out_cells(sc, s.n_cells, s.seed)
     # cells no route serves (NaN channels, noted by the population) leave the test set
     served = test[channels].notna().all(axis=1).to_numpy()
     n_unserved = int((~served).sum())
     test = test[served].reset_index(drop=True)
     y = (test["label"] == "cancer").to_numpy().astype(np.int64)
-    posts, aucs = [], []
+    posts, aucs, refused = [], [], []
     for r in range(s.repeats):
-        cs = CeilingSettings(n_draws=s.n_draws, seed=s.seed + 1000 * r)
-        p = bayes_posterior(sc, test, channels, cs)["p_bayes"].to_numpy()
+        cs = CeilingSettings(n_draws=s.n_draws, seed=s.seed + 1000 * r, fallback=fallback)
+        post = bayes_posterior(sc, test, channels, cs)
+        p = post["p_bayes"].to_numpy()
+        refused.append(post.attrs["refused_draw_fraction"])
         posts.append(p)
         aucs.append(classification_metrics(y, p)["auc"])
+    ref_n = float(np.mean([r["normal"] for r in refused]))
+    ref_c = float(np.mean([r["cancer"] for r in refused]))
     p_mean = np.mean(posts, axis=0)
     auc = classification_metrics(y, p_mean)["auc"]
     lo, hi = _auc_interval(y, p_mean, s.n_boot, s.seed)
@@ -449,6 +535,10 @@ def evaluate_protocol(task: ProtocolTask) -> dict:
         "is_default": not task.overrides,
         "max_indentation_fraction": frac,
         "admissible": True,
+        "refused_fraction_normal": ref_n,
+        "refused_fraction_cancer": ref_c,
+        "n_refused_cells": int(refused_cells.sum()),
+        "ranked": bool(max(ref_n, ref_c, refused_cells.mean()) <= s.max_refused_fraction),
     }
     return row
 
@@ -464,11 +554,18 @@ _GRID_COLUMNS = (
 )
 
 
+def ranked_rows(df: pd.DataFrame) -> pd.Series:
+    """Which rows of a design table are ranked: ``ranked`` (admissible and served by the
+    steady route, module docstring), or ``admissible`` in a table written before it."""
+    col = "ranked" if "ranked" in df else "admissible" if "admissible" in df else None
+    return df[col].astype(bool) if col else pd.Series(True, index=df.index)
+
+
 def influence(df: pd.DataFrame, keys: Sequence[str]) -> dict[str, float]:
-    """Range of the mean ``auc_ceiling`` over the levels of each key (larger: more influential)."""
+    """Range of the mean ``auc_ceiling`` over the levels of each key (larger: more
+    influential), over the ranked protocols."""
     out = {}
-    if "admissible" in df:
-        df = df[df["admissible"].astype(bool)]
+    df = df[ranked_rows(df)]
     for k in keys:
         if df[k].nunique() > 1:
             m = df.groupby(k)["auc_ceiling"].mean()
@@ -478,8 +575,10 @@ def influence(df: pd.DataFrame, keys: Sequence[str]) -> dict[str, float]:
 
 def plot_design(df: pd.DataFrame, keys: Sequence[str], path, title: str = "") -> tuple[str, str]:
     """PNG heat map of the ceiling AUC over the two most influential keys (others at
-    their best admissible level; a grey "inadmissible" cell where every protocol there
-    indents beyond ``max_indentation_fraction``); returns the two keys."""
+    their best ranked level; a grey cell where no protocol there is ranked: "inadmissible"
+    where every one indents beyond ``max_indentation_fraction``, else "steady refuses",
+    more of its draws outside the steady route than ``max_refused_fraction``); returns
+    the two keys."""
     import matplotlib
     import matplotlib.pyplot as plt
 
@@ -487,7 +586,16 @@ def plot_design(df: pd.DataFrame, keys: Sequence[str], path, title: str = "") ->
     if len(inf) < 2:
         inf = [*inf, *[k for k in keys if k not in inf]][:2]
     kx, ky = inf[0], inf[1]
-    piv = df.pivot_table(index=ky, columns=kx, values="auc_ceiling", aggfunc="max", dropna=False)
+    shown = df.assign(auc_ceiling=df["auc_ceiling"].where(ranked_rows(df)))
+    piv = shown.pivot_table(index=ky, columns=kx, values="auc_ceiling", aggfunc="max", dropna=False)
+    adm = (
+        df.assign(_adm=df["admissible"].astype(float))
+        .pivot_table(index=ky, columns=kx, values="_adm", aggfunc="max", dropna=False)
+        .reindex(index=piv.index, columns=piv.columns)
+        .to_numpy()
+        if "admissible" in df
+        else np.zeros(piv.shape)
+    )
     fig, ax = plt.subplots(figsize=(6, 4.5))
     cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.85")  # inadmissible: grey
     im = ax.imshow(piv.to_numpy(), origin="lower", aspect="auto", cmap=cmap)
@@ -499,7 +607,8 @@ def plot_design(df: pd.DataFrame, keys: Sequence[str], path, title: str = "") ->
         if np.isfinite(v):
             ax.text(j, i, f"{v:.3f}", ha="center", va="center", color="w", fontsize=8)
         else:
-            ax.text(j, i, "inadmissible", ha="center", va="center", color="k", fontsize=6)
+            why = "steady refuses" if adm[i, j] == 1 else "inadmissible"
+            ax.text(j, i, why, ha="center", va="center", color="k", fontsize=6)
     fig.colorbar(im, ax=ax, label="Bayes ceiling AUC (best over the other keys)")
     ax.set_title(title or "protocol design")
     fig.tight_layout()

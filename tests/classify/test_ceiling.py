@@ -22,7 +22,7 @@ from brushmap.data.synthetic.noise import feature_noise_sd
 from brushmap.data.synthetic.params import PARAM_COLUMNS, cell_params_from_table
 from brushmap.data.synthetic.population import make_population, sample_parameters
 from brushmap.forward.features import scene_features
-from brushmap.scene import ParamDistribution
+from brushmap.scene import ParamDistribution, load_scene
 from brushmap.studies.ceiling import (
     CeilingSettings,
     FeatureDraws,
@@ -162,3 +162,89 @@ def test_ceiling_auc_is_stable_across_seeds(scene, qmc):
     ]
     assert abs(aucs[0] - aucs[1]) < 0.02
     assert 0.6 < aucs[0] < 0.8
+
+
+# ------------------------------------------------- draws the steady route refuses (issue 21)
+@pytest.fixture(scope="module")
+def sphere_big_dither():
+    """The cervical scene under a 5 µm sphere pre-indented by 200 nm, dithered by 50 nm:
+    the steady route refuses a few draws of each class (the dither is not small against
+    their operating indentation), which ``auto`` would send to the reference route."""
+    from pathlib import Path
+
+    from brushmap.studies.design import protocol_variant
+
+    path = Path(__file__).parents[2] / "benchmarks" / "scenes" / "cervical_sphere.toml"
+    return protocol_variant(load_scene(path), {"protocol.dither_amplitude_m": 50e-9})
+
+
+COLUMN = load_scene("cervical")
+
+
+def _sobol_cells(scene, label, n, seed):
+    from brushmap.studies.ceiling import _standard_normals
+
+    z = _standard_normals(n, len(varying_parameters(scene, label)), seed, True)
+    table = class_parameters(scene, label, z)
+    return cell_params_from_table(table, scene.cell, src="test")
+
+
+def test_features_without_fallback_leave_out_exactly_the_refused_cells(sphere_big_dither):
+    from brushmap.forward.features import plan_routes
+    from brushmap.forward.system import RouteError
+    from brushmap.studies.ceiling import features_without_fallback
+
+    sc = sphere_big_dither
+    cell = _sobol_cells(sc, "cancer", 2**13, 2026 + 7919)
+    feats, refused = features_without_fallback(sc, cell)
+    plan = plan_routes(sc, cell, "auto")
+    # second route: the plan's own split; the refused ones are the reference route's
+    np.testing.assert_array_equal(refused, plan.route == "reference")
+    assert 0 < refused.sum() < 0.01 * cell.n_cells
+    reasons = plan.reason[refused]
+    assert all("operating indentation" in r for r in reasons)
+    # the steady route itself refuses the whole batch and serves the rest, value for value
+    with pytest.raises(RouteError, match="operating indentation"):
+        scene_features(sc, cell, "steady")
+    served = scene_features(sc, cell.take(np.flatnonzero(~refused)), "steady")
+    for k, v in feats.items():
+        assert np.isnan(v[refused]).all(), k
+        np.testing.assert_array_equal(v[~refused], served[k], err_msg=k)
+    # no refusal: the very call of auto
+    ok = cell.take(np.flatnonzero(~refused)[:500])
+    f2, r2 = features_without_fallback(sc, ok)
+    assert not r2.any()
+    for k, v in scene_features(sc, ok, "auto").items():
+        np.testing.assert_array_equal(f2[k], v, err_msg=k)
+
+
+def test_the_ceiling_without_fallback_gives_refused_draws_zero_weight(sphere_big_dither):
+    """log p̂(x | c) = log (1/M) Σ over the served draws only, M counting every draw:
+    checked against scipy's logsumexp of the diagonal Gaussians (a second route)."""
+    from scipy.special import logsumexp
+
+    from brushmap.studies.ceiling import features_without_fallback
+
+    sc = sphere_big_dither
+    ch = ["qs_force_N", "hf_amplitude_m", "hf_phase_rad"]
+    M = 2**12
+    settings = CeilingSettings(M, seed=5, float32=False, fallback=False)
+    cells = make_population(sc, 40, 3)  # the test cells: all on the steady route
+    post = bayes_posterior(sc, cells, ch, settings)
+    frac = post.attrs["refused_draw_fraction"]
+    x = cells[ch].to_numpy()
+    for j, label in enumerate(("normal", "cancer")):
+        cell = _sobol_cells(sc, label, M, 5 + 7919 * j)
+        f, refused = features_without_fallback(sc, cell)
+        assert frac[label] == refused.sum() / M
+        mu = np.column_stack([f[c][~refused] for c in ch])
+        sd = np.column_stack([feature_noise_sd(c, f[c], sc.noise, f)[~refused] for c in ch])
+        logk = norm.logpdf(x[:, None, :], mu[None], sd[None]).sum(axis=-1)
+        want = logsumexp(logk, axis=1) - np.log(M)
+        np.testing.assert_allclose(post[f"loglik_{label}"], want, rtol=1e-12, atol=1e-9)
+    assert frac["cancer"] > 0  # the test can fail: some draws are refused
+    # with the fallback (the default) nothing is left out: the column's refused draws go
+    # to the exact route
+    col = make_population(COLUMN, 20, 4)
+    default = bayes_posterior(COLUMN, col, ch, CeilingSettings(2**8))
+    assert default.attrs["refused_draw_fraction"] == {"normal": 0.0, "cancer": 0.0}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -97,6 +99,9 @@ def test_a_small_design_ranks_protocols_and_its_default_row_matches_the_ceiling(
     assert large >= small - 0.02
     assert np.isfinite(df["contraction_lambda_Eb"]).all()
     assert ((df["contraction_lambda_Eb"] > 0) & (df["contraction_lambda_Eb"] < 1)).all()
+    # the column keeps auto's exact fallback: nothing is left out, ranked = admissible
+    assert (df[["refused_fraction_normal", "refused_fraction_cancer"]] == 0).all().all()
+    assert (df["ranked"] == df["admissible"]).all() and (df["n_refused_cells"] == 0).all()
 
 
 def test_inadmissible_protocols_are_listed_not_ranked(tmp_path, capsys):
@@ -170,3 +175,87 @@ def test_a_sphere_scene_gets_the_curved_grid_and_its_own_indentation():
     assert _stage2_fraction(sphere, params) == 0.0 and _stage2_fraction(deep, cancer) == 0.0
     cancer["short_brush_length_m"] = 0.8 * cancer["brush_length_m"]
     assert _stage2_fraction(sphere, cancer) < 0.5 < _stage2_fraction(deep, cancer)
+
+
+def _sphere():
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "benchmarks" / "scenes" / "cervical_sphere.toml"
+    return load_scene(path)
+
+
+def test_sphere_held_out_cells_are_the_population_cell_for_cell():
+    """Under a curved tip the held-out cells are built without the reference route, from
+    make_population's own streams: where the steady route serves every cell, the table
+    is make_population's, value for value (a second route)."""
+    from brushmap.data.synthetic.population import make_population
+    from brushmap.studies.design import held_out_cells
+
+    sphere = _sphere()
+    mine, refused = held_out_cells(sphere, 300, 2026)
+    ref = make_population(sphere, 300, 2026)
+    assert not refused.any() and len(mine) == 300
+    for k in mine.columns:
+        np.testing.assert_array_equal(mine[k].to_numpy(), ref[k].to_numpy(), err_msg=k)
+
+
+def test_a_sphere_design_leaves_refused_draws_out_counts_them_and_ranks_by_them():
+    """Issue 21 §1: the sphere's 50 nm dither puts a few ceiling draws outside the steady
+    route's validity. They are left out (not sent to the reference route), counted —
+    the counts checked against the route plan of the same draws and cells — and a
+    protocol whose left-out share exceeds max_refused_fraction is not ranked."""
+    from brushmap.data.synthetic.params import cell_params_from_table
+    from brushmap.data.synthetic.population import sample_parameters
+    from brushmap.forward.features import plan_routes
+    from brushmap.studies.ceiling import _standard_normals, class_parameters, varying_parameters
+    from brushmap.studies.design import ProtocolTask, evaluate_protocol
+
+    sphere = _sphere()
+    s = DesignSettings(n_cells=400, n_draws=2**12, repeats=1, n_fisher=40, n_boot=100)
+    df = run_design(sphere, vary=parse_vary(["dither_amplitude_m=50e-9"]), settings=s)
+    default, big = df.iloc[0], df.iloc[1]
+    assert default.is_default and default.ranked
+    assert default.refused_fraction_normal == default.refused_fraction_cancer == 0.0
+    variant = protocol_variant(sphere, {"protocol.dither_amplitude_m": 50e-9})
+    for j, label in enumerate(("normal", "cancer")):
+        z = _standard_normals(
+            s.n_draws, len(varying_parameters(variant, label)), 2026 + 7919 * j, True
+        )
+        cell = cell_params_from_table(class_parameters(variant, label, z), variant.cell, src="t")
+        plan = plan_routes(variant, cell, "auto")
+        assert big[f"refused_fraction_{label}"] == np.mean(plan.route != "steady")
+    assert 0 < big.refused_fraction_cancer < 0.01 and big.ranked
+    rng = np.random.default_rng(np.random.SeedSequence(2026).spawn(2)[0])
+    params = sample_parameters(variant, 400, rng).drop(columns=["label"])
+    cells = cell_params_from_table(params, variant.cell, src="t")
+    assert big.n_refused_cells == int((plan_routes(variant, cells, "auto").route != "steady").sum())
+    assert np.isfinite(big.auc_ceiling) and 0.5 < big.auc_ceiling < 1
+    # a stricter limit: the same protocol is scored but not ranked
+    strict = replace(s, max_refused_fraction=1e-4)
+    row = evaluate_protocol(
+        ProtocolTask(sphere, {"protocol.dither_amplitude_m": 50e-9}, strict, ())
+    )
+    assert row["admissible"] and not row["ranked"]
+    assert row["auc_ceiling"] == big.auc_ceiling  # the same sub-population score
+
+
+def test_cli_design_md_says_what_a_sphere_protocol_leaves_out(tmp_path):
+    out = tmp_path / "d"
+    scene = str(
+        __import__("pathlib").Path(__file__).parents[2] / "benchmarks/scenes/cervical_sphere.toml"
+    )
+    argv = ["design", "--scene", scene, "--out", str(out), "--n-cells", "200", "--quiet"]
+    argv += ["--scheduler", "sync", "--vary", "dither_amplitude_m=50e-9"]
+    assert main(argv) == 0
+    import pandas as pd
+
+    df = pd.read_csv(out / "design.csv")
+    assert {
+        "refused_fraction_normal",
+        "refused_fraction_cancer",
+        "n_refused_cells",
+        "ranked",
+    } <= set(df)
+    md = (out / "design.md").read_text()
+    assert "left out (outside the steady route's validity" in md
+    assert "dither_amplitude_m = 5e-08" in md.split("left out (")[1]
