@@ -10,6 +10,11 @@ from .options import CLIError, add_common, add_scheduler, add_seed, scheduler_ru
 
 __all__ = ["register"]
 
+#: Largest gap between the averaged posterior's AUC and the repeats' mean AUC that
+#: design.md accepts without a Monte Carlo warning (the ceiling's MC sd is 0.001–0.004
+#: on the column's default grid; docs/design.md).
+MC_GAP = 0.005
+
 
 def cmd_design(args: argparse.Namespace) -> int:
     """``brushmap design`` (:func:`brushmap.api.design`, then its table, figure and
@@ -94,7 +99,8 @@ def cmd_design(args: argparse.Namespace) -> int:
         f"# Protocol design: scene {scene.name}",
         "",
         f"{len(df)} protocols, {settings.n_cells} held-out cells each, Bayes ceiling "
-        f"with {settings.n_draws} draws per class; {int(adm.sum())} admissible (largest "
+        f"with {settings.draws_for(scene)} draws per class and repeat; {int(adm.sum())} "
+        "admissible (largest "
         f"indentation ≤ {scene.cell.max_indentation_fraction:g} of l_b + l_v, MODEL.md §11), "
         f"{len(bad)} inadmissible and not ranked"
         + (
@@ -120,6 +126,17 @@ def cmd_design(args: argparse.Namespace) -> int:
         "- best admissible protocol's largest indentation: "
         f"{best.max_indentation_fraction:.3f} of l_b + l_v",
     ]
+    if "auc_ceiling_repeats" in df:  # the averaged posterior against the repeats' own AUCs
+        gap = (ok["auc_ceiling"] - ok["auc_ceiling_repeats"]).abs()
+        if gap.max() > MC_GAP:
+            w = ok.loc[gap.idxmax()]
+            lines.append(
+                f"- Monte Carlo warning: the AUC of the posterior averaged over the repeats "
+                f"and the repeats' own mean AUC differ by up to {gap.max():.3f} ("
+                + ", ".join(f"{k} = {w[k]:g}" for k in keys)
+                + f"; {int((gap > MC_GAP).sum())} ranked protocols above {MC_GAP:g}): the "
+                "ceiling is under-sampled there; more draws per class move it"
+            )
     if "refused_fraction_cancer" in df:  # under a curved tip (studies.design, Decision)
         left = df[["refused_fraction_normal", "refused_fraction_cancer"]].sum(axis=1)
         part = df[adm & ((left > 0) | (df["n_refused_cells"] > 0))]
