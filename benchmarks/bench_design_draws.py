@@ -1,17 +1,23 @@
-"""The sphere's design table against the number of ceiling draws, in one run.
+"""The sphere's design ceiling against the number of draws, and the paired gain over the
+default protocol, in one run.
 
-Run as ``PYTHONPATH=. python benchmarks/bench_design_draws.py [--draws 13,15] [--law
-printed|consistent]``. Evaluates the ranked top of the sphere's default grid (the
-scene's own protocol, f = 200 Hz, z₀ = 1 µm at 200 Hz, T = 32 s, A = 2 nm and 50 nm;
-``benchmarks/scenes/cervical_sphere.toml``) with 2000 held-out cells and 2 repeats of
-2^k ceiling draws per class for every k given, and prints per protocol the AUC, its
-interval, the Monte Carlo sd of the two repeats, the first repeat's own AUC and the
-median and 1st-percentile ESS of its cells, and the left-out shares
-(``brushmap.studies.design``, Decision: draws and cells the steady route refuses are
-left out). The ESS says where the estimate of
-log p(x | c) is biased low (Jensen, ≈ −1/(2 ESS); ``brushmap.studies.ceiling``), which
-pulls the AUC down; a protocol whose AUC rises with the draws was under-sampled.
-Quoted in docs/design.md ("Under a sphere").
+Run as ``PYTHONPATH=. python benchmarks/bench_design_draws.py [--draws 13,15,16] [--law
+printed|consistent]``. For the top of the sphere's default grid (the scene's own
+protocol, f = 200 Hz, z₀ = 1 µm at 200 Hz, T = 2 s, A = 2 nm and 50 nm, f = 40 Hz;
+``benchmarks/scenes/cervical_sphere.toml``) on the design's 2000 held-out cells
+(:func:`brushmap.studies.design.held_out_cells`: the cells the steady route refuses are
+left out) and for every 2^k draws per class it prints:
+
+* the AUC of the posterior averaged over the design's two repeats (seeds 2026, 3026:
+  the number ``brushmap design`` writes as ``auc_ceiling``), and each repeat's own AUC;
+* the median and 1st-percentile ESS of the first repeat's cells (a cell at ESS ≈ 1 has
+  its log p(x | c) set by one draw and biased low, ``brushmap.studies.ceiling``);
+* the gain over the default protocol with its paired 95 % bootstrap interval over the
+  same held-out cells (common random numbers: the same parameters and noise draws;
+  :func:`brushmap.classify.metrics.paired_auc_difference`).
+
+Quoted in docs/design.md ("Under a sphere"). A protocol whose averaged AUC moves with
+the draws, or sits away from its repeats' own, is under-sampled.
 """
 
 from __future__ import annotations
@@ -23,63 +29,70 @@ from pathlib import Path
 
 import numpy as np
 
-from brushmap.classify.metrics import classification_metrics
+from brushmap.classify.metrics import classification_metrics, paired_auc_difference
 from brushmap.scene import load_scene
 from brushmap.studies.ceiling import CeilingSettings, bayes_posterior
-from brushmap.studies.design import (
-    DesignSettings,
-    ProtocolTask,
-    evaluate_protocol,
-    held_out_cells,
-    protocol_variant,
-)
+from brushmap.studies.design import held_out_cells, protocol_variant
 
 SCENE = Path(__file__).resolve().parent / "scenes" / "cervical_sphere.toml"
 PROTOCOLS = {
     "default (z0 200 nm, v 25 nm/s, f 100 Hz, A 10 nm, T 8 s)": {},
     "f 200 Hz": {"protocol.dither_frequency_Hz": 200.0},
     "z0 1 um, f 200 Hz": {"protocol.step_m": 1e-6, "protocol.dither_frequency_Hz": 200.0},
-    "T 32 s": {"protocol.record_s": 32.0},
-    "A 2 nm": {"protocol.dither_amplitude_m": 2e-9},
+    "T 2 s": {"protocol.record_s": 2.0},
     "A 50 nm": {"protocol.dither_amplitude_m": 50e-9},
+    "A 2 nm": {"protocol.dither_amplitude_m": 2e-9},
+    "f 40 Hz": {"protocol.dither_frequency_Hz": 40.0},
 }
+N_CELLS, SEED, REPEATS = 2000, 2026, 2
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--draws", default="13,15", help="exponents k of 2^k draws per class")
+    ap.add_argument("--draws", default="13,15,16", help="exponents k of 2^k draws per class")
     ap.add_argument("--law", default="printed", choices=("printed", "consistent"))
     args = ap.parse_args()
     scene = load_scene(SCENE)
     if args.law == "consistent":
         scene = replace(scene, cell=replace(scene.cell, series_strain="consistent"))
-    print(f"scene {scene.name} ({args.law}), 2000 held-out cells, 2 repeats")
+    ks = [int(x) for x in args.draws.split(",")]
+    print(f"scene {scene.name} ({args.law}), {N_CELLS} held-out cells, {REPEATS} repeats")
     print(
-        "protocol | draws | AUC (95 %) | MC sd | AUC of repeat 0 | ESS median / p01 (repeat 0)"
-        " | left out n / c | s"
+        "protocol | draws | AUC averaged | repeats' own AUCs | ESS median / p01 | "
+        "gain over default (paired 95 %) | left out n / c (draws), cells | s"
     )
+    default_post: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for name, ov in PROTOCOLS.items():
-        for k in (int(x) for x in args.draws.split(",")):
-            s = DesignSettings(n_draws=2**k)
+        sc = protocol_variant(scene, ov)
+        test, refused = held_out_cells(sc, N_CELLS, SEED)
+        ch = [c for c in sc.features if c != "peak_interval_Hz"]
+        y = (test["label"] == "cancer").to_numpy().astype(np.int64)
+        ids = test["cell_id"].to_numpy()
+        for k in ks:
             t0 = time.perf_counter()
-            row = evaluate_protocol(ProtocolTask(scene, ov, s, ()))
-            dt = time.perf_counter() - t0
-            # the ESS of the first repeat, on the same held-out cells and draws
-            sc = protocol_variant(scene, ov)
-            test, _ = held_out_cells(sc, s.n_cells, s.seed)
-            ch = row["channels"].split(",")
-            post = bayes_posterior(
-                sc, test, ch, CeilingSettings(n_draws=s.n_draws, seed=s.seed, fallback=False)
-            )
-            y = (test["label"] == "cancer").to_numpy()
-            auc0 = classification_metrics(y, post["p_bayes"].to_numpy())["auc"]
-            ess = np.minimum(post["ess_normal"], post["ess_cancer"]).to_numpy()
+            posts, aucs, ess, left = [], [], None, []
+            for r in range(REPEATS):
+                cs = CeilingSettings(n_draws=2**k, seed=SEED + 1000 * r, fallback=False)
+                post = bayes_posterior(sc, test, ch, cs)
+                posts.append(post["p_bayes"].to_numpy())
+                aucs.append(classification_metrics(y, posts[-1])["auc"])
+                left.append(post.attrs["refused_draw_fraction"])
+                if ess is None:
+                    ess = np.minimum(post["ess_normal"], post["ess_cancer"]).to_numpy()
+            p = np.mean(posts, axis=0)
+            auc = classification_metrics(y, p)["auc"]
+            if not ov:
+                default_post[k] = (ids, p)
+            ids0, p0 = default_post[k]
+            both = np.isin(ids0, ids)  # cells the steady route serves under both protocols
+            d = paired_auc_difference(y, p, p0[both], seed=SEED)
+            ln = np.mean([x["normal"] for x in left])
+            lc = np.mean([x["cancer"] for x in left])
             print(
-                f"{name} | 2^{k} | {row['auc_ceiling']:.3f} ({row['auc_ceiling_lo']:.3f}–"
-                f"{row['auc_ceiling_hi']:.3f}) | {row['auc_ceiling_mc_sd']:.4f} | {auc0:.3f} | "
+                f"{name} | 2^{k} | {auc:.3f} | {aucs[0]:.3f}, {aucs[1]:.3f} | "
                 f"{np.median(ess):.0f} / {np.percentile(ess, 1):.1f} | "
-                f"{row['refused_fraction_normal']:.2%} / {row['refused_fraction_cancer']:.2%} | "
-                f"{dt:.0f}",
+                f"{d['diff']:+.3f} ({d['diff_lo']:+.3f} to {d['diff_hi']:+.3f}) | "
+                f"{ln:.2%} / {lc:.2%}, {int(refused.sum())} | {time.perf_counter() - t0:.0f}",
                 flush=True,
             )
 

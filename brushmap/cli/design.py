@@ -99,7 +99,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         f"# Protocol design: scene {scene.name}",
         "",
         f"{len(df)} protocols, {settings.n_cells} held-out cells each, Bayes ceiling "
-        f"with {settings.draws_for(scene)} draws per class and repeat; {int(adm.sum())} "
+        f"with {settings.n_draws} draws per class and repeat; {int(adm.sum())} "
         "admissible (largest "
         f"indentation ≤ {scene.cell.max_indentation_fraction:g} of l_b + l_v, MODEL.md §11), "
         f"{len(bad)} inadmissible and not ranked"

@@ -45,6 +45,15 @@ Their share per class is reported (``attrs["refused_draw_fraction"]`` of
 (:func:`features_without_fallback` marks them) and says how much of the prior that
 leaves out (``brushmap design`` under a curved tip, :mod:`brushmap.studies.design`).
 
+Phases are circular (**Decision**, issue 21 §1): the kernel is a Gaussian in the phase
+itself, which is right only away from the branch cut at ±π. Under a 5 µm sphere the HF
+phase sits 2.6 mrad above −π, and the measurement noise (sd ≈ 0.025 rad, MODEL.md §7)
+carries 4–10 % of the cells to just below +π, 2π from every draw — ≈ 6000 sd, a
+log-likelihood of ≈ −2·10⁷ and a posterior of 0 or 1 set by one draw. Where a phase
+channel's cells and draws span more than π, all of them are rotated by their circular
+mean and wrapped before the kernel (:func:`recentre_phases`); a channel that does not
+straddle the cut (the column's, −3.09 to −2.43 rad) is left as it is.
+
 A check with a closed-form answer (tests): when f is linear in Gaussian θ and the
 noise is homoscedastic, p(x|c) is Gaussian, N(A μ_c + b, A Σ_c Aᵀ + σ² I).
 """
@@ -76,6 +85,7 @@ __all__ = [
     "class_parameters",
     "features_without_fallback",
     "mc_log_likelihood",
+    "recentre_phases",
     "scene_feature_draws",
     "varying_parameters",
 ]
@@ -365,6 +375,34 @@ def mc_log_likelihood(
     return loglik, ess
 
 
+def recentre_phases(
+    channels: Sequence[str], x: np.ndarray, draws: Sequence[FeatureDraws]
+) -> tuple[np.ndarray, list[FeatureDraws]]:
+    """Phases rotated away from the branch cut where they straddle it (module docstring).
+
+    For each phase channel (name ending ``_rad``) whose finite values over the cells
+    ``x`` and every draw's means span more than π, all of them are rotated by their
+    circular mean c and wrapped, φ ↦ arg e^{i(φ − c)} ∈ (−π, π]: a cell measured at
+    −π + 2.6 mrad and one whose noise carried it to +π − 10 mrad are then 13 mrad apart,
+    as on the circle, instead of 2π. A channel that spans at most π is left as it is
+    (bit for bit). Returns new arrays; the inputs are not changed.
+    """
+    x = np.array(x, dtype=np.float64, copy=True)
+    means = [d.mean.copy() for d in draws]
+    for j, c in enumerate(channels):
+        if not c.endswith("_rad"):
+            continue
+        vals = np.concatenate([x[:, j], *(m[:, j] for m in means)])
+        vals = vals[np.isfinite(vals)]
+        if vals.size == 0 or np.ptp(vals) <= np.pi:
+            continue
+        centre = np.angle(np.mean(np.exp(1j * vals)))
+        x[:, j] = np.angle(np.exp(1j * (x[:, j] - centre)))
+        for m in means:
+            m[:, j] = np.angle(np.exp(1j * (m[:, j] - centre)))  # NaN stays NaN
+    return x, [replace(d, mean=m) for d, m in zip(draws, means, strict=True)]
+
+
 def bayes_posterior(
     scene: Scene,
     x: pd.DataFrame | np.ndarray,
@@ -402,8 +440,9 @@ def bayes_posterior(
         raise SceneError(f"{scene.source}: needs populations {NEGATIVE_LABEL} and {POSITIVE_LABEL}")
     out: dict[str, np.ndarray] = {}
     refused: dict[str, float] = {}
-    for j, label in enumerate((NEGATIVE_LABEL, POSITIVE_LABEL)):
-        dr = scene_feature_draws(
+    labels = (NEGATIVE_LABEL, POSITIVE_LABEL)
+    draws = [
+        scene_feature_draws(
             scene,
             label,
             channels,
@@ -412,6 +451,10 @@ def bayes_posterior(
             qmc=settings.qmc,
             fallback=settings.fallback,
         )
+        for j, label in enumerate(labels)
+    ]
+    X, draws = recentre_phases(channels, X, draws)
+    for label, dr in zip(labels, draws, strict=True):
         refused[label] = dr.n_refused / dr.mean.shape[0]
         ll, ess = mc_log_likelihood(
             X,

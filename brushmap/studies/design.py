@@ -181,15 +181,12 @@ class DesignSettings:
     default, the z₀ = 0 / v = 2.5 µm/s and the best protocol by 0.0010, 0.0017 and
     0.0006 while costing 1.6 × the time (the switching cells of the exact route dominate).
 
-    Decision (a curved tip: 2¹⁵ draws a repeat; ``n_draws = None`` picks 2¹³ for the
-    column and 2¹⁵ for a curved tip, :meth:`draws_for`): under the 5 µm sphere, 2¹³
-    draws leave a median ESS of ≈ 190 and 1 % of the cells at ESS ≈ 1, and the AUC of
-    the posterior averaged over the two repeats rose above each repeat's own AUC by up
-    to 0.038 (A = 2 nm: repeats 0.630 and ≈ 0.65, averaged 0.668); with 2¹⁵ the averaged
-    and the single-repeat AUC agree within 0.002 on the six protocols checked
-    (``benchmarks/bench_design_draws.py``, docs/design.md), at about twice the time. The
-    table's ``auc_ceiling_repeats`` (the mean of the repeats' own AUCs) shows that gap
-    for every protocol.
+    The table's ``auc_ceiling_repeats`` (the mean of the repeats' own AUCs) beside
+    ``auc_ceiling`` (the AUC of their averaged posterior) is a check of the Monte Carlo:
+    they agree within 0.003 on the column's and the sphere's grids; a larger gap is
+    warned of in design.md (it found the sphere's phases wrapping at ±π, where the
+    averaged posterior rose 0.04 above each repeat's own AUC;
+    :func:`brushmap.studies.ceiling.recentre_phases`).
 
     ``max_refused_fraction``: under a curved tip, the largest share of either class's
     prior outside the steady route's validity with which a protocol is still ranked
@@ -197,7 +194,7 @@ class DesignSettings:
     """
 
     n_cells: int = 2000
-    n_draws: int | None = None
+    n_draws: int = 2**13
     repeats: int = 2
     n_fisher: int = 200
     seed: int = 2026
@@ -207,20 +204,12 @@ class DesignSettings:
     def __post_init__(self) -> None:
         if self.n_cells < 50:
             raise DesignError(f"n_cells {self.n_cells}: need at least 50 held-out cells")
-        bad_draws = self.n_draws is not None and self.n_draws < 2
-        if self.repeats < 1 or self.n_fisher < 2 or bad_draws:
+        if self.repeats < 1 or self.n_draws < 2 or self.n_fisher < 2:
             raise DesignError("repeats ≥ 1, n_draws ≥ 2 and n_fisher ≥ 2 are needed")
         if not 0.0 <= self.max_refused_fraction < 1.0:
             raise DesignError(
                 f"max_refused_fraction = {self.max_refused_fraction}: must be in [0, 1)"
             )
-
-    def draws_for(self, scene: Scene) -> int:
-        """Ceiling draws per class and repeat: ``n_draws``, or by default 2¹³ for the
-        column and 2¹⁵ under a curved tip (Decision above)."""
-        if self.n_draws is not None:
-            return int(self.n_draws)
-        return 2**13 if scene.contact.shape == "column" else 2**15
 
 
 def _canonical_key(key: str) -> str:
@@ -519,7 +508,7 @@ def evaluate_protocol(task: ProtocolTask) -> dict:
     y = (test["label"] == "cancer").to_numpy().astype(np.int64)
     posts, aucs, refused = [], [], []
     for r in range(s.repeats):
-        cs = CeilingSettings(n_draws=s.draws_for(sc), seed=s.seed + 1000 * r, fallback=fallback)
+        cs = CeilingSettings(n_draws=s.n_draws, seed=s.seed + 1000 * r, fallback=fallback)
         post = bayes_posterior(sc, test, channels, cs)
         p = post["p_bayes"].to_numpy()
         refused.append(post.attrs["refused_draw_fraction"])

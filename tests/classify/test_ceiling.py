@@ -239,8 +239,9 @@ def test_the_ceiling_without_fallback_gives_refused_draws_zero_weight(sphere_big
         assert frac[label] == refused.sum() / M
         mu = np.column_stack([f[c][~refused] for c in ch])
         sd = np.column_stack([feature_noise_sd(c, f[c], sc.noise, f)[~refused] for c in ch])
-        logk = norm.logpdf(x[:, None, :], mu[None], sd[None]).sum(axis=-1)
-        want = logsumexp(logk, axis=1) - np.log(M)
+        d = x[:, None, :] - mu[None]
+        d[..., 2] = np.angle(np.exp(1j * d[..., 2]))  # the phase on the circle
+        want = logsumexp(norm.logpdf(d, 0.0, sd[None]).sum(axis=-1), axis=1) - np.log(M)
         np.testing.assert_allclose(post[f"loglik_{label}"], want, rtol=1e-12, atol=1e-9)
     assert frac["cancer"] > 0  # the test can fail: some draws are refused
     # with the fallback (the default) nothing is left out: the column's refused draws go
@@ -248,3 +249,51 @@ def test_the_ceiling_without_fallback_gives_refused_draws_zero_weight(sphere_big
     col = make_population(COLUMN, 20, 4)
     default = bayes_posterior(COLUMN, col, ch, CeilingSettings(2**8))
     assert default.attrs["refused_draw_fraction"] == {"normal": 0.0, "cancer": 0.0}
+
+
+def test_recentre_phases_measures_phases_on_the_circle():
+    from brushmap.studies.ceiling import recentre_phases
+
+    ch = ["qs_force_N", "hf_phase_rad", "hf_phase_40Hz_rad"]
+    x = np.array([[1e-9, -np.pi + 0.002, -2.9], [2e-9, np.pi - 0.010, -2.5]])
+    mu = np.array([[1e-9, -np.pi + 0.0026, -2.7], [np.nan, np.nan, np.nan]])
+    dr = FeatureDraws(mu, np.ones_like(mu))
+    x2, (dr2,) = recentre_phases(ch, x, [dr])
+    # the straddling channel: on the circle the two cells are 12 mrad apart, not 2π − 12
+    assert abs(x2[0, 1] - x2[1, 1]) == pytest.approx(0.012, abs=1e-12)
+    assert abs(x2[0, 1] - dr2.mean[0, 1]) == pytest.approx(0.0006, abs=1e-12)
+    assert np.isnan(dr2.mean[1]).all()
+    # a channel within π of itself and every other channel: untouched, bit for bit
+    np.testing.assert_array_equal(x2[:, [0, 2]], x[:, [0, 2]])
+    np.testing.assert_array_equal(dr2.mean[0, [0, 2]], mu[0, [0, 2]])
+    assert x[1, 1] == np.pi - 0.010 and mu[0, 1] == -np.pi + 0.0026  # inputs unchanged
+
+
+def test_sphere_ceiling_sees_cells_whose_phase_wrapped(sphere_big_dither):
+    """Under the sphere the HF phase sits 2.6 mrad above −π and the noise wraps 4 % of the
+    cells to +π. Their likelihood must be that of the circle: checked against a
+    brute-force kernel on the wrapped differences arg e^{i(x − μ)} (a second route)."""
+    from scipy.special import logsumexp
+
+    from brushmap.studies.ceiling import features_without_fallback
+
+    sc = sphere_big_dither
+    sc = replace(sc, protocol=replace(sc.protocol, dither_amplitude_m=1e-8))  # the default
+    cells = make_population(sc, 300, 2)
+    ch = ["qs_force_N", "hf_amplitude_m", "hf_phase_rad"]
+    wrapped = cells["hf_phase_rad"].to_numpy() > 0
+    assert 0 < wrapped.sum() < 0.2 * len(cells)  # the test can fail: some cells wrapped
+    M = 2**11
+    post = bayes_posterior(sc, cells, ch, CeilingSettings(M, seed=1, float32=False))
+    x = cells[ch].to_numpy()
+    for j, label in enumerate(("normal", "cancer")):
+        f, refused = features_without_fallback(sc, _sobol_cells(sc, label, M, 1 + 7919 * j))
+        assert not refused.any()
+        mu = np.column_stack([f[c] for c in ch])
+        sd = np.column_stack([feature_noise_sd(c, f[c], sc.noise, f) for c in ch])
+        d = x[:, None, :] - mu[None]
+        d[..., 2] = np.angle(np.exp(1j * d[..., 2]))
+        want = logsumexp(norm.logpdf(d, 0.0, sd[None]).sum(axis=-1), axis=1) - np.log(M)
+        got = post[f"loglik_{label}"].to_numpy()
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-7)
+        assert got[wrapped].min() > -100  # not ≈ −2·10⁷ (2π at 25 mrad)

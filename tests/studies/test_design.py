@@ -241,20 +241,11 @@ def test_a_sphere_design_leaves_refused_draws_out_counts_them_and_ranks_by_them(
     assert (df["auc_ceiling_repeats"] == df["auc_ceiling"]).all()
 
 
-def test_design_draws_default_by_contact():
-    """2¹³ ceiling draws for the column (its stored tables), 2¹⁵ under a curved tip
-    (DesignSettings, Decision); an explicit n_draws wins."""
-    column, sphere = load_scene("cervical"), _sphere()
-    assert DesignSettings().draws_for(column) == 2**13
-    assert DesignSettings().draws_for(sphere) == 2**15
-    assert DesignSettings(n_draws=2**10).draws_for(sphere) == 2**10
-    with pytest.raises(DesignError, match="n_draws"):
-        DesignSettings(n_draws=1)
+def test_design_settings_refuse_a_bad_limit():
     with pytest.raises(DesignError, match="max_refused_fraction"):
         DesignSettings(max_refused_fraction=1.0)
 
 
-@pytest.mark.slow  # ≈ 20–35 s: the sphere's default 2 × 2¹⁵ ceiling draws per class
 def test_cli_design_md_says_what_a_sphere_protocol_leaves_out(tmp_path):
     out = tmp_path / "d"
     scene = str(
