@@ -4,7 +4,9 @@
 #   PYTHONPATH=. bash benchmarks/bench_design.sh [OUT_DIR] [RUNS...]
 # RUNS: any of printed consistent sphere-printed sphere-consistent (default: all four).
 # (the old grid: ≈ 10 min each on 2 cores; with admissibility only ≈ 10 of its 40 protocols
-#  are scored, MODEL.md §11; the sphere's grid replaces z₀ = 0 by 200 nm, studies/design.py)
+#  are scored, MODEL.md §11; the sphere's grid replaces z₀ = 0 by 200 nm, studies/design.py,
+#  and its 13 admissible protocols take ≈ 2 min: the draws and cells the steady route
+#  refuses are left out and counted, not sent to the reference route; docs/design.md)
 # Writes OUT_DIR/<run>/design.{csv,md,png} and the wall times.
 set -euo pipefail
 out="${1:-design-bench}"

@@ -16,6 +16,11 @@ left out) and for every 2^k draws per class it prints:
   same held-out cells (common random numbers: the same parameters and noise draws;
   :func:`brushmap.classify.metrics.paired_auc_difference`).
 
+``--before CSV`` instead scores the sphere's whole default grid with the admissibility
+limit lifted (``[cell] max_indentation_fraction`` set to 100 in the loaded scene; a TOML
+file may not exceed 1): the table *before* admissibility, written to CSV, with the wall
+time.
+
 Quoted in docs/design.md ("Under a sphere"). A protocol whose averaged AUC moves with
 the draws, or sits away from its repeats' own, is under-sampled.
 """
@@ -32,7 +37,7 @@ import numpy as np
 from brushmap.classify.metrics import classification_metrics, paired_auc_difference
 from brushmap.scene import load_scene
 from brushmap.studies.ceiling import CeilingSettings, bayes_posterior
-from brushmap.studies.design import held_out_cells, protocol_variant
+from brushmap.studies.design import held_out_cells, protocol_variant, run_design
 
 SCENE = Path(__file__).resolve().parent / "scenes" / "cervical_sphere.toml"
 PROTOCOLS = {
@@ -51,10 +56,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--draws", default="13,15,16", help="exponents k of 2^k draws per class")
     ap.add_argument("--law", default="printed", choices=("printed", "consistent"))
+    ap.add_argument("--before", metavar="CSV", help="score every protocol (limit lifted)")
     args = ap.parse_args()
     scene = load_scene(SCENE)
     if args.law == "consistent":
         scene = replace(scene, cell=replace(scene.cell, series_strain="consistent"))
+    if args.before:
+        lifted = replace(scene, cell=replace(scene.cell, max_indentation_fraction=100.0))
+        t0 = time.perf_counter()
+        df = run_design(lifted)
+        df.to_csv(args.before, index=False, float_format="%.17g")
+        print(f"{scene.name} ({args.law}), limit lifted: {time.perf_counter() - t0:.0f} s")
+        return
     ks = [int(x) for x in args.draws.split(",")]
     print(f"scene {scene.name} ({args.law}), {N_CELLS} held-out cells, {REPEATS} repeats")
     print(

@@ -586,8 +586,8 @@ def plot_design(df: pd.DataFrame, keys: Sequence[str], path, title: str = "") ->
     """PNG heat map of the ceiling AUC over the two most influential keys (others at
     their best ranked level; a grey cell where no protocol there is ranked: "inadmissible"
     where every one indents beyond ``max_indentation_fraction``, else "steady refuses",
-    more of its draws outside the steady route than ``max_refused_fraction``); returns
-    the two keys."""
+    more of its draws outside the steady route than ``max_refused_fraction``, "not in
+    grid" where the grid has no protocol with the two values); returns the two keys."""
     import matplotlib
     import matplotlib.pyplot as plt
 
@@ -616,7 +616,13 @@ def plot_design(df: pd.DataFrame, keys: Sequence[str], path, title: str = "") ->
         if np.isfinite(v):
             ax.text(j, i, f"{v:.3f}", ha="center", va="center", color="w", fontsize=8)
         else:
-            why = "steady refuses" if adm[i, j] == 1 else "inadmissible"
+            why = (
+                "not in grid"  # the grid has no protocol with these two values
+                if np.isnan(adm[i, j])
+                else "steady refuses"
+                if adm[i, j] == 1
+                else "inadmissible"
+            )
             ax.text(j, i, why, ha="center", va="center", color="k", fontsize=6)
     fig.colorbar(im, ax=ax, label="Bayes ceiling AUC (best over the other keys)")
     ax.set_title(title or "protocol design")
