@@ -148,7 +148,8 @@ def cmd_design(args: argparse.Namespace) -> int:
             "used under a curved tip; share of the normal / cancer prior, held-out cells): "
             + "; ".join(
                 ", ".join(f"{k} = {r[k]:g}" for k in keys)
-                + f": {r.refused_fraction_normal:.2%} / {r.refused_fraction_cancer:.2%}, "
+                + f": {100 * r.refused_fraction_normal:.2g} % / "
+                f"{100 * r.refused_fraction_cancer:.2g} %, "
                 f"{int(r.n_refused_cells)} cells" + ("" if r.ranked else " (not ranked)")
                 for _, r in part.iterrows()
             )

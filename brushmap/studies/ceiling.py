@@ -47,9 +47,10 @@ leaves out (``brushmap design`` under a curved tip, :mod:`brushmap.studies.desig
 
 Phases are circular (**Decision**, issue 21 §1): the kernel is a Gaussian in the phase
 itself, which is right only away from the branch cut at ±π. Under a 5 µm sphere the HF
-phase sits 2.6 mrad above −π, and the measurement noise (sd ≈ 0.025 rad, MODEL.md §7)
-carries 4–10 % of the cells to just below +π, 2π from every draw — ≈ 6000 sd, a
-log-likelihood of ≈ −2·10⁷ and a posterior of 0 or 1 set by one draw. Where a phase
+phase sits 0.5–6 mrad above −π, and the phase noise (sd ≈ 1.1 mrad at its ≈ 3 nm HF
+amplitude, MODEL.md §7) carries 4–10 % of the cells to just below +π, 2π from every
+draw — ≈ 5700 sd, a log-likelihood of ≈ −1.6·10⁷ and a posterior of 0 or 1 set by one
+draw (the column's 2 nm dither wrapped 86 of 2000 cells the same way). Where a phase
 channel's cells and draws span more than π, all of them are rotated by their circular
 mean and wrapped before the kernel (:func:`recentre_phases`); a channel that does not
 straddle the cut (the column's, −3.09 to −2.43 rad) is left as it is.
