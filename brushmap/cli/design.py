@@ -150,7 +150,8 @@ def cmd_design(args: argparse.Namespace) -> int:
                 ", ".join(f"{k} = {r[k]:g}" for k in keys)
                 + f": {100 * r.refused_fraction_normal:.2g} % / "
                 f"{100 * r.refused_fraction_cancer:.2g} %, "
-                f"{int(r.n_refused_cells)} cells" + ("" if r.ranked else " (not ranked)")
+                f"{int(r.n_refused_cells)} of the held-out cells"
+                + ("" if r.ranked else " (not ranked)")
                 for _, r in part.iterrows()
             )
         )

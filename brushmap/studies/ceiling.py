@@ -386,7 +386,8 @@ def recentre_phases(
     circular mean c and wrapped, φ ↦ arg e^{i(φ − c)} ∈ (−π, π]: a cell measured at
     −π + 2.6 mrad and one whose noise carried it to +π − 10 mrad are then 13 mrad apart,
     as on the circle, instead of 2π. A channel that spans at most π is left as it is
-    (bit for bit). Returns new arrays; the inputs are not changed.
+    (bit for bit). Returns new arrays; the inputs are not changed. (The classifier's
+    transform does the same for its inputs, :mod:`brushmap.classify.transforms`.)
     """
     x = np.array(x, dtype=np.float64, copy=True)
     means = [d.mean.copy() for d in draws]
