@@ -603,13 +603,30 @@ _FIELD_LIST: tuple[Field, ...] = (
     ),
     *(
         Field(
-            f"spectrum_bic_{name}",
+            f"spectrum_{stat}_{name}",
             "diagnostic",
             "1",
             nan_ok=True,
-            description=f"BIC of the {name} fit to the pixel's E'(f), E''(f) spectrum",
+            description=f"{what} of the {name} fit to the pixel's E'(f), E''(f) spectrum",
         )
+        for stat, what in (("bic", "BIC"), ("chi2_per_dof", "chi2 per degree of freedom"))
         for name in ("sls", "power_law")
+    ),
+    *(
+        Field(
+            f"spectrum_{name}{se}",
+            "diagnostic",
+            unit,
+            nan_ok=True,
+            description=f"{what} of the power law fitted to the pixel's E'(f), E''(f) "
+            f"(MODEL.md §12){' (standard error)' if se else ''}",
+        )
+        for name, unit, what in (
+            ("power_law_modulus_Pa", "Pa", "E0, relaxation modulus at 1 s"),
+            ("power_law_exponent", "1", "exponent beta"),
+            ("newtonian_viscosity_Pa_s", "Pa s", "Newtonian viscosity mu"),
+        )
+        for se in ("", "_se")
     ),
     Field(
         "curve_rating",
