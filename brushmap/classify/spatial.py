@@ -589,28 +589,7 @@ def _sweeps(target: _Target, st: dict, burn: int, n_sweeps: int, exist: np.ndarr
         g = idctn(gh, norm="ortho")
         # 5b. elliptical slice sampling of g | θ, x with z and u summed out (Murray, Adams &
         # MacKay 2010): moves the field's data-pinned components, which step 5 moves by ≈ 1
-        sqC = np.sqrt(C)
-        ll_g = target.loglik(g)
-        for _ in range(ESS_ROUNDS):
-            nuh = sqC * rng.standard_normal((ny, nx))
-            nu = idctn(nuh, norm="ortho")
-            dg, dgh = g - mu, gh - mu * e0
-            log_y = ll_g + math.log(rng.random())
-            ang = 2 * math.pi * rng.random()
-            lo_a, hi_a = ang - 2 * math.pi, ang
-            while True:
-                ca, sa = math.cos(ang), math.sin(ang)
-                g_new = mu + dg * ca + nu * sa
-                ll_new = target.loglik(g_new)
-                if ll_new > log_y:
-                    break
-                if ang < 0:
-                    lo_a = ang
-                else:
-                    hi_a = ang
-                ang = lo_a + (hi_a - lo_a) * rng.random()
-            g, ll_g = g_new, ll_new
-            gh = mu * e0 + dgh * ca + nuh * sa
+        g, gh, ll_g = _slice_steps(target, rng, g, gh, mu, np.sqrt(C))
         # 6. θ | whitened field w (non-centred), z and u summed out: g = μ1 + s C_ℓ^½ w
         sqc = np.sqrt(target.spectrum(float(th[1])))
         s_cur = math.exp(th[2])
@@ -670,6 +649,44 @@ def _sweeps(target: _Target, st: dict, burn: int, n_sweeps: int, exist: np.ndarr
         st["draws"][k].append(out[k][:j])
     st["th"], st["g"] = th, g
     return st
+
+
+def _slice_steps(target, rng, g, gh, mu, sqC):
+    """Step 5b (module docstring): ``ESS_ROUNDS`` elliptical slice steps of g | θ, x with z
+    and u summed out (Murray, Adams & MacKay 2010, *AISTATS*), the prior N(μ1, s² C_ℓ)
+    (``sqC``: √ of its DCT spectrum) as the ellipse's Gaussian; the bracket is the whole
+    ellipse, [φ − 2π, φ] with the first angle φ uniform. Returns (g, its DCT, log p(x | g)).
+
+    (Tried and dropped, issue 21 third session: a bracket of adapted width, 4 × the median
+    accepted |angle|, placed at random about the current state (Neal 2003, §4.1) — exact,
+    and it halved the likelihood evaluations of a sweep (46 → 24), but the adaptation
+    shrank the bracket and with it the moves: on the cervical 64² map the bulk ESS of ℓ
+    fell from 16 to 5 per 4 × 600 draws. The rare large accepted angles are what mixes.)
+    """
+    e0 = target.e0
+    shape = g.shape
+    ll_g = target.loglik(g)
+    for _ in range(ESS_ROUNDS):
+        nuh = sqC * rng.standard_normal(shape)
+        nu = idctn(nuh, norm="ortho")
+        dg, dgh = g - mu, gh - mu * e0
+        log_y = ll_g + math.log(rng.random())
+        ang = 2 * math.pi * rng.random()
+        lo_a, hi_a = ang - 2 * math.pi, ang
+        while True:
+            ca, sa = math.cos(ang), math.sin(ang)
+            g_new = mu + dg * ca + nu * sa
+            ll_new = target.loglik(g_new)
+            if ll_new > log_y:
+                break
+            if ang < 0:
+                lo_a = ang
+            else:
+                hi_a = ang
+            ang = lo_a + (hi_a - lo_a) * rng.random()
+        g, ll_g = g_new, ll_new
+        gh = mu * e0 + dgh * ca + nuh * sa
+    return g, gh, ll_g
 
 
 def _surrogate_parts(target: _Target, t: np.ndarray, vh: np.ndarray, S: float):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -532,3 +533,61 @@ def test_the_surrogate_data_step_keeps_the_prior_when_the_evidence_is_flat():
     assert stats.kstest(expit(out[:, 0]), "uniform").pvalue > 1e-3
     w = np.concatenate(white)
     assert abs(w.var() - 1.0) < 0.05 and abs(w.mean()) < 0.03
+
+
+def test_the_slice_steps_sample_the_field_s_posterior():
+    """Step 5b alone (the elliptical slice steps) leaves p(g | θ, x) invariant: on a 1 × 2
+    grid its mean, second moments and P(g > 0) match a 2-D quadrature of
+    N(g; μ1, s² C_ℓ) Π (Φ(−g_i) + Φ(g_i) Λ_i)."""
+    from scipy.special import ndtr
+
+    from brushmap.classify import spatial as sp
+
+    L = np.array([[40.0, 0.02]])
+    target = sp._Target(L, _laplacian_eigenvalues(1, 2), None)
+    th = np.array([logit(0.4), math.log(1.3), math.log(2.5)])
+    mu = target.mean(th)
+    C = math.exp(2 * th[2]) * target.spectrum(float(th[1]))
+    D = np.stack([dctn(e.reshape(1, 2), norm="ortho").ravel() for e in np.eye(2)], axis=1)
+    cov = D.T @ np.diag(C.ravel()) @ D
+    # quadrature: the unnormalised posterior on a grid over μ ± 8 prior sd
+    sd = np.sqrt(np.diag(cov))
+    a = np.linspace(mu - 8 * sd[0], mu + 8 * sd[0], 801)
+    b = np.linspace(mu - 8 * sd[1], mu + 8 * sd[1], 801)
+    A, B = np.meshgrid(a, b, indexing="ij")
+    pts = np.stack([A.ravel(), B.ravel()], axis=1)
+    dens = multivariate_normal(mean=[mu, mu], cov=cov).pdf(pts)
+    for i in range(2):
+        dens = dens * (ndtr(-pts[:, i]) + ndtr(pts[:, i]) * L.ravel()[i])
+    dens /= dens.sum()
+    exact = {
+        "m0": dens @ pts[:, 0],
+        "m1": dens @ pts[:, 1],
+        "v0": dens @ pts[:, 0] ** 2,
+        "c01": dens @ (pts[:, 0] * pts[:, 1]),
+        "p0": dens @ (pts[:, 0] > 0),
+        "p1": dens @ (pts[:, 1] > 0),
+    }
+    rng = np.random.default_rng(41)
+    g = np.full((1, 2), mu)
+    gh = dctn(g, norm="ortho")
+    n = 12000
+    out = np.empty((n, 2))
+    for k in range(n):
+        g, gh, _ = sp._slice_steps(target, rng, g, gh, mu, np.sqrt(C))
+        out[k] = g.ravel()
+    np.testing.assert_allclose(idctn(gh, norm="ortho"), g, atol=1e-12)
+    est = {
+        "m0": out[:, 0],
+        "m1": out[:, 1],
+        "v0": out[:, 0] ** 2,
+        "c01": out[:, 0] * out[:, 1],
+        "p0": out[:, 0] > 0,
+        "p1": out[:, 1] > 0,
+    }
+    for key, x in est.items():
+        # batch means: 40 batches of 300 draws (the chain's autocorrelation is short)
+        bm = np.asarray(x, float).reshape(40, -1).mean(axis=1)
+        se = bm.std(ddof=1) / np.sqrt(bm.size)
+        assert se < 0.02 * max(1.0, np.std(x)), (key, se)  # the check can fail
+        assert abs(bm.mean() - exact[key]) < 4.5 * se + 1e-3, (key, bm.mean(), exact[key], se)
