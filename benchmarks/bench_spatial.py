@@ -169,6 +169,8 @@ def sampler_rows(
             rows.append(("sampler", name, setting, "prevalence", res.prevalence["mean"], dt))
             for r in rows[-(len(DISPLAY) * 2 + 4) :]:  # as it goes (a long run)
                 print(*r, sep="\t", flush=True)
+            if hasattr(res, "warning"):  # what `classify --spatial` tells the user
+                print(f"{name} {setting}: warning: {res.warning()}", flush=True)
     return rows
 
 

@@ -148,23 +148,32 @@ def plot(df: pd.DataFrame, path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--maps", type=int, default=100)
+    ap.add_argument(
+        "--first-seed",
+        type=int,
+        default=1000,
+        help="seed of the first map (maps are seeds first … first + maps − 1; two runs over "
+        "disjoint seed ranges can be joined with --from-csv)",
+    )
     ap.add_argument("--size", type=int, default=16)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--old", action="store_true", help="also run the previous sampler")
     ap.add_argument("--out", default=None)
     ap.add_argument(
-        "--from-csv", help="summarise and plot the rows of an earlier (or partial) run instead"
+        "--from-csv",
+        help="summarise and plot the rows of earlier (or partial) runs instead "
+        "(comma-separated CSV files)",
     )
     args = ap.parse_args()
     samplers = ("new", "old") if args.old else ("new",)
-    tasks = [(args.size, 1000 + k, samplers) for k in range(args.maps)]
+    tasks = [(args.size, args.first_seed + k, samplers) for k in range(args.maps)]
     t0 = time.perf_counter()
     out = Path(args.out) if args.out else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
     if args.from_csv:
-        rows = pd.read_csv(args.from_csv).to_dict("records")
+        rows = pd.concat([pd.read_csv(f) for f in args.from_csv.split(",")]).to_dict("records")
         done = pd.DataFrame(rows).groupby("seed")["sampler"].nunique()
         keep = set(done[done == done.max()].index)  # maps every sampler finished
         rows = [r for r in rows if r["seed"] in keep]
