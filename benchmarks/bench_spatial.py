@@ -25,12 +25,17 @@ prints it. Studies:
   cervical 64×64 and 128×128 maps (``--sizes``, ``--samplers`` choose), in one run:
   rank-normalised split R-hat and bulk ESS of every hyperparameter (the same
   :func:`~brushmap.classify.spatial.rhat_ess` on both samplers' draws), sweeps and
-  wall time.
+  wall time; and the warning ``classify --spatial`` prints.
+* ``cost`` (issue 21, third session; alone with ``--study cost``): where a sweep's CPU time
+  goes at 16², 64² and 128² (:func:`cost_rows`).
+* ``variants`` (alone with ``--study variants [--variants NAMES]``): the sampler with module
+  constants changed, on the cervical 64² map (:data:`VARIANTS`, :func:`variant_rows`).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from dataclasses import replace
@@ -171,6 +176,157 @@ def sampler_rows(
                 print(*r, sep="\t", flush=True)
             if hasattr(res, "warning"):  # what `classify --spatial` tells the user
                 print(f"{name} {setting}: warning: {res.warning()}", flush=True)
+    return rows
+
+
+def _cervical_log_lr(model, n: int, seed: int = 4001) -> np.ndarray:
+    """log Λ of the cervical scene's simulated n × n map (the maps of study ``sampler``)."""
+    from brushmap.classify.mapping import _train_prior, classify_map
+    from brushmap.classify.prevalence import log_likelihood_ratio
+    from brushmap.data.synthetic.maps import simulate_map
+    from brushmap.scene import load_scene
+
+    ds, _ = classify_map(model, simulate_map(load_scene("cervical"), (n, n), seed))
+    p = ds["mapping_index"].values
+    return np.where(
+        np.isfinite(p),
+        log_likelihood_ratio(np.nan_to_num(p, nan=0.5), _train_prior(model)),
+        np.nan,
+    )
+
+
+def cost_rows(model, sizes=(16, 64, 128), sweeps: int = 60) -> list[tuple]:
+    """Where a sweep's time goes (issue 21, third session; ``--study cost``): CPU time per
+    sweep of one chain on the cervical maps (16²: a map from the spatial prior, the size of
+    the SBC maps), the evaluations of log p(x | g) per sweep and the shares of CPU time
+    inside them and inside the DCTs (timed by wrapping the module's functions), and the
+    cost of one Φ (``scipy.special.ndtr``) per cell."""
+    from scipy.special import ndtr
+
+    from brushmap.classify import spatial as sp
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_spatial_sbc import prior_map
+
+    rows = []
+    x = np.random.default_rng(0).normal(0.0, 3.0, 16384)
+    t0 = time.process_time()
+    for _ in range(200):
+        ndtr(x)
+    rows.append(
+        (
+            "cost",
+            "ndtr",
+            "16384 cells",
+            "ns per cell",
+            (time.process_time() - t0) / 200 / x.size * 1e9,
+            0.0,
+        )
+    )
+    acc = {"loglik": 0.0, "dct": 0.0, "calls": 0}
+    orig = (sp._Target.loglik, sp.dctn, sp.idctn)
+
+    def loglik(self, g):
+        t = time.process_time()
+        try:
+            return orig[0](self, g)
+        finally:
+            acc["loglik"] += time.process_time() - t
+            acc["calls"] += 1
+
+    def timed(fn):
+        def f(*a, **kw):
+            t = time.process_time()
+            try:
+                return fn(*a, **kw)
+            finally:
+                acc["dct"] += time.process_time() - t
+
+        return f
+
+    sp._Target.loglik, sp.dctn, sp.idctn = loglik, timed(orig[1]), timed(orig[2])
+    try:
+        for n in sizes:
+            lr = prior_map(n, 1001)[1] if n <= 32 else _cervical_log_lr(model, n)
+            acc.update(loglik=0.0, dct=0.0, calls=0)
+            st = sp.SpatialSettings(sweeps=sweeps, burn=sweeps // 2, chains=1, max_sweeps=sweeps)
+            t0 = time.process_time()
+            sp.spatial_posterior(lr, np.isfinite(lr), st)
+            cpu = time.process_time() - t0
+            setting = f"{n}x{n} 1 chain x {sweeps} sweeps"
+            rows.append(("cost", "new", setting, "cpu ms per sweep", 1e3 * cpu / sweeps, cpu))
+            rows.append(
+                ("cost", "new", setting, "loglik calls per sweep", acc["calls"] / sweeps, cpu)
+            )
+            rows.append(("cost", "new", setting, "share in loglik", acc["loglik"] / cpu, cpu))
+            rows.append(("cost", "new", setting, "share in DCTs", acc["dct"] / cpu, cpu))
+            print(*rows[-1], sep="\t", flush=True)
+    finally:
+        sp._Target.loglik, sp.dctn, sp.idctn = orig
+    return rows
+
+
+#: Variants of the module constants tried on the cervical 64² map (``--study variants``).
+VARIANTS = {
+    "defaults": {},
+    "surrogate S = 64": {"SURR_VAR": 64.0},
+    "surrogate S = 256": {"SURR_VAR": 256.0},
+    "6 slice steps": {"ESS_ROUNDS": 6},
+    "2 non-centred rounds, 5 slice steps": {"NC_ROUNDS": 2, "ESS_ROUNDS": 5},
+    "2 non-centred rounds, 6 surrogate rounds": {"NC_ROUNDS": 2, "SURR_ROUNDS": 6},
+    "12 centred rounds": {"MH_ROUNDS": 12},
+}
+
+
+def variant_rows(model, n: int = 64, sweeps: int = 1000, seed: int = 7, names=None) -> list[tuple]:
+    """The sampler with some module constants changed (:data:`VARIANTS`), 4 chains ×
+    ``sweeps`` (burn-in 40 %, no extension) on the cervical n × n map, one run each: R-hat and
+    bulk ESS of every hyperparameter, CPU time, log p(x | g) evaluations per sweep."""
+    from brushmap.classify import spatial as sp
+
+    lr = _cervical_log_lr(model, n)
+    rows = []
+    keep = {
+        k: getattr(sp, k)
+        for k in ("SURR_VAR", "ESS_ROUNDS", "NC_ROUNDS", "SURR_ROUNDS", "MH_ROUNDS", "PER_SWEEP")
+    }
+    orig_ll = sp._Target.loglik
+    calls = [0]
+
+    def loglik(self, g):
+        calls[0] += 1
+        return orig_ll(self, g)
+
+    sp._Target.loglik = loglik
+    try:
+        for name in names or VARIANTS:
+            for k, v in {**keep, **VARIANTS[name]}.items():
+                setattr(sp, k, v)
+            sp.PER_SWEEP = np.array(
+                [sp.MH_ROUNDS] * 3
+                + [1, 1, sp.NC_ROUNDS, sp.NC_ROUNDS, 1, sp.SURR_ROUNDS, sp.SURR_ROUNDS]
+            )
+            calls[0] = 0
+            st = sp.SpatialSettings(
+                sweeps=sweeps, burn=int(0.4 * sweeps), max_sweeps=sweeps, seed=seed
+            )
+            t0 = time.process_time()
+            res = sp.spatial_posterior(lr, np.isfinite(lr), st)
+            cpu = time.process_time() - t0
+            setting = f"{n}x{n} 4 chains x {sweeps} sweeps seed {seed}"
+            rows.append(("variants", name, setting, "cpu s", cpu, cpu))
+            rows.append(
+                ("variants", name, setting, "loglik calls per sweep", calls[0] / (4 * sweeps), cpu)
+            )
+            for q, label in sp.DISPLAY.items():
+                rows.append(("variants", name, setting, f"rhat {label}", res.rhat[q], cpu))
+                rows.append(("variants", name, setting, f"ess_bulk {label}", res.ess[q], cpu))
+            for r in rows[-(2 + 2 * len(sp.DISPLAY)) :]:
+                print(*r, sep="\t", flush=True)
+    finally:
+        for k, v in keep.items():
+            setattr(sp, k, v)
+        sp._Target.loglik = orig_ll
     return rows
 
 
@@ -324,7 +480,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=None)
-    ap.add_argument("--study", choices=("all", "sampler"), default="all")
+    ap.add_argument("--study", choices=("all", "sampler", "cost", "variants"), default="all")
+    ap.add_argument(
+        "--variants",
+        default=None,
+        help="names of --study variants (comma-separated keys of VARIANTS; default: all)",
+    )
     ap.add_argument(
         "--sizes", default="64,128", help="map sizes of --study sampler (comma-separated)"
     )
@@ -335,7 +496,20 @@ def main() -> None:
         "surrogate-data step), new",
     )
     args = ap.parse_args()
-    if args.study == "sampler":
+    if args.study in ("cost", "variants"):
+        t0 = time.perf_counter()
+        model = _model(10000)
+        if args.study == "cost":
+            rows = cost_rows(model)
+        else:
+            names = args.variants.split(",") if args.variants else None
+            rows = variant_rows(model, names=names)
+        df = pd.DataFrame(rows, columns=COLUMNS)
+        print(f"({time.perf_counter() - t0:.0f} s)")
+        if args.out:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            df.to_csv(Path(args.out) / f"spatial_{args.study}.csv", index=False)
+    elif args.study == "sampler":
         t0 = time.perf_counter()
         sizes = tuple(int(v) for v in args.sizes.split(","))
         rows = sampler_rows(_model(10000), sizes, samplers=tuple(args.samplers.split(",")))

@@ -135,7 +135,9 @@ def plot(df: pd.DataFrame, path: Path) -> None:
             ax.axhspan(max(lo, 0.0), hi, color="0.85", zorder=0)
             ax.axhline(m, color="0.4", lw=0.8)
             ax.set_title(f"{smp}: {q} (cover {d['covered'].mean():.2f})", fontsize=9)
-            ax.set_xlabel("rank of the truth among 99 draws")
+            ax.set_xlabel("rank of the truth among 99 draws [1]")
+            if j == 0:
+                ax.set_ylabel("maps per bin of 10 ranks [1]")
     fig.suptitle(
         f"SBC rank histograms, {df['seed'].nunique()} maps from the prior "
         "(grey: ±2 sd of a uniform count)"

@@ -108,10 +108,18 @@ Reproducibility: every random step draws from the chain's own generator (spawned
 ``seed``); the run length depends only on the draws, so a seed gives the same result bit
 for bit in one process or several (``workers``).
 
-Cost: per sweep ≈ 20 DCTs, ≈ 45 evaluations of log p(x | g) (one Φ per cell each; ≈ 45 %
-of the time at 128 × 128, measured with cProfile: the loop is compute-bound, so running
-the chains as one batched array would not shorten it) and O(n) work; measured figures
-in ``docs/spatial.md`` (``benchmarks/bench_spatial.py --study sampler``,
+Cost (measured in the third issue-21 session, ``benchmarks/bench_spatial.py --study cost``):
+per sweep ≈ 20 DCTs, ≈ 45 evaluations of log p(x | g) — one Φ per cell each; about 25 of
+them are the slice steps' shrinkage — and O(n) work. At 64 × 64 the evaluations take 48 %
+of the CPU time and the DCTs 18 %, at 128 × 128 55 % and 15 %; at 16 × 16 the per-call
+overhead dominates (18 % and 28 %). Tried and not kept: running the chains as one batched
+(chains, y, x) array with the same draws bit for bit — 10 % slower at 16 × 16 (1.72 against
+1.56 ms per chain and sweep), because what remains is each chain's scalar θ arithmetic; a
+numba loop over a port of Cephes' ``ndtr`` (equal to SciPy's bit for bit) — slower than
+the NumPy expression (601 against 463 µs per evaluation at 128 × 128); skipping the cells
+where Φ is exactly 0 or 1 — at s ≈ 12 on the cervical maps only 40 % (64²) and 10 % (128²)
+of the cells are there. Measured figures in ``docs/spatial.md``
+(``benchmarks/bench_spatial.py --study sampler``, ``--study cost``, ``--study variants``,
 ``benchmarks/bench_spatial_sbc.py``).
 
 Groups
