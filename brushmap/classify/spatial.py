@@ -84,7 +84,13 @@ the surrogate data with S = 16 hold only the components whose prior variance exc
 along s·ℓ = const in the non-centred step (ESS of ℓ 14, of s 17 from 159) and a uniform
 prior on the field's share s²/(1 + s²) of the utility variance (Riebler et al. 2016's
 BYM2 mixing parameter; ESS of ℓ 6, s still at 12: the likelihood, not the prior, puts it
-there).
+there). Third session (same map, 4 chains × 1000 sweeps, seed 7, one run each;
+``benchmarks/bench_spatial.py --study variants``): S = 64 or 256, 6 slice steps, 2
+non-centred rounds with 5 slice steps or 6 surrogate rounds, and an adapted slice bracket
+mixed ℓ and the fraction no better (bulk ESS of ℓ 5–17 against 16 at the defaults). The
+chains wander between configurations of the field over hundreds of sweeps and ℓ follows
+them (R-hat of ℓ does not fall when more of the start is dropped): a move of θ cannot fix
+that, a move of the field's region boundaries would be needed.
 
 Convergence (Decision): at least 4 chains (default 4), half from a weak and half from a
 strong field. After the first ``sweeps`` (burn-in included; step sizes adapt during
