@@ -10,6 +10,11 @@ from .options import CLIError, add_common, add_scheduler, add_seed, scheduler_ru
 
 __all__ = ["register"]
 
+#: Largest gap between the averaged posterior's AUC and the repeats' mean AUC that
+#: design.md accepts without a Monte Carlo warning (the ceiling's MC sd is 0.001–0.004
+#: on the column's default grid; docs/design.md).
+MC_GAP = 0.005
+
 
 def cmd_design(args: argparse.Namespace) -> int:
     """``brushmap design`` (:func:`brushmap.api.design`, then its table, figure and
@@ -25,6 +30,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         parse_vary,
         plot_design,
         protocol_variant,
+        ranked_rows,
     )
 
     out = Path(args.out)
@@ -68,24 +74,41 @@ def cmd_design(args: argparse.Namespace) -> int:
     ]
     with atomic_path(out / "design.png") as tmp:
         kx, ky = plot_design(df, keys, tmp, title=f"{scene.name}")
-    ok = df[df["admissible"].astype(bool)]
-    if ok.empty:
+    adm = df["admissible"].astype(bool)
+    if not adm.any():
         raise CLIError(
             f"design: none of the {len(df)} protocols is admissible (largest indentation over "
             f"l_b + l_v ≤ {scene.cell.max_indentation_fraction:g}, MODEL.md §11; smallest "
             f"{df['max_indentation_fraction'].min():.3g}); design.csv lists them"
         )
+    rk = ranked_rows(df)
+    refused = df[adm & ~rk]  # admissible, but the steady route refuses too many draws
+    lim = settings.max_refused_fraction
+    if not rk.any():
+        raise CLIError(
+            f"design: none of the {int(adm.sum())} admissible protocols is ranked: the steady "
+            f"route refuses more than {lim:.0%} of the ceiling's draws or held-out cells of "
+            "each (the reference route is not used under a curved tip); design.csv lists them"
+        )
+    ok = df[rk]
     best = ok.loc[ok["auc_ceiling"].idxmax()]
     default = df[df["is_default"]].iloc[0]
     inf = influence(df, keys)
-    bad = df[~df["admissible"].astype(bool)]
+    bad = df[~adm]
     lines = [
         f"# Protocol design: scene {scene.name}",
         "",
         f"{len(df)} protocols, {settings.n_cells} held-out cells each, Bayes ceiling "
-        f"with {settings.n_draws} draws per class; {len(ok)} admissible (largest "
+        f"with {settings.n_draws} draws per class and repeat; {int(adm.sum())} "
+        "admissible (largest "
         f"indentation ≤ {scene.cell.max_indentation_fraction:g} of l_b + l_v, MODEL.md §11), "
-        f"{len(bad)} inadmissible and not ranked.",
+        f"{len(bad)} inadmissible and not ranked"
+        + (
+            f", {len(refused)} admissible but not ranked (steady route refuses > {lim:.0%})"
+            if len(refused)
+            else ""
+        )
+        + ".",
         "",
         f"- default protocol: AUC {default.auc_ceiling:.3f} "
         f"({default.auc_ceiling_lo:.3f}–{default.auc_ceiling_hi:.3f}), contraction of "
@@ -103,6 +126,35 @@ def cmd_design(args: argparse.Namespace) -> int:
         "- best admissible protocol's largest indentation: "
         f"{best.max_indentation_fraction:.3f} of l_b + l_v",
     ]
+    if "auc_ceiling_repeats" in df:  # the averaged posterior against the repeats' own AUCs
+        gap = (ok["auc_ceiling"] - ok["auc_ceiling_repeats"]).abs()
+        if gap.max() > MC_GAP:
+            w = ok.loc[gap.idxmax()]
+            lines.append(
+                f"- Monte Carlo warning: the AUC of the posterior averaged over the repeats "
+                f"and the repeats' own mean AUC differ by up to {gap.max():.3f} ("
+                + ", ".join(f"{k} = {w[k]:g}" for k in keys)
+                + f"; {int((gap > MC_GAP).sum())} ranked protocols above {MC_GAP:g}): the "
+                "ceiling is under-sampled there; more draws per class move it"
+            )
+    if "refused_fraction_cancer" in df:  # under a curved tip (studies.design, Decision)
+        left = df[["refused_fraction_normal", "refused_fraction_cancer"]].sum(axis=1)
+        part = df[adm & ((left > 0) | (df["n_refused_cells"] > 0))]
+    else:
+        part = df.iloc[:0]
+    if len(part):
+        lines.append(
+            "- left out (outside the steady route's validity; the reference route is not "
+            "used under a curved tip; share of the normal / cancer prior, held-out cells): "
+            + "; ".join(
+                ", ".join(f"{k} = {r[k]:g}" for k in keys)
+                + f": {100 * r.refused_fraction_normal:.2g} % / "
+                f"{100 * r.refused_fraction_cancer:.2g} %, "
+                f"{int(r.n_refused_cells)} of the held-out cells"
+                + ("" if r.ranked else " (not ranked)")
+                for _, r in part.iterrows()
+            )
+        )
     if len(bad):
         lines.append(
             "- inadmissible (largest indentation over l_b + l_v): "
@@ -125,7 +177,7 @@ def register(sub) -> None:
         description="Evaluate a grid of protocols (indentation step, approach speed, dither "
         "frequency and amplitude, record length; default: 40 protocols including the "
         "scene's own) by the Bayes-optimal AUC between the scene's populations under each "
-        "protocol's features and noise, with a 95 %% interval, and by the posterior "
+        "protocol's features and noise, with a 95 % interval, and by the posterior "
         "contraction of log lambda*E_b. Writes DIR/design.csv, DIR/design.png (the ceiling "
         "over the two most influential keys) and DIR/design.md (best protocol, the stage "
         "it engages).",
