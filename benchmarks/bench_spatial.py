@@ -134,7 +134,11 @@ def _previous(fn):
 
 
 def sampler_rows(
-    model, sizes=(64, 128), seed: int = 4001, samplers=("old", "previous", "new")
+    model,
+    sizes=(64, 128),
+    seed: int = 4001,
+    samplers=("old", "previous", "new"),
+    max_sweeps: int | None = None,
 ) -> list[tuple]:
     """Old, previous and new sampler on the same maps (module docstring, study ``sampler``)."""
     from brushmap.classify.mapping import _train_prior, classify_map
@@ -156,8 +160,8 @@ def sampler_rows(
         )
         runs = (
             ("old", old.spatial_posterior, old.SpatialSettings()),
-            ("previous", _previous(spatial_posterior), SpatialSettings()),
-            ("new", spatial_posterior, SpatialSettings()),
+            ("previous", _previous(spatial_posterior), SpatialSettings(max_sweeps=max_sweeps)),
+            ("new", spatial_posterior, SpatialSettings(max_sweeps=max_sweeps)),
         )
         for name, fn, st in (r for r in runs if r[0] in samplers):
             t0 = time.perf_counter()
@@ -495,6 +499,13 @@ def main() -> None:
         help="samplers of --study sampler: old (before issue 21), previous (without the "
         "surrogate-data step), new",
     )
+    ap.add_argument(
+        "--max-sweeps",
+        type=int,
+        default=None,
+        help="cap of the run length of the previous and new samplers in --study sampler "
+        "(default: theirs, 4 x 1000)",
+    )
     args = ap.parse_args()
     if args.study in ("cost", "variants"):
         t0 = time.perf_counter()
@@ -512,7 +523,12 @@ def main() -> None:
     elif args.study == "sampler":
         t0 = time.perf_counter()
         sizes = tuple(int(v) for v in args.sizes.split(","))
-        rows = sampler_rows(_model(10000), sizes, samplers=tuple(args.samplers.split(",")))
+        rows = sampler_rows(
+            _model(10000),
+            sizes,
+            samplers=tuple(args.samplers.split(",")),
+            max_sweeps=args.max_sweeps,
+        )
         df = pd.DataFrame(rows, columns=COLUMNS)
         print(f"(model trained and the samplers run in {time.perf_counter() - t0:.0f} s)")
         if args.out:
