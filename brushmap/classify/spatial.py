@@ -123,8 +123,9 @@ overhead dominates (18 % and 28 %). Tried and not kept: running the chains as on
 1.56 ms per chain and sweep), because what remains is each chain's scalar θ arithmetic; a
 numba loop over a port of Cephes' ``ndtr`` (equal to SciPy's bit for bit) — slower than
 the NumPy expression (601 against 463 µs per evaluation at 128 × 128); skipping the cells
-where Φ is exactly 0 or 1 — at s ≈ 12 on the cervical maps only 40 % (64²) and 10 % (128²)
-of the cells are there. Measured figures in ``docs/spatial.md``
+where Φ is exactly 0 or 1 — at s ≈ 12 on the cervical 64² map only 24 % of the cells are
+there (39 % at 64², 10 % at 128² with a per-cell bound where Λ + Φ (1 − Λ) rounds to Λ).
+Measured figures in ``docs/spatial.md``
 (``benchmarks/bench_spatial.py --study sampler``, ``--study cost``, ``--study variants``,
 ``benchmarks/bench_spatial_sbc.py``).
 
