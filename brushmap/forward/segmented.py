@@ -920,11 +920,24 @@ def stage_change_after_modulation(scene: Scene, cell: CellParams) -> NDArray[np.
     whole batch.
     """
     _check_scene(scene)
+    _refuse_power_law(scene, "the SLS segmented routes (stage_change_after_modulation)")
     if scene.contact.shape != "column":
         return _contact_pressure_bad(scene, cell)[0]
     bp = beam_properties(scene.cantilever)
     plan = _plan(scene, cell, _law(cell, bp, _lever_k(scene), CellLaw.of(scene.cell)))
     return np.asarray(plan.switches_after_mod > 0, dtype=bool)
+
+
+def _refuse_power_law(scene: Scene, what: str) -> None:
+    """The SLS segmented routes of this module refuse a power-law cell (MODEL.md §12; its
+    steady route is :mod:`brushmap.forward.power_law_segmented`, which imports this
+    module, so the message is written here)."""
+    if scene.cell.intracellular == "power_law":
+        raise RouteError(
+            f"{what} cannot serve [cell] intracellular = 'power_law' (MODEL.md §12: no ODE "
+            "form); the power law is served by the steady route of a measured (segmented) "
+            "protocol: use route='steady'"
+        )
 
 
 def _check_scene(scene: Scene) -> None:
@@ -1057,6 +1070,7 @@ def segmented_signals(scene: Scene, cell: CellParams, route: str = "exact") -> S
     """
     if route != "exact":
         raise ValueError(f"route {route!r} gives no segmented time series; use 'exact'")
+    _refuse_power_law(scene, "exact segmented route (time series)")
     _check_scene(scene)
     _refuse_shape(scene, "exact")
     _refuse_lumped_exact(scene)
@@ -1138,6 +1152,9 @@ def segmented_features(
     if route not in ("exact", "steady"):
         raise ValueError(f"route {route!r}: the segmented protocol has routes exact and steady")
     _check_scene(scene)
+    # a power-law cell: its steady route is brushmap.forward.power_law_segmented (the
+    # dispatch of brushmap.forward.features), not these SLS closed forms
+    _refuse_power_law(scene, f"route {route!r} of the SLS segmented routes")
     if scene.contact.shape != "column":
         if route == "exact":
             _refuse_shape(scene, "exact")
@@ -1283,6 +1300,7 @@ def segmented_steady_valid(
         raises a RouteError for them).
     """
     _check_scene(scene)
+    _refuse_power_law(scene, "the SLS segmented steady validity (segmented_steady_valid)")
     if scene.contact.shape != "column":
         bad, _ = _contact_pressure_bad(scene, cell)
         reasons = np.where(
