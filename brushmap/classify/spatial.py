@@ -84,7 +84,13 @@ the surrogate data with S = 16 hold only the components whose prior variance exc
 along s·ℓ = const in the non-centred step (ESS of ℓ 14, of s 17 from 159) and a uniform
 prior on the field's share s²/(1 + s²) of the utility variance (Riebler et al. 2016's
 BYM2 mixing parameter; ESS of ℓ 6, s still at 12: the likelihood, not the prior, puts it
-there).
+there). Third session (same map, 4 chains × 1000 sweeps, seed 7, one run each;
+``benchmarks/bench_spatial.py --study variants``): S = 64 or 256, 6 slice steps, 2
+non-centred rounds with 5 slice steps or 6 surrogate rounds, and an adapted slice bracket
+mixed ℓ and the fraction no better (bulk ESS of ℓ 5–17 against 16 at the defaults). The
+chains wander between configurations of the field over hundreds of sweeps and ℓ follows
+them (R-hat of ℓ does not fall when more of the start is dropped): a move of θ cannot fix
+that, a move of the field's region boundaries would be needed.
 
 Convergence (Decision): at least 4 chains (default 4), half from a weak and half from a
 strong field. After the first ``sweeps`` (burn-in included; step sizes adapt during
@@ -108,10 +114,19 @@ Reproducibility: every random step draws from the chain's own generator (spawned
 ``seed``); the run length depends only on the draws, so a seed gives the same result bit
 for bit in one process or several (``workers``).
 
-Cost: per sweep ≈ 20 DCTs, ≈ 45 evaluations of log p(x | g) (one Φ per cell each; ≈ 45 %
-of the time at 128 × 128, measured with cProfile: the loop is compute-bound, so running
-the chains as one batched array would not shorten it) and O(n) work; measured figures
-in ``docs/spatial.md`` (``benchmarks/bench_spatial.py --study sampler``,
+Cost (measured in the third issue-21 session, ``benchmarks/bench_spatial.py --study cost``):
+per sweep ≈ 20 DCTs, ≈ 45 evaluations of log p(x | g) — one Φ per cell each; about 25 of
+them are the slice steps' shrinkage — and O(n) work. At 64 × 64 the evaluations take 48 %
+of the CPU time and the DCTs 18 %, at 128 × 128 55 % and 15 %; at 16 × 16 the per-call
+overhead dominates (18 % and 28 %). Tried and not kept: running the chains as one batched
+(chains, y, x) array with the same draws bit for bit — 10 % slower at 16 × 16 (1.72 against
+1.56 ms per chain and sweep), because what remains is each chain's scalar θ arithmetic; a
+numba loop over a port of Cephes' ``ndtr`` (equal to SciPy's bit for bit) — slower than
+the NumPy expression (601 against 463 µs per evaluation at 128 × 128); skipping the cells
+where Φ is exactly 0 or 1 — at s ≈ 12 on the cervical 64² map only 24 % of the cells are
+there (39 % at 64², 10 % at 128² with a per-cell bound where Λ + Φ (1 − Λ) rounds to Λ).
+Measured figures in ``docs/spatial.md``
+(``benchmarks/bench_spatial.py --study sampler``, ``--study cost``, ``--study variants``,
 ``benchmarks/bench_spatial_sbc.py``).
 
 Groups
@@ -589,28 +604,7 @@ def _sweeps(target: _Target, st: dict, burn: int, n_sweeps: int, exist: np.ndarr
         g = idctn(gh, norm="ortho")
         # 5b. elliptical slice sampling of g | θ, x with z and u summed out (Murray, Adams &
         # MacKay 2010): moves the field's data-pinned components, which step 5 moves by ≈ 1
-        sqC = np.sqrt(C)
-        ll_g = target.loglik(g)
-        for _ in range(ESS_ROUNDS):
-            nuh = sqC * rng.standard_normal((ny, nx))
-            nu = idctn(nuh, norm="ortho")
-            dg, dgh = g - mu, gh - mu * e0
-            log_y = ll_g + math.log(rng.random())
-            ang = 2 * math.pi * rng.random()
-            lo_a, hi_a = ang - 2 * math.pi, ang
-            while True:
-                ca, sa = math.cos(ang), math.sin(ang)
-                g_new = mu + dg * ca + nu * sa
-                ll_new = target.loglik(g_new)
-                if ll_new > log_y:
-                    break
-                if ang < 0:
-                    lo_a = ang
-                else:
-                    hi_a = ang
-                ang = lo_a + (hi_a - lo_a) * rng.random()
-            g, ll_g = g_new, ll_new
-            gh = mu * e0 + dgh * ca + nuh * sa
+        g, gh, ll_g = _slice_steps(target, rng, g, gh, mu, np.sqrt(C))
         # 6. θ | whitened field w (non-centred), z and u summed out: g = μ1 + s C_ℓ^½ w
         sqc = np.sqrt(target.spectrum(float(th[1])))
         s_cur = math.exp(th[2])
@@ -670,6 +664,44 @@ def _sweeps(target: _Target, st: dict, burn: int, n_sweeps: int, exist: np.ndarr
         st["draws"][k].append(out[k][:j])
     st["th"], st["g"] = th, g
     return st
+
+
+def _slice_steps(target, rng, g, gh, mu, sqC):
+    """Step 5b (module docstring): ``ESS_ROUNDS`` elliptical slice steps of g | θ, x with z
+    and u summed out (Murray, Adams & MacKay 2010, *AISTATS*), the prior N(μ1, s² C_ℓ)
+    (``sqC``: √ of its DCT spectrum) as the ellipse's Gaussian; the bracket is the whole
+    ellipse, [φ − 2π, φ] with the first angle φ uniform. Returns (g, its DCT, log p(x | g)).
+
+    (Tried and dropped, issue 21 third session: a bracket of adapted width, 4 × the median
+    accepted |angle|, placed at random about the current state (Neal 2003, §4.1) — exact,
+    and it halved the likelihood evaluations of a sweep (46 → 24), but the adaptation
+    shrank the bracket and with it the moves: on the cervical 64² map the bulk ESS of ℓ
+    fell from 16 to 5 per 4 × 600 draws. The rare large accepted angles are what mixes.)
+    """
+    e0 = target.e0
+    shape = g.shape
+    ll_g = target.loglik(g)
+    for _ in range(ESS_ROUNDS):
+        nuh = sqC * rng.standard_normal(shape)
+        nu = idctn(nuh, norm="ortho")
+        dg, dgh = g - mu, gh - mu * e0
+        log_y = ll_g + math.log(rng.random())
+        ang = 2 * math.pi * rng.random()
+        lo_a, hi_a = ang - 2 * math.pi, ang
+        while True:
+            ca, sa = math.cos(ang), math.sin(ang)
+            g_new = mu + dg * ca + nu * sa
+            ll_new = target.loglik(g_new)
+            if ll_new > log_y:
+                break
+            if ang < 0:
+                lo_a = ang
+            else:
+                hi_a = ang
+            ang = lo_a + (hi_a - lo_a) * rng.random()
+        g, ll_g = g_new, ll_new
+        gh = mu * e0 + dgh * ca + nuh * sa
+    return g, gh, ll_g
 
 
 def _surrogate_parts(target: _Target, t: np.ndarray, vh: np.ndarray, S: float):
