@@ -426,12 +426,18 @@ def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.
     )
     banners, domain_text = _domain_banner(s, scene)
     n_fail = int((~s["diagnostics_ok"] & ~s["skipped"]).sum())
+    method = str(idata.posterior.attrs.get("method"))
+    diag = (
+        "Laplace approximation: no Markov chain, so no R-hat, ESS or divergences. "
+        if method == "laplace"
+        else "Cells failing diagnostics (R-hat &gt; 1.01, bulk ESS &lt; 100 or divergences): "
+        f"{n_fail}. "
+    )
     overview = [
         f"{len(cells)} cells, {int(s['skipped'].sum())} skipped, method "
-        f"{html.escape(str(idata.posterior.attrs.get('method')))}, prior "
+        f"{html.escape(method)}, prior "
         f"{html.escape(str(idata.posterior.attrs.get('prior')))}, HDI {hdi_prob:g}. "
-        "Cells failing diagnostics (R-hat &gt; 1.01, bulk ESS &lt; 100 or divergences): "
-        f"{n_fail}. Likelihood channels: {html.escape(', '.join(lik))}.",
+        f"{diag}Likelihood channels: {html.escape(', '.join(lik))}.",
         _law_note(idata),
     ]
     if domain_text:

@@ -102,6 +102,8 @@ def test_out_of_domain_cells_are_sampled_flagged_and_reported(tmp_path, capsys):
     page = (tmp_path / "rep" / "index.html").read_text()
     top = page[: page.index("<h2>")]
     assert "1 of 12 cells lie outside" in top and "OUT OF DOMAIN" in page
+    # a Laplace run has no chain: the overview says so instead of "12 cells failing"
+    assert "no Markov chain, so no R-hat" in page and "Cells failing diagnostics" not in page
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
