@@ -427,11 +427,13 @@ def write_report(result, scene, out_dir, *, map_shape=None, hdi_prob: float = 0.
     banners, domain_text = _domain_banner(s, scene)
     n_fail = int((~s["diagnostics_ok"] & ~s["skipped"]).sum())
     method = str(idata.posterior.attrs.get("method"))
+    # a sampler without a Markov chain (the Laplace approximation) writes no R-hat at all
+    live = ~s["skipped"].to_numpy(dtype=bool)
+    chained = bool(np.isfinite(s["r_hat_max"].to_numpy(dtype=float)[live]).any())
     diag = (
-        "Laplace approximation: no Markov chain, so no R-hat, ESS or divergences. "
-        if method == "laplace"
-        else "Cells failing diagnostics (R-hat &gt; 1.01, bulk ESS &lt; 100 or divergences): "
-        f"{n_fail}. "
+        f"Cells failing diagnostics (R-hat &gt; 1.01, bulk ESS &lt; 100 or divergences): {n_fail}. "
+        if chained or not live.any()
+        else f"Method {html.escape(method)}: no Markov chain, so no R-hat, ESS or divergences. "
     )
     overview = [
         f"{len(cells)} cells, {int(s['skipped'].sum())} skipped, method "
