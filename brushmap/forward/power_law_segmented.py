@@ -171,7 +171,7 @@ class _Protocol:
 
 
 def _protocol(scene: Scene) -> _Protocol:
-    from .segmented_steady import segmented_setup
+    from .segmented_steady import creep_before_modulations, segmented_setup
 
     what = "the power-law steady route"
     p = scene.protocol
@@ -185,18 +185,13 @@ def _protocol(scene: Scene) -> _Protocol:
             f"{what}: the approach must end at a trigger setpoint (setpoint_N); an approach "
             "of fixed duration is not served"
         )
-    creep = 0.0
-    for sg in segs[1:]:
-        if sg.type == "modulation":
-            break
-        if sg.type == "pause" and sg.mode == "constant-force":
-            creep += float(sg.record_s)
-        else:
-            raise RouteError(
-                f"{what} serves constant-force pauses before the modulations, not a "
-                f"{sg.mode} {sg.type} (a constant-height hold of a power law is not one "
-                "exponential: no relax_* features)"
-            )
+    creep, sg = creep_before_modulations(segs)
+    if sg is not None:
+        raise RouteError(
+            f"{what} serves constant-force pauses before the modulations, not a "
+            f"{sg.mode} {sg.type} (a constant-height hold of a power law is not one "
+            "exponential: no relax_* features)"
+        )
     c = segmented_setup(scene)
     return _Protocol(
         float(segs[0].velocity_m_per_s),

@@ -212,6 +212,20 @@ def segmented_setup_fields(scene: Scene) -> dict:
     )
 
 
+def creep_before_modulations(segments) -> tuple[float, object]:
+    """The constant-force creep [s] between the approach and the first modulation, and the
+    first segment there that is not a constant-force pause (None if every one is): what
+    a route that linearises about the crept indentation δ₀ serves."""
+    creep = 0.0
+    for sg in segments[1:]:
+        if sg.type == "modulation":
+            break
+        if not (sg.type == "pause" and sg.mode == "constant-force"):
+            return creep, sg
+        creep += float(sg.record_s)
+    return creep, None
+
+
 def _contact_fields(scene: Scene) -> dict:
     """The ``[contact]`` of a segmented scene for the Lee–Radok part (module docstring):
     the law's constants, l_v (the modulus's length, Decision (Young's modulus)) and the
@@ -235,19 +249,14 @@ def _contact_fields(scene: Scene) -> dict:
             f"scene {scene.name!r}: a {ct.shape} contact on the segmented steady route needs "
             "an approach that ends at a trigger setpoint (setpoint_N)"
         )
-    creep = 0.0
-    for sg in segs[1:]:
-        if sg.type == "modulation":
-            break
-        if sg.type == "pause" and sg.mode == "constant-force":
-            creep += float(sg.record_s)
-        else:
-            raise ValueError(
-                f"scene {scene.name!r}: a {ct.shape} contact on the segmented steady route "
-                f"serves constant-force pauses before the modulations, not a {sg.mode} "
-                f"{sg.type} (the constant-height relaxation of a growing contact is not "
-                "implemented on this route)"
-            )
+    creep, sg = creep_before_modulations(segs)
+    if sg is not None:
+        raise ValueError(
+            f"scene {scene.name!r}: a {ct.shape} contact on the segmented steady route "
+            f"serves constant-force pauses before the modulations, not a {sg.mode} "
+            f"{sg.type} (the constant-height relaxation of a growing contact is not "
+            "implemented on this route)"
+        )
     return dict(
         contact_shape=ct.shape,
         contact_prefactor=float(law.prefactor),
