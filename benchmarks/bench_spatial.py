@@ -19,17 +19,15 @@ prints it. Studies:
 * ``speed``: a 128×128 map, spatial posterior alone and ``classify_file`` end to end.
 * ``sampler`` (issue 21; alone with ``--study sampler``): the sampler before issue 21
   (``old``: ``git show ef9baa2:brushmap/classify/spatial.py``, 2 chains × 1000 sweeps,
-  collapsed and expansion moves only), the first issue-21 sampler (``previous``: the
-  current one without the surrogate-data step 7) and the current one (``new``), the last
-  two at their defaults (4 chains, 1000 sweeps first, adaptive up to 4000), on the same
+  collapsed and expansion moves only), the last Gibbs sampler (``gibbs``: ``git show
+  be75c5e:…``, issue 21 sessions 1–3) and the current NUTS sampler (``new``), the last two
+  at their defaults (4 chains, 1000 sweeps first, adaptive up to 4000), on the same
   cervical 64×64 and 128×128 maps (``--sizes``, ``--samplers`` choose), in one run:
   rank-normalised split R-hat and bulk ESS of every hyperparameter (the same
-  :func:`~brushmap.classify.spatial.rhat_ess` on both samplers' draws), sweeps and
-  wall time; and the warning ``classify --spatial`` prints.
-* ``cost`` (issue 21, third session; alone with ``--study cost``): where a sweep's CPU time
-  goes at 16², 64² and 128² (:func:`cost_rows`).
-* ``variants`` (alone with ``--study variants [--variants NAMES]``): the sampler with module
-  constants changed, on the cervical 64² map (:data:`VARIANTS`, :func:`variant_rows`).
+  :func:`~brushmap.classify.spatial.rhat_ess` on every sampler's draws), sweeps and wall
+  time; and the warning ``classify --spatial`` prints.
+* ``cost`` (alone with ``--study cost``): CPU time of one evaluation of the NUTS density and
+  its gradient at 16², 64² and 128² (:func:`cost_rows`).
 """
 
 from __future__ import annotations
@@ -95,52 +93,41 @@ def _map_rows(study, setting, ds, res, dt):
     return rows, y, ds["mapping_index"].values.ravel()
 
 
-def _old_spatial():
-    """The sampler before issue 21, loaded from git."""
+#: The sampler before issue 21 and the last Gibbs sampler (issue 21, sessions 1–3).
+OLD_REV, GIBBS_REV = "ef9baa2", "be75c5e"
+
+
+def _git_spatial(rev: str):
+    """``brushmap/classify/spatial.py`` as it was at ``rev``, loaded from git."""
     import importlib.util
     import subprocess
     import sys
 
     code = subprocess.run(
-        ["git", "show", "ef9baa2:brushmap/classify/spatial.py"],
+        ["git", "show", f"{rev}:brushmap/classify/spatial.py"],
         capture_output=True,
         text=True,
         check=True,
         cwd=Path(__file__).resolve().parents[1],
     ).stdout
-    path = Path(tempfile.mkdtemp()) / "spatial_old.py"
+    name = f"spatial_{rev}"
+    path = Path(tempfile.mkdtemp()) / f"{name}.py"
     path.write_text(code)
-    spec = importlib.util.spec_from_file_location("spatial_old", path)
+    spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
-    sys.modules["spatial_old"] = mod
+    sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return mod
-
-
-def _previous(fn):
-    """The sampler of the first issue-21 session: the current one without step 7 (the
-    surrogate-data step; ``SURR_ROUNDS = 0`` reproduces it bit for bit)."""
-    from brushmap.classify import spatial
-
-    def run(*a, **kw):
-        keep = spatial.SURR_ROUNDS
-        spatial.SURR_ROUNDS = 0
-        try:
-            return fn(*a, **kw)
-        finally:
-            spatial.SURR_ROUNDS = keep
-
-    return run
 
 
 def sampler_rows(
     model,
     sizes=(64, 128),
     seed: int = 4001,
-    samplers=("old", "previous", "new"),
+    samplers=("old", "gibbs", "new"),
     max_sweeps: int | None = None,
 ) -> list[tuple]:
-    """Old, previous and new sampler on the same maps (module docstring, study ``sampler``)."""
+    """Old, Gibbs and new sampler on the same maps (module docstring, study ``sampler``)."""
     from brushmap.classify.mapping import _train_prior, classify_map
     from brushmap.classify.prevalence import log_likelihood_ratio
     from brushmap.classify.spatial import DISPLAY, SpatialSettings, rhat_ess, spatial_posterior
@@ -148,7 +135,7 @@ def sampler_rows(
     from brushmap.scene import load_scene
 
     sc = load_scene("cervical")
-    old = _old_spatial()
+    old, gibbs = _git_spatial(OLD_REV), _git_spatial(GIBBS_REV)
     rows = []
     for n in sizes:
         ds, _ = classify_map(model, simulate_map(sc, (n, n), seed))
@@ -160,7 +147,7 @@ def sampler_rows(
         )
         runs = (
             ("old", old.spatial_posterior, old.SpatialSettings()),
-            ("previous", _previous(spatial_posterior), SpatialSettings(max_sweeps=max_sweeps)),
+            ("gibbs", gibbs.spatial_posterior, gibbs.SpatialSettings(max_sweeps=max_sweeps)),
             ("new", spatial_posterior, SpatialSettings(max_sweeps=max_sweeps)),
         )
         for name, fn, st in (r for r in runs if r[0] in samplers):
@@ -199,138 +186,26 @@ def _cervical_log_lr(model, n: int, seed: int = 4001) -> np.ndarray:
     )
 
 
-def cost_rows(model, sizes=(16, 64, 128), sweeps: int = 60) -> list[tuple]:
-    """Where a sweep's time goes (issue 21, third session; ``--study cost``): CPU time per
-    sweep of one chain on the cervical maps (16²: a map from the spatial prior, the size of
-    the SBC maps), the evaluations of log p(x | g) per sweep and the shares of CPU time
-    inside them and inside the DCTs (timed by wrapping the module's functions), and the
-    cost of one Φ (``scipy.special.ndtr``) per cell."""
-    from scipy.special import ndtr
-
+def cost_rows(model, sizes=(16, 64, 128), repeats: int = 200) -> list[tuple]:
+    """What one NUTS leapfrog step costs (``--study cost``): CPU time of one evaluation of
+    the density and its gradient (:class:`brushmap.classify.spatial._FieldDensity`) on the
+    cervical maps (16²: a map from the spatial prior, the size of the SBC maps)."""
     from brushmap.classify import spatial as sp
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from bench_spatial_sbc import prior_map
 
     rows = []
-    x = np.random.default_rng(0).normal(0.0, 3.0, 16384)
-    t0 = time.process_time()
-    for _ in range(200):
-        ndtr(x)
-    rows.append(
-        (
-            "cost",
-            "ndtr",
-            "16384 cells",
-            "ns per cell",
-            (time.process_time() - t0) / 200 / x.size * 1e9,
-            0.0,
-        )
-    )
-    acc = {"loglik": 0.0, "dct": 0.0, "calls": 0}
-    orig = (sp._Target.loglik, sp.dctn, sp.idctn)
-
-    def loglik(self, g):
-        t = time.process_time()
-        try:
-            return orig[0](self, g)
-        finally:
-            acc["loglik"] += time.process_time() - t
-            acc["calls"] += 1
-
-    def timed(fn):
-        def f(*a, **kw):
-            t = time.process_time()
-            try:
-                return fn(*a, **kw)
-            finally:
-                acc["dct"] += time.process_time() - t
-
-        return f
-
-    sp._Target.loglik, sp.dctn, sp.idctn = loglik, timed(orig[1]), timed(orig[2])
-    try:
-        for n in sizes:
-            lr = prior_map(n, 1001)[1] if n <= 32 else _cervical_log_lr(model, n)
-            acc.update(loglik=0.0, dct=0.0, calls=0)
-            st = sp.SpatialSettings(sweeps=sweeps, burn=sweeps // 2, chains=1, max_sweeps=sweeps)
-            t0 = time.process_time()
-            sp.spatial_posterior(lr, np.isfinite(lr), st)
-            cpu = time.process_time() - t0
-            setting = f"{n}x{n} 1 chain x {sweeps} sweeps"
-            rows.append(("cost", "new", setting, "cpu ms per sweep", 1e3 * cpu / sweeps, cpu))
-            rows.append(
-                ("cost", "new", setting, "loglik calls per sweep", acc["calls"] / sweeps, cpu)
-            )
-            rows.append(("cost", "new", setting, "share in loglik", acc["loglik"] / cpu, cpu))
-            rows.append(("cost", "new", setting, "share in DCTs", acc["dct"] / cpu, cpu))
-            print(*rows[-1], sep="\t", flush=True)
-    finally:
-        sp._Target.loglik, sp.dctn, sp.idctn = orig
-    return rows
-
-
-#: Variants of the module constants tried on the cervical 64² map (``--study variants``).
-VARIANTS = {
-    "defaults": {},
-    "surrogate S = 64": {"SURR_VAR": 64.0},
-    "surrogate S = 256": {"SURR_VAR": 256.0},
-    "6 slice steps": {"ESS_ROUNDS": 6},
-    "2 non-centred rounds, 5 slice steps": {"NC_ROUNDS": 2, "ESS_ROUNDS": 5},
-    "2 non-centred rounds, 6 surrogate rounds": {"NC_ROUNDS": 2, "SURR_ROUNDS": 6},
-    "12 centred rounds": {"MH_ROUNDS": 12},
-}
-
-
-def variant_rows(model, n: int = 64, sweeps: int = 1000, seed: int = 7, names=None) -> list[tuple]:
-    """The sampler with some module constants changed (:data:`VARIANTS`), 4 chains ×
-    ``sweeps`` (burn-in 40 %, no extension) on the cervical n × n map, one run each: R-hat and
-    bulk ESS of every hyperparameter, CPU time, log p(x | g) evaluations per sweep."""
-    from brushmap.classify import spatial as sp
-
-    lr = _cervical_log_lr(model, n)
-    rows = []
-    keep = {
-        k: getattr(sp, k)
-        for k in ("SURR_VAR", "ESS_ROUNDS", "NC_ROUNDS", "SURR_ROUNDS", "MH_ROUNDS", "PER_SWEEP")
-    }
-    orig_ll = sp._Target.loglik
-    calls = [0]
-
-    def loglik(self, g):
-        calls[0] += 1
-        return orig_ll(self, g)
-
-    sp._Target.loglik = loglik
-    try:
-        for name in names or VARIANTS:
-            for k, v in {**keep, **VARIANTS[name]}.items():
-                setattr(sp, k, v)
-            sp.PER_SWEEP = np.array(
-                [sp.MH_ROUNDS] * 3
-                + [1, 1, sp.NC_ROUNDS, sp.NC_ROUNDS, 1, sp.SURR_ROUNDS, sp.SURR_ROUNDS]
-            )
-            calls[0] = 0
-            st = sp.SpatialSettings(
-                sweeps=sweeps, burn=int(0.4 * sweeps), max_sweeps=sweeps, seed=seed
-            )
-            t0 = time.process_time()
-            res = sp.spatial_posterior(lr, np.isfinite(lr), st)
-            cpu = time.process_time() - t0
-            setting = f"{n}x{n} 4 chains x {sweeps} sweeps seed {seed}"
-            rows.append(("variants", name, setting, "cpu s", cpu, cpu))
-            rows.append(
-                ("variants", name, setting, "loglik calls per sweep", calls[0] / (4 * sweeps), cpu)
-            )
-            for q, label in sp.DISPLAY.items():
-                rows.append(("variants", name, setting, f"rhat {label}", res.rhat[q], cpu))
-                rows.append(("variants", name, setting, f"ess_bulk {label}", res.ess[q], cpu))
-            for r in rows[-(2 + 2 * len(sp.DISPLAY)) :]:
-                print(*r, sep="\t", flush=True)
-    finally:
-        for k, v in keep.items():
-            setattr(sp, k, v)
-        sp._Target.loglik = orig_ll
+    for n in sizes:
+        lr = prior_map(n, 1001)[1] if n <= 32 else _cervical_log_lr(model, n)
+        dens = sp._FieldDensity(np.where(np.isfinite(lr), np.exp(np.clip(lr, -50, 50)), 1.0), None)
+        x = dens.start(0.3, 3.0, np.random.default_rng(0))
+        t0 = time.process_time()
+        for _ in range(repeats):
+            dens.logp(x)
+        ms = (time.process_time() - t0) / repeats * 1e3
+        rows.append(("cost", "new", f"{n}x{n}", "ms per density and gradient", ms, ms))
+        print(*rows[-1], sep="\t", flush=True)
     return rows
 
 
@@ -484,37 +359,27 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=None)
-    ap.add_argument("--study", choices=("all", "sampler", "cost", "variants"), default="all")
-    ap.add_argument(
-        "--variants",
-        default=None,
-        help="names of --study variants (comma-separated keys of VARIANTS; default: all)",
-    )
+    ap.add_argument("--study", choices=("all", "sampler", "cost"), default="all")
     ap.add_argument(
         "--sizes", default="64,128", help="map sizes of --study sampler (comma-separated)"
     )
     ap.add_argument(
         "--samplers",
-        default="old,previous,new",
-        help="samplers of --study sampler: old (before issue 21), previous (without the "
-        "surrogate-data step), new",
+        default="old,gibbs,new",
+        help="samplers of --study sampler: old (before issue 21), gibbs (the last Gibbs "
+        "sampler, issue 21 sessions 1-3), new (NUTS)",
     )
     ap.add_argument(
         "--max-sweeps",
         type=int,
         default=None,
-        help="cap of the run length of the previous and new samplers in --study sampler "
+        help="cap of the run length of the gibbs and new samplers in --study sampler "
         "(default: theirs, 4 x 1000)",
     )
     args = ap.parse_args()
-    if args.study in ("cost", "variants"):
+    if args.study == "cost":
         t0 = time.perf_counter()
-        model = _model(10000)
-        if args.study == "cost":
-            rows = cost_rows(model)
-        else:
-            names = args.variants.split(",") if args.variants else None
-            rows = variant_rows(model, names=names)
+        rows = cost_rows(_model(10000))
         df = pd.DataFrame(rows, columns=COLUMNS)
         print(f"({time.perf_counter() - t0:.0f} s)")
         if args.out:

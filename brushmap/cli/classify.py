@@ -151,7 +151,8 @@ def cmd_classify(args: argparse.Namespace) -> int:
             f"{a['spatial_coupling']:.2f} ({a['spatial_coupling_lo']:.2f}–"
             f"{a['spatial_coupling_hi']:.2f}), range {a['spatial_range_px']:.1f} px, "
             f"R-hat max {a['rhat_max']:.3f}, bulk ESS min {a['ess_bulk_min']:.0f} "
-            f"({res.spatial.chains} chains x {res.spatial.sweeps} sweeps), "
+            f"({res.spatial.chains} chains x {res.spatial.sweeps} NUTS sweeps, "
+            f"{res.spatial.divergences} divergent), "
             f"{res.spatial.seconds:.1f} s",
             file=sys.stderr,
         )
@@ -302,7 +303,10 @@ def register(sub) -> None:
         help="how a group's pixels are pooled (default mean-features; brushmap.classify.groups)",
     )
     g.add_argument(
-        "--sweeps", type=int, default=1000, help="first run of sweeps per chain (--spatial)"
+        "--sweeps",
+        type=int,
+        default=1000,
+        help="first run of NUTS iterations per chain, 40 %% of them warm-up (--spatial)",
     )
     g.add_argument(
         "--max-sweeps",

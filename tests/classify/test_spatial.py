@@ -490,104 +490,146 @@ def test_calibration_over_the_whole_prior():
     assert converged >= R - 1, converged
 
 
-def test_the_surrogate_data_step_keeps_the_prior_when_the_evidence_is_flat():
-    """Step 7 alone (θ | η, v; Murray & Adams 2010) leaves p(θ, g) invariant: with
-    Λ = 1 everywhere the posterior is the prior, so chains started from prior draws of
-    (θ, g) stay prior-distributed — log ℓ and log s uniform within their bounds (KS), π
-    uniform, and g | θ Gaussian with the prior's spectrum (the whitened field's variance)."""
-    from scipy import stats
-
-    from brushmap.classify import spatial as sp
-
-    ny = nx = 6
-    target = sp._Target(np.ones((ny, nx)), _laplacian_eigenvalues(ny, nx), None)
-    rng = np.random.default_rng(31)
-    R, K = 600, 6
-    out, white = [], []
-    for _ in range(R):
-        th = np.array(
-            [
-                logit(rng.random()),
-                rng.uniform(target.lo[1], target.hi[1]),
-                rng.uniform(target.lo[2], target.hi[2]),
-            ]
-        )
-        P = np.exp(2 * th[2]) * target.spectrum(float(th[1]))
-        gh = np.sqrt(P) * rng.standard_normal((ny, nx))
-        gh[0, 0] += target.mean(th) * target.e0[0, 0]
-        g = idctn(gh, norm="ortho")
-        st = {"step": np.full(10, 0.8), "n_acc": np.zeros(10), "acc_total": np.zeros(10)}
-        for _ in range(K):
-            g, gh, _, th = sp._surrogate_step(target, st, rng, th, g, gh, 0.0, False)
-        out.append(th.copy())
-        np.testing.assert_allclose(g, idctn(gh, norm="ortho"), rtol=0, atol=1e-12 * np.abs(g).max())
-        P = np.exp(2 * th[2]) * target.spectrum(float(th[1]))
-        z = gh.copy()
-        z[0, 0] -= target.mean(th) * target.e0[0, 0]
-        white.append((z / np.sqrt(P)).ravel())
-    out = np.array(out)
-    assert st["n_acc"][7:].sum() > 0  # the chains moved
-    for k in (1, 2):
-        u = (out[:, k] - target.lo[k]) / (target.hi[k] - target.lo[k])
-        assert stats.kstest(u, "uniform").pvalue > 1e-3
-    assert stats.kstest(expit(out[:, 0]), "uniform").pvalue > 1e-3
-    w = np.concatenate(white)
-    assert abs(w.var() - 1.0) < 0.05 and abs(w.mean()) < 0.03
+def _dense_kernel(ny, nx, ell):
+    K = expm(-(ell**2) / 2 * neumann_laplacian(ny, nx))
+    return K / (np.trace(K) / K.shape[0])
 
 
-def test_the_slice_steps_sample_the_field_s_posterior():
-    """Step 5b alone (the elliptical slice steps) leaves p(g | θ, x) invariant: on a 1 × 2
-    grid its mean, second moments and P(g > 0) match a 2-D quadrature of
-    N(g; μ1, s² C_ℓ) Π (Φ(−g_i) + Φ(g_i) Λ_i)."""
+@pytest.mark.parametrize("shape", [(5, 4), (1, 7), (70, 3)])
+def test_the_nuts_density_is_the_gaussian_field_times_the_evidence(shape):
+    """Second route for :class:`_FieldDensity`: at a fixed θ, log p(w, θ | x) changes with w
+    as log N(g(w); μ1, s² K) + Σ log(Φ(−g) + Φ(g) Λ) does, K the dense matrix exponential of
+    the grid Laplacian (the map w → g has a constant Jacobian); g − μ1 has the prior's
+    covariance (its quadratic form in (s² K)⁻¹ is |w|²); the small-grid DCT matrices are
+    scipy's DCT; the analytic gradient is the central difference (fixed and learned π)."""
     from scipy.special import ndtr
 
     from brushmap.classify import spatial as sp
 
-    L = np.array([[40.0, 0.02]])
-    target = sp._Target(L, _laplacian_eigenvalues(1, 2), None)
-    th = np.array([logit(0.4), math.log(1.3), math.log(2.5)])
-    mu = target.mean(th)
-    C = math.exp(2 * th[2]) * target.spectrum(float(th[1]))
-    D = np.stack([dctn(e.reshape(1, 2), norm="ortho").ravel() for e in np.eye(2)], axis=1)
-    cov = D.T @ np.diag(C.ravel()) @ D
-    # quadrature: the unnormalised posterior on a grid over μ ± 8 prior sd
-    sd = np.sqrt(np.diag(cov))
-    a = np.linspace(mu - 8 * sd[0], mu + 8 * sd[0], 801)
-    b = np.linspace(mu - 8 * sd[1], mu + 8 * sd[1], 801)
-    A, B = np.meshgrid(a, b, indexing="ij")
-    pts = np.stack([A.ravel(), B.ravel()], axis=1)
-    dens = multivariate_normal(mean=[mu, mu], cov=cov).pdf(pts)
-    for i in range(2):
-        dens = dens * (ndtr(-pts[:, i]) + ndtr(pts[:, i]) * L.ravel()[i])
-    dens /= dens.sum()
-    exact = {
-        "m0": dens @ pts[:, 0],
-        "m1": dens @ pts[:, 1],
-        "v0": dens @ pts[:, 0] ** 2,
-        "c01": dens @ (pts[:, 0] * pts[:, 1]),
-        "p0": dens @ (pts[:, 0] > 0),
-        "p1": dens @ (pts[:, 1] > 0),
-    }
-    rng = np.random.default_rng(41)
-    g = np.full((1, 2), mu)
-    gh = dctn(g, norm="ortho")
-    n = 12000
-    out = np.empty((n, 2))
-    for k in range(n):
-        g, gh, _ = sp._slice_steps(target, rng, g, gh, mu, np.sqrt(C))
-        out[k] = g.ravel()
-    np.testing.assert_allclose(idctn(gh, norm="ortho"), g, atol=1e-12)
-    est = {
-        "m0": out[:, 0],
-        "m1": out[:, 1],
-        "v0": out[:, 0] ** 2,
-        "c01": out[:, 0] * out[:, 1],
-        "p0": out[:, 0] > 0,
-        "p1": out[:, 1] > 0,
-    }
-    for key, x in est.items():
-        # batch means: 40 batches of 300 draws (the chain's autocorrelation is short)
-        bm = np.asarray(x, float).reshape(40, -1).mean(axis=1)
-        se = bm.std(ddof=1) / np.sqrt(bm.size)
-        assert se < 0.02 * max(1.0, np.std(x)), (key, se)  # the check can fail
-        assert abs(bm.mean() - exact[key]) < 4.5 * se + 1e-3, (key, bm.mean(), exact[key], se)
+    ny, nx = shape
+    rng = np.random.default_rng(5)
+    L = np.exp(rng.normal(0.0, 1.5, shape))
+    L[0, 0] = 1.0  # a cell without evidence
+    for fixed in (None, 0.27):
+        dens = sp._FieldDensity(L, fixed)
+        a = rng.normal(size=shape)
+        np.testing.assert_allclose(dens.dct(a), dctn(a, norm="ortho"), atol=1e-12)
+        np.testing.assert_allclose(dens.idct(a), idctn(a, norm="ortho"), atol=1e-12)
+        x = rng.normal(size=dens.ndim)
+        ell, s, pi, _, _ = dens.theta(x)
+        assert 1.0 <= ell <= max(ny, nx, 2) and SD_BOUNDS[0] <= s <= SD_BOUNDS[1]
+        mu = ndtri(pi) * np.sqrt(1 + s * s)
+        # the map w → g − μ1 is linear: its columns M satisfy M Mᵀ = s² K
+        x0 = x.copy()
+        cols = []
+        for i in range(dens.n):
+            x0[: dens.n] = 0.0
+            x0[i] = 1.0
+            cols.append(dens.field(x0).ravel() - mu)
+        M = np.array(cols).T
+        K = s * s * _dense_kernel(ny, nx, ell)
+        np.testing.assert_allclose(M @ M.T, K, atol=1e-10 * np.abs(K).max())
+        lps, refs = [], []
+        for _ in range(3):
+            x[: dens.n] = rng.normal(size=dens.n)
+            g = dens.field(x).ravel()
+            np.testing.assert_allclose(g, mu + M @ x[: dens.n], atol=1e-10 * s)
+            ll = np.sum(np.log(ndtr(-g) + ndtr(g) * L.ravel()))
+            lps.append(dens.logp(x)[0])
+            refs.append(ll - 0.5 * x[: dens.n] @ x[: dens.n])
+        np.testing.assert_allclose(np.diff(lps), np.diff(refs), rtol=1e-9, atol=1e-9)
+        lp, grad = dens.logp(x)
+        h = 1e-6
+        for i in [0, dens.n - 1, *range(dens.n, dens.ndim)]:
+            e = np.zeros(dens.ndim)
+            e[i] = h
+            fd = (dens.logp(x + e)[0] - dens.logp(x - e)[0]) / (2 * h)
+            assert grad[i] == pytest.approx(fd, rel=1e-5, abs=1e-6), (fixed, i)
+    # far out in the coordinates the density stays finite (no rounding of π or q to 0, 1)
+    x = np.zeros(dens.ndim)
+    x[dens.n :] = [700.0, -700.0]
+    assert np.all(np.isfinite(np.r_[sp._FieldDensity(L, None).logp(np.r_[x, 800.0])[1]]))
+    assert np.isfinite(sp._FieldDensity(L, None).logp(np.r_[x, -800.0])[0])
+
+
+def test_one_cell_gets_its_closed_form_posterior():
+    """On a 1 × 1 grid the field is g ~ N(μ, s²), so P(z = 1 | π) = Φ(μ/√(1 + s²)) = π
+    whatever s and ℓ, and with π ~ U(0, 1): P(z = 1 | x) = Λ/(1 + Λ), E[π | x] =
+    (2Λ + 1)/(3(Λ + 1)), and s and ℓ keep their (log-uniform) prior (KS on thinned draws)."""
+    from scipy import stats
+
+    lam = 4.0
+    res = spatial_posterior(
+        np.array([[math.log(lam)]]), settings=SpatialSettings(seed=2, ess_target=2000)
+    )
+    assert not res.unconverged and res.divergences == 0
+    n_eff = min(res.ess.values())
+    tol = 4.0 / math.sqrt(n_eff)
+    assert res.posterior[0, 0] == pytest.approx(lam / (1 + lam), abs=tol * 0.5)
+    assert res.prior_prevalence["mean"] == pytest.approx(
+        (2 * lam + 1) / (3 * (lam + 1)), abs=tol * 0.3
+    )
+    assert res.prevalence["mean"] == pytest.approx(lam / (1 + lam), abs=tol * 0.5)
+    thin = max(1, int(res.draws["sd"].size / n_eff))
+    u = (np.log(res.draws["sd"][::thin]) - math.log(SD_BOUNDS[0])) / math.log(
+        SD_BOUNDS[1] / SD_BOUNDS[0]
+    )
+    assert stats.kstest(u, "uniform").pvalue > 1e-3
+    v = np.log(res.draws["range_px"][::thin]) / math.log(2.0)
+    assert stats.kstest(v, "uniform").pvalue > 1e-3
+    # the closed form can fail: a likelihood ratio of 1/4 gives 0.2, not 0.8
+    other = spatial_posterior(np.array([[-math.log(lam)]]), settings=SpatialSettings(seed=2))
+    assert other.posterior[0, 0] == pytest.approx(1 / (1 + lam), abs=tol * 0.5)
+
+
+def test_flat_evidence_gives_the_prior():
+    """No evidence anywhere (Λ = 1 but in one cell at 1 + 1e-12): the posterior of every
+    hyperparameter is its prior — log ℓ and log s uniform within their bounds, π uniform
+    (KS on draws thinned to their ESS) — and the index is π's prior mean, 0.5."""
+    from scipy import stats
+
+    lr = np.zeros((6, 5))
+    res = spatial_posterior(lr, settings=SpatialSettings(seed=4))
+    assert res.divergences == 0
+    for k, lo, hi in (
+        ("range_px", 0.0, math.log(6)),
+        ("sd", *np.log(SD_BOUNDS)),
+    ):
+        d = res.draws[k]
+        thin = max(1, int(d.size / res.ess[k]))
+        assert stats.kstest((np.log(d[::thin]) - lo) / (hi - lo), "uniform").pvalue > 1e-3, k
+    d = res.draws["pi"]
+    assert stats.kstest(d[:: max(1, int(d.size / res.ess["pi"]))], "uniform").pvalue > 1e-3
+    np.testing.assert_allclose(res.posterior, 0.5, atol=0.05)
+
+
+def test_a_longer_run_continues_the_first():
+    """The adaptive run length reruns the chains with more draws; nutpie repeats a chain's
+    draws for the same seed and warm-up, so the longer run starts with the first one."""
+    from brushmap.classify import spatial as sp
+
+    rng = np.random.default_rng(8)
+    _, lr = _prior_draw((6, 6), rng)
+    dens = sp._FieldDensity(np.exp(lr), None)
+    seq = np.random.SeedSequence([3, 1])
+    x0 = dens.start(0.4, 1.0, np.random.default_rng(0))
+    exist = np.ones(lr.shape, bool)
+    a = sp._chain((dens, seq, x0, 60, 40, exist))
+    b = sp._chain((dens, seq, x0, 60, 90, exist))
+    for k in a["draws"]:
+        np.testing.assert_array_equal(a["draws"][k], b["draws"][k][:40])
+    assert not np.array_equal(b["draws"]["sd"][40:], b["draws"]["sd"][:50])
+
+
+def test_decisive_evidence_and_extreme_prevalence_stay_finite():
+    """|log Λ| = 45 in every cell and a fixed prevalence of 1e-6: a finite index that follows
+    the evidence, no silent NaN."""
+    rng = np.random.default_rng(9)
+    z = rng.random((12, 12)) < 0.5
+    lr = np.where(z, 45.0, -45.0)
+    st = SpatialSettings(seed=1, sweeps=300, burn=150, max_sweeps=300)
+    res = spatial_posterior(lr, settings=st)
+    assert np.all(np.isfinite(res.posterior))
+    assert np.all(np.where(z, res.posterior > 0.99, res.posterior < 0.01))
+    res = spatial_posterior(lr, settings=replace(st, prevalence=1e-6))
+    assert np.all(np.isfinite(res.posterior)) and np.isfinite(res.sd["mean"])
