@@ -56,11 +56,17 @@ Convergence (Decision): at least 4 chains (default 4), half starting from a weak
 the first ``burn`` of them warm-up (step size and mass matrix adapt there). After the first
 run the rank-normalised split R-hat and bulk ESS (Vehtari et al. 2021, as ArviZ computes
 them: :func:`rhat_ess`) of every learned hyperparameter — the map's fraction, π, ℓ and s —
-are checked against R-hat ≤ 1.01 and ESS ≥ 400; while one misses, the chains are run
-longer — by at least as many draws again, or by the ESS shortfall × 1.2 — up to
-``max_sweeps`` (default 4 × ``sweeps``). nutpie repeats a chain's draws bit for bit for
-the same seed and warm-up whatever the number of draws (tested), so the longer run is the
-first one continued. A run that ends at the cap unconverged names its quantities
+are checked against R-hat ≤ 1.01 and ESS ≥ 400; while one misses, every chain runs on
+from its last point — a new segment with a warm-up of its own (half the first: it starts
+from a posterior draw, but nutpie adapts afresh) whose draws are appended — by at least as
+many draws again, or by the ESS shortfall × 1.2, until ``burn`` + the draws kept reach
+``max_sweeps`` (default 4 × ``sweeps``); the result's ``sweeps`` is that run length and its
+``burn`` the warm-up iterations of all segments. (Rerunning each chain longer from its
+start repeats its draws bit for bit — nutpie's draws for a seed and warm-up do not depend
+on the number of draws — but costs the first run again: at 128 × 128 the reruns took
+1000 + 2474 + 4000 iterations per chain where segments of the same lengths take
+1000 + 1674 + 1726.)
+A run that ends at the cap unconverged names its quantities
 (:attr:`SpatialResult.unconverged`, :meth:`SpatialResult.warning`; the CLI warns); the
 warning also counts divergent transitions, if any. The diagnostics are written as
 attributes ``rhat_max``, ``ess_bulk_min``, per quantity, and ``spatial_divergences``.
@@ -525,22 +531,29 @@ class _FieldDensity:
 
 
 def _chain(args: tuple) -> dict:
-    """One chain: NUTS (nutpie) of :class:`_FieldDensity`, ``tune`` warm-up and ``draws`` kept.
+    """One segment of one chain: NUTS (nutpie) of :class:`_FieldDensity` from ``x0``,
+    ``tune`` warm-up iterations and ``draws`` kept.
 
-    The draws of (π, ℓ, s), of the map's fraction (z drawn given g from the chain's own
-    generator) and the sum over the kept draws of P(z_i = 1 | g_i, x_i). nutpie calls the
-    expansion once per iteration, warm-up first (checked: a run whose count differs is an
-    error, not a silent mix of warm-up and draws).
+    The draws of (π, ℓ, s), of the map's fraction (z drawn given g from the segment's own
+    generator), the sum over the kept draws of P(z_i = 1 | g_i, x_i) and the last point
+    (where the next segment starts). nutpie calls the expansion once per iteration, warm-up
+    first (checked: a run whose count differs is an error, not a silent mix of warm-up and
+    draws). Segment k of a chain draws from seeds derived from the chain's ``seq`` and k.
     """
     import nutpie
     from nutpie.compiled_pyfunc import from_pyfunc
 
-    dens, seq, x0, tune, draws, exist = args
-    nut_seed = int(seq.generate_state(1, np.uint32)[0])
-    # the fraction's draws: a stream of its own, derived without spawning (a rerun with
-    # the same ``seq`` must repeat the first run's draws)
-    rng = np.random.default_rng(np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, 1)))
-    state = {"calls": 0, "post_sum": np.zeros(dens.shape)}
+    dens, seq, x0, tune, draws, exist, segment = args
+    # seeds of this segment, derived without spawning (``seq`` is reused by every segment)
+    nut_seed = int(
+        np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, 2, segment)).generate_state(
+            1, np.uint32
+        )[0]
+    )
+    rng = np.random.default_rng(
+        np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, 1, segment))
+    )
+    state = {"calls": 0, "post_sum": np.zeros(dens.shape), "last": x0}
     names = ("pi", "range_px", "sd", "fraction")
 
     def make_logp():
@@ -552,6 +565,7 @@ def _chain(args: tuple) -> dict:
     def make_expand(seed1, seed2, chain):
         def expand(x, **_):
             state["calls"] += 1
+            state["last"] = np.array(x, dtype=np.float64)
             ell, s, pi, _, _ = dens.theta(x)
             frac = 0.0
             if state["calls"] > tune:
@@ -594,6 +608,7 @@ def _chain(args: tuple) -> dict:
     return {
         "draws": {k: post[k].values[0].astype(np.float64) for k in names},
         "post_sum": state["post_sum"],
+        "last": state["last"],
         "divergences": int(ss["diverging"].values.sum()),
         "accept": float(ss["mean_tree_accept"].values.mean()),
         "steps": float(ss["n_steps"].values.mean()),
@@ -682,27 +697,49 @@ def spatial_posterior(
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         pool = ProcessPoolExecutor(workers, mp_context=ctx)
 
-    def run(draws: int) -> list[dict]:
+    def run(x0s: list[np.ndarray], tune: int, draws: int, segment: int) -> list[dict]:
         args = [
-            (dens, seeds[c], starts[c], settings.burn, draws, exist) for c in range(settings.chains)
+            (dens, seeds[c], x0s[c], tune, draws, exist, segment) for c in range(settings.chains)
         ]
         if pool is None:
             return [_chain(a) for a in args]
         return list(pool.map(_chain, args))
 
+    def join(a: dict, b: dict) -> dict:
+        na, nb = a["draws"]["sd"].size, b["draws"]["sd"].size
+        return {
+            "draws": {k: np.concatenate((a["draws"][k], b["draws"][k])) for k in a["draws"]},
+            "post_sum": a["post_sum"] + b["post_sum"],
+            "last": b["last"],
+            "divergences": a["divergences"] + b["divergences"],
+            "accept": (na * a["accept"] + nb * b["accept"]) / (na + nb),
+            "steps": (na * a["steps"] + nb * b["steps"]) / (na + nb),
+        }
+
     cap = settings.cap
     keep = settings.sweeps - settings.burn
+    tune_more = max(settings.burn // 2, min(settings.burn, 50))
+    warmups = settings.burn
     try:
-        runs = run(keep)
+        runs = run(starts, settings.burn, keep, 0)
         diag = _diagnose(runs, fixed)
+        segment = 0
         while settings.burn + keep < cap and not _converged(diag, settings):
-            # nutpie repeats a chain's draws for the same seed and warm-up, whatever the
-            # number of draws (tested): the longer run *is* the first one run on
+            # each chain runs on from its last point: a new segment with a warm-up of its
+            # own (half the first; it starts from a posterior draw), its draws appended
             ess = [e for _, e in diag.values() if math.isfinite(e)]
             ess_min = max(min(ess, default=1.0), 1.0)
             want = max(2 * keep, math.ceil(1.2 * keep * settings.ess_target / ess_min))
-            keep = min(want, cap - settings.burn)
-            runs = run(keep)
+            more = min(want, cap - settings.burn) - keep
+            segment += 1
+            runs = [
+                join(a, b)
+                for a, b in zip(
+                    runs, run([r["last"] for r in runs], tune_more, more, segment), strict=True
+                )
+            ]
+            keep += more
+            warmups += tune_more
             diag = _diagnose(runs, fixed)
     finally:
         if pool is not None:
@@ -741,7 +778,7 @@ def spatial_posterior(
         },
         seconds=time.perf_counter() - t0,
         sweeps=done,
-        burn=settings.burn,
+        burn=warmups,
         draws={**draws, "coupling": rho},
         rhat=rhat,
         ess=ess,

@@ -603,9 +603,9 @@ def test_flat_evidence_gives_the_prior():
     np.testing.assert_allclose(res.posterior, 0.5, atol=0.05)
 
 
-def test_a_longer_run_continues_the_first():
-    """The adaptive run length reruns the chains with more draws; nutpie repeats a chain's
-    draws for the same seed and warm-up, so the longer run starts with the first one."""
+def test_a_segment_runs_on_from_where_the_last_one_ended():
+    """The adaptive run length appends segments: each starts at the previous one's last
+    point (whose θ is its last draw), draws from seeds of its own, and repeats bit for bit."""
     from brushmap.classify import spatial as sp
 
     rng = np.random.default_rng(8)
@@ -614,11 +614,23 @@ def test_a_longer_run_continues_the_first():
     seq = np.random.SeedSequence([3, 1])
     x0 = dens.start(0.4, 1.0, np.random.default_rng(0))
     exist = np.ones(lr.shape, bool)
-    a = sp._chain((dens, seq, x0, 60, 40, exist))
-    b = sp._chain((dens, seq, x0, 60, 90, exist))
+    a = sp._chain((dens, seq, x0, 60, 40, exist, 0))
+    ell, s, pi, _, _ = dens.theta(a["last"])
+    assert (ell, s, pi) == pytest.approx(
+        (a["draws"]["range_px"][-1], a["draws"]["sd"][-1], a["draws"]["pi"][-1]), rel=1e-12
+    )
+    b = sp._chain((dens, seq, a["last"], 30, 40, exist, 1))
+    c = sp._chain((dens, seq, a["last"], 30, 40, exist, 1))
     for k in a["draws"]:
-        np.testing.assert_array_equal(a["draws"][k], b["draws"][k][:40])
-    assert not np.array_equal(b["draws"]["sd"][40:], b["draws"]["sd"][:50])
+        np.testing.assert_array_equal(b["draws"][k], c["draws"][k])
+    assert not np.array_equal(a["draws"]["sd"], b["draws"]["sd"])
+    # a run that needs more draws: its segments' draws, in order
+    st = SpatialSettings(sweeps=100, burn=40, max_sweeps=300, ess_target=1e6, chains=2, seed=3)
+    res = spatial_posterior(lr, settings=st)
+    assert res.sweeps == 300 and res.draws["sd"].size == 2 * 260
+    # one further segment (the target is out of reach: straight to the cap) with a warm-up
+    # of max(burn / 2, min(burn, 50)) = 40 iterations
+    assert res.burn == 40 + 40
 
 
 def test_decisive_evidence_and_extreme_prevalence_stay_finite():
