@@ -590,7 +590,8 @@ def _map_level_section(res, ds, out: Path, png: str, cell_ds=None) -> Section:
         f"({a['spatial_coupling_lo']:.2f}–{a['spatial_coupling_hi']:.2f}); range "
         f"{a['spatial_range_px']:.1f} px ({a['spatial_range_px_lo']:.1f}–"
         f"{a['spatial_range_px_hi']:.1f}); over {res.spatial.chains} chains x "
-        f"{res.spatial.sweeps} sweeps the largest R-hat of the hyperparameters is "
+        f"{res.spatial.sweeps} NUTS sweeps ({res.spatial.divergences} divergent) the "
+        "largest R-hat of the hyperparameters is "
         f"{a['rhat_max']:.3f} and the smallest bulk ESS {a['ess_bulk_min']:.0f} "
         "(targets 1.01 and 400)."
         + (f" Warning: {res.spatial.warning()}." if res.spatial.warning() else ""),
