@@ -46,10 +46,10 @@ the boundaries: on the cervical 64 × 64 map of ``benchmarks/bench_spatial.py --
 sampler`` it ended at the 4000-sweep cap with R-hat 1.146 and bulk ESS 23 for ℓ,
 and no variant of its constants did better (three sessions, ``docs/spatial.md``). NUTS
 moves the whole field along the gradient of the evidence together with θ: on the same map
-at its defaults it converged (run on to 2034 iterations per chain; R-hat ≤ 1.006 and bulk
-ESS ≥ 503 on every hyperparameter, no divergence, 31 leapfrog steps a draw) in 163 s,
-against the Gibbs sampler's 135 s to its cap, unconverged (one run of both;
-``docs/spatial.md``, fourth session).
+at its defaults it converged (run on to 2151 iterations per chain; R-hat ≤ 1.009 and bulk
+ESS ≥ 411 on every hyperparameter, 31 leapfrog steps a draw) in 159 s, against the Gibbs
+sampler's 185 s to its cap, unconverged (one run of both; ``docs/spatial.md``, fourth
+session).
 
 Convergence (Decision): at least 4 chains (default 4), half starting from a weak field
 (s = 1) and half from a strong one (s = 3). ``sweeps`` counts NUTS iterations per chain,

@@ -468,7 +468,7 @@ def test_the_run_length_adapts_up_to_its_cap_and_then_names_the_quantities():
 def test_calibration_over_the_whole_prior():
     """A small simulation-based calibration (the full one: benchmarks/bench_spatial_sbc.py):
     maps from the whole prior; the default sampler converges on nearly every map and its
-    95 % intervals cover the truth (the previous sampler missed s on 27 % of maps)."""
+    95 % intervals cover the truth (the sampler before issue 21 missed s on 27 % of maps)."""
     rng = np.random.default_rng(23)
     R = 12
     hits = dict.fromkeys(DISPLAY, 0)
@@ -487,7 +487,8 @@ def test_calibration_over_the_whole_prior():
             hits[k] += summ[k]["lo"] <= truth[k] <= summ[k]["hi"]
     # 95 % intervals over 12 maps: ≥ 9 hits unless they are too narrow (P < 0.02)
     assert all(h >= 9 for h in hits.values()), hits
-    assert converged >= R - 1, converged
+    # the 100-map SBC (docs/spatial.md) converges on 93 %: ≥ 10 of 12 with P ≈ 0.95
+    assert converged >= R - 2, converged
 
 
 def _dense_kernel(ny, nx, ell):
