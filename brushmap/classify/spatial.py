@@ -154,6 +154,11 @@ class SpatialSettings:
     rhat_target, ess_target : float
         Convergence targets on every learned hyperparameter: rank-normalised split R-hat
         ≤ 1.01 and bulk ESS ≥ 400 (over all chains) by default.
+    target_accept : float
+        NUTS's target acceptance (nutpie's default 0.8, with which the figures of
+        ``docs/spatial.md`` were measured). Where a run reports divergent transitions,
+        0.9 removed them on the maps tried (smaller steps; measured on two 12 × 12 prior
+        maps with 12 and 20 divergences at 0.8: none, and both converged sooner).
     """
 
     sweeps: int = 1000
@@ -165,6 +170,7 @@ class SpatialSettings:
     max_sweeps: int | None = None
     rhat_target: float = 1.01
     ess_target: float = 400.0
+    target_accept: float = 0.8
 
     def __post_init__(self) -> None:
         if self.sweeps < 50 or not 0 <= self.burn < self.sweeps:
@@ -182,6 +188,8 @@ class SpatialSettings:
                 f"rhat_target = {self.rhat_target}, ess_target = {self.ess_target}: "
                 "need rhat_target > 1 and ess_target > 0"
             )
+        if not 0.5 <= self.target_accept < 1.0:
+            raise ValueError(f"target_accept = {self.target_accept}: expected a number in [0.5, 1)")
         if self.prevalence is not None and not 0.0 < self.prevalence < 1.0:
             raise ValueError(f"prevalence {self.prevalence!r}: expected a number in (0, 1)")
 
@@ -247,7 +255,7 @@ class SpatialResult:
         if self.divergences:
             parts.append(
                 f"{self.divergences} divergent NUTS transitions after warm-up: the map-level "
-                "posterior may be biased"
+                "posterior may be biased (rerun with a higher target_accept, e.g. 0.9)"
             )
         return "; ".join(parts) if parts else None
 
@@ -543,7 +551,7 @@ def _chain(args: tuple) -> dict:
     import nutpie
     from nutpie.compiled_pyfunc import from_pyfunc
 
-    dens, seq, x0, tune, draws, exist, segment = args
+    dens, seq, x0, tune, draws, exist, segment, target_accept = args
     # seeds of this segment, derived without spawning (``seq`` is reused by every segment)
     nut_seed = int(
         np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, 2, segment)).generate_state(
@@ -597,6 +605,7 @@ def _chain(args: tuple) -> dict:
         seed=nut_seed,
         progress_bar=False,
         save_warmup=False,
+        target_accept=target_accept,
     )
     if state["calls"] != tune + draws:
         raise RuntimeError(
@@ -699,7 +708,8 @@ def spatial_posterior(
 
     def run(x0s: list[np.ndarray], tune: int, draws: int, segment: int) -> list[dict]:
         args = [
-            (dens, seeds[c], x0s[c], tune, draws, exist, segment) for c in range(settings.chains)
+            (dens, seeds[c], x0s[c], tune, draws, exist, segment, settings.target_accept)
+            for c in range(settings.chains)
         ]
         if pool is None:
             return [_chain(a) for a in args]

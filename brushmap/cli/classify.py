@@ -88,6 +88,7 @@ def cmd_classify(args: argparse.Namespace) -> int:
             chains=args.chains,
             workers=args.workers,
             max_sweeps=args.max_sweeps,
+            target_accept=args.target_accept,
         ),
         group_method=args.group_method,
     )
@@ -315,6 +316,13 @@ def register(sub) -> None:
         "the chains run on until R-hat <= 1.01 and bulk ESS >= 400 on every hyperparameter",
     )
     g.add_argument("--chains", type=int, default=4, help="independent chains (--spatial)")
+    g.add_argument(
+        "--target-accept",
+        type=float,
+        default=0.8,
+        help="NUTS target acceptance in [0.5, 1) (--spatial; default 0.8; 0.9 where a run "
+        "reports divergent transitions)",
+    )
     g.add_argument(
         "--workers", type=int, default=1, help="processes running the chains (default 1)"
     )

@@ -615,13 +615,13 @@ def test_a_segment_runs_on_from_where_the_last_one_ended():
     seq = np.random.SeedSequence([3, 1])
     x0 = dens.start(0.4, 1.0, np.random.default_rng(0))
     exist = np.ones(lr.shape, bool)
-    a = sp._chain((dens, seq, x0, 60, 40, exist, 0))
+    a = sp._chain((dens, seq, x0, 60, 40, exist, 0, 0.8))
     ell, s, pi, _, _ = dens.theta(a["last"])
     assert (ell, s, pi) == pytest.approx(
         (a["draws"]["range_px"][-1], a["draws"]["sd"][-1], a["draws"]["pi"][-1]), rel=1e-12
     )
-    b = sp._chain((dens, seq, a["last"], 30, 40, exist, 1))
-    c = sp._chain((dens, seq, a["last"], 30, 40, exist, 1))
+    b = sp._chain((dens, seq, a["last"], 30, 40, exist, 1, 0.8))
+    c = sp._chain((dens, seq, a["last"], 30, 40, exist, 1, 0.8))
     for k in a["draws"]:
         np.testing.assert_array_equal(b["draws"][k], c["draws"][k])
     assert not np.array_equal(a["draws"]["sd"], b["draws"]["sd"])
@@ -646,3 +646,12 @@ def test_decisive_evidence_and_extreme_prevalence_stay_finite():
     assert np.all(np.where(z, res.posterior > 0.99, res.posterior < 0.01))
     res = spatial_posterior(lr, settings=replace(st, prevalence=1e-6))
     assert np.all(np.isfinite(res.posterior)) and np.isfinite(res.sd["mean"])
+
+
+def test_a_target_acceptance_outside_its_range_is_refused(capsys):
+    with pytest.raises(ValueError, match="target_accept"):
+        SpatialSettings(target_accept=1.0)
+    argv = ["classify", "x.nc", "--model", "m.skops", "--out", "o.nc", "--spatial"]
+    assert main([*argv, "--target-accept", "0.2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--target-accept" in err[0] and "[0.5, 1)" in err[0]
